@@ -1,0 +1,56 @@
+"""The exception tree shared by every layer of mrpca.
+
+::
+
+    MRPCAError                  base of everything mrpca raises on purpose
+    ├── InvalidParameters       a parameter outside its allowed range (names it, its value, the range)
+    ├── InvalidInput            the points themselves cannot be denoised (too few, NaN, all identical)
+    ├── UnsupportedFormat       a file extension or format variant mrpca cannot read or write
+    └── CorruptInput            a file that claims a format but cannot be read (truncated, malformed)
+
+Higher layers add their own subclasses (the service's ``JobNotFound``, ``AuthError`` ...),
+always under :class:`MRPCAError`, so that one ``except MRPCAError`` catches every
+expected failure; the CLI maps each to an exit code and one line, the service to an
+HTTP status.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "MRPCAError",
+    "InvalidParameters",
+    "InvalidInput",
+    "UnsupportedFormat",
+    "CorruptInput",
+]
+
+
+class MRPCAError(Exception):
+    """Base class of every error mrpca raises deliberately."""
+
+    #: exit status used by the CLI for this kind of error
+    exit_code: int = 1
+
+
+class InvalidParameters(MRPCAError, ValueError):
+    """A parameter is outside its allowed range."""
+
+    exit_code = 2
+
+
+class InvalidInput(MRPCAError, ValueError):
+    """The point cloud itself cannot be denoised (too few points, NaN/Inf, all identical)."""
+
+    exit_code = 3
+
+
+class UnsupportedFormat(MRPCAError, ValueError):
+    """A file format (by extension or by variant) that mrpca does not read or write."""
+
+    exit_code = 4
+
+
+class CorruptInput(MRPCAError, ValueError):
+    """A file that claims a supported format but cannot be read."""
+
+    exit_code = 5

@@ -1,0 +1,100 @@
+"""K-nearest-neighbour search with a deterministic, tiling-proof tie rule.
+
+A neighbourhood is the point itself followed by its K-1 nearest other points, ordered by
+(squared distance, global id). Distances are recomputed here in one fixed arithmetic, so
+the choice of neighbours is a function of the coordinates and the ids alone: neither the
+k-d tree's internal order nor which other points share a tile can change it. Exact ties
+(quantised LAS coordinates, duplicate points) and near-ties within rounding of the tree's
+own distances are resolved by querying further until the K-th member is unambiguous.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = ["Neighbourhoods", "KnnIndex"]
+
+# Relative band within which two squared distances may be ordered differently by the
+# k-d tree and by our arithmetic (both are correctly rounded sums of three squares).
+_NEAR_TIE = 1e-9
+
+
+@dataclass
+class Neighbourhoods:
+    """K-neighbourhoods of a set of query points.
+
+    Attributes
+    ----------
+    idx : (Q, K) intp
+        indices into the indexed points; ``idx[:, 0]`` is the query point itself.
+    radius : (Q,) float64
+        distance from the query point to its farthest (K-th) member.
+    """
+
+    idx: np.ndarray
+    radius: np.ndarray
+
+
+def _sq_dist(points: np.ndarray, centre_idx: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    diff = points[cand] - points[centre_idx][:, None, :]
+    return (diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]) + diff[..., 2] * diff[..., 2]
+
+
+class KnnIndex:
+    """A k-d tree over ``points`` answering K-neighbourhood queries.
+
+    Parameters
+    ----------
+    points : (M, 3) float64
+        positions to index (and to query).
+    ids : (M,) int64, optional
+        global point ids used to break distance ties; default ``arange(M)``.
+    workers : int
+        threads for the tree queries (scipy's ``workers``; -1 = all cores).
+    """
+
+    def __init__(self, points: np.ndarray, ids: np.ndarray | None = None, workers: int = -1):
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self.n = len(self.points)
+        self.ids = np.arange(self.n, dtype=np.int64) if ids is None else np.asarray(ids, np.int64)
+        self.workers = workers
+        self.tree = cKDTree(self.points, leafsize=16, balanced_tree=False, compact_nodes=False)
+
+    def query(self, k: int, centres: np.ndarray | None = None) -> Neighbourhoods:
+        """K-neighbourhoods of the points ``centres`` (indices; default all)."""
+        if centres is None:
+            centres = np.arange(self.n)
+        centres = np.asarray(centres, dtype=np.intp)
+        if k > self.n:
+            raise ValueError(f"k={k} exceeds the number of points {self.n}")
+        q = len(centres)
+        idx = np.empty((q, k), dtype=np.intp)
+        radius = np.empty(q, dtype=np.float64)
+        todo = np.arange(q)
+        kk = min(k + 1, self.n)
+        while len(todo):
+            c = centres[todo]
+            _, cand = self.tree.query(self.points[c], k=kk, workers=self.workers)
+            cand = cand.reshape(len(todo), kk).astype(np.intp, copy=False)
+            d2 = _sq_dist(self.points, c, cand)
+            d2[cand == c[:, None]] = -1.0  # the point itself always comes first
+            order = np.lexsort((self.ids[cand], d2), axis=-1)
+            cand = np.take_along_axis(cand, order, axis=1)
+            d2 = np.take_along_axis(d2, order, axis=1)
+            if kk == self.n:
+                ok = np.ones(len(todo), dtype=bool)
+            else:
+                # Unambiguous when the first k-1 others are strictly closer than the
+                # first candidate left out, beyond rounding of the tree's distances,
+                # and the point itself was among the candidates.
+                kth, nxt = d2[:, k - 1], d2[:, kk - 1]
+                ok = (nxt - kth > _NEAR_TIE * np.maximum(nxt, 0.0)) & (d2[:, 0] < 0)
+            rows = todo[ok]
+            idx[rows] = cand[ok, :k]
+            radius[rows] = np.sqrt(np.maximum(d2[ok, k - 1], 0.0))
+            todo = todo[~ok]
+            kk = min(2 * kk, self.n)
+        return Neighbourhoods(idx=idx, radius=radius)

@@ -1,0 +1,315 @@
+"""Algorithm 2 (Moving RPCA) on in-memory arrays.
+
+One outer iteration (:func:`iterate`) takes the current positions P_{k-1}, the
+previous iteration's normals and the original positions P, and
+
+1. finds every point's K-neighbourhood on the current positions (:mod:`mrpca.core.knn`);
+2. weighs each neighbourhood's columns by normal similarity, eq. (2), on the unoriented
+   angle theta = arccos|n_i . n_l| (all weights 1 in the first iteration);
+3. solves Algorithm 1 on every neighbourhood with thresholds lambda * w (:mod:`.rpca`);
+4. updates every point as the diagonal solve of (P6):
+   p_j = (tau p_j^0 + sum_i w_ij^2 L_i[j]) / (tau + sum_i w_ij^2),
+   summing over the neighbourhoods i that contain j.
+
+The sums of step 4 are accumulated sequentially in the order of the points' global ids,
+so that a tile that holds the same neighbourhoods as the whole cloud produces the same
+bits (the worker relies on this).
+
+:func:`denoise` runs the full loop on a whole cloud.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .errors import InvalidInput
+from .knn import KnnIndex
+from .params import Params
+from .rpca import solve as rpca_solve
+
+__all__ = [
+    "DenoiseResult",
+    "IterationResult",
+    "IterationStats",
+    "CloudFrame",
+    "denoise",
+    "iterate",
+    "validate_points",
+]
+
+
+@dataclass
+class IterationStats:
+    """Figures of one outer iteration."""
+
+    iteration: int
+    mean_displacement: float
+    max_displacement: float
+    rpca_iters_mean: float
+    rpca_iters_max: int
+    outlier_fraction: float
+    seconds: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class DenoiseResult:
+    """Output of :func:`denoise`.
+
+    Attributes
+    ----------
+    positions : (N, 3) float64
+        denoised points, in the input's frame and order.
+    normals : (N, 3) float64
+        unit normals of the last iteration's local planes (unoriented unless
+        :func:`mrpca.core.orient_normals` is applied).
+    outlier_score : (N,) float64
+        fraction of the last iteration's neighbourhoods containing the point in which
+        its outlier column o_l was non-zero (0 = always an inlier, 1 = always an outlier).
+    stats : list of IterationStats
+    lam : float
+        the absolute lambda used (lambda0 * d / sqrt(N)).
+    params : Params
+    """
+
+    positions: np.ndarray
+    normals: np.ndarray
+    outlier_score: np.ndarray
+    stats: list[IterationStats]
+    lam: float
+    params: Params = field(repr=False, default_factory=Params)
+
+
+@dataclass
+class IterationResult:
+    """Output of one outer iteration for the requested target points."""
+
+    positions: np.ndarray      # (T, 3) new positions of the targets
+    normals: np.ndarray        # (T, 3) normals of the targets' own neighbourhoods
+    outlier_score: np.ndarray  # (T,)
+    rpca_iters: np.ndarray     # (T,) RPCA iterations of the targets' own neighbourhoods
+    radius: np.ndarray         # (M,) K-th-neighbour distance of every candidate (nan if none)
+    n_solved: int              # neighbourhoods solved (targets and context)
+
+
+@dataclass(frozen=True)
+class CloudFrame:
+    """Whole-cloud quantities, computed once and handed to every tile.
+
+    ``origin`` is subtracted from all coordinates before any arithmetic (LAS offsets of
+    1e5-1e6 m would otherwise cost float precision); ``lam`` is the absolute lambda.
+    """
+
+    n: int
+    origin: tuple[float, float, float]
+    lower: tuple[float, float, float]
+    upper: tuple[float, float, float]
+    rms_radius: float
+    lam: float
+
+    @property
+    def bbox_diagonal(self) -> float:
+        return float(np.linalg.norm(np.subtract(self.upper, self.lower)))
+
+    @classmethod
+    def from_moments(cls, n, lower, upper, sum_, sumsq, params: Params) -> CloudFrame:
+        """Build from streaming moments: count, min, max, sum and sum of squared norms
+        of the coordinates taken relative to the bounding-box centre."""
+        lower = np.asarray(lower, dtype=np.float64)
+        upper = np.asarray(upper, dtype=np.float64)
+        origin = 0.5 * (lower + upper)
+        mean = np.asarray(sum_, dtype=np.float64) / n
+        rms = math.sqrt(max(float(sumsq) / n - float(mean @ mean), 0.0))
+        d = float(np.linalg.norm(upper - lower)) if params.scale == "bbox" else \
+            math.sqrt(12.0) * rms
+        lam = params.lambda0 * d / math.sqrt(n)
+        return cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
+                   upper=tuple(upper.tolist()), rms_radius=rms, lam=lam)
+
+    @classmethod
+    def of(cls, points: np.ndarray, params: Params) -> CloudFrame:
+        lower, upper = points.min(axis=0), points.max(axis=0)
+        local = points - 0.5 * (lower + upper)
+        return cls.from_moments(len(points), lower, upper, local.sum(axis=0),
+                                np.einsum("ij,ij->", local, local), params)
+
+
+def validate_points(points, params: Params) -> np.ndarray:
+    """Check a cloud can be denoised with ``params``; return it as (N, 3) float64."""
+    try:
+        pts = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"points must be an (N, 3) array of numbers: {exc}") from None
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InvalidInput(f"points must be an (N, 3) array, got shape {pts.shape}")
+    n = len(pts)
+    if n == 0:
+        raise InvalidInput("the cloud is empty")
+    bad = ~np.isfinite(pts).all(axis=1)
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise InvalidInput(f"{int(bad.sum())} point(s) have NaN or infinite coordinates "
+                           f"(first at index {first})")
+    if n < params.k + 1:
+        raise InvalidInput(f"the cloud has {n} point(s); K={params.k} needs at least "
+                           f"{params.k + 1}")
+    if (pts.max(axis=0) == pts.min(axis=0)).all():
+        raise InvalidInput("all points are identical: there is no surface to fit")
+    return pts
+
+
+def normal_weights(normals_i: np.ndarray, normals_l: np.ndarray, sigma_theta_deg: float):
+    """Eq. (2): w = exp(-theta^2 / sigma^2), theta = arccos|n_i . n_l| (unoriented)."""
+    dot = np.abs((normals_l * normals_i[:, None, :]).sum(-1))
+    theta = np.arccos(np.minimum(dot, 1.0))
+    sig = math.radians(sigma_theta_deg)
+    return np.exp(-(theta * theta) / (sig * sig))
+
+
+def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray | None,
+            lam: float, params: Params, *, ids: np.ndarray | None = None,
+            targets: np.ndarray | None = None,
+            centre_filter: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+            chunk: int | None = None, workers: int = -1) -> IterationResult:
+    """One outer MRPCA iteration over ``current`` (M points, local frame).
+
+    Parameters
+    ----------
+    current : (M, 3) float64
+        positions P_{k-1} of every available point, sorted by ``ids``.
+    original : (T, 3) float64
+        original positions P of the targets (the tau term).
+    prev_normals : (M, 3) float64 or None
+        normals of iteration k-1; None in the first iteration (all weights 1).
+    lam : float
+        absolute lambda.
+    ids : (M,) int64, optional
+        ascending global ids (tie-breaking in kNN); default ``arange(M)``.
+    targets : (T,) intp, optional
+        indices of the points to update (default all). Each target's own neighbourhood
+        must be solved (the filter must keep it).
+    centre_filter : callable(indices, radius) -> bool mask, optional
+        which candidate neighbourhoods to solve, from their K-th-neighbour radius; the
+        worker uses it to solve only neighbourhoods that reach its tile. Default: all.
+    """
+    current = np.ascontiguousarray(current, dtype=np.float64)
+    m = len(current)
+    k = params.k
+    if targets is None:
+        targets = np.arange(m)
+    chunk = chunk or max(256, 1_500_000 // k)
+    index = KnnIndex(current, ids=ids, workers=workers)
+
+    num = np.zeros((m, 3))
+    den = np.zeros(m)
+    n_out = np.zeros(m)
+    n_mem = np.zeros(m)
+    normals = np.full((m, 3), np.nan)
+    iters = np.zeros(m, dtype=np.int32)
+    radius = np.full(m, np.nan)
+    solved = 0
+    for start in range(0, m, chunk):
+        cand = np.arange(start, min(start + chunk, m))
+        nbh = index.query(k, cand)
+        radius[cand] = nbh.radius
+        c, idx = cand, nbh.idx
+        if centre_filter is not None:
+            keep = np.asarray(centre_filter(cand, nbh.radius), dtype=bool)
+            c, idx = cand[keep], idx[keep]
+        if not len(c):
+            continue
+        solved += len(c)
+        centre = current[c]
+        Y = current[idx] - centre[:, None, :]
+        if prev_normals is None:
+            w = np.ones(idx.shape)
+        else:
+            w = normal_weights(prev_normals[c], prev_normals[idx], params.sigma_theta)
+        res = rpca_solve(Y, lam * w, solver=params.solver, init=params.init,
+                         max_iter=params.rpca_iters, tol=params.tol, engine=params.engine)
+        w2 = w * w
+        contrib = (res.L + centre[:, None, :]) * w2[..., None]
+        flat = idx.ravel()
+        # sequential, order-preserving accumulation (see the module docstring)
+        np.add.at(num, flat, contrib.reshape(-1, 3))
+        np.add.at(den, flat, w2.ravel())
+        np.add.at(n_out, flat, res.outlier.ravel().astype(np.float64))
+        np.add.at(n_mem, flat, 1.0)
+        normals[c] = res.normal
+        iters[c] = res.iters
+
+    t = np.asarray(targets)
+    tau = params.tau
+    pos = (num[t] + tau * np.asarray(original, dtype=np.float64)) / (den[t] + tau)[:, None]
+    if np.isnan(normals[t]).any():
+        raise RuntimeError("internal error: a target's own neighbourhood was not solved")
+    score = np.divide(n_out[t], n_mem[t], out=np.zeros(len(t)), where=n_mem[t] > 0)
+    return IterationResult(positions=pos, normals=normals[t], outlier_score=score,
+                           rpca_iters=iters[t], radius=radius, n_solved=solved)
+
+
+ProgressFn = Callable[[int, int, IterationStats], None]
+
+
+def denoise(points, params: Params | None = None, *,
+            progress: ProgressFn | None = None, frame: CloudFrame | None = None,
+            workers: int = -1) -> DenoiseResult:
+    """Denoise a whole point cloud in memory (Algorithm 2).
+
+    Parameters
+    ----------
+    points : (N, 3) array_like of float
+    params : Params, optional
+        default ``Params()``.
+    progress : callable(iteration, total, stats), optional
+        called after each outer iteration.
+    frame : CloudFrame, optional
+        whole-cloud origin and lambda; computed from ``points`` when omitted.
+
+    Returns
+    -------
+    DenoiseResult
+
+    Examples
+    --------
+    >>> from mrpca.core import Params, denoise, synthetic
+    >>> cloud = synthetic.two_planes(2000, angle=150, noise=0.01, seed=0)
+    >>> result = denoise(cloud.points, Params(k=30, iterations=2))
+    >>> result.positions.shape
+    (2000, 3)
+    """
+    params = params or Params()
+    pts = validate_points(points, params)
+    frame = frame or CloudFrame.of(pts, params)
+    origin = np.asarray(frame.origin)
+    original = pts - origin
+    current = original.copy()
+    normals = None
+    stats: list[IterationStats] = []
+    res = None
+    for it in range(1, params.iterations + 1):
+        t0 = time.perf_counter()
+        res = iterate(current, original, normals, frame.lam, params, workers=workers)
+        disp = np.linalg.norm(res.positions - current, axis=1)
+        current, normals = res.positions, res.normals
+        st = IterationStats(
+            iteration=it, mean_displacement=float(disp.mean()),
+            max_displacement=float(disp.max()),
+            rpca_iters_mean=float(res.rpca_iters.mean()),
+            rpca_iters_max=int(res.rpca_iters.max()),
+            outlier_fraction=float(res.outlier_score.mean()),
+            seconds=time.perf_counter() - t0)
+        stats.append(st)
+        if progress is not None:
+            progress(it, params.iterations, st)
+    assert res is not None
+    return DenoiseResult(positions=current + origin, normals=normals,
+                         outlier_score=res.outlier_score, stats=stats, lam=frame.lam,
+                         params=params)

@@ -1,0 +1,237 @@
+"""MRPCA parameters: one validated, immutable value object and its presets.
+
+Every parameter is described once, in :data:`PARAMETERS` (name, the paper's symbol,
+type, range, default, help); the CLI's ``--help``, the service's process description
+and validation all read that table, so they cannot drift apart.
+
+Presets
+-------
+``Params()``
+    the project's default: rotation- and translation-invariant (local-PCA start, exact
+    block updates, an orientation-free scale for lambda).
+``Params.paper()``
+    the paper's recommended values (K=30, r=5, t=50, tol=1e-6, lambda0=1, sigma_theta=15 deg,
+    tau=1e-6) with the default, invariant algorithm.
+``Params.faithful()``
+    Algorithm 1 and 2 exactly as written in the paper: U initialised to [e1, e2], one
+    Procrustes step per RPCA iteration, lambda = lambda0 * d_bb / sqrt(N) with the axis-aligned
+    bounding-box diagonal, the paper's recommended values.
+``Params.table1(model)``
+    one row of the paper's Table 1 (faithful algorithm, that row's values).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from .errors import InvalidParameters
+
+__all__ = ["Params", "ParamSpec", "PARAMETERS", "TABLE1"]
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """Description of one parameter: what the CLI, the service and validation share."""
+
+    name: str
+    symbol: str
+    type: type
+    default: Any
+    help: str
+    minimum: float | None = None
+    maximum: float | None = None
+    exclusive_minimum: bool = False
+    choices: tuple[str, ...] | None = None
+
+    def range_text(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        lo = "" if self.minimum is None else (
+            f"> {self.minimum:g}" if self.exclusive_minimum else f">= {self.minimum:g}")
+        hi = "" if self.maximum is None else f"<= {self.maximum:g}"
+        kind = "an integer" if self.type is int else "a number"
+        return " ".join(p for p in (kind, lo, "and" if lo and hi else "", hi) if p)
+
+
+PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec("k", "K", int, 30, "neighbourhood size: points in each local RPCA fit, the point "
+              "itself included", minimum=3),
+    ParamSpec("iterations", "r", int, 5, "outer MRPCA iterations (Algorithm 2)", minimum=1),
+    ParamSpec("rpca_iters", "t", int, 50, "maximum RPCA iterations per neighbourhood "
+              "(Algorithm 1)", minimum=1),
+    ParamSpec("tol", "tol", float, 1e-6, "RPCA stop: relative change of the objective (P5) "
+              "between two iterations", minimum=0.0),
+    ParamSpec("lambda0", "λ0", float, 1.0, "outlier-sparsity multiplier: λ = λ0·d/√N",
+              minimum=0.0),
+    ParamSpec("sigma_theta", "σθ", float, 15.0, "normal-similarity bandwidth of eq. (2), "
+              "degrees", minimum=0.0, exclusive_minimum=True),
+    ParamSpec("tau", "τ", float, 1e-6, "data-fidelity weight pulling each point toward its "
+              "original position (P6)", minimum=0.0),
+    ParamSpec("init", "U₀", str, "pca", "RPCA start: 'pca' (local PCA, rotation invariant) or "
+              "'canonical' (the paper's [e1, e2])", choices=("pca", "canonical")),
+    ParamSpec("solver", "", str, "exact", "RPCA update: 'exact' (closed-form m, U, S for fixed "
+              "O) or 'procrustes' (the paper's single Procrustes step)",
+              choices=("exact", "procrustes")),
+    ParamSpec("scale", "d", str, "rms", "the length d in λ = λ0·d/√N: 'rms' (√12 × RMS radius, "
+              "rotation invariant) or 'bbox' (the paper's axis-aligned box diagonal d_bb)",
+              choices=("rms", "bbox")),
+    ParamSpec("engine", "", str, "auto", "RPCA kernel: 'numba' (compiled), 'numpy' (batched "
+              "arrays) or 'auto' (numba when installed)", choices=("auto", "numba", "numpy")),
+)
+
+_SPECS = {p.name: p for p in PARAMETERS}
+
+_PAPER = dict(k=30, iterations=5, rpca_iters=50, tol=1e-6, lambda0=1.0, sigma_theta=15.0,
+              tau=1e-6)
+_FAITHFUL_ALGO = dict(init="canonical", solver="procrustes", scale="bbox")
+
+#: The paper's Table 1: K, lambda0, r, t, tol, sigma_theta, tau per model.
+TABLE1: dict[str, dict[str, float]] = {
+    "fandisk": dict(k=30, lambda0=1, iterations=20, rpca_iters=100, tol=1e-12, sigma_theta=15,
+                    tau=1e-6),
+    "box": dict(k=100, lambda0=1, iterations=10, rpca_iters=50, tol=1e-6, sigma_theta=15,
+                tau=1e-6),
+    "armadillo": dict(k=30, lambda0=1, iterations=5, rpca_iters=50, tol=1e-6, sigma_theta=30,
+                      tau=1e-6),
+    "anchor": dict(k=30, lambda0=1.0, iterations=5, rpca_iters=50, tol=1e-6, sigma_theta=45,
+                   tau=100),
+    "ramesses": dict(k=100, lambda0=1, iterations=10, rpca_iters=100, tol=1e-12,
+                     sigma_theta=20, tau=1e-6),
+    "ball": dict(k=100, lambda0=1, iterations=3, rpca_iters=100, tol=1e-12, sigma_theta=15,
+                 tau=1e-6),
+    "face": dict(k=30, lambda0=1.0, iterations=10, rpca_iters=50, tol=1e-6, sigma_theta=30,
+                 tau=1e-6),
+    "fertility": dict(k=30, lambda0=0.5, iterations=3, rpca_iters=50, tol=1e-6,
+                      sigma_theta=30, tau=1e-6),
+    "carter": dict(k=300, lambda0=0.35, iterations=5, rpca_iters=100, tol=1e-12,
+                   sigma_theta=15, tau=1e-6),
+    "iron-vise": dict(k=100, lambda0=0.1, iterations=20, rpca_iters=100, tol=1e-12,
+                      sigma_theta=20, tau=1e-4),
+    "vienna-cathedral": dict(k=150, lambda0=1.0, iterations=5, rpca_iters=50, tol=1e-6,
+                             sigma_theta=20, tau=0.1),
+    "shutter": dict(k=100, lambda0=1.0, iterations=10, rpca_iters=100, tol=1e-12,
+                    sigma_theta=15, tau=0.1),
+    "octahedron": dict(k=100, lambda0=2, iterations=12, rpca_iters=100, tol=1e-12,
+                       sigma_theta=15, tau=1e-6),
+}
+
+
+def _check(spec: ParamSpec, value: Any) -> Any:
+    """Validate and normalise one value against its spec; raise InvalidParameters."""
+    bad = f"{spec.name} ({spec.symbol}) must be {spec.range_text()}, got {value!r}" \
+        if spec.symbol else f"{spec.name} must be {spec.range_text()}, got {value!r}"
+    if spec.choices is not None:
+        if not isinstance(value, str) or value not in spec.choices:
+            raise InvalidParameters(bad)
+        return value
+    if isinstance(value, bool):
+        raise InvalidParameters(bad)
+    if spec.type is int:
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if not isinstance(value, int):
+            try:
+                import numpy as np  # numpy integers are fine
+
+                if isinstance(value, np.integer):
+                    value = int(value)
+            except ImportError:  # pragma: no cover
+                pass
+        if not isinstance(value, int):
+            raise InvalidParameters(bad)
+    else:
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise InvalidParameters(bad) from None
+        if not math.isfinite(value):
+            raise InvalidParameters(bad)
+    if spec.minimum is not None:
+        if value < spec.minimum or (spec.exclusive_minimum and value == spec.minimum):
+            raise InvalidParameters(bad)
+    if spec.maximum is not None and value > spec.maximum:
+        raise InvalidParameters(bad)
+    return value
+
+
+@dataclass(frozen=True)
+class Params:
+    """Validated MRPCA parameters (see :data:`PARAMETERS` for every field's meaning).
+
+    >>> Params(k=40).k
+    40
+    >>> Params(k=2)
+    Traceback (most recent call last):
+    ...
+    mrpca.core.errors.InvalidParameters: k (K) must be an integer >= 3, got 2
+    """
+
+    k: int = _SPECS["k"].default
+    iterations: int = _SPECS["iterations"].default
+    rpca_iters: int = _SPECS["rpca_iters"].default
+    tol: float = _SPECS["tol"].default
+    lambda0: float = _SPECS["lambda0"].default
+    sigma_theta: float = _SPECS["sigma_theta"].default
+    tau: float = _SPECS["tau"].default
+    init: str = _SPECS["init"].default
+    solver: str = _SPECS["solver"].default
+    scale: str = _SPECS["scale"].default
+    engine: str = field(default=_SPECS["engine"].default, compare=False)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, _check(_SPECS[f.name], getattr(self, f.name)))
+
+    # -- presets ---------------------------------------------------------------------
+    @classmethod
+    def paper(cls, **overrides: Any) -> Params:
+        """The paper's recommended values with the default (invariant) algorithm."""
+        return cls(**{**_PAPER, **overrides})
+
+    @classmethod
+    def faithful(cls, **overrides: Any) -> Params:
+        """Algorithms 1 and 2 exactly as the paper writes them, its recommended values."""
+        return cls(**{**_PAPER, **_FAITHFUL_ALGO, **overrides})
+
+    @classmethod
+    def table1(cls, model: str, **overrides: Any) -> Params:
+        """A row of the paper's Table 1 (faithful algorithm)."""
+        key = model.lower().replace(" ", "-")
+        if key not in TABLE1:
+            raise InvalidParameters(
+                f"unknown Table 1 model {model!r}; known: {', '.join(sorted(TABLE1))}")
+        return cls(**{**_PAPER, **_FAITHFUL_ALGO, **TABLE1[key], **overrides})
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> Params:
+        """A preset by name: 'default', 'paper', 'faithful' or a Table 1 model."""
+        if name == "default":
+            return cls(**overrides)
+        if name in ("paper", "faithful"):
+            return getattr(cls, name)(**overrides)
+        return cls.table1(name, **overrides)
+
+    # -- helpers ---------------------------------------------------------------------
+    @property
+    def is_faithful(self) -> bool:
+        """True when every algorithmic choice is the paper's."""
+        return (self.init, self.solver, self.scale) == ("canonical", "procrustes", "bbox")
+
+    def replace(self, **changes: Any) -> Params:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Params:
+        unknown = set(data) - set(_SPECS)
+        if unknown:
+            raise InvalidParameters(
+                f"unknown parameter(s) {', '.join(sorted(unknown))}; known: "
+                f"{', '.join(_SPECS)}")
+        return cls(**data)

@@ -1,0 +1,272 @@
+"""Algorithm 1 (the RPCA solver of problem P5), batched over many neighbourhoods.
+
+For a neighbourhood Y (K columns in R^3) and per-column thresholds lambda_l = lambda * w_l
+the solver minimises
+
+    f(m, U, S, O) = 1/2 ||Y - m 1^T - U S - O||_F^2 + sum_l lambda_l ||o_l||_2,   U^T U = I_2
+
+by block-coordinate descent. Two update rules are offered:
+
+``procrustes`` (the paper, Algorithm 1)
+    m = mean(Y - O);  Y_o = Y - m 1^T - O;  S = U^T Y_o;  U = polar(Y_o S^T) (the
+    orthonormal Procrustes solution V_r V_l^T of svd(S Y_o^T));  O = S_g(Y - m 1^T - U S).
+    The polar factor of the 3x2 matrix M = Y_o S^T is computed in closed form,
+    U = M (M^T M)^(-1/2), with the 2x2 inverse square root written out; this is the same
+    matrix as the SVD formula, without an SVD.
+
+``exact``
+    for fixed O the optimal m, U, S are the mean and the top-2 principal directions of
+    Y - O (a 3x3 symmetric eigenproblem), so each iteration minimises the (m, U, S) block
+    exactly instead of taking one Procrustes step. Same objective, same stationary points,
+    far fewer iterations (see docs/algorithm.md for the measurements).
+
+S_g is group soft-thresholding, x (||x|| - lambda)_+ / ||x||, per column. With it the
+objective per column is Huber's loss of the residual norm with threshold lambda_l.
+
+Stopping: after iteration j >= 2, stop when |f_{j-1} - f_j| <= tol * |f_{j-1}|, or after
+``max_iter`` iterations. The first iteration is never tested (there is no f_0).
+
+The engine here is plain batched numpy; :mod:`mrpca.core.rpca_numba` holds the compiled
+kernel with the same arithmetic, and :func:`solve` dispatches between them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["RPCAResult", "solve", "solve_numpy", "numba_available"]
+
+# M is treated as rank-deficient when sqrt(det(M^T M)) <= _RANK_EPS * trace(M^T M).
+_RANK_EPS = 1e-12
+
+
+@dataclass
+class RPCAResult:
+    """Per-neighbourhood output of Algorithm 1.
+
+    Attributes
+    ----------
+    L : (B, K, 3) float64
+        the rank-2 estimate U S + m 1^T of every column (same frame as the input).
+    normal : (B, 3) float64
+        unit normal u1 x u2 of the fitted plane (unoriented).
+    outlier : (B, K) bool
+        columns whose outlier component o_l is non-zero at the end.
+    iters : (B,) int32
+        RPCA iterations used.
+    """
+
+    L: np.ndarray
+    normal: np.ndarray
+    outlier: np.ndarray
+    iters: np.ndarray
+
+
+def numba_available() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def solve(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
+          engine="auto") -> RPCAResult:
+    """Run Algorithm 1 on every neighbourhood of the batch.
+
+    Parameters
+    ----------
+    Y : (B, K, 3) float64
+        neighbourhood columns, best given relative to a point of the neighbourhood.
+    lam : (B, K) float64
+        per-column outlier thresholds lambda * w_l.
+    solver : {'exact', 'procrustes'}
+    init : {'pca', 'canonical'}
+        start of U for the procrustes solver (the exact solver needs none).
+    engine : {'auto', 'numba', 'numpy'}
+    """
+    if engine == "auto":
+        engine = "numba" if numba_available() else "numpy"
+    if engine == "numba":
+        from .rpca_numba import solve_numba
+
+        return solve_numba(Y, lam, solver=solver, init=init, max_iter=max_iter, tol=tol)
+    return solve_numpy(Y, lam, solver=solver, init=init, max_iter=max_iter, tol=tol)
+
+
+# --- small batched linear algebra ------------------------------------------------------
+
+def _cov(Yo: np.ndarray) -> np.ndarray:
+    """(B, 3, 3) scatter matrices sum_l y_l y_l^T, summed over columns in order."""
+    C = np.empty(Yo.shape[:1] + (3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            C[:, a, b] = C[:, b, a] = (Yo[..., a] * Yo[..., b]).sum(axis=1)
+    return C
+
+
+def _polar(M: np.ndarray, Yo: np.ndarray, U_old: np.ndarray) -> np.ndarray:
+    """Orthonormal polar factor of each 3x2 matrix M (the Procrustes rotation V_r V_l^T).
+
+    Rank-deficient M (possible only on exactly degenerate data, e.g. a noise-free plane
+    seen from the canonical start) has a non-unique polar factor; it is completed with the
+    direction of largest spread of Y_o orthogonal to the defined one, so the plane follows
+    the data. M = 0 keeps the previous U.
+    """
+    m0, m1 = M[:, :, 0], M[:, :, 1]
+    a = (m0 * m0).sum(-1)
+    b = (m0 * m1).sum(-1)
+    c = (m1 * m1).sum(-1)
+    tr = a + c
+    s = np.sqrt(np.maximum(a * c - b * b, 0.0))
+    good = s > _RANK_EPS * tr
+    U = U_old.copy()
+    if good.any():
+        sg, ag, bg, cg = s[good], a[good], b[good], c[good]
+        t = np.sqrt(ag + cg + 2.0 * sg)
+        f = 1.0 / (sg * t)
+        # (M^T M)^(-1/2) = [[c+s, -b], [-b, a+s]] / (s t)
+        i00, i01, i11 = (cg + sg) * f, -bg * f, (ag + sg) * f
+        Mg = M[good]
+        U[good, :, 0] = Mg[:, :, 0] * i00[:, None] + Mg[:, :, 1] * i01[:, None]
+        U[good, :, 1] = Mg[:, :, 0] * i01[:, None] + Mg[:, :, 1] * i11[:, None]
+    bad = ~good & (tr > 0)
+    if bad.any():
+        U[bad] = _polar_rank1(M[bad], Yo[bad], a[bad], b[bad], c[bad])
+    return U
+
+
+def _polar_rank1(M, Yo, a, b, c):
+    # M = sigma r l^T: l spans the columns of M^T M, r = M l / |M l|.
+    use_a = a >= c
+    l0 = np.where(use_a, a, b)
+    l1 = np.where(use_a, b, c)
+    nl = np.sqrt(l0 * l0 + l1 * l1)
+    l0, l1 = l0 / nl, l1 / nl
+    r = M[:, :, 0] * l0[:, None] + M[:, :, 1] * l1[:, None]
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    rp = _spread_perp(Yo, r)
+    U = np.empty(M.shape)
+    # U = r l^T + r_perp l_perp^T with l_perp = (-l1, l0)
+    U[:, :, 0] = r * l0[:, None] - rp * l1[:, None]
+    U[:, :, 1] = r * l1[:, None] + rp * l0[:, None]
+    return U
+
+
+def _perp_basis(r):
+    """Two unit vectors spanning the plane orthogonal to each unit vector r."""
+    # cross with the axis least aligned with r
+    ax = np.argmin(np.abs(r), axis=1)
+    e = np.zeros_like(r)
+    e[np.arange(len(r)), ax] = 1.0
+    ea = np.cross(r, e)
+    ea /= np.linalg.norm(ea, axis=1, keepdims=True)
+    eb = np.cross(r, ea)
+    return ea, eb
+
+
+def _spread_perp(Yo, r):
+    """Unit vector orthogonal to r along which the columns of Yo spread most."""
+    ea, eb = _perp_basis(r)
+    pa = (Yo * ea[:, None, :]).sum(-1)
+    pb = (Yo * eb[:, None, :]).sum(-1)
+    saa, sab, sbb = (pa * pa).sum(1), (pa * pb).sum(1), (pb * pb).sum(1)
+    # top eigenvector of [[saa, sab], [sab, sbb]]
+    half = 0.5 * (saa - sbb)
+    lam1 = 0.5 * (saa + sbb) + np.sqrt(half * half + sab * sab)
+    va = np.where(saa >= sbb, lam1 - sbb, sab)
+    vb = np.where(saa >= sbb, sab, lam1 - saa)
+    nv = np.sqrt(va * va + vb * vb)
+    deg = nv == 0
+    va = np.where(deg, 1.0, va / np.where(deg, 1.0, nv))
+    vb = np.where(deg, 0.0, vb / np.where(deg, 1.0, nv))
+    return ea * va[:, None] + eb * vb[:, None]
+
+
+def _pca_frames(Yo: np.ndarray):
+    """Top-2 principal directions (B, 3, 2) and unit normal (B, 3) of centred columns."""
+    _, vec = np.linalg.eigh(_cov(Yo))  # ascending eigenvalues
+    U = np.stack([vec[:, :, 2], vec[:, :, 1]], axis=2)
+    return U, vec[:, :, 0]
+
+
+def _shrink(R: np.ndarray, lam: np.ndarray):
+    """Group soft-thresholding of columns; returns O and the per-column objective."""
+    nr = np.sqrt((R * R).sum(-1))
+    excess = nr - lam
+    out = excess > 0
+    scale = np.where(out, excess / np.where(out, nr, 1.0), 0.0)
+    O = R * scale[..., None]
+    # 1/2 ||r - o||^2 + lam ||o|| = 1/2 min(|r|, lam)^2 + lam (|r| - lam)_+
+    inlier = np.minimum(nr, lam)
+    fcol = 0.5 * inlier * inlier + lam * np.maximum(excess, 0.0)
+    return O, out, fcol.sum(axis=1)
+
+
+def solve_numpy(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6) -> RPCAResult:
+    """Batched numpy Algorithm 1 with an active set (see :func:`solve`)."""
+    Y = np.ascontiguousarray(Y, dtype=np.float64)
+    lam = np.ascontiguousarray(lam, dtype=np.float64)
+    B, K, _ = Y.shape
+    L = np.empty_like(Y)
+    normal = np.empty((B, 3))
+    outlier = np.zeros((B, K), dtype=bool)
+    iters = np.zeros(B, dtype=np.int32)
+
+    act = np.arange(B)  # active neighbourhoods (indices into the batch)
+    Ya, la = Y, lam
+    O = np.zeros_like(Y)
+    f_prev = np.full(B, np.inf)
+    if solver == "procrustes":
+        if init == "canonical":
+            U = np.zeros((B, 3, 2))
+            U[:, 0, 0] = U[:, 1, 1] = 1.0
+        else:
+            Z = Y - Y.mean(axis=1, keepdims=True)
+            U, _ = _pca_frames(Z)
+
+    for it in range(1, max_iter + 1):
+        Z = Ya - O
+        m = Z.mean(axis=1)
+        Yo = Z - m[:, None, :]
+        if solver == "procrustes":
+            S = np.empty(Yo.shape[:2] + (2,))
+            for j in range(2):
+                S[..., j] = (Yo[..., 0] * U[:, None, 0, j] + Yo[..., 1] * U[:, None, 1, j]
+                             + Yo[..., 2] * U[:, None, 2, j])
+            M = np.empty((len(act), 3, 2))
+            for j in range(2):
+                M[:, :, j] = (Yo * S[..., j:j + 1]).sum(axis=1)
+            U = _polar(M, Yo, U)
+            US = (S[..., 0:1] * U[:, None, :, 0] + S[..., 1:2] * U[:, None, :, 1])
+            nrm = np.cross(U[:, :, 0], U[:, :, 1])
+        else:
+            _, nrm = _pca_frames(Yo)
+            d = (Yo * nrm[:, None, :]).sum(-1)
+            US = Yo - d[..., None] * nrm[:, None, :]
+        Lcur = US + m[:, None, :]
+        R = Ya - Lcur
+        O, out, f = _shrink(R, la)
+
+        done = np.zeros(len(act), dtype=bool) if it == 1 else (
+            np.abs(f_prev[act] - f) <= tol * np.abs(f_prev[act]))
+        if it == max_iter:
+            done[:] = True
+        f_prev[act] = f
+        if done.any():
+            rows = act[done]
+            L[rows] = Lcur[done]
+            nn = nrm[done]
+            normal[rows] = nn / np.linalg.norm(nn, axis=1, keepdims=True)
+            outlier[rows] = out[done]
+            iters[rows] = it
+            keep = ~done
+            act = act[keep]
+            if not len(act):
+                break
+            Ya, la, O = Ya[keep], la[keep], O[keep]
+            if solver == "procrustes":
+                U = U[keep]
+    return RPCAResult(L=L, normal=normal, outlier=outlier, iters=iters)

@@ -1,0 +1,302 @@
+"""Compiled Algorithm 1: the same updates as :func:`mrpca.core.rpca.solve_numpy`, one
+neighbourhood per loop iteration, neighbourhoods in parallel (``numba.prange``).
+
+Each neighbourhood is computed by the same scalar code whatever batch it arrives in,
+so results do not depend on how a cloud is cut into chunks or tiles. The 3x3 symmetric
+eigenproblem of the exact solver is solved analytically (trigonometric eigenvalues,
+eigenvectors from cross products of rows of A - lambda I).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from .rpca import _RANK_EPS, RPCAResult
+
+__all__ = ["solve_numba"]
+
+_opts = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+
+
+@nb.njit(inline="always", **_opts)
+def _eig_sym3(c00, c01, c02, c11, c12, c22, want_smallest):
+    """Unit eigenvector of the smallest (or largest) eigenvalue of a symmetric 3x3."""
+    p1 = c01 * c01 + c02 * c02 + c12 * c12
+    q = (c00 + c11 + c22) / 3.0
+    d0, d1, d2 = c00 - q, c11 - q, c22 - q
+    p2 = d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * p1
+    if not p2 > 0.0:
+        return 0.0, 0.0, 1.0
+    p = math.sqrt(p2 / 6.0)
+    b00, b11, b22 = d0 / p, d1 / p, d2 / p
+    b01, b02, b12 = c01 / p, c02 / p, c12 / p
+    detb = (b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02)
+            + b02 * (b01 * b12 - b11 * b02))
+    r = 0.5 * detb
+    r = min(1.0, max(-1.0, r))
+    phi = math.acos(r) / 3.0
+    if want_smallest:
+        lam = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    else:
+        lam = q + 2.0 * p * math.cos(phi)
+    a0, a1, a2 = c00 - lam, c01, c02
+    e0, e1, e2 = c01, c11 - lam, c12
+    g0, g1, g2 = c02, c12, c22 - lam
+    # cross products of row pairs; the largest is the best-conditioned null vector
+    x0 = a1 * e2 - a2 * e1
+    x1 = a2 * e0 - a0 * e2
+    x2 = a0 * e1 - a1 * e0
+    nx = x0 * x0 + x1 * x1 + x2 * x2
+    y0 = a1 * g2 - a2 * g1
+    y1 = a2 * g0 - a0 * g2
+    y2 = a0 * g1 - a1 * g0
+    ny = y0 * y0 + y1 * y1 + y2 * y2
+    z0 = e1 * g2 - e2 * g1
+    z1 = e2 * g0 - e0 * g2
+    z2 = e0 * g1 - e1 * g0
+    nz = z0 * z0 + z1 * z1 + z2 * z2
+    if nx >= ny and nx >= nz:
+        v0, v1, v2, nv = x0, x1, x2, nx
+    elif ny >= nz:
+        v0, v1, v2, nv = y0, y1, y2, ny
+    else:
+        v0, v1, v2, nv = z0, z1, z2, nz
+    if not nv > (1e-30 * p * p) * (p * p):
+        # two equal eigenvalues: any vector orthogonal to the largest row will do
+        ra = a0 * a0 + a1 * a1 + a2 * a2
+        re = e0 * e0 + e1 * e1 + e2 * e2
+        rg = g0 * g0 + g1 * g1 + g2 * g2
+        if ra >= re and ra >= rg:
+            w0, w1, w2 = a0, a1, a2
+        elif re >= rg:
+            w0, w1, w2 = e0, e1, e2
+        else:
+            w0, w1, w2 = g0, g1, g2
+        # cross with the axis least aligned with w
+        if abs(w0) <= abs(w1) and abs(w0) <= abs(w2):
+            v0, v1, v2 = 0.0, -w2, w1
+        elif abs(w1) <= abs(w2):
+            v0, v1, v2 = w2, 0.0, -w0
+        else:
+            v0, v1, v2 = -w1, w0, 0.0
+        nv = v0 * v0 + v1 * v1 + v2 * v2
+        if not nv > 0.0:
+            return 0.0, 0.0, 1.0
+    s = 1.0 / math.sqrt(nv)
+    return v0 * s, v1 * s, v2 * s
+
+
+@nb.njit(**_opts)
+def _spread_perp(yo, K, r0, r1, r2):
+    """Unit vector orthogonal to r along which the columns yo spread most."""
+    # basis of the plane orthogonal to r: cross with the axis least aligned with r
+    if abs(r0) <= abs(r1) and abs(r0) <= abs(r2):
+        t0, t1, t2 = 0.0, r2, -r1        # r x e0
+    elif abs(r1) <= abs(r2):
+        t0, t1, t2 = -r2, 0.0, r0        # r x e1
+    else:
+        t0, t1, t2 = r1, -r0, 0.0        # r x e2
+    nt = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    ea0, ea1, ea2 = t0 / nt, t1 / nt, t2 / nt
+    eb0 = r1 * ea2 - r2 * ea1
+    eb1 = r2 * ea0 - r0 * ea2
+    eb2 = r0 * ea1 - r1 * ea0
+    saa = 0.0
+    sab = 0.0
+    sbb = 0.0
+    for l in range(K):
+        pa = yo[l, 0] * ea0 + yo[l, 1] * ea1 + yo[l, 2] * ea2
+        pb = yo[l, 0] * eb0 + yo[l, 1] * eb1 + yo[l, 2] * eb2
+        saa += pa * pa
+        sab += pa * pb
+        sbb += pb * pb
+    half = 0.5 * (saa - sbb)
+    lam1 = 0.5 * (saa + sbb) + math.sqrt(half * half + sab * sab)
+    if saa >= sbb:
+        va, vb = lam1 - sbb, sab
+    else:
+        va, vb = sab, lam1 - saa
+    nv = math.sqrt(va * va + vb * vb)
+    if nv == 0.0:
+        va, vb = 1.0, 0.0
+    else:
+        va, vb = va / nv, vb / nv
+    return ea0 * va + eb0 * vb, ea1 * va + eb1 * vb, ea2 * va + eb2 * vb
+
+
+@nb.njit(parallel=True, **_opts)
+def _kernel(Y, lam, exact, canonical, max_iter, tol, L, normal, outlier, iters):
+    B, K = lam.shape
+    for b in nb.prange(B):
+        O = np.zeros((K, 3))
+        yo = np.empty((K, 3))
+        S = np.empty((K, 2))
+        U = np.empty((3, 2))
+        if not exact:
+            if canonical:
+                U[:, :] = 0.0
+                U[0, 0] = 1.0
+                U[1, 1] = 1.0
+            else:
+                m0 = m1 = m2 = 0.0
+                for l in range(K):
+                    m0 += Y[b, l, 0]
+                    m1 += Y[b, l, 1]
+                    m2 += Y[b, l, 2]
+                m0 /= K
+                m1 /= K
+                m2 /= K
+                c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+                for l in range(K):
+                    z0, z1, z2 = Y[b, l, 0] - m0, Y[b, l, 1] - m1, Y[b, l, 2] - m2
+                    c00 += z0 * z0
+                    c01 += z0 * z1
+                    c02 += z0 * z2
+                    c11 += z1 * z1
+                    c12 += z1 * z2
+                    c22 += z2 * z2
+                n0, n1, n2 = _eig_sym3(c00, c01, c02, c11, c12, c22, True)
+                u0, u1, u2 = _eig_sym3(c00, c01, c02, c11, c12, c22, False)
+                # make u exactly orthogonal to n, then v = n x u
+                du = u0 * n0 + u1 * n1 + u2 * n2
+                u0, u1, u2 = u0 - du * n0, u1 - du * n1, u2 - du * n2
+                nu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+                u0, u1, u2 = u0 / nu, u1 / nu, u2 / nu
+                U[0, 0], U[1, 0], U[2, 0] = u0, u1, u2
+                U[0, 1] = n1 * u2 - n2 * u1
+                U[1, 1] = n2 * u0 - n0 * u2
+                U[2, 1] = n0 * u1 - n1 * u0
+        f_prev = 0.0
+        for it in range(1, max_iter + 1):
+            m0 = m1 = m2 = 0.0
+            for l in range(K):
+                m0 += Y[b, l, 0] - O[l, 0]
+                m1 += Y[b, l, 1] - O[l, 1]
+                m2 += Y[b, l, 2] - O[l, 2]
+            m0 /= K
+            m1 /= K
+            m2 /= K
+            for l in range(K):
+                yo[l, 0] = Y[b, l, 0] - O[l, 0] - m0
+                yo[l, 1] = Y[b, l, 1] - O[l, 1] - m1
+                yo[l, 2] = Y[b, l, 2] - O[l, 2] - m2
+            if exact:
+                c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+                for l in range(K):
+                    z0, z1, z2 = yo[l, 0], yo[l, 1], yo[l, 2]
+                    c00 += z0 * z0
+                    c01 += z0 * z1
+                    c02 += z0 * z2
+                    c11 += z1 * z1
+                    c12 += z1 * z2
+                    c22 += z2 * z2
+                n0, n1, n2 = _eig_sym3(c00, c01, c02, c11, c12, c22, True)
+            else:
+                M00 = M01 = M10 = M11 = M20 = M21 = 0.0
+                for l in range(K):
+                    s0 = yo[l, 0] * U[0, 0] + yo[l, 1] * U[1, 0] + yo[l, 2] * U[2, 0]
+                    s1 = yo[l, 0] * U[0, 1] + yo[l, 1] * U[1, 1] + yo[l, 2] * U[2, 1]
+                    S[l, 0] = s0
+                    S[l, 1] = s1
+                    M00 += yo[l, 0] * s0
+                    M10 += yo[l, 1] * s0
+                    M20 += yo[l, 2] * s0
+                    M01 += yo[l, 0] * s1
+                    M11 += yo[l, 1] * s1
+                    M21 += yo[l, 2] * s1
+                a = M00 * M00 + M10 * M10 + M20 * M20
+                bb = M00 * M01 + M10 * M11 + M20 * M21
+                c = M01 * M01 + M11 * M11 + M21 * M21
+                tr = a + c
+                s = math.sqrt(max(a * c - bb * bb, 0.0))
+                if s > _RANK_EPS * tr:
+                    t = math.sqrt(a + c + 2.0 * s)
+                    f = 1.0 / (s * t)
+                    i00, i01, i11 = (c + s) * f, -bb * f, (a + s) * f
+                    U[0, 0] = M00 * i00 + M01 * i01
+                    U[1, 0] = M10 * i00 + M11 * i01
+                    U[2, 0] = M20 * i00 + M21 * i01
+                    U[0, 1] = M00 * i01 + M01 * i11
+                    U[1, 1] = M10 * i01 + M11 * i11
+                    U[2, 1] = M20 * i01 + M21 * i11
+                elif tr > 0.0:
+                    if a >= c:
+                        l0, l1 = a, bb
+                    else:
+                        l0, l1 = bb, c
+                    nl = math.sqrt(l0 * l0 + l1 * l1)
+                    l0, l1 = l0 / nl, l1 / nl
+                    r0 = M00 * l0 + M01 * l1
+                    r1 = M10 * l0 + M11 * l1
+                    r2 = M20 * l0 + M21 * l1
+                    nr = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+                    r0, r1, r2 = r0 / nr, r1 / nr, r2 / nr
+                    p0, p1, p2 = _spread_perp(yo, K, r0, r1, r2)
+                    U[0, 0] = r0 * l0 - p0 * l1
+                    U[1, 0] = r1 * l0 - p1 * l1
+                    U[2, 0] = r2 * l0 - p2 * l1
+                    U[0, 1] = r0 * l1 + p0 * l0
+                    U[1, 1] = r1 * l1 + p1 * l0
+                    U[2, 1] = r2 * l1 + p2 * l0
+                n0 = U[1, 0] * U[2, 1] - U[2, 0] * U[1, 1]
+                n1 = U[2, 0] * U[0, 1] - U[0, 0] * U[2, 1]
+                n2 = U[0, 0] * U[1, 1] - U[1, 0] * U[0, 1]
+            fsum = 0.0
+            for l in range(K):
+                if exact:
+                    d = yo[l, 0] * n0 + yo[l, 1] * n1 + yo[l, 2] * n2
+                    q0 = yo[l, 0] - d * n0 + m0
+                    q1 = yo[l, 1] - d * n1 + m1
+                    q2 = yo[l, 2] - d * n2 + m2
+                else:
+                    q0 = S[l, 0] * U[0, 0] + S[l, 1] * U[0, 1] + m0
+                    q1 = S[l, 0] * U[1, 0] + S[l, 1] * U[1, 1] + m1
+                    q2 = S[l, 0] * U[2, 0] + S[l, 1] * U[2, 1] + m2
+                L[b, l, 0] = q0
+                L[b, l, 1] = q1
+                L[b, l, 2] = q2
+                r0 = Y[b, l, 0] - q0
+                r1 = Y[b, l, 1] - q1
+                r2 = Y[b, l, 2] - q2
+                nr = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+                lm = lam[b, l]
+                excess = nr - lm
+                if excess > 0.0:
+                    sc = excess / nr
+                    O[l, 0] = r0 * sc
+                    O[l, 1] = r1 * sc
+                    O[l, 2] = r2 * sc
+                    outlier[b, l] = True
+                    fsum += 0.5 * lm * lm + lm * excess
+                else:
+                    O[l, 0] = 0.0
+                    O[l, 1] = 0.0
+                    O[l, 2] = 0.0
+                    outlier[b, l] = False
+                    fsum += 0.5 * nr * nr
+            iters[b] = it
+            nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            normal[b, 0] = n0 / nn
+            normal[b, 1] = n1 / nn
+            normal[b, 2] = n2 / nn
+            if it > 1 and abs(f_prev - fsum) <= tol * abs(f_prev):
+                break
+            f_prev = fsum
+
+
+def solve_numba(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6) -> RPCAResult:
+    """Compiled Algorithm 1 (see :func:`mrpca.core.rpca.solve`)."""
+    Y = np.ascontiguousarray(Y, dtype=np.float64)
+    lam = np.ascontiguousarray(lam, dtype=np.float64)
+    B, K, _ = Y.shape
+    L = np.empty_like(Y)
+    normal = np.empty((B, 3))
+    outlier = np.zeros((B, K), dtype=np.bool_)
+    iters = np.zeros(B, dtype=np.int32)
+    if B:
+        _kernel(Y, lam, solver == "exact", init == "canonical", int(max_iter), float(tol),
+                L, normal, outlier, iters)
+    return RPCAResult(L=L, normal=normal, outlier=outlier, iters=iters)
