@@ -23,7 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RpcaSolution", "ReferenceResult", "brute_force_knn", "rpca", "mrpca"]
+__all__ = ["RpcaSolution", "ReferenceResult", "brute_force_knn", "rpca", "mrpca", "bbox_diagonal",
+           "sign_free_gap"]
 
 
 @dataclass
@@ -47,6 +48,16 @@ class ReferenceResult:
     outlier_score: np.ndarray    # (N,) fraction of last-iteration neighbourhoods flagging j
     rpca_iters: list[np.ndarray]  # per outer iteration: (N,) RPCA iterations of each p_i
     lam: float                   # the lambda used
+
+
+def bbox_diagonal(points: np.ndarray) -> float:
+    """d_bb: the length of the axis-aligned bounding box's diagonal."""
+    return float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+
+
+def sign_free_gap(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest coordinate difference between two sets of unit normals, up to sign per row."""
+    return float(np.minimum(np.abs(a - b).max(axis=1), np.abs(a + b).max(axis=1)).max())
 
 
 def brute_force_knn(points: np.ndarray, k: int, ids: np.ndarray | None = None) -> np.ndarray:
@@ -139,12 +150,10 @@ def mrpca(points: np.ndarray, *, k: int, iterations: int, rpca_iters: int, tol: 
     Parameters mirror the paper: K, r, t, tol, lambda0, sigma_theta (degrees), tau.
     """
     P_in = np.asarray(points, dtype=np.float64)
-    lo, hi = P_in.min(axis=0), P_in.max(axis=0)
-    centre = 0.5 * (lo + hi)
+    centre = 0.5 * (P_in.min(axis=0) + P_in.max(axis=0))
     P = P_in - centre              # the original cloud, in the local frame
     N = len(P)
-    d_bb = float(np.linalg.norm(hi - lo))
-    lam = lambda0 * d_bb / math.sqrt(N)
+    lam = lambda0 * bbox_diagonal(P_in) / math.sqrt(N)
 
     current = P.copy()             # P_hat_0 = P
     normals = None

@@ -8,6 +8,7 @@ from functools import cache
 import numpy as np
 import pytest
 from mrpca.core import Params, denoise, synthetic
+from reference_mrpca import bbox_diagonal, sign_free_gap
 from reference_mrpca import mrpca as reference
 
 ENGINES = ("numpy", "numba")
@@ -42,15 +43,6 @@ def _reference(cloud: str, pset: str):
     return reference(_cloud(cloud), **PARAM_SETS[pset])
 
 
-def _d_bb(points: np.ndarray) -> float:
-    return float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
-
-
-def _sign_free_gap(a: np.ndarray, b: np.ndarray) -> float:
-    """Largest difference between unit normals, each row compared up to sign."""
-    return float(np.minimum(np.abs(a - b).max(axis=1), np.abs(a + b).max(axis=1)).max())
-
-
 @pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("pset", PARAM_SETS)
 @pytest.mark.parametrize("cloud", CLOUDS)
@@ -60,8 +52,8 @@ def test_faithful_engine_equals_the_reference(cloud, pset, engine):
     res = denoise(pts, Params.faithful(engine=engine, **PARAM_SETS[pset]))
 
     assert res.lam == pytest.approx(ref.lam, rel=1e-14)
-    assert np.abs(res.positions - ref.positions).max() <= 1e-10 * _d_bb(pts)
-    assert _sign_free_gap(res.normals, ref.normals) <= 1e-9
+    assert np.abs(res.positions - ref.positions).max() <= 1e-10 * bbox_diagonal(pts)
+    assert sign_free_gap(res.normals, ref.normals) <= 1e-9
     np.testing.assert_array_equal(res.outlier_score, ref.outlier_score)
     n = len(pts)
     assert [round(s.rpca_iters_mean * n) for s in res.stats] == \
@@ -75,7 +67,7 @@ def test_the_comparison_exercises_outliers_and_normal_weights():
     assert (ref.outlier_score > 0).sum() >= 10
     flat = reference(_cloud("planes+outliers"), **{**PARAM_SETS["paper-like"],
                                                    "sigma_theta": 1e6})
-    assert np.abs(flat.positions - ref.positions).max() > 1e-3 * _d_bb(_cloud("planes"))
+    assert np.abs(flat.positions - ref.positions).max() > 1e-3 * bbox_diagonal(_cloud("planes"))
 
 
 @pytest.mark.parametrize("engine", ENGINES)

@@ -1,0 +1,75 @@
+"""The compiled (numba) and batched-numpy RPCA engines give the same denoised cloud."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+import pytest
+from mrpca.core import Params, denoise, synthetic
+from reference_mrpca import bbox_diagonal, sign_free_gap
+
+SOLVER_INITS = [("exact", "pca"), ("exact", "canonical"), ("procrustes", "pca"),
+                ("procrustes", "canonical")]
+
+
+@cache
+def _mixed_cloud() -> np.ndarray:
+    """~3,000 points: a noisy roof with gross outliers, 150 exact duplicate pairs, and a
+    noise-free plane x = 1.5 (seen from the canonical start U = [e1, e2] the first
+    Procrustes step is rank-deficient: S has a zero row). The plane is the last 1,200."""
+    rng = np.random.default_rng(11)
+    roof = synthetic.two_planes(1500, 150.0, noise=0.01, outliers=0.02, seed=5).points
+    pairs = roof[rng.choice(len(roof), 150, replace=False)]
+    flat = np.column_stack([np.full(1200, 1.5), rng.random(1200), rng.random(1200) - 0.5])
+    pts = np.vstack([roof[rng.permutation(len(roof))], pairs, flat])
+    pts.setflags(write=False)
+    return pts
+
+
+@cache
+def _duplicate_cluster_cloud() -> np.ndarray:
+    """A thin noisy slab with one location repeated 40 times (more duplicates than K),
+    as repeated returns in a LAS file produce."""
+    rng = np.random.default_rng(0)
+    slab = rng.random((500, 3)) * (1.0, 1.0, 0.01)
+    pts = np.vstack([slab, np.repeat(slab[:1], 40, axis=0)])
+    pts.setflags(write=False)
+    return pts
+
+
+def _both_engines(points: np.ndarray, **params):
+    return [denoise(points, Params(engine=e, **params)) for e in ("numpy", "numba")]
+
+
+@pytest.mark.parametrize(("solver", "init"), SOLVER_INITS)
+def test_numba_and_numpy_engines_agree(solver, init):
+    pts = _mixed_cloud()
+    a, b = _both_engines(pts, k=20, iterations=3, solver=solver, init=init, scale="bbox")
+    assert np.abs(a.positions - b.positions).max() <= 1e-9 * bbox_diagonal(pts)
+    assert sign_free_gap(a.normals, b.normals) <= 1e-9
+    np.testing.assert_array_equal(a.outlier_score, b.outlier_score)
+    # the noise-free plane is found exactly, whatever the start
+    for res in (a, b):
+        assert np.abs(res.positions[-1200:, 0] - 1.5).max() <= 1e-12
+        assert np.abs(np.abs(res.normals[-1200:, 0]) - 1.0).max() <= 1e-12
+
+
+@pytest.mark.parametrize("engine", ["numpy", "numba"])
+@pytest.mark.parametrize(("solver", "init"), SOLVER_INITS)
+def test_duplicate_cluster_larger_than_k_is_denoised_to_finite_values(solver, init, engine):
+    pts = _duplicate_cluster_cloud()
+    res = denoise(pts, Params(k=20, iterations=2, solver=solver, init=init, engine=engine))
+    assert np.isfinite(res.positions).all()
+    assert np.isfinite(res.normals).all()
+    np.testing.assert_allclose(np.linalg.norm(res.normals, axis=1), 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize(("solver", "init"), [("exact", "pca"), ("procrustes", "canonical")])
+def test_engines_agree_on_a_duplicate_cluster_larger_than_k(solver, init):
+    """A neighbourhood of K identical points has no plane; whatever normal it gets feeds
+    eq. (2) in the next iteration, so both engines must give it the same one."""
+    pts = _duplicate_cluster_cloud()
+    a, b = _both_engines(pts, k=20, iterations=3, solver=solver, init=init)
+    assert np.abs(a.positions - b.positions).max() <= 1e-9 * bbox_diagonal(pts)
+    assert sign_free_gap(a.normals, b.normals) <= 1e-9
