@@ -40,6 +40,8 @@ __all__ = ["RPCAResult", "solve", "solve_numpy", "numba_available"]
 
 # M is treated as rank-deficient when sqrt(det(M^T M)) <= _RANK_EPS * trace(M^T M).
 _RANK_EPS = 1e-12
+# Eigenvalue gaps below this fraction of the spread count as repeated eigenvalues.
+_DEGENERATE = 1e-9
 
 
 @dataclass
@@ -185,11 +187,44 @@ def _spread_perp(Yo, r):
     return ea * va[:, None] + eb * vb[:, None]
 
 
+def _perp_axis(u: np.ndarray) -> np.ndarray:
+    """normalize(u x e_a) with e_a the axis least aligned with u (first on ties)."""
+    ax = np.argmin(np.abs(u), axis=1)
+    e = np.zeros_like(u)
+    e[np.arange(len(u)), ax] = 1.0
+    v = np.cross(u, e)
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
 def _pca_frames(Yo: np.ndarray):
-    """Top-2 principal directions (B, 3, 2) and unit normal (B, 3) of centred columns."""
-    _, vec = np.linalg.eigh(_cov(Yo))  # ascending eigenvalues
-    U = np.stack([vec[:, :, 2], vec[:, :, 1]], axis=2)
-    return U, vec[:, :, 0]
+    """Top-2 principal directions (B, 3, 2) and unit normal (B, 3) of centred columns.
+
+    Repeated eigenvalues leave the frame undefined; both engines then follow one
+    convention, so that their normals (which feed eq. (2) next iteration) agree:
+    three equal (K identical points): U = [e1, e2], n = e3; two equal smallest (collinear
+    columns): n = u1 x e_a normalised, e_a the axis least aligned with the line direction
+    u1; two equal largest: u1 = n x e_a normalised.
+    """
+    C = _cov(Yo)
+    lam, vec = np.linalg.eigh(C)  # ascending eigenvalues
+    u = vec[:, :, 2].copy()
+    nrm = vec[:, :, 0].copy()
+    spread = lam[:, 2] - lam[:, 0]
+    line = lam[:, 1] - lam[:, 0] <= _DEGENERATE * spread
+    if line.any():
+        nrm[line] = _perp_axis(u[line])
+    disc = ~line & (lam[:, 2] - lam[:, 1] <= _DEGENERATE * spread)
+    if disc.any():
+        u[disc] = _perp_axis(nrm[disc])
+    q = np.trace(C, axis1=1, axis2=2) / 3.0
+    d = np.diagonal(C, axis1=1, axis2=2) - q[:, None]
+    p2 = (d * d).sum(1) + 2.0 * (C[:, 0, 1] ** 2 + C[:, 0, 2] ** 2 + C[:, 1, 2] ** 2)
+    iso = ~(p2 > 0.0)
+    if iso.any():
+        u[iso] = (1.0, 0.0, 0.0)
+        nrm[iso] = (0.0, 0.0, 1.0)
+    U = np.stack([u, np.cross(nrm, u)], axis=2)
+    return U, nrm
 
 
 def _shrink(R: np.ndarray, lam: np.ndarray):

@@ -14,7 +14,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .rpca import _RANK_EPS, RPCAResult
+from .rpca import _DEGENERATE, _RANK_EPS, RPCAResult
 
 __all__ = ["solve_numba"]
 
@@ -22,30 +22,8 @@ _opts = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 
 
 @nb.njit(inline="always", **_opts)
-def _eig_sym3(c00, c01, c02, c11, c12, c22, want_smallest):
-    """Unit eigenvector of the smallest (or largest) eigenvalue of a symmetric 3x3."""
-    p1 = c01 * c01 + c02 * c02 + c12 * c12
-    q = (c00 + c11 + c22) / 3.0
-    d0, d1, d2 = c00 - q, c11 - q, c22 - q
-    p2 = d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * p1
-    if not p2 > 0.0:
-        return 0.0, 0.0, 1.0
-    p = math.sqrt(p2 / 6.0)
-    b00, b11, b22 = d0 / p, d1 / p, d2 / p
-    b01, b02, b12 = c01 / p, c02 / p, c12 / p
-    detb = (b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02)
-            + b02 * (b01 * b12 - b11 * b02))
-    r = 0.5 * detb
-    r = min(1.0, max(-1.0, r))
-    phi = math.acos(r) / 3.0
-    if want_smallest:
-        lam = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
-    else:
-        lam = q + 2.0 * p * math.cos(phi)
-    a0, a1, a2 = c00 - lam, c01, c02
-    e0, e1, e2 = c01, c11 - lam, c12
-    g0, g1, g2 = c02, c12, c22 - lam
-    # cross products of row pairs; the largest is the best-conditioned null vector
+def _null3(a0, a1, a2, e0, e1, e2, g0, g1, g2):
+    """Unit null vector of a rank-2 symmetric 3x3 given by its rows (best cross product)."""
     x0 = a1 * e2 - a2 * e1
     x1 = a2 * e0 - a0 * e2
     x2 = a0 * e1 - a1 * e0
@@ -64,29 +42,62 @@ def _eig_sym3(c00, c01, c02, c11, c12, c22, want_smallest):
         v0, v1, v2, nv = y0, y1, y2, ny
     else:
         v0, v1, v2, nv = z0, z1, z2, nz
-    if not nv > (1e-30 * p * p) * (p * p):
-        # two equal eigenvalues: any vector orthogonal to the largest row will do
-        ra = a0 * a0 + a1 * a1 + a2 * a2
-        re = e0 * e0 + e1 * e1 + e2 * e2
-        rg = g0 * g0 + g1 * g1 + g2 * g2
-        if ra >= re and ra >= rg:
-            w0, w1, w2 = a0, a1, a2
-        elif re >= rg:
-            w0, w1, w2 = e0, e1, e2
-        else:
-            w0, w1, w2 = g0, g1, g2
-        # cross with the axis least aligned with w
-        if abs(w0) <= abs(w1) and abs(w0) <= abs(w2):
-            v0, v1, v2 = 0.0, -w2, w1
-        elif abs(w1) <= abs(w2):
-            v0, v1, v2 = w2, 0.0, -w0
-        else:
-            v0, v1, v2 = -w1, w0, 0.0
-        nv = v0 * v0 + v1 * v1 + v2 * v2
-        if not nv > 0.0:
-            return 0.0, 0.0, 1.0
     s = 1.0 / math.sqrt(nv)
     return v0 * s, v1 * s, v2 * s
+
+
+@nb.njit(inline="always", **_opts)
+def _perp_axis(u0, u1, u2):
+    """normalize(u x e_a), e_a the axis least aligned with u (the shared convention)."""
+    if abs(u0) <= abs(u1) and abs(u0) <= abs(u2):
+        v0, v1, v2 = 0.0, u2, -u1
+    elif abs(u1) <= abs(u2):
+        v0, v1, v2 = -u2, 0.0, u0
+    else:
+        v0, v1, v2 = u1, -u0, 0.0
+    s = 1.0 / math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    return v0 * s, v1 * s, v2 * s
+
+
+@nb.njit(inline="always", **_opts)
+def _frame_sym3(c00, c01, c02, c11, c12, c22, need_u):
+    """Normal n (smallest eigenvector) and principal direction u (largest) of a symmetric
+    3x3 scatter matrix, with the conventions of :func:`mrpca.core.rpca._pca_frames` for
+    repeated eigenvalues. u is only computed when ``need_u`` or when n depends on it."""
+    p1 = c01 * c01 + c02 * c02 + c12 * c12
+    q = (c00 + c11 + c22) / 3.0
+    d0, d1, d2 = c00 - q, c11 - q, c22 - q
+    p2 = d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * p1
+    if not p2 > 0.0:
+        return 0.0, 0.0, 1.0, 1.0, 0.0, 0.0
+    p = math.sqrt(p2 / 6.0)
+    b00, b11, b22 = d0 / p, d1 / p, d2 / p
+    b01, b02, b12 = c01 / p, c02 / p, c12 / p
+    detb = (b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02)
+            + b02 * (b01 * b12 - b11 * b02))
+    r = min(1.0, max(-1.0, 0.5 * detb))
+    phi = math.acos(r) / 3.0
+    l1 = q + 2.0 * p * math.cos(phi)
+    l3 = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    l2 = 3.0 * q - l1 - l3
+    spread = l1 - l3
+    u0 = u1 = u2 = 0.0
+    if l2 - l3 <= _DEGENERATE * spread:
+        # collinear columns: the normal is any vector orthogonal to the line
+        u0, u1, u2 = _null3(c00 - l1, c01, c02, c01, c11 - l1, c12, c02, c12, c22 - l1)
+        n0, n1, n2 = _perp_axis(u0, u1, u2)
+        return n0, n1, n2, u0, u1, u2
+    n0, n1, n2 = _null3(c00 - l3, c01, c02, c01, c11 - l3, c12, c02, c12, c22 - l3)
+    if need_u:
+        if l1 - l2 <= _DEGENERATE * spread:
+            u0, u1, u2 = _perp_axis(n0, n1, n2)
+        else:
+            u0, u1, u2 = _null3(c00 - l1, c01, c02, c01, c11 - l1, c12, c02, c12, c22 - l1)
+            du = u0 * n0 + u1 * n1 + u2 * n2
+            u0, u1, u2 = u0 - du * n0, u1 - du * n1, u2 - du * n2
+            s = 1.0 / math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+            u0, u1, u2 = u0 * s, u1 * s, u2 * s
+    return n0, n1, n2, u0, u1, u2
 
 
 @nb.njit(**_opts)
@@ -158,13 +169,7 @@ def _kernel(Y, lam, exact, canonical, max_iter, tol, L, normal, outlier, iters):
                     c11 += z1 * z1
                     c12 += z1 * z2
                     c22 += z2 * z2
-                n0, n1, n2 = _eig_sym3(c00, c01, c02, c11, c12, c22, True)
-                u0, u1, u2 = _eig_sym3(c00, c01, c02, c11, c12, c22, False)
-                # make u exactly orthogonal to n, then v = n x u
-                du = u0 * n0 + u1 * n1 + u2 * n2
-                u0, u1, u2 = u0 - du * n0, u1 - du * n1, u2 - du * n2
-                nu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
-                u0, u1, u2 = u0 / nu, u1 / nu, u2 / nu
+                n0, n1, n2, u0, u1, u2 = _frame_sym3(c00, c01, c02, c11, c12, c22, True)
                 U[0, 0], U[1, 0], U[2, 0] = u0, u1, u2
                 U[0, 1] = n1 * u2 - n2 * u1
                 U[1, 1] = n2 * u0 - n0 * u2
@@ -193,7 +198,7 @@ def _kernel(Y, lam, exact, canonical, max_iter, tol, L, normal, outlier, iters):
                     c11 += z1 * z1
                     c12 += z1 * z2
                     c22 += z2 * z2
-                n0, n1, n2 = _eig_sym3(c00, c01, c02, c11, c12, c22, True)
+                n0, n1, n2, _, _, _ = _frame_sym3(c00, c01, c02, c11, c12, c22, False)
             else:
                 M00 = M01 = M10 = M11 = M20 = M21 = 0.0
                 for l in range(K):
