@@ -1,0 +1,167 @@
+"""Parameters are validated once, with messages that name the parameter and its range;
+presets carry the paper's values; a Params object cannot be changed in place."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from mrpca.core import PARAMETERS, InvalidParameters, Params
+
+#: (field, bad value, words the message must contain: the name and the allowed range)
+INVALID = [
+    ("k", 2, ["k", ">= 3"]),
+    ("k", 0, ["k", ">= 3"]),
+    ("k", 30.5, ["k", "integer"]),
+    ("k", "30", ["k", "integer"]),
+    ("k", True, ["k", "integer"]),
+    ("k", None, ["k", "integer"]),
+    ("iterations", 0, ["iterations", ">= 1"]),
+    ("rpca_iters", 0, ["rpca_iters", ">= 1"]),
+    ("rpca_iters", -5, ["rpca_iters", ">= 1"]),
+    ("tol", -1e-6, ["tol", ">= 0"]),
+    ("tau", -1e-6, ["tau", ">= 0"]),
+    ("tau", math.nan, ["tau", ">= 0"]),
+    ("tau", math.inf, ["tau", ">= 0"]),
+    ("lambda0", -0.5, ["lambda0", ">= 0"]),
+    ("lambda0", math.nan, ["lambda0", ">= 0"]),
+    ("lambda0", "lots", ["lambda0", "number"]),
+    ("lambda0", [1.0], ["lambda0", "number"]),
+    ("sigma_theta", 0.0, ["sigma_theta", "> 0"]),
+    ("sigma_theta", -15.0, ["sigma_theta", "> 0"]),
+    ("sigma_theta", math.nan, ["sigma_theta", "> 0"]),
+    ("sigma_theta", False, ["sigma_theta", "number"]),
+    ("init", "random", ["init", "'pca'", "'canonical'"]),
+    ("solver", "svd", ["solver", "'exact'", "'procrustes'"]),
+    ("scale", 1.0, ["scale", "'rms'", "'bbox'"]),
+    ("engine", "gpu", ["engine", "'numba'", "'numpy'"]),
+]
+
+
+@pytest.mark.parametrize(("name", "value", "words"), INVALID,
+                         ids=[f"{n}={v!r}" for n, v, _ in INVALID])
+def test_invalid_parameter_is_rejected_naming_it_and_its_range(name, value, words):
+    with pytest.raises(InvalidParameters) as err:
+        Params(**{name: value})
+    message = str(err.value)
+    assert "\n" not in message
+    for word in words:
+        assert word in message
+    assert repr(value) in message  # and the offending value
+
+
+@pytest.mark.parametrize(("name", "value", "words"), INVALID[:3] + INVALID[-3:])
+def test_invalid_parameter_is_rejected_by_every_way_in(name, value, words):
+    for build in (lambda: Params.from_dict({name: value}),
+                  lambda: Params().replace(**{name: value}),
+                  lambda: Params.faithful(**{name: value}),
+                  lambda: Params.table1("fandisk", **{name: value})):
+        with pytest.raises(InvalidParameters, match=name):
+            build()
+
+
+@pytest.mark.parametrize(("name", "value"), [("tau", "0.1"), ("lambda0", b"2"),
+                                             ("sigma_theta", np.True_)])
+def test_text_and_booleans_are_not_numbers_for_float_parameters(name, value):
+    """As for the integer parameters (k="30" is refused): a JSON body or a config file
+    that quotes a number, or a numpy boolean, is a mistake to report, not to guess at."""
+    with pytest.raises(InvalidParameters, match=name):
+        Params(**{name: value})
+
+
+def test_boundary_values_are_accepted():
+    p = Params(k=3, iterations=1, rpca_iters=1, tol=0.0, tau=0.0, lambda0=0.0,
+               sigma_theta=1e-9)
+    assert (p.k, p.iterations, p.rpca_iters, p.tol, p.tau, p.lambda0) == (3, 1, 1, 0, 0, 0)
+
+
+def test_numpy_numbers_and_whole_floats_are_normalised_to_python_types():
+    p = Params(k=np.int64(40), iterations=7.0, tau=np.float32(0.5))
+    assert p.k == 40 and type(p.k) is int
+    assert p.iterations == 7 and type(p.iterations) is int
+    assert p.tau == 0.5 and type(p.tau) is float
+
+
+def test_unknown_names_in_from_dict_are_rejected_and_listed():
+    with pytest.raises(InvalidParameters) as err:
+        Params.from_dict({"k": 30, "neighbours": 12, "sigma": 3})
+    message = str(err.value)
+    assert "neighbours" in message and "sigma" in message
+    assert "sigma_theta" in message  # the known names are offered
+
+
+def test_unknown_preset_is_rejected_listing_the_known_ones():
+    with pytest.raises(InvalidParameters) as err:
+        Params.preset("teapot")
+    assert "teapot" in str(err.value) and "fandisk" in str(err.value)
+    with pytest.raises(InvalidParameters, match="teapot"):
+        Params.table1("teapot")
+
+
+def test_params_are_immutable():
+    p = Params()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.k = 50
+    assert p.replace(k=50).k == 50 and p.k == Params().k
+
+
+def test_params_round_trip_through_a_dict():
+    p = Params.faithful(k=44, tau=0.25)
+    assert Params.from_dict(p.to_dict()) == p
+
+
+PAPER = dict(k=30, iterations=5, rpca_iters=50, tol=1e-6, lambda0=1.0, sigma_theta=15.0,
+             tau=1e-6)
+
+
+def _values(p: Params, names) -> dict:
+    return {n: getattr(p, n) for n in names}
+
+
+def test_paper_preset_has_the_recommended_values():
+    assert _values(Params.paper(), PAPER) == PAPER
+
+
+def test_faithful_preset_is_the_paper_algorithm_with_the_recommended_values():
+    p = Params.faithful()
+    assert _values(p, PAPER) == PAPER
+    assert (p.init, p.solver, p.scale) == ("canonical", "procrustes", "bbox")
+    assert p.is_faithful and not Params().is_faithful
+
+
+#: Table 1 of the paper: K, lambda0, r, t, tol, sigma_theta (degrees), tau
+TABLE1 = {
+    "Fandisk": (30, 1, 20, 100, 1e-12, 15, 1e-6),
+    "Box": (100, 1, 10, 50, 1e-6, 15, 1e-6),
+    "Armadillo": (30, 1, 5, 50, 1e-6, 30, 1e-6),
+    "Anchor": (30, 1.0, 5, 50, 1e-6, 45, 100),
+    "Ramesses": (100, 1, 10, 100, 1e-12, 20, 1e-6),
+    "Ball": (100, 1, 3, 100, 1e-12, 15, 1e-6),
+    "Face": (30, 1.0, 10, 50, 1e-6, 30, 1e-6),
+    "Fertility": (30, 0.5, 3, 50, 1e-6, 30, 1e-6),
+    "Carter": (300, 0.35, 5, 100, 1e-12, 15, 1e-6),
+    "Iron Vise": (100, 0.1, 20, 100, 1e-12, 20, 1e-4),
+    "Vienna Cathedral": (150, 1.0, 5, 50, 1e-6, 20, 0.1),
+    "Shutter": (100, 1.0, 10, 100, 1e-12, 15, 0.1),
+    "Octahedron": (100, 2, 12, 100, 1e-12, 15, 1e-6),
+}
+_ROW = ("k", "lambda0", "iterations", "rpca_iters", "tol", "sigma_theta", "tau")
+
+
+@pytest.mark.parametrize("model", TABLE1)
+def test_table1_preset_has_the_papers_row(model):
+    p = Params.table1(model)
+    assert _values(p, _ROW) == dict(zip(_ROW, TABLE1[model], strict=True))
+    assert p.is_faithful
+    assert Params.preset(model) == p
+
+
+def test_every_parameter_documents_its_paper_symbol_range_and_meaning():
+    fields = {f.name for f in dataclasses.fields(Params)}
+    assert {spec.name for spec in PARAMETERS} == fields
+    for spec in PARAMETERS:
+        assert spec.help and spec.range_text()
+    symbols = {spec.name: spec.symbol for spec in PARAMETERS}
+    assert (symbols["k"], symbols["iterations"], symbols["rpca_iters"]) == ("K", "r", "t")
