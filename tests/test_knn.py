@@ -1,0 +1,81 @@
+"""KnnIndex neighbourhoods are exactly the brute-force (squared distance, global id) order:
+the point itself first, whatever the ties, the duplicates or the subset indexed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mrpca.core.knn import KnnIndex
+from reference_mrpca import brute_force_knn
+
+K = 16
+
+
+def _noisy_cloud(n: int = 3000, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return rng.random((n, 3)) * (1.0, 1.0, 0.05)
+
+
+def _dyadic_grid_cloud(n: int = 3000, seed: int = 1) -> np.ndarray:
+    """Coordinates on a quarter grid: differences and squared distances are exact, so
+    many neighbours tie exactly (and many points coincide)."""
+    rng = np.random.default_rng(seed)
+    return rng.integers(0, 14, size=(n, 3)) * 0.25 - 1.0
+
+
+def _las_quantised_cloud(n: int = 3000, seed: int = 2) -> np.ndarray:
+    """LAS-like storage: integers times a 0.01 scale, in a frame near the origin."""
+    rng = np.random.default_rng(seed)
+    ints = rng.integers(0, 40, size=(n, 3)) * np.array([1, 1, 0]) + rng.integers(0, 3, (n, 3))
+    return ints * 0.01
+
+
+CLOUDS = {"noisy": _noisy_cloud, "dyadic-grid": _dyadic_grid_cloud,
+          "las-quantised": _las_quantised_cloud}
+
+
+@pytest.mark.parametrize("cloud", CLOUDS)
+def test_neighbourhoods_equal_the_brute_force_order(cloud):
+    pts = CLOUDS[cloud]()
+    nbh = KnnIndex(pts).query(K)
+    expected = brute_force_knn(pts, K)
+    np.testing.assert_array_equal(nbh.idx, expected)
+    assert (nbh.idx[:, 0] == np.arange(len(pts))).all()
+    far = np.linalg.norm(pts[expected[:, -1]] - pts, axis=1)
+    np.testing.assert_allclose(nbh.radius, far, rtol=1e-15, atol=0)
+
+
+def test_more_duplicates_than_k_come_self_first_then_by_id():
+    rng = np.random.default_rng(3)
+    pts = np.vstack([rng.random((400, 3)), np.repeat([[0.5, 0.5, 0.5]], 50, axis=0)])
+    pts = pts[rng.permutation(len(pts))]
+    copies = np.flatnonzero((pts == 0.5).all(axis=1))
+    nbh = KnnIndex(pts).query(10, copies)
+    for row, c in zip(nbh.idx, copies, strict=True):
+        others = copies[copies != c]
+        np.testing.assert_array_equal(row, np.concatenate([[c], others[:9]]))
+    assert (nbh.radius == 0).all()
+    np.testing.assert_array_equal(nbh.idx, brute_force_knn(pts, 10)[copies])
+
+
+@pytest.mark.parametrize("shuffle", [False, True], ids=["ascending-ids", "shuffled-ids"])
+def test_subset_with_global_ids_gives_the_whole_cloud_neighbourhoods_inside(shuffle):
+    """The tiling case: a tile indexes only its points (and halo), carrying their global
+    ids; a point whose whole-cloud K-ball lies inside the tile gets the same neighbours."""
+    pts = _dyadic_grid_cloud(4000)  # exact ties: the global ids must break them
+    whole = brute_force_knn(pts, K)
+    inside = pts[:, 0] < 0.6
+    ids = np.flatnonzero(inside)
+    if shuffle:
+        ids = np.random.default_rng(4).permutation(ids)
+    sub = KnnIndex(pts[ids], ids=ids).query(K)
+    got = ids[sub.idx]  # back to global ids
+
+    radius = np.linalg.norm(pts[whole[:, -1]] - pts, axis=1)
+    deep = radius[ids] < 0.6 - pts[ids, 0]  # K-ball strictly inside the subset
+    assert deep.sum() > 1000 and (~deep).sum() > 100
+    np.testing.assert_array_equal(got[deep], whole[ids[deep]])
+    # near the edge the subset's neighbourhoods differ (the halo's reason to exist)
+    assert (got[~deep] != whole[ids[~deep]]).any()
+    # and they are still the brute-force order within the subset, by global id
+    np.testing.assert_array_equal(got, ids[brute_force_knn(pts[ids], K, ids=ids)])
