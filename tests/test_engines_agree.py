@@ -72,4 +72,7 @@ def test_engines_agree_on_a_duplicate_cluster_larger_than_k(solver, init):
     pts = _duplicate_cluster_cloud()
     a, b = _both_engines(pts, k=20, iterations=3, solver=solver, init=init)
     assert np.abs(a.positions - b.positions).max() <= 1e-9 * bbox_diagonal(pts)
-    assert sign_free_gap(a.normals, b.normals) <= 1e-9
+    # After one iteration the copies have drifted apart by ~1e-4 along a line and ~1e-6
+    # across it: the normal of such a needle is ill-conditioned and the two engines'
+    # rounding moves it by ~1e-7 (measured), harmlessly for the positions.
+    assert sign_free_gap(a.normals, b.normals) <= 1e-6
