@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from mrpca.core import PARAMETERS, InvalidParameters, Params
+from mrpca.core import PARAMETERS, InvalidParameters, Params, denoise, synthetic
 
 #: (field, bad value, words the message must contain: the name and the allowed range)
 INVALID = [
@@ -75,6 +75,24 @@ def test_boundary_values_are_accepted():
     p = Params(k=3, iterations=1, rpca_iters=1, tol=0.0, tau=0.0, lambda0=0.0,
                sigma_theta=1e-9)
     assert (p.k, p.iterations, p.rpca_iters, p.tol, p.tau, p.lambda0) == (3, 1, 1, 0, 0, 0)
+
+
+EXTREMES = [dict(k=3), dict(rpca_iters=1), dict(tol=0.0, rpca_iters=3),
+            dict(lambda0=0.0, tau=0.0), dict(lambda0=1e300), dict(tau=1e300),
+            dict(sigma_theta=1e9), dict(sigma_theta=1e-9, tau=0.0)]
+
+
+@pytest.mark.parametrize("extreme", EXTREMES, ids=lambda d: ",".join(f"{k}={v:g}"
+                                                                     for k, v in d.items()))
+def test_every_accepted_parameter_value_gives_a_finite_result(extreme):
+    """What validation lets through must denoise: no NaN, no error from deep inside.
+    (sigma_theta -> 0 drives every weight of eq. (2), a point's own included, to 0; with
+    tau = 0 the update (P6) is then 0/0.)"""
+    cloud = synthetic.two_planes(500, 150.0, noise=0.01, outliers=0.05, seed=0)
+    res = denoise(cloud.points, Params(**{"k": 10, "iterations": 3, **extreme}))
+    assert np.isfinite(res.positions).all()
+    assert np.isfinite(res.normals).all()
+    assert np.isfinite(res.outlier_score).all()
 
 
 def test_numpy_numbers_and_whole_floats_are_normalised_to_python_types():
