@@ -1,0 +1,29 @@
+"""mrpca.worker: exact tiled MRPCA on Dask, for clouds of any size.
+
+Public names::
+
+    denoise_tiled, TiledResult        an in-memory cloud, tile by tile (equals mrpca.core.denoise)
+    Bounds, Tile, TilePlan, plan_tiles   the tile planner and its box value type
+    Cancelled, ClusterUnavailable     errors of this layer (under mrpca.core.MRPCAError)
+    DEFAULT_TILE_POINTS
+
+Needs the ``worker`` extra (``pip install 'mrpca[worker]'``) for runs of more than one
+tile; a cloud of one tile runs in the calling process.
+"""
+
+from .api import DEFAULT_TILE_POINTS, TiledResult, denoise_tiled
+from .bounds import Bounds
+from .errors import Cancelled, ClusterUnavailable
+from .tiling import Tile, TilePlan, plan_tiles
+
+__all__ = [
+    "Bounds",
+    "Cancelled",
+    "ClusterUnavailable",
+    "DEFAULT_TILE_POINTS",
+    "Tile",
+    "TilePlan",
+    "TiledResult",
+    "denoise_tiled",
+    "plan_tiles",
+]

@@ -1,0 +1,102 @@
+"""Where the tasks run: the caller's client, a scheduler address, an embedded
+``LocalCluster``, or the caller's own process for a cloud of one tile."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+from mrpca.core.errors import InvalidParameters
+
+from .errors import ClusterUnavailable
+from .graph import DaskRunner, InlineRunner
+
+__all__ = ["runner_for", "check_workers"]
+
+_CONNECT_TIMEOUT = "10s"
+_WORKER_WAIT_S = 30
+
+
+def _check_worker_count(workers) -> None:
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise InvalidParameters(f"workers must be an integer >= 1, got {workers!r}")
+
+
+@contextlib.contextmanager
+def runner_for(client=None, scheduler: str | None = None, workers: int | None = None,
+               n_tiles: int = 2) -> Iterator[object]:
+    """A task runner for one job, closed (with anything it started) on exit.
+
+    ``client`` is used as given; ``scheduler`` ("tcp://host:port") is connected to and
+    disconnected after; otherwise a cloud of one tile runs in this process and a larger
+    one on an embedded ``LocalCluster`` of ``workers`` processes (default: one per core),
+    one thread each, listening on 127.0.0.1 only.
+    """
+    _check_worker_count(workers)
+    if client is not None and scheduler is not None:
+        raise InvalidParameters("give either client or scheduler, not both")
+    if client is not None:
+        yield DaskRunner(client)
+        return
+    if scheduler is None and n_tiles <= 1:
+        yield InlineRunner()
+        return
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:  # pragma: no cover - the extra is installed in every test env
+        raise InvalidParameters("running more than one tile needs Dask: pip install "
+                                "'mrpca[worker]'") from None
+    if scheduler is not None:
+        try:
+            c = Client(scheduler, timeout=_CONNECT_TIMEOUT)
+        except (OSError, TimeoutError) as exc:
+            raise ClusterUnavailable(f"cannot reach the Dask scheduler at {scheduler}: "
+                                     f"{exc}") from None
+        try:
+            try:
+                c.wait_for_workers(1, timeout=_WORKER_WAIT_S)
+            except TimeoutError:
+                raise ClusterUnavailable(f"the Dask scheduler at {scheduler} has no workers "
+                                         f"(waited {_WORKER_WAIT_S} s)") from None
+            yield DaskRunner(c)
+        finally:
+            c.close()
+        return
+    n = workers or os.cpu_count() or 1
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
+            Client(cluster) as c:
+        yield DaskRunner(c)
+
+
+def _read_probe(path: str) -> str:
+    try:
+        return Path(path).read_text()
+    except OSError:
+        return ""
+
+
+def check_workers(runner, root: Path) -> None:
+    """Make sure the workers see the work directory (a local temporary folder is
+    invisible to a remote cluster): raise InvalidParameters naming it otherwise."""
+    if not isinstance(runner, DaskRunner):
+        return
+    probe = root / f".probe-{uuid.uuid4().hex[:8]}"
+    token = uuid.uuid4().hex
+    probe.write_text(token)
+    try:
+        info = runner.client.scheduler_info()
+        addrs = list(info.get("workers", {}))
+        seen = runner.client.run(_read_probe, str(probe), workers=addrs or None)
+    finally:
+        probe.unlink(missing_ok=True)
+    blind = [a for a, v in seen.items() if v != token]
+    if blind:
+        raise InvalidParameters(
+            f"the work directory {root.parent} is not visible to Dask worker(s) "
+            f"{', '.join(blind)}: pass work_dir= a path every worker can reach")

@@ -1,0 +1,368 @@
+"""The stencil graph of a tiled run, driven stage by stage with Dask futures.
+
+Stage k of tile T depends on stage k-1 of T and of the tiles near it. The driver
+submits every tile's stage k, gathers the small summaries as they finish (calling
+``progress`` in the caller's thread), reruns at once a tile whose own balls did not
+fit its halo (check (b) of :mod:`.halo`), and, when the stage is complete, compares
+each tile's halo with what its neighbours' points need (check (a)); a tile short of
+halo is rerun with ``GROWTH`` times the need. Other tiles' stage-k results stay valid:
+they depend on stage k-1 only. Only when every tile passes is the stage recorded as
+done and the next one submitted.
+
+Resume: finished attempts are found again in the work directory (:mod:`.storage`), so
+a rerun of the same job skips every tile-stage that completed and reports it with
+``reused=True``. ``cancel`` (a :class:`threading.Event`) is polled while waiting; when
+set, the in-flight futures are cancelled and :class:`~.errors.Cancelled` is raised.
+
+Without a Dask client the same graph runs in the caller's process, one task at a time
+(:class:`InlineRunner`): a cloud of one tile needs no cluster.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from mrpca.core import IterationStats
+
+from . import halo
+from .bounds import Bounds, grow, intersects
+from .errors import Cancelled
+from .stages import PrepareSpec, StageSpec, prepare_tile, run_stage
+from .storage import RunDir, _hkey, read_json, save_array, write_json
+
+__all__ = ["InlineRunner", "DaskRunner", "Outcome", "drive"]
+
+#: progress(done, total, info): info has ``tile``, ``stage``, ``reused``, ``rerun``
+ProgressFn = Callable[[int, int, dict], None]
+
+_POLL = 0.1  # seconds between checks of the cancel event while waiting
+
+
+class _InlineFuture:
+    def __init__(self, fn, spec):
+        self.fn, self.spec = fn, spec
+        self.done = False
+        self.value = None
+
+    def run(self) -> None:
+        self.value = self.fn(self.spec)
+        self.done = True
+
+    def result(self):
+        return self.value
+
+
+class InlineRunner:
+    """Runs tasks in the calling process, one per wait, in submission order."""
+
+    def submit(self, fn, spec, key: str):
+        return _InlineFuture(fn, spec)
+
+    def wait_any(self, futures, timeout: float):
+        for f in futures:
+            if not f.done:
+                f.run()
+                return [f]
+        return [f for f in futures if f.done]
+
+    def cancel(self, futures) -> None:
+        pass
+
+
+class DaskRunner:
+    """Submits tasks to a ``distributed.Client``."""
+
+    def __init__(self, client):
+        self.client = client
+
+    def submit(self, fn, spec, key: str):
+        return self.client.submit(fn, spec, key=key, pure=False)
+
+    def wait_any(self, futures, timeout: float):
+        from distributed import wait
+
+        try:
+            return list(wait(futures, timeout=timeout, return_when="FIRST_COMPLETED").done)
+        except TimeoutError:
+            return []
+
+    def cancel(self, futures) -> None:
+        if futures:
+            self.client.cancel(list(futures))
+
+
+@dataclass
+class Outcome:
+    """What a driven run produced: the final stage's chosen summary of every tile and
+    the run's figures."""
+
+    finals: dict[int, dict]
+    stats: list[IterationStats]
+    halo_overhead: list[float]       # per stage: halo points / owned points
+    reruns: int = 0                  # tile-stages rerun with a wider halo
+    reused: int = 0                  # tile-stages found finished in the work directory
+    halo_widths: list[float] = field(default_factory=list)  # per stage: largest h
+
+
+@dataclass
+class _Driver:
+    run: RunDir
+    n_tiles: int
+    n_points: int
+    params: object
+    lam: float
+    eps: float
+    runner: object
+    progress: ProgressFn | None
+    cancel: object | None
+    halo_init: float | None
+    nonce: str = field(default_factory=lambda: uuid.uuid4().hex[:8])
+    done_count: int = 0
+    reruns: int = 0
+    reused: int = 0
+
+    @property
+    def total(self) -> int:
+        return self.n_tiles * self.params.iterations
+
+    # -- waiting and reporting --------------------------------------------------------
+    def _check_cancel(self, inflight: dict) -> None:
+        if self.cancel is not None and self.cancel.is_set():
+            self.runner.cancel(list(inflight))
+            inflight.clear()
+            raise Cancelled(f"cancelled after {self.done_count} of {self.total} tile-stages; "
+                            f"rerun with the same work directory to resume")
+
+    def _wait(self, inflight: dict) -> list[tuple[object, dict]]:
+        """Wait for at least one in-flight task; return (meta, summary) of the finished."""
+        while True:
+            self._check_cancel(inflight)
+            done = self.runner.wait_any(list(inflight), _POLL)
+            if done:
+                out = []
+                try:
+                    for f in done:
+                        meta = inflight.pop(f)
+                        out.append((meta, f.result()))
+                except BaseException:
+                    self.runner.cancel(list(inflight))
+                    raise
+                return out
+
+    def _report(self, tile: int, stage: int, reused: bool, first: bool, rerun: bool) -> None:
+        if first:
+            self.done_count += 1
+        if reused:
+            self.reused += 1
+        if self.progress is not None:
+            self.progress(self.done_count, self.total,
+                          {"tile": tile, "stage": stage, "reused": reused, "rerun": rerun})
+
+    # -- preparation --------------------------------------------------------------------
+    def prepare(self) -> dict[int, dict]:
+        found: dict[int, dict] = {}
+        inflight: dict = {}
+        for t in range(self.n_tiles):
+            summary_path, rim_path = self.run.prepared(t)
+            s = read_json(summary_path)
+            if s is not None and rim_path.exists():
+                found[t] = s
+            else:
+                spec = PrepareSpec(root=str(self.run.root), tile=t, k=self.params.k,
+                                   eps=self.eps, measure=self.n_tiles > 1)
+                inflight[self.runner.submit(prepare_tile, spec,
+                                            f"mrpca-{self.nonce}-prep-t{t}")] = t
+        while inflight:
+            for t, s in self._wait(inflight):
+                found[t] = s
+        return found
+
+    def initial_halo(self, prep: dict[int, dict]) -> dict[int, float]:
+        if self.halo_init is not None:
+            return {t: float(self.halo_init) for t in prep}
+        boxes = {t: Bounds.from_list(s["box"]) for t, s in prep.items()}
+        h = {}
+        for t, s in prep.items():
+            reach = grow(boxes[t], halo.INITIAL_FACTOR * s["r_near"])
+            r = max([s["r_near"]] + [prep[u]["r_near"] for u in prep
+                                      if u != t and intersects(boxes[u], reach)])
+            h[t] = halo.INITIAL_FACTOR * r
+        return h
+
+    # -- one stage -----------------------------------------------------------------------
+    def _sources(self, t: int, h: float, prev: dict[int, dict], boxes: list[Bounds],
+                 full: Callable[[int], str]) -> tuple[str, ...]:
+        """The neighbours' files tile ``t`` draws its halo from: the border strip where
+        it holds every point the halo needs, the whole output otherwise."""
+        g = grow(boxes[t], h)
+        out = []
+        for u, bu in enumerate(boxes):
+            if u == t or not intersects(bu, g):
+                continue
+            w = prev[u]["rim_w"]
+            ilo, ihi = bu.lo_array + w, bu.hi_array - w
+            inner_meets = (ilo < ihi).all() and (g.lo_array < ihi).all() and \
+                (ilo < g.hi_array).all()
+            out.append(full(u) if inner_meets else prev[u]["rim"])
+        return tuple(out)
+
+    def _needs(self, chosen: dict[int, dict]) -> dict[int, float]:
+        """The halo each tile needs: its own balls (b) and its neighbours' points (a)."""
+        need = {t: s["need_own"] for t, s in chosen.items()}
+        for s in chosen.values():
+            for j, v in s["need_of"].items():
+                need[int(j)] = max(need[int(j)], v)
+        return need
+
+    def stage(self, k: int, prev: dict[int, dict], h: dict[int, float]):
+        """Run stage ``k`` to completion; return (chosen summaries, needs)."""
+        t0 = time.perf_counter()
+        key = "box" if k == 1 else "box_next"
+        boxes = [Bounds.from_list(prev[t][key]) for t in range(self.n_tiles)]
+        boxes_path = self.run.stage_dir(k) / "boxes.npy"
+        save_array(boxes_path, np.array([b.to_list() for b in boxes]))
+        rim_w = 2.0 * max(h.values())
+        if k == 1:
+            def full(u):
+                return self.run.rel(self.run.tile(u))
+        else:
+            def full(u):
+                return prev[u]["out"]
+
+        attempts = {t: self.run.summaries(k, t) for t in range(self.n_tiles)}
+        inflight: dict = {}
+        busy: set[int] = set()
+
+        def submit(t: int, hh: float) -> None:
+            spec = StageSpec(root=str(self.run.root), tile=t, stage=k, h=float(hh),
+                             box=tuple(boxes[t].to_list()),
+                             own=None if k == 1 else prev[t]["out"],
+                             sources=self._sources(t, hh, prev, boxes, full),
+                             boxes=self.run.rel(boxes_path), rim_w=rim_w, lam=self.lam,
+                             params=self.params, eps=self.eps)
+            f = self.runner.submit(run_stage, spec, f"mrpca-{self.nonce}-s{k}-t{t}-{_hkey(hh)}")
+            inflight[f] = (t, float(hh))
+            busy.add(t)
+
+        for t in range(self.n_tiles):
+            if attempts[t]:
+                self._report(t, k, reused=True, first=True, rerun=False)
+            else:
+                submit(t, h[t])
+        while True:
+            while inflight:
+                for (t, _h), s in self._wait(inflight):
+                    busy.discard(t)
+                    first = not attempts[t]
+                    attempts[t].append(s)
+                    self._report(t, k, reused=False, first=first, rerun=not first)
+                    best = max(attempts[t], key=lambda a: a["h"])
+                    if best["need_own"] > best["h"] and t not in busy:
+                        self.reruns += 1
+                        submit(t, halo.GROWTH * best["need_own"])
+            chosen = {t: max(a, key=lambda s: s["h"]) for t, a in attempts.items()}
+            need = self._needs(chosen)
+            failing = [t for t in chosen if need[t] > chosen[t]["h"]]
+            if not failing:
+                break
+            for t in failing:
+                self.reruns += 1
+                submit(t, halo.GROWTH * need[t])
+        return chosen, need, time.perf_counter() - t0
+
+    def stats_of(self, k: int, chosen: dict[int, dict], seconds: float) -> dict:
+        n = self.n_points
+        ss = list(chosen.values())
+        return {
+            "iteration": k,
+            "mean_displacement": sum(s["disp_sum"] for s in ss) / n,
+            "max_displacement": max(s["disp_max"] for s in ss),
+            "rpca_iters_mean": sum(s["iters_sum"] for s in ss) / n,
+            "rpca_iters_max": max(s["iters_max"] for s in ss),
+            "outlier_fraction": sum(s["score_sum"] for s in ss) / n,
+            "seconds": seconds,
+        }
+
+    # -- the whole run -------------------------------------------------------------------
+    def resume_point(self) -> tuple[int, dict | None]:
+        """The last stage recorded done whose outputs are all still on disk."""
+        for k in range(self.params.iterations, 0, -1):
+            rec = read_json(self.run.done(k))
+            if rec is None:
+                continue
+            chosen = rec["chosen"]
+            if all((self.run.root / s[f]).exists() for s in chosen.values()
+                   for f in ("out", "rim")):
+                return k, rec
+            break
+        for k in range(1, self.params.iterations + 1):  # inconsistent: start afresh
+            self.run.drop_stage(k)
+            self.run.done(k).unlink(missing_ok=True)
+        return 0, None
+
+    def drive(self) -> Outcome:
+        k0, rec = self.resume_point()
+        stats: list[IterationStats] = []
+        overhead: list[float] = []
+        widths: list[float] = []
+        for k in range(1, k0 + 1):
+            r = rec if k == k0 else read_json(self.run.done(k))
+            for t in range(self.n_tiles):
+                self._report(t, k, reused=True, first=True, rerun=False)
+            if r is None:  # an earlier stage's record was removed: its figures are lost
+                continue
+            stats.append(IterationStats(**r["stats"]))
+            overhead.append(r["halo_overhead"])
+            widths.append(r["halo_width"])
+        if k0 == 0:
+            prev = self.prepare()
+            h = self.initial_halo(prev)
+        else:
+            prev = {int(t): s for t, s in rec["chosen"].items()}
+            h = {int(t): v for t, v in rec["h_next"].items()}
+        for k in range(k0 + 1, self.params.iterations + 1):
+            chosen, need, seconds = self.stage(k, prev, h)
+            st = self.stats_of(k, chosen, seconds)
+            over = sum(s["n_halo"] for s in chosen.values()) / self.n_points
+            width = max(s["h"] for s in chosen.values())
+            h = {t: max(chosen[t]["h"], halo.GROWTH * need[t]) for t in chosen}
+            write_json(self.run.done(k), {
+                "chosen": {str(t): s for t, s in chosen.items()}, "stats": st,
+                "h_next": {str(t): v for t, v in h.items()}, "halo_overhead": over,
+                "halo_width": width})
+            self.run.drop_attempts(k, {s["out"] for s in chosen.values()})
+            self.run.drop_stage(k - 1)
+            stats.append(IterationStats(**st))
+            overhead.append(over)
+            widths.append(width)
+            prev = chosen
+        return Outcome(finals=prev, stats=stats, halo_overhead=overhead, reruns=self.reruns,
+                       reused=self.reused, halo_widths=widths)
+
+
+def drive(run: RunDir, *, n_tiles: int, n_points: int, params, lam: float, eps: float,
+          runner, progress: ProgressFn | None = None, cancel=None,
+          halo_init: float | None = None) -> Outcome:
+    """Run (or resume) every stage of the tiled job whose tiles are in ``run``.
+
+    Parameters
+    ----------
+    run : RunDir
+        the job's work directory, tiles already written.
+    n_tiles, n_points : int
+    params : mrpca.core.Params
+    lam, eps : float
+        the whole cloud's absolute lambda; the absolute tie margin of the checks.
+    runner : InlineRunner or DaskRunner
+    progress : callable(done, total, info), optional
+    cancel : threading.Event, optional
+    halo_init : float, optional
+        the first stage's halo width (default: measured from the tiles).
+    """
+    return _Driver(run=run, n_tiles=n_tiles, n_points=n_points, params=params, lam=lam,
+                   eps=eps, runner=runner, progress=progress, cancel=cancel,
+                   halo_init=halo_init).drive()

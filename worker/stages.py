@@ -1,0 +1,207 @@
+"""The tasks of a tiled run: pure functions of files in the work directory.
+
+:func:`prepare_tile` measures a tile before stage 1 (its box, the K-th-neighbour
+distances near its borders that size the first halo) and writes its border strip.
+:func:`run_stage` is one outer MRPCA iteration of one tile: it gathers the owned points
+and, from the neighbours' previous stage, the points that lie in the tile plus halo,
+calls :func:`mrpca.core.iterate` on them, and writes the owned points' new positions,
+normals and outlier scores with the exactness figures of :mod:`.halo`.
+
+A task reads only files that no task rewrites (see :mod:`.storage`) and writes only
+files named by its inputs, so running it twice (a worker killed, a resumed run) gives
+the same files: the Dask graph may retry any task freely.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from mrpca.core import iterate
+from mrpca.core.knn import KnnIndex
+
+from . import halo
+from .bounds import Bounds, intersects, of_points
+from .storage import OUT_DTYPE, RunDir, load_array, save_array, write_json
+
+__all__ = ["PrepareSpec", "StageSpec", "prepare_tile", "run_stage", "task_threads"]
+
+
+def task_threads() -> int:
+    """Threads a task may use: its Dask worker's thread count, else every core."""
+    try:
+        from distributed import get_worker
+
+        return int(get_worker().state.nthreads)
+    except (ImportError, ValueError, AttributeError):
+        return os.cpu_count() or 1
+
+
+def _limit_threads(n: int) -> None:
+    """Keep the compiled RPCA kernel within the task's share of the machine."""
+    try:
+        import numba
+
+        numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+    except ImportError:  # pragma: no cover - numba is a dependency, the numpy path still works
+        pass
+
+
+@dataclass(frozen=True)
+class PrepareSpec:
+    """Inputs of :func:`prepare_tile`."""
+
+    root: str
+    tile: int
+    k: int
+    eps: float
+    measure: bool = True         # False for a cloud of one tile: it needs no halo
+
+
+def prepare_tile(spec: PrepareSpec) -> dict:
+    """Measure tile ``spec.tile`` on its original positions and write its border strip.
+
+    Returns the summary (also written to disk): ``n``, ``box`` (tight box of the
+    owned points), ``r_near`` (largest K-th-neighbour distance, within the tile alone,
+    of the points whose ball leaves the box: an upper bound of the true one) and the
+    strip's width ``rim_w``.
+    """
+    run = RunDir(spec.root)
+    threads = task_threads()
+    recs = load_array(run.tile(spec.tile), mmap=False)
+    xyz = np.ascontiguousarray(recs["xyz"])
+    box = of_points(xyz)
+    if spec.measure:
+        k = min(spec.k, len(xyz))
+        radius = KnnIndex(xyz, ids=recs["id"], workers=threads).query(k).radius
+        leaves = halo.ball_leaves(box, xyz, radius)
+        r_near = float(radius[leaves].max() if leaves.any() else radius.max())
+    else:
+        r_near = 0.0
+    rim_w = 2.0 * halo.INITIAL_FACTOR * r_near
+    keep = halo.rim_mask(box, rim_w, xyz)
+    rim = np.zeros(int(keep.sum()), OUT_DTYPE)
+    rim["id"], rim["xyz"], rim["normal"] = recs["id"][keep], xyz[keep], np.nan
+    summary_path, rim_path = run.prepared(spec.tile)
+    save_array(rim_path, rim)
+    summary = {"tile": spec.tile, "n": int(len(xyz)), "box": box.to_list(), "r_near": r_near,
+               "rim_w": rim_w, "rim": run.rel(rim_path), "rim_n": int(len(rim))}
+    write_json(summary_path, summary)
+    return summary
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """Inputs of :func:`run_stage` (paths are relative to ``root``)."""
+
+    root: str
+    tile: int
+    stage: int
+    h: float                     # halo width
+    box: tuple[float, ...]       # tight box of the owned stage k-1 positions (6 floats)
+    own: str | None              # own stage k-1 output; None at stage 1 (originals)
+    sources: tuple[str, ...]     # neighbours' stage k-1 outputs or rims
+    boxes: str                   # (n_tiles, 6) boxes of every tile at this stage
+    rim_w: float                 # width of the border strip to write
+    lam: float
+    params: object               # mrpca.core.Params, passed through
+    eps: float
+
+
+def _gather(spec: StageSpec, run: RunDir, box: Bounds):
+    """Owned points and the halo, sorted by global id."""
+    recs = load_array(run.tile(spec.tile), mmap=False)
+    ids_o = recs["id"]
+    original = np.ascontiguousarray(recs["xyz"])
+    if spec.own is None:
+        pos_o, nrm_o = original, None
+    else:
+        own = load_array(run.root / spec.own, mmap=False)
+        if not np.array_equal(own["id"], ids_o):
+            raise RuntimeError(f"internal error: stage output {spec.own} does not match "
+                               f"tile {spec.tile}")
+        pos_o, nrm_o = np.ascontiguousarray(own["xyz"]), np.ascontiguousarray(own["normal"])
+    parts = [(ids_o, pos_o, nrm_o)]
+    for src in spec.sources:
+        a = load_array(run.root / src)
+        sel = np.flatnonzero(halo.in_halo(box, spec.h, a["xyz"]))
+        if len(sel):
+            a = a[sel]
+            parts.append((a["id"], a["xyz"], None if nrm_o is None else a["normal"]))
+    ids = np.concatenate([p[0] for p in parts])
+    order = np.argsort(ids, kind="stable")
+    ids = ids[order]
+    if len(ids) > 1 and not (np.diff(ids) > 0).all():
+        raise RuntimeError(f"internal error: a point of tile {spec.tile}'s halo is owned twice")
+    pos = np.concatenate([p[1] for p in parts])[order]
+    nrm = None if nrm_o is None else np.concatenate([p[2] for p in parts])[order]
+    targets = np.flatnonzero(order < len(ids_o))  # owned, in ascending id order
+    return ids_o, original, pos_o, ids, pos, nrm, targets
+
+
+def _needs_of_others(spec: StageSpec, run: RunDir, me: Bounds, pos_o: np.ndarray,
+                     radius_o: np.ndarray) -> dict[str, float]:
+    """Check (a) for the other tiles: the halo each needs for this tile's points."""
+    boxes = load_array(run.root / spec.boxes, mmap=False)
+    reach = Bounds(tuple((me.lo_array - radius_o.max()).tolist()),
+                   tuple((me.hi_array + radius_o.max()).tolist()))
+    needs = {}
+    for j, b in enumerate(boxes):
+        if j == spec.tile:
+            continue
+        other = Bounds.from_list(b)
+        if intersects(other, reach):
+            need = halo.halo_needed_by(other, pos_o, radius_o, spec.eps)
+            if need > 0:
+                needs[str(j)] = need
+    return needs
+
+
+def run_stage(spec: StageSpec) -> dict:
+    """Stage ``spec.stage`` (one outer MRPCA iteration) of tile ``spec.tile``.
+
+    Writes the owned points' new positions, normals and outlier scores, the border
+    strip of the new positions, and a summary; returns the summary: the halo this tile
+    needs for its own balls (``need_own``, check (b)) and the halo each other tile needs
+    for this tile's points (``need_of``, check (a)), the tight box of the new positions,
+    halo and solve counts, and sums for the iteration's statistics.
+    """
+    t0 = time.perf_counter()
+    run = RunDir(spec.root)
+    threads = task_threads()
+    _limit_threads(threads)
+    box = Bounds.from_list(spec.box)
+    ids_o, original, pos_o, ids, pos, nrm, targets = _gather(spec, run, box)
+
+    def centre_filter(cand: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        return halo.reaches(box, pos[cand], radius, spec.eps)
+
+    res = iterate(pos, original, nrm, spec.lam, spec.params, ids=ids, targets=targets,
+                  centre_filter=centre_filter, workers=threads)
+    solved = halo.reaches(box, pos, res.radius, spec.eps)
+    need_own = halo.halo_needed_own(box, pos[solved], res.radius[solved], spec.eps)
+    radius_o = res.radius[targets]
+    need_of = _needs_of_others(spec, run, box, pos_o, radius_o)
+
+    out = np.zeros(len(ids_o), OUT_DTYPE)
+    out["id"], out["xyz"], out["normal"], out["score"] = (ids_o, res.positions, res.normals,
+                                                          res.outlier_score)
+    new_box = of_points(res.positions)
+    summary_path, out_path, rim_path = run.output(spec.stage, spec.tile, spec.h)
+    save_array(out_path, out)
+    save_array(rim_path, out[halo.rim_mask(new_box, spec.rim_w, res.positions)])
+    disp = np.linalg.norm(res.positions - pos_o, axis=1)
+    summary = {
+        "tile": spec.tile, "stage": spec.stage, "h": spec.h, "n": int(len(ids_o)),
+        "n_halo": int(len(ids) - len(ids_o)), "n_solved": int(res.n_solved),
+        "need_own": need_own, "need_of": need_of, "box_next": new_box.to_list(),
+        "rim_w": spec.rim_w, "out": run.rel(out_path), "rim": run.rel(rim_path),
+        "disp_sum": float(disp.sum()), "disp_max": float(disp.max()),
+        "iters_sum": int(res.rpca_iters.sum()), "iters_max": int(res.rpca_iters.max()),
+        "score_sum": float(res.outlier_score.sum()),
+        "seconds": time.perf_counter() - t0,
+    }
+    write_json(summary_path, summary)
+    return summary
