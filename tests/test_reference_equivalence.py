@@ -7,7 +7,7 @@ from functools import cache
 
 import numpy as np
 import pytest
-from mrpca.core import Params, denoise, synthetic
+from mrpca.core import CloudFrame, Params, denoise, iterate, synthetic
 from reference_mrpca import bbox_diagonal, sign_free_gap
 from reference_mrpca import mrpca as reference
 
@@ -59,6 +59,22 @@ def test_faithful_engine_equals_the_reference(cloud, pset, engine):
     assert [round(s.rpca_iters_mean * n) for s in res.stats] == \
         [int(it.sum()) for it in ref.rpca_iters]
     assert [s.rpca_iters_max for s in res.stats] == [int(it.max()) for it in ref.rpca_iters]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_rpca_iteration_counts_equal_the_reference_point_by_point(engine):
+    """The same solves, not just the same totals: one outer iteration at a time."""
+    pts = _cloud("planes+outliers")
+    ref = _reference("planes+outliers", "paper-like")
+    params = Params.faithful(engine=engine, **PARAM_SETS["paper-like"])
+    frame = CloudFrame.of(pts, params)
+    original = pts - np.asarray(frame.origin)
+    current, normals = original, None
+    for ref_iters in ref.rpca_iters:
+        res = iterate(current, original, normals, frame.lam, params)
+        np.testing.assert_array_equal(res.rpca_iters, ref_iters)
+        current, normals = res.positions, res.normals
+    assert len({int(i) for i in np.concatenate(ref.rpca_iters)}) > 5  # counts do vary
 
 
 def test_the_comparison_exercises_outliers_and_normal_weights():
