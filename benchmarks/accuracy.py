@@ -1,0 +1,543 @@
+"""Accuracy benchmark: MRPCA against classical denoisers, on clouds with exact ground truth.
+
+Run from the repository root::
+
+    python -m benchmarks.accuracy --quick            # headline subset, a few minutes
+    python -m benchmarks.accuracy --full             # every case (cold cache: ~1 hour)
+    python -m benchmarks.accuracy --only planes150,fandisk --methods mrpca,pca_projection
+    python -m benchmarks.accuracy --quick --mrpca-params '{"k": 100, "sigma_theta": 30}'
+
+Methods: ``input`` (the noisy cloud itself), ``mrpca`` (``Params()``), ``mrpca_paper``
+(``Params.paper()``), ``mrpca_faithful`` (``Params.faithful()``), ``mrpca_candidate`` (the
+``--mrpca-params`` JSON, when given), and the baselines of :mod:`benchmarks.baselines`.
+MRPCA runs at its single setting; every baseline at its best setting by RMSE:
+
+* on the **sweep cases** (the synthetic shapes and fandisk, 20K points, noise along the
+  normals, every sigma) each baseline runs its whole grid and the row shows the best;
+* on every other case each baseline runs the **transferred setting**: the grid setting
+  with the lowest median of RMSE / (that baseline's best RMSE on the case) over the sweep
+  cases at the same sigma (PU-Net cases: the sigma level nearest to theirs in units of
+  d_bb, with neighbour counts ``k`` scaled by n / 20K so that neighbourhoods cover the same
+  area).
+
+Baseline results are cached in ``docs/benchmarks/baseline_cache.json``, keyed by case,
+input fingerprint, scoring code version, method, setting and the method's code/library
+version, so a re-run with a new MRPCA setting costs only the MRPCA runs. For the tuning
+loop, :func:`evaluate_candidate` compares one MRPCA setting with the cached best baselines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+if __package__ in (None, ""):  # run as a script: make `benchmarks` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from mrpca.core import Params, denoise
+
+from benchmarks import datasets as D
+from benchmarks.baselines import BASELINES, Baseline, Output
+from benchmarks.scoring import SCORING_VERSION, Truth, prepare, score
+
+__all__ = [
+    "MRPCA_PRESETS",
+    "BaselineCache",
+    "quick_cases",
+    "sweep_cases",
+    "full_cases",
+    "punet_cases",
+    "case_from",
+    "run_mrpca",
+    "best_baselines",
+    "evaluate_candidate",
+    "run",
+    "main",
+]
+
+REPO = Path(__file__).resolve().parents[1]
+OUT_DIR = REPO / "docs" / "benchmarks"
+CACHE_PATH = OUT_DIR / "baseline_cache.json"
+
+#: MRPCA rows: method name -> the Params it runs (built when called: defaults may change)
+MRPCA_PRESETS = {
+    "mrpca": Params,
+    "mrpca_paper": Params.paper,
+    "mrpca_faithful": Params.faithful,
+}
+FIGURES = ("rmse", "chamfer", "edge_rmse", "normal_deg", "seconds")
+SWEEP_DATASETS = (*D.SYNTHETIC, "fandisk")
+
+
+# -- cases --------------------------------------------------------------------------------
+def quick_cases() -> list[D.Case]:
+    """The headline subset: two planes at 150 deg at 1% and 2%, fandisk at 1% (normals)."""
+    return [D.Case("planes150", sigma=0.01), D.Case("planes150", sigma=0.02),
+            D.Case("fandisk", sigma=0.01)]
+
+
+def sweep_cases() -> list[D.Case]:
+    """Cases where every baseline runs its whole grid (the transfer rule learns here)."""
+    return [D.Case(d, sigma=s) for d in SWEEP_DATASETS for s in D.SIGMAS]
+
+
+def punet_cases() -> list[D.Case]:
+    """The PU-Net protocol: 4 meshes, 10K and 50K points, isotropic 1/2/3% of the radius."""
+    return [D.Case(m, n=n, noise_kind="isotropic", sigma=s, protocol="punet")
+            for m in D.PUNET_MESHES for n in D.PUNET_SIZES for s in D.PUNET_SIGMAS]
+
+
+def full_cases() -> list[D.Case]:
+    """Every case of the full table (see the module docstring of docs/benchmarks)."""
+    cases = sweep_cases()
+    cases += [D.Case(d, noise_kind="isotropic", sigma=s)
+              for d in SWEEP_DATASETS for s in D.SIGMAS]
+    others = [m for m in D.MESHES if m not in SWEEP_DATASETS]
+    cases += [D.Case(m, sigma=s) for m in others for s in D.SIGMAS]
+    cases += [D.Case(m, noise_kind="isotropic", sigma=0.01) for m in others]
+    cases += [D.Case(d, sigma=0.01, outliers=D.OUTLIER_FRACTION)
+              for d in (*SWEEP_DATASETS, *others)]
+    cases += [D.Case(d, noise_kind="isotropic", sigma=0.01, outliers=D.OUTLIER_FRACTION)
+              for d in ("planes150", "fandisk")]
+    return cases + punet_cases()
+
+
+def case_from(spec: D.Case | dict | str) -> D.Case:
+    """A Case from a Case, a dict of its fields, or a key string (``Case.key``)."""
+    if isinstance(spec, D.Case):
+        return spec
+    if isinstance(spec, dict):
+        return D.Case.from_dict(spec)
+    protocol, dataset, n, kind, s, o, seed = spec.split("/")
+    return D.Case(dataset, int(n[1:]), kind, float(s[1:]), float(o[1:]), int(seed[4:]),
+                  protocol)
+
+
+def _is_sweep_case(case: D.Case) -> bool:
+    return (case.protocol == "dbb" and case.dataset in SWEEP_DATASETS and case.n == 20_000
+            and case.noise_kind == "normal" and case.outliers == 0 and case.seed == 0
+            and case.sigma in D.SIGMAS)
+
+
+# -- the baseline cache -------------------------------------------------------------------
+class BaselineCache:
+    """Baseline rows on disk, keyed by everything that could change a figure."""
+
+    def __init__(self, path: Path = CACHE_PATH):
+        self.path = path
+        self.entries: dict[str, dict] = {}
+        if path.exists():
+            self.entries = json.loads(path.read_text()).get("entries", {})
+        self.dirty = False
+
+    @staticmethod
+    def key(truth: Truth, baseline: Baseline, setting: dict) -> str:
+        return "|".join([truth.case.key, truth.fingerprint, SCORING_VERSION, baseline.name,
+                         json.dumps(setting, sort_keys=True), baseline.version])
+
+    def get(self, truth: Truth, baseline: Baseline, setting: dict) -> dict | None:
+        return self.entries.get(self.key(truth, baseline, setting))
+
+    def put(self, truth: Truth, baseline: Baseline, setting: dict, row: dict) -> None:
+        self.entries[self.key(truth, baseline, setting)] = row
+        self.dirty = True
+
+    def save(self) -> None:
+        if not self.dirty:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"format": 1, "entries": self.entries}, indent=0,
+                                  sort_keys=True))
+        os.replace(tmp, self.path)
+        self.dirty = False
+
+
+# -- running methods ----------------------------------------------------------------------
+def _row(truth: Truth, method: str, setting: dict, out: Output | None, seconds: float,
+         error: str | None = None) -> dict:
+    row = dict(case=truth.case.key, label=truth.case.label, method=method, setting=setting)
+    if error is not None:
+        return {**row, "error": error}
+    return {**row, **score(truth, out, seconds)}
+
+
+def run_input(truth: Truth) -> dict:
+    """The noisy cloud itself, scored like any output."""
+    pts = truth.cloud.points
+    return _row(truth, "input", {}, Output(pts, None, np.arange(len(pts))), 0.0)
+
+
+_WARM = False
+
+
+def run_mrpca(truth: Truth, params: Params, method: str = "mrpca") -> dict:
+    """One MRPCA run on the case (never cached: it is what is being tuned)."""
+    global _WARM
+    if not _WARM:  # compile the kernels outside the timed run
+        from mrpca.core import synthetic
+        denoise(synthetic.two_planes(500, noise=0.01).points, Params(k=10, iterations=1))
+        _WARM = True
+    t0 = time.perf_counter()
+    res = denoise(truth.cloud.points, params)
+    dt = time.perf_counter() - t0
+    out = Output(res.positions, res.normals, np.arange(len(res.positions)))
+    return _row(truth, method, params.to_dict(), out, dt)
+
+
+def _scaled(setting: dict, case: D.Case) -> dict:
+    """A sweep setting moved to a cloud of another size: k scaled by n / 20K."""
+    if case.n == 20_000 or "k" not in setting:
+        return dict(setting)
+    return {**setting, "k": max(6, int(round(setting["k"] * case.n / 20_000)))}
+
+
+def _baseline_rows(truth: Truth, baseline: Baseline, settings: Sequence[dict],
+                   cache: BaselineCache, log=None) -> list[dict]:
+    """Rows of ``baseline`` at ``settings`` on the case, from the cache or run now."""
+    rows: dict[int, dict] = {}
+    todo = []
+    for i, s in enumerate(settings):
+        hit = cache.get(truth, baseline, s)
+        if hit is not None:
+            rows[i] = hit
+        else:
+            todo.append(i)
+    if todo:
+        if log:
+            log(f"  {baseline.name}: {len(todo)} setting(s) on {truth.case.label}")
+        want = [settings[i] for i in todo]
+        try:
+            for s, out, dt in baseline.sweep(truth.cloud.points, want):
+                i = todo[want.index(s)]
+                rows[i] = _row(truth, baseline.name, s, out, dt)
+        except Exception as exc:  # a library failing on a case is a result, not a crash
+            for i in todo:
+                rows.setdefault(i, _row(truth, baseline.name, settings[i], None, 0.0,
+                                        f"{type(exc).__name__}: {exc}"))
+        for i in todo:
+            cache.put(truth, baseline, settings[i], rows[i])
+        cache.save()
+    return [rows[i] for i in range(len(settings))]
+
+
+def _best(rows: Iterable[dict]) -> dict | None:
+    ok = [r for r in rows if "error" not in r]
+    return min(ok, key=lambda r: r["rmse"]) if ok else None
+
+
+def _sigma_level(case: D.Case, truth: Truth) -> float:
+    """The sweep sigma (fraction of d_bb) a case's noise is closest to (log scale)."""
+    sigma = case.sigma if case.protocol == "dbb" else truth.cloud.sigma / truth.d_bb
+    return min(D.SIGMAS, key=lambda s: abs(math.log(s / sigma)))
+
+
+@dataclass
+class _Context:
+    cache: BaselineCache
+    log: Any = None
+
+    def __post_init__(self):
+        self._truths: dict[str, Truth] = {}
+        self._transfer: dict[tuple[str, float], dict] = {}
+
+    def truth(self, case: D.Case) -> Truth:
+        if case.key not in self._truths:
+            self._truths[case.key] = prepare(case)
+        return self._truths[case.key]
+
+    def transferred(self, baseline: Baseline, sigma: float) -> dict:
+        """The grid setting with the lowest median relative RMSE on the sweep cases."""
+        key = (baseline.name, sigma)
+        if key not in self._transfer:
+            ratios: list[list[float]] = [[] for _ in baseline.grid]
+            for case in sweep_cases():
+                if case.sigma != sigma:
+                    continue
+                rows = _baseline_rows(self.truth(case), baseline, baseline.grid, self.cache,
+                                      self.log)
+                best = _best(rows)
+                for i, r in enumerate(rows):
+                    ok = best is not None and "error" not in r
+                    ratios[i].append(r["rmse"] / best["rmse"] if ok else math.inf)
+            med = [float(np.median(r)) for r in ratios]
+            self._transfer[key] = baseline.grid[int(np.argmin(med))]
+        return self._transfer[key]
+
+    def best(self, case: D.Case, baseline: Baseline) -> dict | None:
+        """The baseline's row on the case: best of the grid, or the transferred setting."""
+        truth = self.truth(case)
+        if _is_sweep_case(case):
+            best = _best(_baseline_rows(truth, baseline, baseline.grid, self.cache,
+                                        self.log))
+            if best is not None:
+                best = {**best, "chosen": "best of sweep"}
+            return best
+        setting = _scaled(self.transferred(baseline, _sigma_level(case, truth)), case)
+        rows = _baseline_rows(truth, baseline, [setting], self.cache, self.log)
+        return {**rows[0], "chosen": "transferred"} if "error" not in rows[0] else rows[0]
+
+
+def _available(names: Iterable[str], log=None) -> list[Baseline]:
+    out = []
+    for name in names:
+        b = BASELINES[name]
+        why = b.unavailable()
+        if why is None:
+            out.append(b)
+        elif log:
+            log(f"skipping {name}: {why}")
+    return out
+
+
+def best_baselines(cases: Sequence[D.Case | dict | str], names: Iterable[str] | None = None,
+                   cache: BaselineCache | None = None, log=None) -> list[dict]:
+    """Every available baseline's row (best or transferred setting) on every case."""
+    ctx = _Context(cache or BaselineCache(), log)
+    rows = []
+    for spec in cases:
+        case = case_from(spec)
+        for b in _available(names or BASELINES, log):
+            r = ctx.best(case, b)
+            if r is not None:
+                rows.append(r)
+    return rows
+
+
+def evaluate_candidate(params_dict: dict, cases: Sequence[D.Case | dict | str] | None = None,
+                       *, baselines: Iterable[str] | None = None, log=None) -> list[dict]:
+    """Compare one MRPCA setting with the cached best baselines.
+
+    Returns one row per case and method (``mrpca_candidate``, ``input`` and every
+    available baseline). The candidate's row also carries ``beats``: for each figure
+    (rmse, chamfer, edge_rmse), whether it is below every baseline's, and ``margin``: its
+    figure over the best baseline's (< 1 wins).
+
+    >>> rows = evaluate_candidate({"k": 100, "sigma_theta": 30}, ["dbb/planes150/n20000/"
+    ...                           "normal/s0.01/o0/seed0"])  # doctest: +SKIP
+    """
+    params = Params.from_dict(params_dict)
+    cases = [case_from(c) for c in (cases if cases is not None else quick_cases())]
+    ctx = _Context(BaselineCache(), log)
+    rows = []
+    for case in cases:
+        truth = ctx.truth(case)
+        base = [r for b in _available(baselines or BASELINES, log)
+                if (r := ctx.best(case, b)) is not None and "error" not in r]
+        cand = run_mrpca(truth, params, "mrpca_candidate")
+        cand["beats"], cand["margin"] = _compare(cand, base)
+        rows += [cand, run_input(truth), *base]
+    return rows
+
+
+def _compare(row: dict, others: Sequence[dict]) -> tuple[dict, dict]:
+    beats, margin = {}, {}
+    for fig in ("rmse", "chamfer", "edge_rmse"):
+        vals = [o[fig] for o in others if o.get(fig) is not None]
+        if row.get(fig) is None or not vals:
+            continue
+        beats[fig] = bool(row[fig] < min(vals))
+        margin[fig] = row[fig] / min(vals)
+    return beats, margin
+
+
+# -- tables -------------------------------------------------------------------------------
+def _fmt(v: Any, fig: str) -> str:
+    if v is None:
+        return "–"
+    if fig == "seconds":
+        return f"{v:.1f}"
+    return f"{v:.2f}"
+
+
+def _pivot(rows: Sequence[dict], fig: str) -> tuple[list[str], list[str], dict]:
+    cases, methods, cell = [], [], {}
+    for r in rows:
+        if r["label"] not in cases:
+            cases.append(r["label"])
+        if r["method"] not in methods:
+            methods.append(r["method"])
+        cell[(r["label"], r["method"])] = r.get(fig) if "error" not in r else None
+    return cases, methods, cell
+
+
+def markdown_table(rows: Sequence[dict], fig: str) -> str:
+    """Cases down, methods across; the best non-input figure of each row in bold."""
+    cases, methods, cell = _pivot(rows, fig)
+    lines = ["| case | " + " | ".join(methods) + " |",
+             "|---|" + "---:|" * len(methods)]
+    for c in cases:
+        vals = {m: cell.get((c, m)) for m in methods}
+        cand = [v for m, v in vals.items() if v is not None and m != "input"]
+        best = min(cand) if cand and fig != "seconds" else None
+        txt = []
+        for m in methods:
+            s = _fmt(vals[m], fig)
+            txt.append(f"**{s}**" if best is not None and vals[m] == best and m != "input"
+                       else s)
+        lines.append(f"| {c} | " + " | ".join(txt) + " |")
+    return "\n".join(lines)
+
+
+def text_table(rows: Sequence[dict], fig: str) -> str:
+    """The same pivot as plain text for the terminal."""
+    cases, methods, cell = _pivot(rows, fig)
+    w = max([len(c) for c in cases] + [4])
+    cols = [max(len(m), 6) for m in methods]
+    out = [f"{fig}".ljust(w) + "  " + "  ".join(m.rjust(c) for m, c in zip(methods, cols,
+                                                                                strict=True))]
+    for c in cases:
+        out.append(c.ljust(w) + "  " + "  ".join(
+            _fmt(cell.get((c, m)), fig).rjust(cw) for m, cw in zip(methods, cols, strict=True)))
+    return "\n".join(out)
+
+
+def settings_table(rows: Sequence[dict]) -> str:
+    """Each baseline's chosen setting per case (Markdown)."""
+    lines = ["| case | method | setting | how chosen |", "|---|---|---|---|"]
+    for r in rows:
+        if r["method"] in BASELINES:
+            s = ", ".join(f"{k}={v}" for k, v in r["setting"].items())
+            lines.append(f"| {r['label']} | {r['method']} | {s} | {r.get('chosen', '')} |")
+    return "\n".join(lines)
+
+
+def _verdict(rows: Sequence[dict], method: str) -> str:
+    lines = []
+    by_case: dict[str, list[dict]] = {}
+    for r in rows:
+        by_case.setdefault(r["label"], []).append(r)
+    for label, rs in by_case.items():
+        mine = next((r for r in rs if r["method"] == method and "error" not in r), None)
+        base = [r for r in rs if r["method"] in BASELINES and "error" not in r]
+        if mine is None or not base:
+            continue
+        beats, margin = _compare(mine, base)
+        lost = [f"{f} ({margin[f]:.2f}x the best baseline)" for f, ok in beats.items()
+                if not ok]
+        if lost:
+            lines.append(f"- {label}: behind on " + ", ".join(lost))
+    return "\n".join(lines) if lines else f"- {method} is ahead of every baseline in every row"
+
+
+# -- the command line ---------------------------------------------------------------------
+def run(cases: Sequence[D.Case], methods: Sequence[str], candidate: Params | None = None,
+        log=print) -> list[dict]:
+    """Every method on every case; baselines from the cache where they can be."""
+    ctx = _Context(BaselineCache(), log)
+    baselines = _available([m for m in methods if m in BASELINES], log)
+    rows = []
+    for case in cases:
+        try:
+            truth = ctx.truth(case)
+        except D.DataUnavailable as exc:
+            log(f"skipping {case.label}: {exc}")
+            continue
+        log(f"{case.label}")
+        if "input" in methods:
+            rows.append(run_input(truth))
+        for name, make in MRPCA_PRESETS.items():
+            if name in methods:
+                rows.append(run_mrpca(truth, make(), name))
+        if candidate is not None:
+            rows.append(run_mrpca(truth, candidate, "mrpca_candidate"))
+        for b in baselines:
+            r = ctx.best(case, b)
+            if r is not None:
+                rows.append(r)
+    return rows
+
+
+def write_reports(rows: Sequence[dict], stem: str, command: str) -> tuple[Path, Path]:
+    """docs/benchmarks/<stem>.json and .md."""
+    OUT_DIR.mkdir(parents=True, exist_ok=True)
+    meta = dict(command=command, units="distances in 1e-3 * d_bb; normal error in degrees; "
+                "time in seconds", python=platform.python_version(),
+                machine=platform.machine(), cpus=os.cpu_count(),
+                generated=time.strftime("%Y-%m-%d"))
+    jpath, mpath = OUT_DIR / f"{stem}.json", OUT_DIR / f"{stem}.md"
+    jpath.write_text(json.dumps({"meta": meta, "rows": list(rows)}, indent=1, default=float))
+    titles = dict(rmse="RMSE to the true surface", chamfer="Chamfer distance",
+                  edge_rmse="Edge RMSE (points within 2 sigma of a crease)",
+                  normal_deg="Mean unoriented normal error (degrees)",
+                  seconds="Time (seconds, this machine)")
+    parts = [f"# Accuracy benchmark ({stem})", "",
+             f"Regenerate: `{command}`. Distances in 1e-3 x d_bb (the clean cloud's "
+             "bounding-box diagonal); the best non-input figure of each row in bold. "
+             "See [README](README.md) for the protocol.", ""]
+    for fig in FIGURES:
+        parts += [f"## {titles[fig]}", "", markdown_table(rows, fig), ""]
+    if any("punet_cd" in r for r in rows):
+        pu = [r for r in rows if "punet_cd" in r]
+        parts += ["## PU-Net protocol: Chamfer (squared, x1e4)", "",
+                  markdown_table(pu, "punet_cd"), "",
+                  "## PU-Net protocol: P2M (squared, x1e4)", "", markdown_table(pu, "punet_p2m"),
+                  ""]
+    parts += ["## Where mrpca (default) is not ahead", "", _verdict(rows, "mrpca"), ""]
+    if any(r["method"] == "mrpca_candidate" for r in rows):
+        parts += ["## Where the candidate is not ahead", "",
+                  _verdict(rows, "mrpca_candidate"), ""]
+    parts += ["## Chosen baseline settings", "", settings_table(rows), ""]
+    mpath.write_text("\n".join(parts))
+    return jpath, mpath
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.accuracy", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true", help="the headline subset (default)")
+    mode.add_argument("--full", action="store_true", help="every case")
+    mode.add_argument("--punet", action="store_true", help="the PU-Net protocol cases only")
+    ap.add_argument("--only", help="comma-separated datasets (a subset of the full cases)")
+    ap.add_argument("--methods", help="comma-separated methods (default: all)")
+    ap.add_argument("--mrpca-params", help="JSON dict of Params fields: adds mrpca_candidate")
+    ap.add_argument("--out", help="report name under docs/benchmarks (default by mode)")
+    ap.add_argument("--no-write", action="store_true", help="print only")
+    args = ap.parse_args(argv)
+
+    cases = full_cases() if args.full or args.only else (
+        punet_cases() if args.punet else quick_cases())
+    if args.only:
+        wanted = set(args.only.split(","))
+        unknown = wanted - set(D.SYNTHETIC) - set(D.MESHES)
+        if unknown:
+            ap.error(f"unknown dataset(s): {', '.join(sorted(unknown))}")
+        cases = [c for c in cases if c.dataset in wanted]
+    all_methods = ["input", *MRPCA_PRESETS, *BASELINES]
+    methods = args.methods.split(",") if args.methods else all_methods
+    bad = set(methods) - set(all_methods)
+    if bad:
+        ap.error(f"unknown method(s): {', '.join(sorted(bad))}; known: {', '.join(all_methods)}")
+    candidate = Params.from_dict(json.loads(args.mrpca_params)) if args.mrpca_params else None
+
+    t0 = time.perf_counter()
+    rows = run(cases, methods, candidate, log=lambda m: print(m, file=sys.stderr, flush=True))
+    for fig in ("rmse", "chamfer", "edge_rmse"):
+        print(text_table(rows, fig), end="\n\n")
+    print(f"{len(rows)} rows in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    if not args.no_write:
+        stem = args.out or ("accuracy" if args.full else "accuracy-punet" if args.punet
+                            else "accuracy-only" if args.only else "accuracy-quick")
+        if candidate is not None and not args.out:
+            stem += "-candidate"
+        cmd = "python -m benchmarks.accuracy " + " ".join(
+            sys.argv[1:] if argv is None else argv)
+        for p in write_reports(rows, stem, cmd.strip()):
+            print(f"wrote {p.relative_to(REPO)}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,169 @@
+"""Accuracy figures of one method's output on one case, against the exact ground truth.
+
+Units: every distance is in 1e-3 * d_bb (d_bb: the clean cloud's bounding-box diagonal),
+as the issue's figures are; normal errors in degrees; times in seconds. The PU-Net
+protocol's two figures are in its own units (squared distances in the unit bounding
+sphere, times 1e4).
+
+Which output point stands for which input point
+-----------------------------------------------
+Every figure is taken over the **inlier** input points (all points when the case has no
+gross outliers). Each inlier's output is:
+
+* by index, when the method keeps track of its points (``Output.index``: MRPCA, iterated
+  PCA projection, Open3D, and CGAL jet/bilateral, whose rows are carried through CGAL as a
+  point property); an inlier the method dropped has no output and is counted in
+  ``dropped``;
+* otherwise (WLOP, which makes new points) the output point nearest to the inlier's input
+  position.
+
+Figures
+-------
+rmse
+    RMS distance of the inliers' outputs to the true surface.
+chamfer
+    symmetric Chamfer distance (mean nearest-neighbour distance both ways,
+    :func:`mrpca.core.metrics.chamfer`) between the set of inlier outputs and a uniform
+    sample of the true surface with as many points as the clean cloud (at least 20K).
+edge_rmse
+    RMSE over the inliers whose clean position lies within 2 sigma of a sharp crease (none
+    for shapes without creases).
+normal_deg
+    mean unoriented angle between the output normal and the true normal of the inlier:
+    the method's own normals where it gives them (``normal_source = "own"``), else PCA
+    normals of the output with k = :data:`NORMAL_K` (``"pca30"``).
+punet_cd, punet_p2m (PU-Net cases only)
+    Chamfer = mean squared nearest-neighbour distance output -> clean cloud plus clean
+    cloud -> output, x 1e4; P2M = mean squared point-to-triangle distance output -> mesh
+    plus mean squared distance from a dense uniform mesh sample (:data:`P2M_SAMPLE`
+    points) to the output, x 1e4.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from mrpca.core import metrics, synthetic
+from scipy.spatial import cKDTree
+
+from benchmarks.baselines import Output, pca_normals
+from benchmarks.datasets import Case, make_cloud, surface_sample
+
+__all__ = ["NORMAL_K", "UNIT", "Truth", "prepare", "score", "SCORING_VERSION"]
+
+UNIT = 1e-3            # distances reported in units of 1e-3 * d_bb
+NORMAL_K = 30          # k of the PCA normals for methods without their own
+EDGE_SIGMAS = 2.0      # edge points: clean position within 2 sigma of a crease
+P2M_SAMPLE = 100_000   # dense mesh sample for the PU-Net P2M surface -> cloud term
+
+
+
+
+@dataclass
+class Truth:
+    """A case's noisy cloud and the ground-truth quantities every score needs."""
+
+    case: Case
+    cloud: synthetic.SyntheticCloud
+
+    @cached_property
+    def d_bb(self) -> float:
+        return self.cloud.d_bb
+
+    @cached_property
+    def inliers(self) -> np.ndarray:
+        return np.flatnonzero(~self.cloud.is_outlier)
+
+    @cached_property
+    def edge(self) -> np.ndarray | None:
+        """Boolean mask over the inliers: clean position within 2 sigma of a crease."""
+        if len(self.cloud.creases) == 0:
+            return None
+        d = synthetic.crease_distance(self.cloud.clean[self.inliers], self.cloud.creases)
+        mask = d <= EDGE_SIGMAS * self.cloud.sigma
+        return mask if mask.any() else None
+
+    @cached_property
+    def reference(self) -> np.ndarray:
+        return surface_sample(self.cloud, max(len(self.inliers), 20_000), seed=1)
+
+    @cached_property
+    def fingerprint(self) -> str:
+        """Hash of the noisy input: cached results are valid only for the same bits."""
+        return hashlib.sha1(np.ascontiguousarray(self.cloud.points).tobytes()).hexdigest()[:12]
+
+
+def prepare(case: Case) -> Truth:
+    """Build a case's cloud and its ground truth."""
+    return Truth(case, make_cloud(case))
+
+
+def _inlier_rows(truth: Truth, out: Output) -> tuple[np.ndarray, np.ndarray]:
+    """(positions in truth.inliers that have an output, their output rows)."""
+    inl = truth.inliers
+    if out.index is not None:
+        where = np.full(len(truth.cloud.points), -1, dtype=np.intp)
+        where[np.asarray(out.index, np.intp)] = np.arange(len(out.index))
+        rows = where[inl]
+        keep = np.flatnonzero(rows >= 0)
+        return keep, rows[keep]
+    _, rows = cKDTree(out.points).query(truth.cloud.points[inl], workers=-1)
+    return np.arange(len(inl)), np.asarray(rows, np.intp)
+
+
+def score(truth: Truth, out: Output, seconds: float) -> dict:
+    """All figures of ``out`` on ``truth`` (see the module docstring)."""
+    cloud, unit = truth.cloud, UNIT * truth.d_bb
+    keep, rows = _inlier_rows(truth, out)
+    pos = out.points[rows]
+    dist = cloud.surface.distance(pos)
+    used = out.points[np.unique(rows)]
+    row: dict = dict(
+        rmse=metrics.rmse(dist) / unit,
+        chamfer=metrics.chamfer(used, truth.reference) / unit,
+        edge_rmse=None,
+        n_out=int(len(out.points)),
+        dropped=int(len(truth.inliers) - len(keep)),
+        seconds=float(seconds),
+    )
+    if truth.edge is not None:
+        e = truth.edge[keep]
+        if e.any():
+            row["edge_rmse"] = metrics.rmse(dist[e]) / unit
+    if out.normals is not None:
+        nrm, row["normal_source"] = out.normals[rows], "own"
+    else:
+        nrm, row["normal_source"] = pca_normals(out.points, NORMAL_K)[rows], f"pca{NORMAL_K}"
+    true_n = cloud.normals[truth.inliers[keep]]
+    row["normal_deg"] = float(np.mean(metrics.normal_error_deg(nrm, true_n)))
+    if truth.case.protocol == "punet":
+        row.update(_punet(truth, used, cloud.surface.distance(used)))
+    return row
+
+
+def _punet(truth: Truth, pts: np.ndarray, dist_to_mesh: np.ndarray) -> dict:
+    """PU-Net Chamfer and P2M (squared distances x 1e4) of the output points ``pts``."""
+    clean = truth.cloud.clean[truth.inliers]
+    a, _ = cKDTree(clean).query(pts, workers=-1)
+    b, _ = cKDTree(pts).query(clean, workers=-1)
+    dense, _ = truth.cloud.surface.sample(P2M_SAMPLE, np.random.default_rng(2))
+    c, _ = cKDTree(pts).query(dense, workers=-1)
+    return dict(punet_cd=float((a * a).mean() + (b * b).mean()) * 1e4,
+                punet_p2m=float((dist_to_mesh ** 2).mean() + (c * c).mean()) * 1e4)
+
+
+def _version() -> str:
+    """Hash of the code that makes the figures (not of docs): part of every cache key."""
+    parts = [score, _inlier_rows, _punet, Truth, metrics.rmse, metrics.chamfer,
+             metrics.normal_error_deg, metrics.point_triangle_distance,
+             metrics.TriangleSurface, pca_normals]
+    src = "".join(inspect.getsource(p) for p in parts)
+    src += repr((UNIT, NORMAL_K, EDGE_SIGMAS, P2M_SAMPLE))
+    return hashlib.sha1(src.encode()).hexdigest()[:10]
+
+
+SCORING_VERSION = _version()
