@@ -127,9 +127,12 @@ class CloudFrame:
         origin = 0.5 * (lower + upper)
         mean = np.asarray(sum_, dtype=np.float64) / n
         rms = math.sqrt(max(float(sumsq) / n - float(mean @ mean), 0.0))
-        d = float(np.linalg.norm(upper - lower)) if params.scale == "bbox" else \
-            math.sqrt(12.0) * rms
-        lam = params.lambda0 * d / math.sqrt(n)
+        if params.scale == "local":
+            lam = params.lambda0  # multiplied by each neighbourhood's residual scale
+        else:
+            d = float(np.linalg.norm(upper - lower)) if params.scale == "bbox" else \
+                math.sqrt(12.0) * rms
+            lam = params.lambda0 * d / math.sqrt(n)
         return cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
                    upper=tuple(upper.tolist()), rms_radius=rms, lam=lam)
 
@@ -166,11 +169,17 @@ def validate_points(points, params: Params) -> np.ndarray:
 
 
 def normal_weights(normals_i: np.ndarray, normals_l: np.ndarray, sigma_theta_deg: float):
-    """Eq. (2): w = exp(-theta^2 / sigma^2), theta = arccos|n_i . n_l| (unoriented)."""
+    """Eq. (2): w = exp(-theta^2 / sigma^2), theta = arccos|n_i . n_l| (unoriented).
+
+    Column 0 is the centre itself, whose angle is 0: its weight is exactly 1 (computing it
+    would give arccos of a rounded 1, about 1.5e-8 rad, and a zero weight for tiny sigma).
+    """
     dot = np.abs((normals_l * normals_i[:, None, :]).sum(-1))
     theta = np.arccos(np.minimum(dot, 1.0))
     sig = math.radians(sigma_theta_deg)
-    return np.exp(-(theta * theta) / (sig * sig))
+    w = np.exp(-(theta * theta) / (sig * sig))
+    w[:, 0] = 1.0
+    return w
 
 
 def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray | None,
@@ -214,6 +223,12 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     normals = np.full((m, 3), np.nan)
     iters = np.zeros(m, dtype=np.int32)
     radius = np.full(m, np.nan)
+    best = params.normal_source == "best"
+    if best:
+        gid = np.arange(m, dtype=np.int64) if ids is None else np.asarray(ids, np.int64)
+        best_fit = np.full(m, np.inf)
+        best_gid = np.full(m, np.iinfo(np.int64).max)
+        best_normal = np.full((m, 3), np.nan)
     solved = 0
     for start in range(0, m, chunk):
         cand = np.arange(start, min(start + chunk, m))
@@ -233,7 +248,8 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         else:
             w = normal_weights(prev_normals[c], prev_normals[idx], params.sigma_theta)
         res = rpca_solve(Y, lam * w, solver=params.solver, init=params.init,
-                         max_iter=params.rpca_iters, tol=params.tol, engine=params.engine)
+                         max_iter=params.rpca_iters, tol=params.tol, engine=params.engine,
+                         local_scale=params.scale == "local")
         w2 = w * w
         contrib = (res.L + centre[:, None, :]) * w2[..., None]
         flat = idx.ravel()
@@ -244,6 +260,9 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         np.add.at(n_mem, flat, 1.0)
         normals[c] = res.normal
         iters[c] = res.iters
+        if best:
+            _keep_best_fit(flat, np.repeat(res.residual, k), np.repeat(gid[c], k),
+                           np.repeat(res.normal, k, axis=0), best_fit, best_gid, best_normal)
 
     t = np.asarray(targets)
     tau = params.tau
@@ -251,8 +270,28 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     if np.isnan(normals[t]).any():
         raise RuntimeError("internal error: a target's own neighbourhood was not solved")
     score = np.divide(n_out[t], n_mem[t], out=np.zeros(len(t)), where=n_mem[t] > 0)
+    if best:
+        normals = best_normal
     return IterationResult(positions=pos, normals=normals[t], outlier_score=score,
                            rpca_iters=iters[t], radius=radius, n_solved=solved)
+
+
+def _keep_best_fit(member, fit, centre_gid, normal, best_fit, best_gid, best_normal):
+    """For each member point keep the normal of its best-fitting neighbourhood so far.
+
+    Candidates are (fit, centre's global id) pairs, compared lexicographically, so the
+    choice does not depend on the order in which neighbourhoods arrive (tiles, chunks).
+    """
+    order = np.lexsort((centre_gid, fit, member))
+    member, fit, centre_gid = member[order], fit[order], centre_gid[order]
+    first = np.ones(len(member), dtype=bool)
+    first[1:] = member[1:] != member[:-1]
+    j, f, g = member[first], fit[first], centre_gid[first]
+    better = (f < best_fit[j]) | ((f == best_fit[j]) & (g < best_gid[j]))
+    j = j[better]
+    best_fit[j] = f[better]
+    best_gid[j] = g[better]
+    best_normal[j] = normal[order[first][better]]
 
 
 ProgressFn = Callable[[int, int, IterationStats], None]

@@ -75,9 +75,15 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("solver", "", str, "exact", "RPCA update: 'exact' (closed-form m, U, S for fixed "
               "O) or 'procrustes' (the paper's single Procrustes step)",
               choices=("exact", "procrustes")),
-    ParamSpec("scale", "d", str, "rms", "the length d in λ = λ0·d/√N: 'rms' (√12 × RMS radius, "
-              "rotation invariant) or 'bbox' (the paper's axis-aligned box diagonal d_bb)",
-              choices=("rms", "bbox")),
+    ParamSpec("scale", "d", str, "rms", "what λ0 multiplies: 'bbox' (the paper: λ = λ0·d_bb/√N, "
+              "d_bb the axis-aligned box diagonal), 'rms' (λ = λ0·d/√N with d = √12 × the RMS "
+              "radius, rotation invariant) or 'local' (λ = λ0 × each neighbourhood's robust "
+              "residual scale, 1.4826 × median distance to its PCA plane)",
+              choices=("rms", "bbox", "local")),
+    ParamSpec("normal_source", "n̂", str, "best", "which neighbourhood gives a point its normal "
+              "(used in eq. (2) and output): 'centre' (the paper: the one centred at the point) "
+              "or 'best' (the best-fitting neighbourhood that contains the point, which keeps "
+              "normals sharp next to creases)", choices=("centre", "best")),
     ParamSpec("engine", "", str, "auto", "RPCA kernel: 'numba' (compiled), 'numpy' (batched "
               "arrays) or 'auto' (numba when installed)", choices=("auto", "numba", "numpy")),
 )
@@ -86,7 +92,8 @@ _SPECS = {p.name: p for p in PARAMETERS}
 
 _PAPER = dict(k=30, iterations=5, rpca_iters=50, tol=1e-6, lambda0=1.0, sigma_theta=15.0,
               tau=1e-6)
-_FAITHFUL_ALGO = dict(init="canonical", solver="procrustes", scale="bbox")
+_FAITHFUL_ALGO = dict(init="canonical", solver="procrustes", scale="bbox",
+                      normal_source="centre")
 
 #: The paper's Table 1: K, lambda0, r, t, tol, sigma_theta, tau per model.
 TABLE1: dict[str, dict[str, float]] = {
@@ -143,6 +150,8 @@ def _check(spec: ParamSpec, value: Any) -> Any:
         if not isinstance(value, int):
             raise InvalidParameters(bad)
     else:
+        if isinstance(value, (str, bytes)) or type(value).__name__ in ("bool", "bool_"):
+            raise InvalidParameters(bad)
         try:
             value = float(value)
         except (TypeError, ValueError):
@@ -179,6 +188,7 @@ class Params:
     init: str = _SPECS["init"].default
     solver: str = _SPECS["solver"].default
     scale: str = _SPECS["scale"].default
+    normal_source: str = _SPECS["normal_source"].default
     engine: str = field(default=_SPECS["engine"].default, compare=False)
 
     def __post_init__(self) -> None:
@@ -218,7 +228,8 @@ class Params:
     @property
     def is_faithful(self) -> bool:
         """True when every algorithmic choice is the paper's."""
-        return (self.init, self.solver, self.scale) == ("canonical", "procrustes", "bbox")
+        return (self.init, self.solver, self.scale, self.normal_source) == (
+            "canonical", "procrustes", "bbox", "centre")
 
     def replace(self, **changes: Any) -> Params:
         """A copy with some fields changed (validated again)."""

@@ -58,12 +58,15 @@ class RPCAResult:
         columns whose outlier component o_l is non-zero at the end.
     iters : (B,) int32
         RPCA iterations used.
+    residual : (B,) float64
+        fit quality: 1.4826 x the median distance of the columns to the fitted plane.
     """
 
     L: np.ndarray
     normal: np.ndarray
     outlier: np.ndarray
     iters: np.ndarray
+    residual: np.ndarray
 
 
 def numba_available() -> bool:
@@ -75,7 +78,7 @@ def numba_available() -> bool:
 
 
 def solve(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
-          engine="auto") -> RPCAResult:
+          engine="auto", local_scale=False) -> RPCAResult:
     """Run Algorithm 1 on every neighbourhood of the batch.
 
     Parameters
@@ -88,14 +91,33 @@ def solve(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
     init : {'pca', 'canonical'}
         start of U for the procrustes solver (the exact solver needs none).
     engine : {'auto', 'numba', 'numpy'}
+    local_scale : bool
+        multiply each neighbourhood's thresholds by its robust residual scale
+        :func:`local_residual_scale` (the ``scale="local"`` rule), so that ``lam`` is in
+        units of the local noise.
     """
     if engine == "auto":
         engine = "numba" if numba_available() else "numpy"
     if engine == "numba":
         from .rpca_numba import solve_numba
 
-        return solve_numba(Y, lam, solver=solver, init=init, max_iter=max_iter, tol=tol)
-    return solve_numpy(Y, lam, solver=solver, init=init, max_iter=max_iter, tol=tol)
+        return solve_numba(Y, lam, solver=solver, init=init, max_iter=max_iter, tol=tol,
+                           local_scale=local_scale)
+    return solve_numpy(Y, lam, solver=solver, init=init, max_iter=max_iter, tol=tol,
+                       local_scale=local_scale)
+
+
+#: consistency factor of the median absolute deviation for Gaussian residuals
+MAD_GAUSS = 1.482602218505602
+
+
+def local_residual_scale(Y: np.ndarray) -> np.ndarray:
+    """Robust residual scale of each neighbourhood: 1.4826 x the median absolute distance
+    of its columns to their least-squares (PCA) plane. (B,) float64."""
+    Yo = Y - Y.mean(axis=1, keepdims=True)
+    _, nrm = _pca_frames(Yo)
+    d = np.abs((Yo * nrm[:, None, :]).sum(-1))
+    return MAD_GAUSS * np.median(d, axis=1)
 
 
 # --- small batched linear algebra ------------------------------------------------------
@@ -240,15 +262,19 @@ def _shrink(R: np.ndarray, lam: np.ndarray):
     return O, out, fcol.sum(axis=1)
 
 
-def solve_numpy(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6) -> RPCAResult:
+def solve_numpy(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
+                local_scale=False) -> RPCAResult:
     """Batched numpy Algorithm 1 with an active set (see :func:`solve`)."""
     Y = np.ascontiguousarray(Y, dtype=np.float64)
     lam = np.ascontiguousarray(lam, dtype=np.float64)
+    if local_scale:
+        lam = lam * local_residual_scale(Y)[:, None]
     B, K, _ = Y.shape
     L = np.empty_like(Y)
     normal = np.empty((B, 3))
     outlier = np.zeros((B, K), dtype=bool)
     iters = np.zeros(B, dtype=np.int32)
+    residual = np.zeros(B)
 
     act = np.arange(B)  # active neighbourhoods (indices into the batch)
     Ya, la = Y, lam
@@ -297,6 +323,8 @@ def solve_numpy(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6) ->
             normal[rows] = nn / np.linalg.norm(nn, axis=1, keepdims=True)
             outlier[rows] = out[done]
             iters[rows] = it
+            dist = np.abs(((Ya[done] - m[done][:, None, :]) * normal[rows][:, None, :]).sum(-1))
+            residual[rows] = MAD_GAUSS * np.median(dist, axis=1)
             keep = ~done
             act = act[keep]
             if not len(act):
@@ -304,4 +332,4 @@ def solve_numpy(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6) ->
             Ya, la, O = Ya[keep], la[keep], O[keep]
             if solver == "procrustes":
                 U = U[keep]
-    return RPCAResult(L=L, normal=normal, outlier=outlier, iters=iters)
+    return RPCAResult(L=L, normal=normal, outlier=outlier, iters=iters, residual=residual)

@@ -14,7 +14,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .rpca import _DEGENERATE, _RANK_EPS, RPCAResult
+from .rpca import _DEGENERATE, _RANK_EPS, MAD_GAUSS, RPCAResult
 
 __all__ = ["solve_numba"]
 
@@ -138,14 +138,45 @@ def _spread_perp(yo, K, r0, r1, r2):
     return ea0 * va + eb0 * vb, ea1 * va + eb1 * vb, ea2 * va + eb2 * vb
 
 
+@nb.njit(**_opts)
+def _local_scale(Yb, K):
+    """1.4826 x median distance of the columns to their PCA plane (see rpca.py)."""
+    m0 = m1 = m2 = 0.0
+    for l in range(K):
+        m0 += Yb[l, 0]
+        m1 += Yb[l, 1]
+        m2 += Yb[l, 2]
+    m0 /= K
+    m1 /= K
+    m2 /= K
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+    for l in range(K):
+        z0, z1, z2 = Yb[l, 0] - m0, Yb[l, 1] - m1, Yb[l, 2] - m2
+        c00 += z0 * z0
+        c01 += z0 * z1
+        c02 += z0 * z2
+        c11 += z1 * z1
+        c12 += z1 * z2
+        c22 += z2 * z2
+    n0, n1, n2, _, _, _ = _frame_sym3(c00, c01, c02, c11, c12, c22, False)
+    d = np.empty(K)
+    for l in range(K):
+        d[l] = abs((Yb[l, 0] - m0) * n0 + (Yb[l, 1] - m1) * n1 + (Yb[l, 2] - m2) * n2)
+    return MAD_GAUSS * np.median(d)
+
+
 @nb.njit(parallel=True, **_opts)
-def _kernel(Y, lam, exact, canonical, max_iter, tol, L, normal, outlier, iters):
-    B, K = lam.shape
+def _kernel(Y, lam_in, exact, canonical, max_iter, tol, local_scale, L, normal, outlier,
+            iters, residual):
+    B, K = lam_in.shape
     for b in nb.prange(B):
         O = np.zeros((K, 3))
         yo = np.empty((K, 3))
         S = np.empty((K, 2))
         U = np.empty((3, 2))
+        lam = lam_in[b]
+        if local_scale:
+            lam = lam * _local_scale(Y[b], K)
         if not exact:
             if canonical:
                 U[:, :] = 0.0
@@ -267,7 +298,7 @@ def _kernel(Y, lam, exact, canonical, max_iter, tol, L, normal, outlier, iters):
                 r1 = Y[b, l, 1] - q1
                 r2 = Y[b, l, 2] - q2
                 nr = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
-                lm = lam[b, l]
+                lm = lam[l]
                 excess = nr - lm
                 if excess > 0.0:
                     sc = excess / nr
@@ -290,9 +321,16 @@ def _kernel(Y, lam, exact, canonical, max_iter, tol, L, normal, outlier, iters):
             if it > 1 and abs(f_prev - fsum) <= tol * abs(f_prev):
                 break
             f_prev = fsum
+        # fit quality: robust scale of the columns' distances to the final plane
+        n0, n1, n2 = normal[b, 0], normal[b, 1], normal[b, 2]
+        for l in range(K):
+            S[l, 0] = abs((Y[b, l, 0] - m0) * n0 + (Y[b, l, 1] - m1) * n1
+                          + (Y[b, l, 2] - m2) * n2)
+        residual[b] = MAD_GAUSS * np.median(S[:, 0])
 
 
-def solve_numba(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6) -> RPCAResult:
+def solve_numba(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
+                local_scale=False) -> RPCAResult:
     """Compiled Algorithm 1 (see :func:`mrpca.core.rpca.solve`)."""
     Y = np.ascontiguousarray(Y, dtype=np.float64)
     lam = np.ascontiguousarray(lam, dtype=np.float64)
@@ -301,7 +339,8 @@ def solve_numba(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6) ->
     normal = np.empty((B, 3))
     outlier = np.zeros((B, K), dtype=np.bool_)
     iters = np.zeros(B, dtype=np.int32)
+    residual = np.zeros(B)
     if B:
         _kernel(Y, lam, solver == "exact", init == "canonical", int(max_iter), float(tol),
-                L, normal, outlier, iters)
-    return RPCAResult(L=L, normal=normal, outlier=outlier, iters=iters)
+                bool(local_scale), L, normal, outlier, iters, residual)
+    return RPCAResult(L=L, normal=normal, outlier=outlier, iters=iters, residual=residual)

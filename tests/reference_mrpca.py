@@ -171,6 +171,7 @@ def mrpca(points: np.ndarray, *, k: int, iterations: int, rpca_iters: int, tol: 
             Y = (current[R_i] - current[i]).T
             w = np.ones(k) if normals is None else normal_weights(
                 normals[i], normals[R_i], sigma_theta)
+            w[0] = 1.0  # the point itself: theta = 0 exactly (not arccos of a rounded 1)
             sol = rpca(Y, lam * w, rpca_iters, tol)
             new_normals[i] = sol.normal
             iters[i] = sol.iterations
