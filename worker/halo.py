@@ -58,13 +58,28 @@ def ball_leaves(box: Bounds, points: np.ndarray, radius: np.ndarray) -> np.ndarr
     return _ball_excess(box, points, radius) > 0
 
 
-def halo_needed_own(box: Bounds, points: np.ndarray, radius: np.ndarray,
-                    eps: float) -> float:
+def halo_needed_own(box: Bounds, points: np.ndarray, radius: np.ndarray, eps: float,
+                    cloud: Bounds) -> float:
     """Check (b): the halo width that keeps every given ball strictly inside the grown
-    box, margin included (0 when there are no balls)."""
+    box, margin included (0 when there are no balls).
+
+    A ball may poke out of a face of the grown box where that face already lies beyond
+    the whole cloud's box ``cloud`` (there is no point out there to miss), so on each
+    face the need is the smaller of "the ball fits" and "the face passes the cloud's
+    edge" (nothing at all when the tile's face is the cloud's face).
+    """
     if not len(points):
         return 0.0
-    return float((_ball_excess(box, points, radius) + TIE * radius).max() + eps)
+    r = radius[:, None]
+    margin = TIE * r + eps
+    fit_lo = box.lo_array - (points - r) + margin
+    fit_hi = (points + r) - box.hi_array + margin
+    edge_lo = box.lo_array - cloud.lo_array
+    edge_hi = cloud.hi_array - box.hi_array
+    edge_lo = np.where(edge_lo > 0, edge_lo + eps, 0.0)
+    edge_hi = np.where(edge_hi > 0, edge_hi + eps, 0.0)
+    need = np.maximum(np.minimum(fit_lo, edge_lo), np.minimum(fit_hi, edge_hi))
+    return float(max(need.max(), 0.0))
 
 
 def halo_needed_by(box: Bounds, points: np.ndarray, radius: np.ndarray,

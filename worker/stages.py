@@ -23,7 +23,7 @@ from mrpca.core import iterate
 from mrpca.core.knn import KnnIndex
 
 from . import halo
-from .bounds import Bounds, intersects, of_points
+from .bounds import Bounds, intersects, of_points, union
 from .storage import OUT_DTYPE, RunDir, load_array, save_array, write_json
 
 __all__ = ["PrepareSpec", "StageSpec", "prepare_tile", "run_stage", "task_threads"]
@@ -141,10 +141,9 @@ def _gather(spec: StageSpec, run: RunDir, box: Bounds):
     return ids_o, original, pos_o, ids, pos, nrm, targets
 
 
-def _needs_of_others(spec: StageSpec, run: RunDir, me: Bounds, pos_o: np.ndarray,
+def _needs_of_others(spec: StageSpec, boxes: np.ndarray, me: Bounds, pos_o: np.ndarray,
                      radius_o: np.ndarray) -> dict[str, float]:
     """Check (a) for the other tiles: the halo each needs for this tile's points."""
-    boxes = load_array(run.root / spec.boxes, mmap=False)
     reach = Bounds(tuple((me.lo_array - radius_o.max()).tolist()),
                    tuple((me.hi_array + radius_o.max()).tolist()))
     needs = {}
@@ -180,10 +179,12 @@ def run_stage(spec: StageSpec) -> dict:
 
     res = iterate(pos, original, nrm, spec.lam, spec.params, ids=ids, targets=targets,
                   centre_filter=centre_filter, workers=threads)
+    boxes = load_array(run.root / spec.boxes, mmap=False)
+    cloud = union(Bounds.from_list(b) for b in boxes)
     solved = halo.reaches(box, pos, res.radius, spec.eps)
-    need_own = halo.halo_needed_own(box, pos[solved], res.radius[solved], spec.eps)
+    need_own = halo.halo_needed_own(box, pos[solved], res.radius[solved], spec.eps, cloud)
     radius_o = res.radius[targets]
-    need_of = _needs_of_others(spec, run, box, pos_o, radius_o)
+    need_of = _needs_of_others(spec, boxes, box, pos_o, radius_o)
 
     out = np.zeros(len(ids_o), OUT_DTYPE)
     out["id"], out["xyz"], out["normal"], out["score"] = (ids_o, res.positions, res.normals,

@@ -1,0 +1,94 @@
+"""A tiled run gives the untiled result: same positions (to 1e-9 d_bb, in practice the same
+bits), normals equal up to sign, whatever the tiles, the split or a halo chosen too narrow.
+The tiled runs go through a real two-process Dask cluster started here."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+import pytest
+from distributed import Client, LocalCluster
+from mrpca.core import Params, denoise, synthetic
+from mrpca.worker import denoise_tiled
+
+PARAMS = Params(k=20, iterations=3)
+
+
+@pytest.fixture(scope="module")
+def client():
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster, Client(cluster) as c:
+        yield c
+
+
+@cache
+def cube():
+    pts = synthetic.cube(50_000, noise=0.01, seed=0).points
+    return pts, denoise(pts, PARAMS)
+
+
+@cache
+def one_tile():
+    """The cube as a single tile: runs in this process, no cluster, no halo."""
+    pts, _ = cube()
+    seen = []
+    got = denoise_tiled(pts, PARAMS, tile_points=10 * len(pts),
+                        progress=lambda done, total, info: seen.append((done, total, info)))
+    return got, seen
+
+
+def assert_same_result(got, ref, points) -> None:
+    d_bb = float(np.linalg.norm(np.ptp(points, axis=0)))
+    assert np.abs(got.positions - ref.positions).max() <= 1e-9 * d_bb
+    dots = np.abs((got.normals * ref.normals).sum(axis=1))
+    assert dots.min() >= 1 - 1e-12, "normals differ by more than sign"
+    np.testing.assert_array_equal(got.outlier_score, ref.outlier_score)
+
+
+@pytest.mark.parametrize("split", ["2d", "3d"])
+def test_tiled_result_equals_untiled(client, split):
+    pts, ref = cube()
+    one, _ = one_tile()
+    many = denoise_tiled(pts, PARAMS, client, tile_points=5_000, split=split)
+    assert many.tiles >= 9
+    assert min(many.halo_overhead) > 0, "the tiles exchanged no halo"
+    assert_same_result(many, one, pts)
+    assert_same_result(many, ref, pts)
+    assert [s.iteration for s in many.stats] == [1, 2, 3]
+    assert many.stats[-1].rpca_iters_max == ref.stats[-1].rpca_iters_max
+
+
+def test_one_tile_cloud_runs_in_process_without_a_cluster():
+    pts, ref = cube()
+    got, seen = one_tile()
+    assert got.tiles == 1
+    assert_same_result(got, ref, pts)
+    assert [(d, t, i["stage"]) for d, t, i in seen] == [(1, 3, 1), (2, 3, 2), (3, 3, 3)]
+
+
+def test_too_narrow_initial_halo_grows_and_result_stays_exact(client):
+    pts, ref = cube()
+    got = denoise_tiled(pts, PARAMS, client, tile_points=5_000, split="3d", halo=1e-4)
+    assert got.reruns >= got.tiles, "a halo of 1e-4 cannot hold any kNN ball"
+    assert_same_result(got, ref, pts)
+
+
+def gap_cloud() -> np.ndarray:
+    """A dense sheet and a 40x sparser one across a gap: the sparse side's kNN balls reach
+    over the gap into the dense tile while the dense tile's halo holds none of its points,
+    so only the neighbour's report (check (a)) can reveal the halo is too narrow."""
+    rng = np.random.default_rng(5)
+    n = 20_000
+    dense = np.c_[rng.random(n), rng.random(n), 0.002 * rng.standard_normal(n)]
+    sparse = np.c_[1.1 + 40 * rng.random(n), rng.random(n), 0.002 * rng.standard_normal(n)]
+    return np.vstack([dense, sparse])
+
+
+def test_neighbour_balls_reaching_across_a_gap_widen_the_halo(client):
+    pts = gap_cloud()
+    params = Params(k=20, iterations=2)
+    ref = denoise(pts, params)
+    got = denoise_tiled(pts, params, client, tile_points=len(pts) // 2, split="2d", halo=0.07)
+    assert got.tiles == 2 and got.reruns >= 1
+    assert_same_result(got, ref, pts)

@@ -1,0 +1,84 @@
+"""A tiled run survives what a cluster does to it: a worker process killed in the middle
+of the graph, a run cancelled and resumed from its work directory. Either way the result
+is the undisturbed one."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from functools import cache
+
+import numpy as np
+import pytest
+from distributed import Client, LocalCluster
+from mrpca.core import Params, denoise, synthetic
+from mrpca.worker import Cancelled, denoise_tiled
+
+PARAMS = Params(k=16, iterations=3)
+TILE = 2_000
+
+
+@pytest.fixture(scope="module")
+def client():
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster, Client(cluster) as c:
+        yield c
+
+
+@cache
+def planes():
+    pts = synthetic.two_planes(20_000, 120.0, noise=0.01, seed=3).points
+    return pts, denoise(pts, PARAMS)
+
+
+def assert_same(got, ref) -> None:
+    np.testing.assert_array_equal(got.positions, ref.positions)
+    assert np.abs((got.normals * ref.normals).sum(axis=1)).min() >= 1 - 1e-12
+    np.testing.assert_array_equal(got.outlier_score, ref.outlier_score)
+
+
+def test_worker_killed_while_the_graph_runs_does_not_change_the_result(client):
+    pts, ref = planes()
+    killed = []
+
+    def kill_a_busy_worker(done, total, info):
+        if killed or done < 4:
+            return
+        pids = client.run(os.getpid)
+        busy = [a for a, keys in client.processing().items() if keys and a in pids]
+        if busy:
+            os.kill(pids[busy[0]], signal.SIGKILL)
+            killed.append(busy[0])
+
+    got = denoise_tiled(pts, PARAMS, client, tile_points=TILE, progress=kill_a_busy_worker)
+    assert killed, "no worker was busy to be killed"
+    assert got.tiles >= 9
+    assert_same(got, ref)
+
+
+def test_cancelled_run_resumes_from_its_work_directory(client, tmp_path):
+    pts, ref = planes()
+    cancel = threading.Event()
+    when = []
+
+    def stop_after_twelve(done, total, info):
+        if done >= 12 and not cancel.is_set():
+            cancel.set()
+            when.append(time.monotonic())
+
+    with pytest.raises(Cancelled, match="resume"):
+        denoise_tiled(pts, PARAMS, client, tile_points=TILE, work_dir=tmp_path,
+                      progress=stop_after_twelve, cancel=cancel)
+    assert time.monotonic() - when[0] < 5.0, "cancel was not prompt"
+    seen = []
+    got = denoise_tiled(pts, PARAMS, client, tile_points=TILE, work_dir=tmp_path,
+                        progress=lambda done, total, info: seen.append(info))
+    reused = [i for i in seen if i["reused"]]
+    assert len(reused) >= 12 and got.reused == len(reused)
+    assert len(reused) < got.tiles * PARAMS.iterations, "nothing was left to compute"
+    assert {(i["tile"], i["stage"]) for i in seen} == {
+        (t, k) for t in range(got.tiles) for k in (1, 2, 3)}
+    assert_same(got, ref)
+    assert list(tmp_path.iterdir()) == [], "a finished run leaves its work files behind"
