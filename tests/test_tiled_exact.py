@@ -8,17 +8,15 @@ from functools import cache
 
 import numpy as np
 import pytest
-from distributed import Client, LocalCluster
 from mrpca.core import Params, denoise, synthetic
-from mrpca.worker import denoise_tiled
+from mrpca.worker import denoise_tiled, local_client
 
 PARAMS = Params(k=20, iterations=3)
 
 
 @pytest.fixture(scope="module")
 def client():
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster, Client(cluster) as c:
+    with local_client(2) as c:
         yield c
 
 

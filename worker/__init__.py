@@ -4,6 +4,7 @@ Public names::
 
     denoise_tiled, TiledResult        an in-memory cloud, tile by tile (equals mrpca.core.denoise)
     Bounds, Tile, TilePlan, plan_tiles   the tile planner and its box value type
+    local_client                      a Client on a fresh local cluster (processes, 127.0.0.1)
     Cancelled, ClusterUnavailable     errors of this layer (under mrpca.core.MRPCAError)
     DEFAULT_TILE_POINTS
 
@@ -13,6 +14,7 @@ tile; a cloud of one tile runs in the calling process.
 
 from .api import DEFAULT_TILE_POINTS, TiledResult, denoise_tiled
 from .bounds import Bounds
+from .cluster import local_client
 from .errors import Cancelled, ClusterUnavailable
 from .tiling import Tile, TilePlan, plan_tiles
 
@@ -25,5 +27,6 @@ __all__ = [
     "TilePlan",
     "TiledResult",
     "denoise_tiled",
+    "local_client",
     "plan_tiles",
 ]

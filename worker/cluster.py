@@ -15,7 +15,7 @@ from mrpca.core.errors import InvalidParameters
 from .errors import ClusterUnavailable
 from .graph import DaskRunner, InlineRunner
 
-__all__ = ["runner_for", "check_workers"]
+__all__ = ["runner_for", "local_client", "check_workers"]
 
 _CONNECT_TIMEOUT = "10s"
 _WORKER_WAIT_S = 30
@@ -47,7 +47,7 @@ def runner_for(client=None, scheduler: str | None = None, workers: int | None = 
         yield InlineRunner()
         return
     try:
-        from distributed import Client, LocalCluster
+        from distributed import Client
     except ImportError:  # pragma: no cover - the extra is installed in every test env
         raise InvalidParameters("running more than one tile needs Dask: pip install "
                                 "'mrpca[worker]'") from None
@@ -67,11 +67,23 @@ def runner_for(client=None, scheduler: str | None = None, workers: int | None = 
         finally:
             c.close()
         return
+    with local_client(workers) as c:
+        yield DaskRunner(c)
+
+
+@contextlib.contextmanager
+def local_client(workers: int | None = None):
+    """A ``distributed.Client`` on a fresh ``LocalCluster`` of ``workers`` processes
+    (default: one per core), one thread each, on 127.0.0.1 only and without a
+    dashboard; both are closed on exit."""
+    _check_worker_count(workers)
+    from distributed import Client, LocalCluster
+
     n = workers or os.cpu_count() or 1
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
             Client(cluster) as c:
-        yield DaskRunner(c)
+        yield c
 
 
 def _read_probe(path: str) -> str:
