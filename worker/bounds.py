@@ -28,6 +28,7 @@ __all__ = [
     "distance",
     "linf_distance",
     "intersects",
+    "intersecting",
     "union",
 ]
 
@@ -105,6 +106,12 @@ def linf_distance(b: Bounds, points: np.ndarray) -> np.ndarray:
 def intersects(a: Bounds, b: Bounds) -> bool:
     """Whether the closed boxes ``a`` and ``b`` share at least one point."""
     return bool((a.lo_array <= b.hi_array).all() and (b.lo_array <= a.hi_array).all())
+
+
+def intersecting(boxes: np.ndarray, b: Bounds) -> np.ndarray:
+    """Which of many closed boxes (rows ``[lo..., hi...]`` of an (M, 6) array) share a
+    point with ``b``: (M,) bool."""
+    return ((boxes[:, :3] <= b.hi_array) & (b.lo_array <= boxes[:, 3:])).all(axis=1)
 
 
 def union(boxes) -> Bounds:

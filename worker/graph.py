@@ -29,7 +29,7 @@ import numpy as np
 from mrpca.core import IterationStats
 
 from . import halo
-from .bounds import Bounds, grow, intersects
+from .bounds import Bounds, grow, intersecting
 from .errors import Cancelled
 from .stages import PrepareSpec, StageSpec, prepare_tile, run_stage
 from .storage import RunDir, _hkey, read_json, save_array, write_json
@@ -182,29 +182,31 @@ class _Driver:
         return found
 
     def initial_halo(self, prep: dict[int, dict]) -> dict[int, float]:
+        """First-stage halo of each tile: INITIAL_FACTOR times the largest border
+        kNN radius of the tile and of the tiles within that reach."""
         if self.halo_init is not None:
             return {t: float(self.halo_init) for t in prep}
-        boxes = {t: Bounds.from_list(s["box"]) for t, s in prep.items()}
+        boxes = np.array([prep[t]["box"] for t in range(self.n_tiles)])
+        r_near = np.array([prep[t]["r_near"] for t in range(self.n_tiles)])
         h = {}
-        for t, s in prep.items():
-            reach = grow(boxes[t], halo.INITIAL_FACTOR * s["r_near"])
-            r = max([s["r_near"]] + [prep[u]["r_near"] for u in prep
-                                      if u != t and intersects(boxes[u], reach)])
-            h[t] = halo.INITIAL_FACTOR * r
+        for t in range(self.n_tiles):
+            reach = grow(Bounds.from_list(boxes[t]), halo.INITIAL_FACTOR * r_near[t])
+            h[t] = halo.INITIAL_FACTOR * float(r_near[intersecting(boxes, reach)].max())
         return h
 
     # -- one stage -----------------------------------------------------------------------
-    def _sources(self, t: int, h: float, prev: dict[int, dict], boxes: list[Bounds],
+    def _sources(self, t: int, h: float, prev: dict[int, dict], boxes: np.ndarray,
                  full: Callable[[int], str]) -> tuple[str, ...]:
         """The neighbours' files tile ``t`` draws its halo from: the border strip where
         it holds every point the halo needs, the whole output otherwise."""
-        g = grow(boxes[t], h)
+        g = grow(Bounds.from_list(boxes[t]), h)
+        near = intersecting(boxes, g)
+        near[t] = False
         out = []
-        for u, bu in enumerate(boxes):
-            if u == t or not intersects(bu, g):
-                continue
+        for u in np.flatnonzero(near):
+            u = int(u)
             w = prev[u]["rim_w"]
-            ilo, ihi = bu.lo_array + w, bu.hi_array - w
+            ilo, ihi = boxes[u, :3] + w, boxes[u, 3:] - w
             inner_meets = (ilo < ihi).all() and (g.lo_array < ihi).all() and \
                 (ilo < g.hi_array).all()
             out.append(full(u) if inner_meets else prev[u]["rim"])
@@ -222,9 +224,9 @@ class _Driver:
         """Run stage ``k`` to completion; return (chosen summaries, needs)."""
         t0 = time.perf_counter()
         key = "box" if k == 1 else "box_next"
-        boxes = [Bounds.from_list(prev[t][key]) for t in range(self.n_tiles)]
+        boxes = np.array([prev[t][key] for t in range(self.n_tiles)], dtype=np.float64)
         boxes_path = self.run.stage_dir(k) / "boxes.npy"
-        save_array(boxes_path, np.array([b.to_list() for b in boxes]))
+        save_array(boxes_path, boxes)
         rim_w = 2.0 * max(h.values())
         if k == 1:
             def full(u):
@@ -233,13 +235,14 @@ class _Driver:
             def full(u):
                 return prev[u]["out"]
 
-        attempts = {t: self.run.summaries(k, t) for t in range(self.n_tiles)}
+        found = self.run.summaries(k)
+        attempts = {t: found.get(t, []) for t in range(self.n_tiles)}
         inflight: dict = {}
         busy: set[int] = set()
 
         def submit(t: int, hh: float) -> None:
             spec = StageSpec(root=str(self.run.root), tile=t, stage=k, h=float(hh),
-                             box=tuple(boxes[t].to_list()),
+                             box=tuple(boxes[t].tolist()),
                              own=None if k == 1 else prev[t]["out"],
                              sources=self._sources(t, hh, prev, boxes, full),
                              boxes=self.run.rel(boxes_path), rim_w=rim_w, lam=self.lam,

@@ -23,7 +23,7 @@ from mrpca.core import iterate
 from mrpca.core.knn import KnnIndex
 
 from . import halo
-from .bounds import Bounds, intersects, of_points, union
+from .bounds import Bounds, grow, intersecting, of_points, union
 from .storage import OUT_DTYPE, RunDir, load_array, save_array, write_json
 
 __all__ = ["PrepareSpec", "StageSpec", "prepare_tile", "run_stage", "task_threads"]
@@ -144,17 +144,13 @@ def _gather(spec: StageSpec, run: RunDir, box: Bounds):
 def _needs_of_others(spec: StageSpec, boxes: np.ndarray, me: Bounds, pos_o: np.ndarray,
                      radius_o: np.ndarray) -> dict[str, float]:
     """Check (a) for the other tiles: the halo each needs for this tile's points."""
-    reach = Bounds(tuple((me.lo_array - radius_o.max()).tolist()),
-                   tuple((me.hi_array + radius_o.max()).tolist()))
+    near = intersecting(boxes, grow(me, float(radius_o.max())))
+    near[spec.tile] = False
     needs = {}
-    for j, b in enumerate(boxes):
-        if j == spec.tile:
-            continue
-        other = Bounds.from_list(b)
-        if intersects(other, reach):
-            need = halo.halo_needed_by(other, pos_o, radius_o, spec.eps)
-            if need > 0:
-                needs[str(j)] = need
+    for j in np.flatnonzero(near):
+        need = halo.halo_needed_by(Bounds.from_list(boxes[j]), pos_o, radius_o, spec.eps)
+        if need > 0:
+            needs[str(j)] = need
     return needs
 
 

@@ -152,14 +152,14 @@ class RunDir:
         return (base.with_name(base.name + ".json"), base.with_name(base.name + ".npy"),
                 base.with_name(base.name + ".rim.npy"))
 
-    def summaries(self, k: int, t: int) -> list[dict]:
-        """Every complete attempt of stage ``k`` of tile ``t`` (summaries whose files
-        are all present)."""
-        found = []
-        for p in sorted(self.stage_dir(k).glob(f"t{t:05d}-h*.json")):
+    def summaries(self, k: int) -> dict[int, list[dict]]:
+        """Every complete attempt of stage ``k``, by tile (summaries whose files are all
+        present)."""
+        found: dict[int, list[dict]] = {}
+        for p in sorted(self.stage_dir(k).glob("t*-h*.json")):
             s = read_json(p)
             if s is not None and all((self.root / s[f]).exists() for f in ("out", "rim")):
-                found.append(s)
+                found.setdefault(int(s["tile"]), []).append(s)
         return found
 
     def done(self, k: int) -> Path:
