@@ -1,0 +1,496 @@
+"""The format-neutral layer: :class:`Cloud`, the streaming reader and writer, the registry.
+
+Every format is a :class:`Codec`: it opens a sequential :class:`CloudReader` (``read(m)``
+returns the next ``m`` points as format-specific *records*), knows how to get positions
+and named columns out of records, and makes the format's writer. The in-memory API is a
+thin layer over the same code: :func:`read_cloud` is one ``read(count)`` of a reader, and
+:func:`write_cloud` is one ``write`` of the streaming writer fed by the cloud's records
+instead of by re-reading the source file.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InvalidInput, MRPCAError, UnsupportedFormat
+from .atomic import AtomicFile
+
+__all__ = [
+    "Cloud",
+    "CloudReader",
+    "CloudWriter",
+    "Codec",
+    "FormatWarning",
+    "OUTLIER_NAME",
+    "WriteOptions",
+    "codec_for",
+    "open_reader",
+    "open_writer",
+    "read_cloud",
+    "register",
+    "write_cloud",
+]
+
+#: name of the outlier-score column/dimension in every format
+OUTLIER_NAME = "mrpca_outlier"
+
+
+class FormatWarning(UserWarning):
+    """Something about a file was changed or dropped to write it (an offset moved, COPC
+    index dropped, an attribute the target format cannot hold)."""
+
+
+@dataclass(frozen=True)
+class WriteOptions:
+    """What a format writer is asked to produce."""
+
+    dst: Path
+    normals: bool = False
+    outlier_score: bool = False
+    bounds: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def suffix(self) -> str:
+        return self.dst.suffix.lower()
+
+
+class Codec:
+    """One file format: reading, the records' contents and writing."""
+
+    name = ""
+    extensions: tuple[str, ...] = ()
+    #: names the format gives the three normal components
+    normal_names: tuple[str, str, str] = ("nx", "ny", "nz")
+
+    def open(self, path: Path) -> CloudReader:
+        raise NotImplementedError
+
+    def xyz(self, header: Any, rec: Any) -> np.ndarray:
+        """(m, 3) float64 positions of a block of records."""
+        raise NotImplementedError
+
+    def columns(self, header: Any, rec: Any) -> dict[str, np.ndarray]:
+        """Every non-position attribute of a block of records, as named 1-D arrays."""
+        raise NotImplementedError
+
+    def schema(self, header: Any) -> dict[str, np.dtype]:
+        """Names and dtypes of :meth:`columns`."""
+        raise NotImplementedError
+
+    def take(self, rec: Any, start: int, stop: int) -> Any:
+        return rec[start:stop]
+
+    def dropped(self, header: Any) -> str | None:
+        """What besides the points a conversion to another format loses (e.g. faces)."""
+        return None
+
+    def writer(self, path: Path, source: Source, opts: WriteOptions) -> FormatWriter:
+        raise NotImplementedError
+
+    # -- shared by the writers ---------------------------------------------------------
+    def foreign(self, source: Source) -> tuple[dict[str, np.dtype], dict[str, str]]:
+        """The schema of another format's source under this format's names (normals are
+        renamed so that they are recognised as normals), and the renaming itself."""
+        rename = dict(zip(source.codec.normal_names, self.normal_names, strict=True))
+        schema = {rename.get(k, k): v for k, v in source.schema().items()}
+        return schema, rename
+
+    def added(self, existing, opts: WriteOptions) -> list[str]:
+        """Columns to add to ``existing`` names for the requested outputs."""
+        new = list(self.normal_names) if opts.normals else []
+        if opts.outlier_score:
+            new.append(OUTLIER_NAME)
+        return [n for n in new if n not in existing]
+
+    def outputs(self, normals, score) -> dict[str, np.ndarray]:
+        """The requested output values of one chunk by their column names."""
+        out = {}
+        if normals is not None:
+            out.update(zip(self.normal_names, normals.T, strict=True))
+        if score is not None:
+            out[OUTLIER_NAME] = score
+        return out
+
+
+class FormatWriter:
+    """A format's writer: blocks of source records plus new values in, a file out."""
+
+    def write(self, rec: Any, xyz: np.ndarray, normals: np.ndarray | None,
+              score: np.ndarray | None) -> None:
+        raise NotImplementedError
+
+    def finish(self, source: Source) -> None:
+        """Write what follows the points (faces, EVLRs) and close the file."""
+
+    def abort(self) -> None:
+        """Close the file after a failure (the caller removes it)."""
+
+
+_REGISTRY: dict[str, Codec] = {}
+
+
+def register(codec: Codec) -> Codec:
+    for ext in codec.extensions:
+        _REGISTRY[ext] = codec
+    return codec
+
+
+def codec_for(path: str | os.PathLike) -> Codec:
+    """The codec of a path's extension (case-insensitive), or :class:`UnsupportedFormat`."""
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext not in _REGISTRY:
+        what = f"extension {p.suffix!r}" if p.suffix else "no extension"
+        raise UnsupportedFormat(f"{p.name}: unsupported file format ({what}); supported: "
+                                f"{', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[ext]
+
+
+# -- reading ------------------------------------------------------------------------------
+
+class _Source:
+    """What readers and in-memory clouds share: the records' contents through the codec."""
+
+    codec: Codec
+    header: Any
+
+    def xyz(self, rec: Any) -> np.ndarray:
+        """(m, 3) float64 positions of a block of records."""
+        return self.codec.xyz(self.header, rec)
+
+    def columns(self, rec: Any) -> dict[str, np.ndarray]:
+        """Every other attribute of a block of records, by name."""
+        return self.codec.columns(self.header, rec)
+
+    def schema(self) -> dict[str, np.dtype]:
+        """Names and dtypes of :meth:`columns`."""
+        return self.codec.schema(self.header)
+
+
+class CloudReader(_Source):
+    """Sequential reader of a point-cloud file: the streaming API.
+
+    Attributes
+    ----------
+    count : int
+        the number of points in the file.
+    format : str
+        'las', 'laz', 'ply', 'xyz' or 'off'.
+    """
+
+    def __init__(self, codec: Codec, path: Path, header: Any, count: int, fmt: str):
+        self.codec, self.path, self.header = codec, path, header
+        self.count, self.format = int(count), fmt
+        self.position = 0
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    def _read(self, m: int) -> Any:
+        raise NotImplementedError
+
+    def read(self, m: int) -> Any:
+        """The next ``min(m, left)`` points as records of the format."""
+        m = min(m, self.count - self.position)
+        rec = self._read(m)
+        self.position += m
+        return rec
+
+    def iter_chunks(self, n: int) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield ``(start_index, xyz (m, 3) float64)`` in file order, ``m <= n``."""
+        if n < 1:
+            raise ValueError("chunk size must be >= 1")
+        while self.position < self.count:
+            start = self.position
+            yield start, self.xyz(self.read(n))
+
+    def copy_rest(self, out) -> None:
+        """Copy what follows the points (other PLY elements, OFF faces) to ``out``."""
+
+    def close(self) -> None:
+        """Close the file."""
+
+    def __enter__(self) -> CloudReader:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+@dataclass
+class Cloud:
+    """A whole point cloud in memory, with what it takes to write its attributes back.
+
+    Attributes
+    ----------
+    points : (N, 3) float64
+        positions.
+    format : str
+        the format read: 'las', 'laz', 'ply', 'xyz' or 'off'.
+    path : Path or None
+        the file it came from.
+    """
+
+    points: np.ndarray
+    format: str
+    path: Path | None
+    header: Any = field(repr=False)
+    records: Any = field(repr=False)
+    codec: Codec = field(repr=False)
+    trailer: bytes = field(default=b"", repr=False)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    @property
+    def attributes(self) -> dict[str, np.ndarray]:
+        """Every non-position attribute by name (LAS dimensions, PLY properties, columns)."""
+        return self.codec.columns(self.header, self.records)
+
+
+class _MemorySource(_Source):
+    """The records of a :class:`Cloud`, served like a reader re-reading its file."""
+
+    def __init__(self, cloud: Cloud):
+        self.cloud, self.codec, self.header = cloud, cloud.codec, cloud.header
+        self.count, self.format = len(cloud.points), cloud.format
+        self.path = cloud.path or Path("<memory>")
+        self.name = self.path.name
+        self.position = 0
+
+    def read(self, m: int) -> Any:
+        rec = self.codec.take(self.cloud.records, self.position, self.position + m)
+        self.position = min(self.position + m, self.count)
+        return rec
+
+    def copy_rest(self, out) -> None:
+        out.write(self.cloud.trailer)
+
+    def close(self) -> None:
+        pass
+
+
+Source = CloudReader | _MemorySource
+
+
+def _exists(path: Path) -> None:
+    if not path.exists():
+        raise InvalidInput(f"{path}: no such file")
+    if path.is_dir():
+        raise InvalidInput(f"{path}: is a folder, not a point-cloud file")
+
+
+def open_reader(path: str | os.PathLike) -> CloudReader:
+    """Open a point-cloud file for sequential reading (format from the extension).
+
+    Raises
+    ------
+    UnsupportedFormat
+        unknown extension or format variant.
+    CorruptInput
+        empty, truncated or malformed file.
+    """
+    path = Path(path)
+    codec = codec_for(path)
+    _exists(path)
+    try:
+        return codec.open(path)
+    except OSError as exc:
+        raise InvalidInput(f"cannot read {path}: {exc.strerror or exc}") from None
+
+
+def read_cloud(path: str | os.PathLike) -> Cloud:
+    """Read a whole point cloud: positions plus every other attribute.
+
+    Examples
+    --------
+    >>> cloud = read_cloud("points.laz")  # doctest: +SKIP
+    >>> cloud.points.shape  # doctest: +SKIP
+    (110000, 3)
+    """
+    with open_reader(path) as reader:
+        rec = reader.read(reader.count)
+        rest = io.BytesIO()
+        reader.copy_rest(rest)
+        return Cloud(points=reader.xyz(rec), format=reader.format, path=reader.path,
+                     header=reader.header, records=rec, codec=reader.codec,
+                     trailer=rest.getvalue())
+
+
+# -- writing ------------------------------------------------------------------------------
+
+def _column(values, m: int, what: str, width: int | None) -> np.ndarray:
+    a = np.asarray(values, dtype=np.float64)
+    shape = (m,) if width is None else (m, width)
+    if a.shape != shape:
+        raise InvalidInput(f"{what} must have shape {shape}, got {a.shape}")
+    return a
+
+
+class CloudWriter:
+    """Writes a new file point chunk by point chunk, copying every other attribute of a
+    source (re-read in step), renamed into place on :meth:`close`.
+
+    Use as a context manager: an exception inside the block removes the temporary file
+    and leaves no output.
+    """
+
+    def __init__(self, dst: str | os.PathLike, source: Source, *, normals: bool = False,
+                 outlier_score: bool = False, bounds=None, own_source: bool = False):
+        self.dst = Path(dst)
+        self.source, self._own = source, own_source
+        self.written = 0
+        self._done = False
+        try:
+            codec = codec_for(self.dst)
+            if bounds is not None:
+                lo, hi = (np.asarray(b, dtype=np.float64).reshape(3) for b in bounds)
+                if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+                    raise InvalidInput(f"bounds must be finite, got {bounds}")
+                bounds = (lo, hi)
+            self.opts = WriteOptions(self.dst, normals=normals,
+                                     outlier_score=outlier_score, bounds=bounds)
+            self._file = AtomicFile(self.dst)
+        except BaseException:
+            self._close_source()
+            raise
+        try:
+            self._impl = codec.writer(self._file.path, source, self.opts)
+        except BaseException:
+            self._file.discard()
+            self._close_source()
+            raise
+
+    def _close_source(self) -> None:
+        if self._own:
+            self.source.close()
+
+    @contextmanager
+    def _aborting(self) -> Iterator[None]:
+        """Any failure inside removes the temporary file; OS errors become one line."""
+        try:
+            yield
+        except OSError as exc:
+            self.abort()
+            raise MRPCAError(f"cannot write {self.dst}: {exc.strerror or exc}") from None
+        except BaseException:
+            self.abort()
+            raise
+
+    def write(self, xyz, normals=None, outlier_score=None) -> None:
+        """Write the next chunk of positions (and normals / outlier scores if opened so)."""
+        if self._done:
+            raise MRPCAError(f"{self.dst}: writer already closed")
+        with self._aborting():
+            xyz = _column(xyz, len(xyz), "positions", 3)
+            m = len(xyz)
+            if not np.isfinite(xyz).all():
+                raise InvalidInput(f"{self.dst}: positions contain NaN or infinite values")
+            for flag, value, what in ((self.opts.normals, normals, "normals"),
+                                      (self.opts.outlier_score, outlier_score,
+                                       "outlier_score")):
+                if flag and value is None:
+                    raise InvalidInput(f"{what} were requested when opening the writer "
+                                       "but not given")
+            normals = None if not self.opts.normals else _column(normals, m, "normals", 3)
+            outlier_score = None if not self.opts.outlier_score else \
+                _column(outlier_score, m, "outlier_score", None)
+            if self.written + m > self.source.count:
+                raise InvalidInput(f"{self.dst}: more points written ({self.written + m}) "
+                                   f"than the source has ({self.source.count})")
+            rec = self.source.read(m)
+            self._impl.write(rec, xyz, normals, outlier_score)
+            self.written += m
+
+    def close(self) -> None:
+        """Finish the file and rename it into place."""
+        if self._done:
+            return
+        with self._aborting():
+            if self.written != self.source.count:
+                raise InvalidInput(f"{self.dst}: only {self.written} of the source's "
+                                   f"{self.source.count} points were written")
+            self._impl.finish(self.source)
+            self._file.commit()
+        self._done = True
+        self._close_source()
+
+    def abort(self) -> None:
+        """Give up: close and remove the temporary file; no output is left."""
+        if self._done:
+            return
+        self._done = True
+        try:
+            self._impl.abort()
+        finally:
+            self._file.discard()
+            self._close_source()
+
+    def __enter__(self) -> CloudWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def open_writer(dst: str | os.PathLike, src: str | os.PathLike | Cloud, *,
+                normals: bool = False, outlier_score: bool = False,
+                bounds=None) -> CloudWriter:
+    """Open a streaming writer of ``dst`` whose other attributes come from ``src``.
+
+    Parameters
+    ----------
+    dst : path
+        output file; the format comes from its extension.
+    src : path or Cloud
+        the source file (re-read chunk by chunk, in step with :meth:`CloudWriter.write`)
+        or an in-memory cloud.
+    normals, outlier_score : bool
+        add (or overwrite) the normal and outlier-score attributes.
+    bounds : ((3,), (3,)) array_like, optional
+        lower and upper corners of all the new positions: lets the LAS writer move the
+        offset before the first chunk if the new coordinates would not fit in 32 bits.
+    """
+    if isinstance(src, Cloud):
+        return CloudWriter(dst, _MemorySource(src), normals=normals,
+                           outlier_score=outlier_score, bounds=bounds)
+    return CloudWriter(dst, open_reader(src), normals=normals, outlier_score=outlier_score,
+                       bounds=bounds, own_source=True)
+
+
+def write_cloud(path: str | os.PathLike, cloud: Cloud, positions, normals=None,
+                outlier_score=None) -> None:
+    """Write ``positions`` with every other attribute of ``cloud`` (atomic).
+
+    Parameters
+    ----------
+    path : path
+        output file; the format comes from its extension.
+    cloud : Cloud
+        as returned by :func:`read_cloud`.
+    positions : (N, 3) float64
+    normals : (N, 3) float64, optional
+        written as extra attributes (normal_x/y/z in LAS, nx/ny/nz elsewhere).
+    outlier_score : (N,) float64, optional
+        written as the ``mrpca_outlier`` attribute.
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.ndim != 2 or pos.shape != (len(cloud), 3):
+        raise InvalidInput(f"positions must have shape ({len(cloud)}, 3), got {pos.shape}")
+    finite = len(pos) and np.isfinite(pos).all()
+    bounds = (pos.min(axis=0), pos.max(axis=0)) if finite else None
+    with open_writer(path, cloud, normals=normals is not None,
+                     outlier_score=outlier_score is not None, bounds=bounds) as w:
+        w.write(pos, normals, outlier_score)

@@ -1,0 +1,356 @@
+"""LAS and LAZ through laspy (lazrs backend).
+
+Only X/Y/Z change: every other dimension (standard and extra bytes) is copied byte for
+byte, in the file's point order, with its VLRs, EVLRs and CRS; the new coordinates are
+re-quantised to the file's scale. When they would not fit the 32-bit integers with the
+file's offset, the offset is moved (on the file's own quantisation grid) and a
+:class:`~mrpca.core.io.FormatWarning` says so; header bounds are recomputed.
+
+COPC input is written as plain LAS/LAZ: its hierarchy EVLR indexes compressed chunks by
+octree node, which new positions invalidate, so the COPC info VLR and hierarchy EVLR
+are dropped (with a warning).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import warnings
+from pathlib import Path
+
+import laspy
+import numpy as np
+from laspy.point.format import ExtraBytesParams
+from laspy.point.record import ScaleAwarePointRecord
+from laspy.vlrs.vlrlist import VLRList
+
+from ..errors import CorruptInput, InvalidInput, MRPCAError
+from .base import CloudReader, Codec, FormatWarning, FormatWriter, WriteOptions, register
+
+__all__ = ["LasCodec"]
+
+_I32 = (np.iinfo(np.int32).min, np.iinfo(np.int32).max)
+_XYZ = ("X", "Y", "Z")
+_EXTRA_TYPES = {np.dtype(t) for t in ("u1", "i1", "u2", "i2", "u4", "i4", "u8", "i8", "f4",
+                                      "f8")}
+
+
+def _is_copc(vlr) -> bool:
+    return getattr(vlr, "user_id", "") == "copc"
+
+
+class _LasReader(CloudReader):
+    def __init__(self, codec, path, fh, las: laspy.LasReader, fmt: str):
+        super().__init__(codec, path, las.header, las.header.point_count, fmt)
+        self._fh, self._las = fh, las
+
+    def _read(self, m: int):
+        try:
+            rec = self._las.read_points(m)
+        except MRPCAError:
+            raise
+        except Exception as exc:
+            raise CorruptInput(f"{self.name}: corrupt or truncated point data after point "
+                               f"{self.position} (the header says {self.count} points): "
+                               f"{exc}") from None
+        if len(rec) < m:
+            raise CorruptInput(f"{self.name}: truncated: the header says {self.count} points "
+                               f"but the file ends after {self.position + len(rec)}")
+        return rec
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def _check_size(name: str, fh, header: laspy.LasHeader, size: int) -> None:
+    n, start = header.point_count, header.offset_to_point_data
+    if not header.are_points_compressed:
+        rec = header.point_format.size
+        if start + n * rec > size:
+            have = max(0, (size - start) // rec)
+            raise CorruptInput(f"{name}: truncated: the header says {n} points but the file "
+                               f"ends after {have}")
+        return
+    if n == 0:
+        return
+    # LAZ: the first 8 bytes of the point data give the chunk table's position
+    fh.seek(start)
+    raw = fh.read(8)
+    table = int.from_bytes(raw, "little", signed=True) if len(raw) == 8 else size + 1
+    if table > size or table == 0:
+        raise CorruptInput(f"{name}: truncated: the header says {n} points but the file "
+                           f"ends at byte {size}, before its compressed data is complete "
+                           f"(chunk table expected at byte {table})")
+
+
+class LasCodec(Codec):
+    name = "las"
+    extensions = (".las", ".laz")
+    normal_names = ("normal_x", "normal_y", "normal_z")
+
+    def open(self, path: Path) -> CloudReader:
+        size = path.stat().st_size
+        if size == 0:
+            raise CorruptInput(f"{path.name}: the file is empty")
+        fh = open(path, "rb")
+        try:
+            try:
+                las = laspy.LasReader(fh, closefd=False)
+            except Exception as exc:
+                raise CorruptInput(f"{path.name}: not a valid LAS/LAZ file: {exc}") from None
+            _check_size(path.name, fh, las.header, size)
+            fh.seek(las.header.offset_to_point_data)
+        except BaseException:
+            fh.close()
+            raise
+        fmt = "laz" if las.header.are_points_compressed else "las"
+        return _LasReader(self, path, fh, las, fmt)
+
+    def xyz(self, header, rec) -> np.ndarray:
+        raw = np.stack([rec.array[d] for d in _XYZ], axis=1)
+        return raw * np.asarray(rec.scales) + np.asarray(rec.offsets)
+
+    def columns(self, header, rec) -> dict[str, np.ndarray]:
+        out = {}
+        for dim in rec.point_format.dimensions:
+            if dim.name in _XYZ:
+                continue
+            v = np.asarray(rec[dim.name])
+            if v.ndim == 2:
+                out.update((f"{dim.name}_{i}", v[:, i]) for i in range(v.shape[1]))
+            else:
+                out[dim.name] = v
+        return out
+
+    def schema(self, header) -> dict[str, np.dtype]:
+        empty = ScaleAwarePointRecord.zeros(1, header=header)
+        return {k: v.dtype for k, v in self.columns(header, empty).items()}
+
+    def take(self, rec, start, stop):
+        return rec[start:stop]
+
+    def writer(self, path: Path, source, opts: WriteOptions) -> FormatWriter:
+        return _LasWriter(self, path, source, opts)
+
+
+def _source_bounds(source) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of a source's own positions, by one streaming pass over its file."""
+    from .base import open_reader
+
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    with open_reader(source.path) as r:
+        for _, xyz in r.iter_chunks(1 << 20):
+            lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
+    pad = 0.05 * (hi - lo).max()
+    return lo - pad, hi + pad
+
+
+def _fit_offsets(header: laspy.LasHeader, bounds, name: str) -> None:
+    """Move the offsets (on the scale's grid) when ``bounds`` would overflow 32 bits."""
+    lo, hi = bounds
+    scales, old = np.asarray(header.scales), np.asarray(header.offsets, dtype=np.float64)
+    new = old.copy()
+    for a in range(3):
+        qlo = np.round((lo[a] - old[a]) / scales[a])
+        qhi = np.round((hi[a] - old[a]) / scales[a])
+        if _I32[0] <= qlo and qhi <= _I32[1]:
+            continue
+        if (hi[a] - lo[a]) / scales[a] > _I32[1] - _I32[0] - 2:
+            raise InvalidInput(f"{name}: the new coordinates span {hi[a] - lo[a]:g} on "
+                               f"{'xyz'[a]}, more than 32-bit integers at the file's scale "
+                               f"{scales[a]:g} can store")
+        new[a] = old[a] + scales[a] * np.round((0.5 * (lo[a] + hi[a]) - old[a]) / scales[a])
+    if (new != old).any():
+        warnings.warn(f"{name}: the new coordinates do not fit the file's 32-bit integers "
+                      f"with offsets {tuple(old.tolist())}; offsets moved to "
+                      f"{tuple(new.tolist())} (scale unchanged)", FormatWarning,
+                      stacklevel=2)
+        header.offsets = new
+
+
+def _foreign_scale(bounds) -> tuple[np.ndarray, np.ndarray]:
+    """Scale and offset for a file made from another format: >= 1e7 steps over the extent."""
+    lo, hi = bounds
+    extent = float((hi - lo).max()) or 1.0
+    scale = 10.0 ** math.floor(math.log10(extent / 1e7))
+    return np.full(3, scale), np.round(0.5 * (lo + hi) / scale) * scale
+
+
+def _cast(values: np.ndarray, dtype: np.dtype, top: int | None = None) -> np.ndarray:
+    values = np.asarray(values)
+    if dtype.kind in "ui":
+        info = np.iinfo(dtype)
+        hi = info.max if top is None else top
+        if values.dtype.kind == "f":
+            values = np.rint(np.nan_to_num(values))
+        return np.clip(values, info.min, hi).astype(dtype)
+    return values.astype(dtype)
+
+
+class _LasWriter(FormatWriter):
+    def __init__(self, codec: LasCodec, path: Path, source, opts: WriteOptions):
+        self.codec, self.name, self.source = codec, opts.dst.name, source
+        self.same = source.codec is codec
+        self.evlrs: list = []
+        if self.same:
+            header = self._same_header(source, opts)
+        else:
+            header = self._foreign_header(source, opts)
+        self._fh = open(path, "wb")
+        try:
+            self._w = laspy.LasWriter(self._fh, header, do_compress=opts.suffix == ".laz",
+                                      closefd=False)
+        except BaseException:
+            self._fh.close()
+            raise
+        self.header = self._w.header
+        self.pf = self.header.point_format
+        self.scales = np.asarray(self.header.scales)
+        self.offsets = np.asarray(self.header.offsets)
+        self.stats = _ExtraStats(self.header)
+
+    # -- headers -----------------------------------------------------------------------
+    def _same_header(self, source, opts: WriteOptions) -> laspy.LasHeader:
+        h = copy.deepcopy(source.header)
+        evlrs = list(source.header.evlrs or [])
+        if any(_is_copc(v) for v in h.vlrs) or any(_is_copc(v) for v in evlrs):
+            kind = "LAZ" if opts.suffix == ".laz" else "LAS"
+            warnings.warn(f"{source.name} is a COPC file: {self.name} is written as plain "
+                          f"{kind} (new positions invalidate the COPC octree index); the "
+                          "COPC info VLR and hierarchy EVLR are dropped", FormatWarning,
+                          stacklevel=2)
+            h.vlrs = [v for v in h.vlrs if not _is_copc(v)]
+            evlrs = [v for v in evlrs if not _is_copc(v)]
+        self.evlrs = evlrs
+        new = self.codec.added(set(h.point_format.dimension_names), opts)
+        if new:
+            h.add_extra_dims([ExtraBytesParams(n, "f4") for n in new])
+        self.src_size = source.header.point_format.size
+        if opts.bounds is not None:
+            _fit_offsets(h, opts.bounds, self.name)
+        return h
+
+    def _foreign_header(self, source, opts: WriteOptions) -> laspy.LasHeader:
+        schema, self.rename = self.codec.foreign(source)
+        rgb = {"red", "green", "blue"} <= set(schema)
+        gps = "gps_time" in schema
+        pf = (3 if gps else 2) if rgb else (1 if gps else 0)
+        h = laspy.LasHeader(version="1.2", point_format=pf)
+        standard = set(h.point_format.dimension_names) - set(_XYZ)
+        # a foreign attribute named like a standard dimension is stored in it
+        self.standard = {n for n in schema if n in standard}
+        extras, dropped = [], []
+        for n, dt in schema.items():
+            if n in self.standard:
+                continue
+            dt = np.dtype(np.uint8) if dt.kind == "b" else np.dtype(dt)
+            if dt.newbyteorder("=") not in _EXTRA_TYPES or len(n.encode()) > 32:
+                dropped.append(n)
+                continue
+            extras.append(ExtraBytesParams(n, dt.newbyteorder("=")))
+        extras += [ExtraBytesParams(n, "f4") for n in self.codec.added(set(schema), opts)]
+        if dropped:
+            warnings.warn(f"{self.name}: attributes not representable in LAS dropped: "
+                          f"{', '.join(dropped)}", FormatWarning, stacklevel=2)
+        if extras:
+            h.add_extra_dims(extras)
+        self.kept = self.standard | {e.name for e in extras}
+        bounds = opts.bounds if opts.bounds is not None else _source_bounds(source)
+        h.scales, h.offsets = _foreign_scale(bounds)
+        self.u8_colour = {n for n in ("red", "green", "blue")
+                          if n in self.standard and schema[n] == np.uint8}
+        return h
+
+    # -- points ------------------------------------------------------------------------
+    def _quantise(self, xyz: np.ndarray) -> np.ndarray:
+        q = np.round((xyz - self.offsets) / self.scales)
+        bad = (q < _I32[0]) | (q > _I32[1])
+        if bad.any():
+            i, a = np.argwhere(bad)[0]
+            raise InvalidInput(
+                f"{self.name}: coordinate {xyz[i, a]!r} on {'xyz'[a]} does not fit LAS "
+                f"32-bit integers with scale {self.scales[a]:g} and offset "
+                f"{self.offsets[a]:g}; give the writer the bounds of the new positions so "
+                "that it can move the offset first")
+        return q.astype(np.int32)
+
+    def write(self, rec, xyz, normals, score) -> None:
+        m = len(xyz)
+        arr = np.zeros(m, dtype=self.pf.dtype())
+        out = ScaleAwarePointRecord(arr, self.pf, self.scales, self.offsets)
+        if self.same:
+            src = np.ascontiguousarray(rec.array)
+            # every source dimension, bit for bit: the new format only appends extra bytes
+            arr.view(np.uint8).reshape(m, -1)[:, :self.src_size] = \
+                src.view(np.uint8).reshape(m, -1)
+        else:
+            cols = {self.rename.get(k, k): v for k, v in self.source.columns(rec).items()}
+            for n in self.kept & set(cols):
+                v = cols[n]
+                if n in self.u8_colour:
+                    v = v.astype(np.uint16) * 257
+                field = out[n]
+                # bit fields hold less than their byte: clip to what they hold
+                top = getattr(field, "max_value_allowed", None)
+                field[:] = _cast(v, np.asarray(field).dtype, top)
+        q = self._quantise(xyz)
+        for a, d in enumerate(_XYZ):
+            arr[d] = q[:, a]
+        for n, v in self.codec.outputs(normals, score).items():
+            out[n][:] = v
+        self.stats.grow(arr)
+        self._w.write_points(out)
+
+    def finish(self, source) -> None:
+        self.stats.store()
+        if self.evlrs:
+            self._w.write_evlrs(VLRList(self.evlrs))
+        self._w.close()
+        self._fh.close()
+
+    def abort(self) -> None:
+        self._fh.close()
+
+
+class _ExtraStats:
+    """The min/max statistics of the extra-bytes VLR, tracked over every chunk.
+
+    laspy 2.7 takes element 0 of each chunk instead of its minimum for scalar extra
+    dimensions, which makes the header depend on the chunk size; we keep our own figures
+    and store them before the header is written.
+    """
+
+    def __init__(self, header: laspy.LasHeader):
+        vlrs = header.vlrs.get("ExtraBytesVlr")
+        structs = vlrs[0].extra_bytes_structs if vlrs else []
+        self.items = []
+        for s in structs:
+            if s.data_type == 0 or not hasattr(s, "_raw_min") or \
+                    not (s.min_is_relevant() or s.max_is_relevant()):
+                continue
+            k = s.num_elements()
+            self.items.append((s, s.format_name(), k,
+                               np.full(k, np.inf), np.full(k, -np.inf)))
+
+    def grow(self, arr: np.ndarray) -> None:
+        for s, name, k, lo, hi in self.items:
+            raw = arr[name].reshape(len(arr), k).astype(np.float64)
+            if s.no_data is not None:
+                raw = np.where(raw == np.asarray(s.no_data[:k], dtype=np.float64), np.nan,
+                               raw)
+            if len(raw) and not np.isnan(raw).all():
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)  # all-nan columns
+                    np.fmin(lo, np.nanmin(raw, axis=0), out=lo)
+                    np.fmax(hi, np.nanmax(raw, axis=0), out=hi)
+
+    def store(self) -> None:
+        for s, _, _k, lo, hi in self.items:
+            for relevant, raw, v in ((s.min_is_relevant(), s._raw_min, lo),
+                                     (s.max_is_relevant(), s._raw_max, hi)):
+                if relevant and np.isfinite(v).all():
+                    dest = raw()
+                    dest[:] = v.astype(dest.dtype)
+
+
+register(LasCodec())

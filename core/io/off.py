@@ -1,0 +1,134 @@
+"""OFF (Geomview Object File Format) clouds and meshes: OFF, NOFF, COFF, CNOFF, STOFF ...
+
+The vertices are the points; per-vertex normals (``N``), colours (``C``) and texture
+coordinates (``ST``) are kept as named columns (``nx ny nz``, ``red green blue [alpha]``,
+``s t``), and the faces are copied verbatim. Normals, when asked for, are written as the
+``N`` columns (the file becomes NOFF). OFF has no place for an outlier score.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+from pathlib import Path
+
+from ..errors import CorruptInput, UnsupportedFormat
+from .base import CloudReader, FormatWarning, FormatWriter, WriteOptions, register
+from .xyz import TableWriter, TextCodec, TextHeader, TextReader, _is_number
+
+__all__ = ["OffCodec", "OffHeader", "read_off_header"]
+
+_KEYWORD = re.compile(r"^(ST)?(C)?(N)?(4)?(n)?OFF$")
+
+
+class OffHeader(TextHeader):
+    """A text table of vertices plus the OFF keyword and element counts."""
+
+    def __init__(self, name, ncols, names, numeric, *, st, c, n, nv, nf, ne, lines):
+        super().__init__(name, ncols, (0, 1, 2), names, None, numeric)
+        self.st, self.c, self.n = st, c, n
+        self.nv, self.nf, self.ne, self.lines = nv, nf, ne, lines
+
+    def keyword(self, normals: bool) -> str:
+        return ("ST" if self.st else "") + ("C" if self.c else "") + \
+            ("N" if self.n or normals else "") + "OFF"
+
+
+def _tokens(path: Path):
+    """(line number, tokens) of the non-comment lines at the top of an OFF file."""
+    with open(path, encoding="utf-8-sig", newline=None) as fh:
+        try:
+            for i, line in enumerate(fh):
+                words = line.split("#", 1)[0].split()
+                if words:
+                    yield i, words
+        except UnicodeDecodeError:
+            raise CorruptInput(f"{path.name}: not a text file") from None
+
+
+def read_off_header(path: Path) -> OffHeader:
+    """Parse an OFF header: keyword, counts and the first vertex's width."""
+    if path.stat().st_size == 0:
+        raise CorruptInput(f"{path.name}: the file is empty")
+    it = _tokens(path)
+    try:
+        line, words = next(it)
+        m = _KEYWORD.match(words[0])
+        if not m:
+            raise CorruptInput(f"{path.name}: not an OFF file (it starts with {words[0]!r})")
+        if m.group(4) or m.group(5):
+            raise UnsupportedFormat(f"{path.name}: {words[0]} (4-D or n-D OFF) is not "
+                                    "supported")
+        counts = words[1:]
+        if not counts:
+            line, counts = next(it)
+        nv, nf, ne = (int(c) for c in (counts + ["0", "0"])[:3])
+        first_line, first = next(it) if nv else (line, ["0"] * 3)
+    except StopIteration:
+        raise CorruptInput(f"{path.name}: the OFF header is incomplete") from None
+    except ValueError:
+        raise CorruptInput(f"{path.name}: malformed OFF counts line {counts!r}") from None
+    if nv < 0 or nf < 0:
+        raise CorruptInput(f"{path.name}: negative element counts {nv} {nf}")
+    st, c, n = bool(m.group(1)), bool(m.group(2)), bool(m.group(3))
+    width = len(first)
+    names = ["x", "y", "z"] + (["nx", "ny", "nz"] if n else [])
+    if c:
+        ncol = max(3, min(4, width - len(names) - (2 if st else 0)))
+        names += ["red", "green", "blue", "alpha"][:ncol]
+    if st:
+        names += ["s", "t"]
+    names += [f"col{i}" for i in range(len(names), width)]
+    if width < len(names) or width < 3:
+        raise CorruptInput(f"{path.name}: line {first_line + 1}: a {words[0]} vertex needs "
+                           f"{len(names)} values, found {width}")
+    return OffHeader(path.name, width, names, tuple(_is_number(t) for t in first), st=st,
+                     c=c, n=n, nv=nv, nf=nf, ne=ne, lines=line + 1)
+
+
+class OffCodec(TextCodec):
+    name = "off"
+    extensions = (".off",)
+
+    def open(self, path: Path) -> CloudReader:
+        h = read_off_header(path)
+        return TextReader(self, path, h, h.nv, h.lines, "off")
+
+    def dropped(self, header) -> str | None:
+        return f"{header.nf} faces" if header.nf else None
+
+    def writer(self, path: Path, source, opts: WriteOptions) -> FormatWriter:
+        if opts.outlier_score:
+            raise UnsupportedFormat(f"{opts.dst.name}: OFF has no place for the outlier "
+                                    "score; write .ply, .las/.laz or .xyz instead")
+        if source.codec is self:
+            h = source.header
+            layout: list[tuple[str, object]] = [("xyz", a) for a in range(3)]
+            if opts.normals:
+                layout += [("new", n) for n in self.normal_names]
+            elif h.n:
+                layout += [("tok", i) for i in (3, 4, 5)]
+            layout += [("tok", i) for i in range(6 if h.n else 3, h.ncols)]
+            head = [h.keyword(opts.normals), f"{h.nv} {h.nf} {h.ne}"]
+            return _OffWriter(self, path, source, layout, head, " ")
+        schema, _ = self.foreign(source)
+        kept = [n for n in schema if n not in self.normal_names or not opts.normals]
+        lost = source.codec.dropped(source.header)
+        if kept or lost:
+            warnings.warn(f"{opts.dst.name}: not representable in OFF, dropped: "
+                          f"{', '.join(kept + ([lost] if lost else []))}", FormatWarning,
+                          stacklevel=3)
+        layout = [("xyz", a) for a in range(3)]
+        layout += [("new", n) for n in self.normal_names] if opts.normals else []
+        head = ["NOFF" if opts.normals else "OFF", f"{source.count} 0 0"]
+        return TableWriter(self, path, source, layout, head, " ")
+
+
+class _OffWriter(TableWriter):
+    def finish(self, source) -> None:
+        self._fh.flush()
+        source.copy_rest(self._fh.buffer)
+        self._fh.close()
+
+
+register(OffCodec())

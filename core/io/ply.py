@@ -1,0 +1,304 @@
+"""PLY: ASCII, binary little-endian and binary big-endian.
+
+The vertex element's properties (colours, normals, anything) are kept with their types;
+the other elements (faces, edges ...) are copied verbatim, so PLY -> PLY keeps the
+input's encoding. Positions are stored in the type the file declares for x, y, z.
+Files made from another format are binary little-endian with double x, y, z.
+"""
+
+from __future__ import annotations
+
+import shutil
+import warnings
+from collections import deque
+from dataclasses import dataclass, field, replace
+from itertools import islice
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import CorruptInput, MRPCAError, UnsupportedFormat
+from .base import CloudReader, Codec, FormatWarning, FormatWriter, WriteOptions, register
+from .tables import RowReader, format_rows, text_io
+
+__all__ = ["PlyCodec", "PlyElement", "PlyHeader", "read_header"]
+
+_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
+          "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
+          "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4", "double": "f8",
+          "float64": "f8"}
+_NAMES = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int",
+          "u4": "uint", "f4": "float", "f8": "double"}
+_ENCODINGS = {"ascii": "=", "binary_little_endian": "<", "binary_big_endian": ">"}
+_MAX_HEADER = 1 << 20
+
+
+@dataclass
+class PlyElement:
+    """One element of a PLY header: its properties as (name, type, list count type)."""
+
+    name: str
+    count: int
+    props: list[tuple[str, str, str | None]] = field(default_factory=list)
+
+    def has_lists(self) -> bool:
+        return any(p[2] is not None for p in self.props)
+
+    def dtype(self, encoding: str) -> np.dtype:
+        order = _ENCODINGS[encoding]
+        return np.dtype([(n, order + _TYPES[t]) for n, t, _ in self.props])
+
+    def lines(self) -> list[str]:
+        out = [f"element {self.name} {self.count}"]
+        for n, t, c in self.props:
+            out.append(f"property list {c} {t} {n}" if c else f"property {t} {n}")
+        return out
+
+
+@dataclass
+class PlyHeader:
+    """A parsed PLY header and where its data lie."""
+
+    encoding: str
+    comments: list[str]
+    elements: list[PlyElement]
+    vertex: int          # index of the vertex element
+    body: int            # byte offset of the first element's data
+    lines: int = 0       # number of header lines
+
+    @property
+    def vertices(self) -> PlyElement:
+        return self.elements[self.vertex]
+
+    def text(self) -> bytes:
+        lines = ["ply", f"format {self.encoding} 1.0", *self.comments]
+        for e in self.elements:
+            lines += e.lines()
+        return ("\n".join(lines) + "\nend_header\n").encode("ascii")
+
+
+def read_header(fh, name: str) -> PlyHeader:
+    """Parse the header of an open binary PLY file, leaving ``fh`` at the data."""
+    first = fh.readline()
+    if not first:
+        raise CorruptInput(f"{name}: the file is empty")
+    if first.strip() != b"ply":
+        raise CorruptInput(f"{name}: not a PLY file (it does not start with 'ply')")
+    encoding, comments, elements = None, [], []
+    nlines = 1
+    while True:
+        raw = fh.readline()
+        nlines += 1
+        if not raw or fh.tell() > _MAX_HEADER:
+            raise CorruptInput(f"{name}: the PLY header has no end_header line")
+        try:
+            line = raw.decode("ascii").strip()
+        except UnicodeDecodeError:
+            raise CorruptInput(f"{name}: the PLY header is not ASCII text") from None
+        words = line.split()
+        if not words:
+            continue
+        key = words[0]
+        try:
+            if key == "end_header":
+                break
+            if key in ("comment", "obj_info"):
+                comments.append(line)
+            elif key == "format":
+                encoding = words[1]
+                if encoding not in _ENCODINGS:
+                    raise UnsupportedFormat(f"{name}: unknown PLY format {encoding!r}")
+            elif key == "element":
+                elements.append(PlyElement(words[1], int(words[2])))
+            elif key == "property":
+                if not elements:
+                    raise ValueError("a property before any element")
+                if words[1] == "list":
+                    c, t, n = words[2], words[3], words[4]
+                    if c not in _TYPES or t not in _TYPES:
+                        raise ValueError(f"unknown type in {line!r}")
+                    elements[-1].props.append((n, t, c))
+                else:
+                    if words[1] not in _TYPES:
+                        raise ValueError(f"unknown property type {words[1]!r}")
+                    elements[-1].props.append((words[2], words[1], None))
+            else:
+                raise ValueError(f"unexpected header line {line!r}")
+        except MRPCAError:
+            raise
+        except (IndexError, ValueError) as exc:
+            raise CorruptInput(f"{name}: malformed PLY header: {exc}") from None
+    if encoding is None:
+        raise CorruptInput(f"{name}: the PLY header has no format line")
+    names = [e.name for e in elements]
+    if "vertex" not in names:
+        raise CorruptInput(f"{name}: the PLY file has no vertex element")
+    v = names.index("vertex")
+    vert = elements[v]
+    if vert.has_lists():
+        raise UnsupportedFormat(f"{name}: PLY vertex elements with list properties are "
+                                "not supported")
+    missing = {"x", "y", "z"} - {p[0] for p in vert.props}
+    if missing:
+        raise CorruptInput(f"{name}: the PLY vertex element has no "
+                           f"{'/'.join(sorted(missing))} property")
+    return PlyHeader(encoding, comments, elements, v, fh.tell(), nlines)
+
+
+class _PlyReader(CloudReader):
+    def __init__(self, codec, path: Path):
+        self._fh = open(path, "rb")
+        try:
+            header = read_header(self._fh, path.name)
+            super().__init__(codec, path, header, header.vertices.count, "ply")
+            self.dtype = header.vertices.dtype(header.encoding)
+            self._skip_prefix(path.stat().st_size)
+        except BaseException:
+            self._fh.close()
+            raise
+
+    def _skip_prefix(self, size: int) -> None:
+        h = self.header
+        before = h.elements[:h.vertex]
+        if any(e.has_lists() for e in before):
+            raise UnsupportedFormat(f"{self.name}: PLY files whose vertex element follows "
+                                    "an element with list properties are not supported")
+        if h.encoding == "ascii":
+            self.text = text_io(self._fh, self.name)
+            skip = sum(e.count for e in before)
+            deque(islice(self.text, skip), maxlen=0)
+            self.rows = RowReader(self.text, self.name, dtype=np.float64,
+                                  ncols=len(h.vertices.props), line=h.lines + skip + 1,
+                                  expected=f"{self.count} vertices")
+            return
+        start = h.body + sum(e.count * e.dtype(h.encoding).itemsize for e in before)
+        end = start + self.count * self.dtype.itemsize
+        if end > size:
+            have = max(0, (size - start) // self.dtype.itemsize)
+            raise CorruptInput(f"{self.name}: truncated: the header says {self.count} "
+                               f"vertices but the file ends after {have}")
+        self._fh.seek(start)
+
+    def _read(self, m: int) -> np.ndarray:
+        if self.header.encoding != "ascii":
+            buf = self._fh.read(m * self.dtype.itemsize)
+            if len(buf) < m * self.dtype.itemsize:
+                raise CorruptInput(f"{self.name}: truncated: the header says {self.count} "
+                                   "vertices but the file ends after "
+                                   f"{self.position + len(buf) // self.dtype.itemsize}")
+            return np.frombuffer(buf, dtype=self.dtype)
+        rows = self.rows.read(m)
+        if len(rows) < m:
+            raise CorruptInput(f"{self.name}: truncated: the header says {self.count} "
+                               f"vertices but the file ends after {self.position + len(rows)}")
+        arr = np.empty(m, dtype=self.dtype)
+        for i, n in enumerate(self.dtype.names):
+            arr[n] = rows[:, i]
+        return arr
+
+    def copy_rest(self, out) -> None:
+        if self.header.encoding != "ascii":
+            shutil.copyfileobj(self._fh, out)
+            return
+        while chunk := self.text.read(1 << 20):
+            out.write(chunk.encode("utf-8"))
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def _ply_type(dtype: np.dtype) -> str | None:
+    """The PLY type storing ``dtype``: 64-bit integers (no PLY type) become double."""
+    dtype = np.dtype(dtype)
+    if dtype.kind == "b":
+        return "uchar"
+    code = dtype.newbyteorder("=").str[1:]
+    return "double" if code in ("i8", "u8") else _NAMES.get(code)
+
+
+class PlyCodec(Codec):
+    name = "ply"
+    extensions = (".ply",)
+
+    def open(self, path: Path) -> CloudReader:
+        return _PlyReader(self, path)
+
+    def xyz(self, header, rec) -> np.ndarray:
+        return np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float64)
+
+    def columns(self, header, rec) -> dict[str, np.ndarray]:
+        return {n: rec[n] for n in rec.dtype.names if n not in ("x", "y", "z")}
+
+    def schema(self, header) -> dict[str, np.dtype]:
+        dt = header.vertices.dtype(header.encoding)
+        return {n: dt[n] for n in dt.names if n not in ("x", "y", "z")}
+
+    def dropped(self, header) -> str | None:
+        others = [f"{e.count} {e.name}" for i, e in enumerate(header.elements)
+                  if i != header.vertex and e.count]
+        return ", ".join(others) or None
+
+    def writer(self, path: Path, source, opts: WriteOptions) -> FormatWriter:
+        return _PlyWriter(self, path, source, opts)
+
+
+class _PlyWriter(FormatWriter):
+    def __init__(self, codec: PlyCodec, path: Path, source, opts: WriteOptions):
+        self.codec, self.source = codec, source
+        self.same = source.codec is codec
+        if self.same:
+            src = source.header
+            if src.vertex:
+                raise UnsupportedFormat(f"{source.name}: writing PLY files whose vertex "
+                                        "element is not the first is not supported")
+            vert = replace(src.vertices, props=list(src.vertices.props))
+            self.rename: dict[str, str] = {}
+            existing = {p[0] for p in vert.props}
+            elements = [e if i != src.vertex else vert for i, e in enumerate(src.elements)]
+            header = PlyHeader(src.encoding, list(src.comments), elements, src.vertex, 0)
+        else:
+            schema, self.rename = codec.foreign(source)
+            props = [(n, "double", None) for n in ("x", "y", "z")]
+            dropped = [n for n, dt in schema.items() if _ply_type(dt) is None]
+            props += [(n, _ply_type(dt), None) for n, dt in schema.items()
+                      if _ply_type(dt) is not None]
+            lost = source.codec.dropped(source.header)
+            if dropped or lost:
+                what = ", ".join(dropped + ([lost] if lost else []))
+                warnings.warn(f"{opts.dst.name}: not representable in PLY, dropped: {what}",
+                              FormatWarning, stacklevel=3)
+            existing = {p[0] for p in props}
+            vert = PlyElement("vertex", source.count, props)
+            header = PlyHeader("binary_little_endian", [], [vert], 0, 0)
+        vert.props += [(n, "float", None) for n in codec.added(existing, opts)]
+        self.header = header
+        self.dtype = vert.dtype(header.encoding)
+        self._fh = open(path, "wb")
+        self._fh.write(header.text())
+
+    def write(self, rec, xyz, normals, score) -> None:
+        arr = np.empty(len(xyz), dtype=self.dtype)
+        cols = self.source.columns(rec)
+        for k, v in cols.items():
+            k = self.rename.get(k, k)
+            if k in self.dtype.names:
+                arr[k] = v
+        for a, n in enumerate("xyz"):
+            arr[n] = xyz[:, a]
+        for n, v in self.codec.outputs(normals, score).items():
+            arr[n] = v
+        if self.header.encoding == "ascii":
+            self._fh.write(format_rows([arr[n] for n in self.dtype.names]).encode("ascii"))
+        else:
+            self._fh.write(arr.tobytes())
+
+    def finish(self, source) -> None:
+        if self.same:
+            source.copy_rest(self._fh)
+        self._fh.close()
+
+    def abort(self) -> None:
+        self._fh.close()
+
+
+register(PlyCodec())

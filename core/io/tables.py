@@ -1,0 +1,200 @@
+"""Text tables in blocks of rows, vectorised: the parsing under XYZ/CSV, ASCII PLY and OFF.
+
+Rows are parsed by ``numpy.loadtxt`` a block at a time (never a Python loop over lines),
+formatted back with numpy's shortest round-trip float text, and ragged rows (polygon
+lists of OFF, OBJ and ASCII PLY) are split into a flat token array plus per-row counts.
+"""
+
+from __future__ import annotations
+
+import io
+import warnings
+from itertools import islice
+
+import numpy as np
+
+from ..errors import CorruptInput
+
+__all__ = ["RowReader", "format_rows", "ragged_rows", "counted_polygons", "fan_triangles",
+           "text_io"]
+
+
+def _loadtxt(lines: list[str], dtype, delimiter, comments, ncols):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
+        rows = np.loadtxt(lines, dtype=dtype, delimiter=delimiter, comments=comments,
+                          ndmin=2)
+    if rows.size == 0:
+        return np.empty((0, ncols or 0), dtype=rows.dtype)
+    if ncols is not None and rows.shape[1] != ncols:
+        raise ValueError(f"{rows.shape[1]} columns instead of {ncols}")
+    return rows
+
+
+class RowReader:
+    """Read rows of a delimited text table, ``m`` rows at a time.
+
+    Parameters
+    ----------
+    fh : text file object
+        positioned at the first row.
+    name : str
+        the file's name, for error messages.
+    dtype : numpy dtype
+        ``str`` keeps the exact tokens; ``float64`` parses numbers.
+    delimiter : str or None
+        ``None`` splits on whitespace.
+    comments : str or None
+        lines starting with it are skipped (blank lines always are).
+    ncols : int, optional
+        the number of columns every row must have.
+    line : int
+        the 1-based line number of the first row (for error messages).
+    expected : str, optional
+        what the header promises (``"1000 vertices"``), for the message when the file
+        ends in the middle of a row.
+    """
+
+    def __init__(self, fh, name: str, *, dtype=str, delimiter: str | None = None,
+                 comments: str | None = None, ncols: int | None = None, line: int = 1,
+                 expected: str | None = None):
+        self.fh, self.name, self.dtype = fh, name, dtype
+        self.delimiter, self.comments, self.ncols = delimiter, comments, ncols
+        self.line, self.expected = line, expected
+        self.eof = False
+        self.rows = 0
+
+    def _lines(self, n: int) -> list[str]:
+        try:
+            lines = list(islice(self.fh, n))
+        except UnicodeDecodeError as exc:
+            raise CorruptInput(f"{self.name}: not a text file near line {self.line} "
+                               f"({exc.reason})") from None
+        if len(lines) < n:
+            self.eof = True
+        return lines
+
+    def _parse(self, lines: list[str], first: int) -> np.ndarray:
+        try:
+            return _loadtxt(lines, self.dtype, self.delimiter, self.comments, self.ncols)
+        except ValueError as exc:
+            if len(lines) == 1:
+                if not lines[0].endswith("\n"):  # the last line, cut short
+                    done = self.rows + first - self.line
+                    what = f"the header says {self.expected} but the file ends after " \
+                        f"{done}" if self.expected else \
+                        f"the file ends in the middle of line {first}"
+                    raise CorruptInput(f"{self.name}: truncated: {what}") from None
+                text = lines[0].strip()[:80]
+                raise CorruptInput(f"{self.name}: line {first}: cannot read {text!r}: "
+                                   f"{str(exc).split(' at row')[0]}") from None
+        # bisect to the first bad line: log2(block) parses, only on the error path
+        half = len(lines) // 2
+        self._parse(lines[:half], first)
+        self._parse(lines[half:], first + half)
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def read(self, m: int) -> np.ndarray:
+        """The next ``m`` rows as an (m, ncols) array; fewer only at the end of the file."""
+        blocks, have = [], 0
+        while have < m and not self.eof:
+            lines = self._lines(m - have)
+            if not lines:
+                break
+            rows = self._parse(lines, self.line)
+            self.line += len(lines)
+            self.rows += len(rows)
+            if len(rows):
+                blocks.append(rows)
+                have += len(rows)
+        if not blocks:
+            return np.empty((0, self.ncols or 0), dtype=self.dtype)
+        return blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+
+
+def _as_text(col: np.ndarray) -> np.ndarray:
+    """Column values as text: integers plainly, floats in shortest round-trip form."""
+    col = np.asarray(col)
+    if col.dtype.kind in "US":
+        return col.astype(str)
+    if col.dtype.kind == "b":
+        col = col.astype(np.uint8)
+    return col.astype(str)
+
+
+def format_rows(columns: list[np.ndarray], sep: str = " ") -> str:
+    """Join equal-length columns into text lines (one per row, each ending in a newline)."""
+    if not columns or len(columns[0]) == 0:
+        return ""
+    line = _as_text(columns[0])
+    for col in columns[1:]:
+        line = np.char.add(np.char.add(line, sep), _as_text(col))
+    return "\n".join(line.tolist()) + "\n"
+
+
+def ragged_rows(lines: list[str] | list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """Whitespace tokens of rows of different lengths.
+
+    Returns
+    -------
+    tokens : (T,) str
+        every row's tokens, row after row.
+    counts : (R,) intp
+        how many tokens each row has.
+    """
+    if not lines:
+        return np.empty(0, dtype=str), np.zeros(0, dtype=np.intp)
+    # a row marker token that cannot occur in these text formats
+    if isinstance(lines[0], bytes):
+        text = (b" \x00 ".join(lines) + b" \x00").decode("ascii", "replace")
+    else:
+        text = " \x00 ".join(lines) + " \x00"
+    tok = np.array(text.split())
+    marker = tok == "\x00"
+    row = np.cumsum(marker) - marker
+    counts = np.bincount(row[~marker], minlength=len(lines)).astype(np.intp)
+    return tok[~marker], counts
+
+
+def counted_polygons(tokens: np.ndarray, counts: np.ndarray, name: str):
+    """Polygons written as ``n i1 ... in [extra values]`` rows (OFF, ASCII PLY).
+
+    Returns the flat vertex indices and the polygon sizes.
+    """
+    try:
+        values = tokens.astype(np.int64)
+    except ValueError:
+        values = tokens.astype(np.float64)  # colours after the indices may be floats
+    starts = np.cumsum(counts) - counts
+    if len(starts) and (counts == 0).any():
+        raise CorruptInput(f"{name}: an empty line where a face was expected")
+    n = values[starts].astype(np.int64) if len(starts) else np.zeros(0, np.int64)
+    if (n < 0).any() or (n + 1 > counts).any():
+        bad = int(np.flatnonzero((n < 0) | (n + 1 > counts))[0])
+        raise CorruptInput(f"{name}: face {bad} says {int(n[bad])} vertices but lists "
+                           f"{int(counts[bad]) - 1} values")
+    offset = np.repeat(starts + 1 - (np.cumsum(n) - n), n)
+    flat = values[offset + np.arange(int(n.sum()))]
+    if flat.dtype.kind == "f":
+        if not np.array_equal(flat, np.round(flat)):
+            raise CorruptInput(f"{name}: face vertex indices must be integers")
+        flat = flat.astype(np.int64)
+    return flat, n
+
+
+def fan_triangles(flat: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """Fan-triangulate polygons (v0, v1, ..., vn-1) -> (v0, vj, vj+1); drops those of < 3."""
+    sizes = np.asarray(sizes, dtype=np.int64)
+    first = np.cumsum(sizes) - sizes
+    keep = sizes >= 3
+    first, sizes = first[keep], sizes[keep]
+    tcount = sizes - 2
+    poly = np.repeat(np.arange(len(sizes)), tcount)
+    j = np.arange(int(tcount.sum())) - np.repeat(np.cumsum(tcount) - tcount, tcount) + 1
+    o = first[poly]
+    return np.stack([flat[o], flat[o + j], flat[o + j + 1]], axis=1).astype(np.intp)
+
+
+def text_io(raw, name: str) -> io.TextIOWrapper:
+    """A text view of a binary file positioned after a header."""
+    return io.TextIOWrapper(raw, encoding="utf-8", errors="strict", newline=None)

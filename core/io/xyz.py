@@ -1,0 +1,288 @@
+"""XYZ / TXT / CSV text clouds: one point a line, whitespace, comma or semicolon separated.
+
+An optional first line of column names is recognised (it does not parse as numbers);
+``x``, ``y``, ``z`` are found by name when it has them, otherwise they are the first three
+columns. Every other column is kept as its exact text; lines starting with ``#`` are
+comments. Positions are written in the shortest text that reads back to the same double.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from itertools import islice
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import CorruptInput
+from .base import CloudReader, Codec, FormatWarning, FormatWriter, WriteOptions, register
+from .tables import RowReader, format_rows
+
+__all__ = ["Rows", "TextCodec", "TextHeader", "TextReader", "TableWriter"]
+
+_DATA_LINE = re.compile(rb"^[ \t]*[^\s#]", re.M)
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
+@dataclass
+class TextHeader:
+    """The layout of a text table of points."""
+
+    name: str
+    ncols: int
+    xyz: tuple[int, int, int] = (0, 1, 2)
+    names: list[str] | None = None      # the header line's names, if it has one
+    delimiter: str | None = None        # None: whitespace
+    numeric: tuple[bool, ...] = ()      # which columns hold numbers (from the first row)
+    preamble: list[str] = field(default_factory=list)  # comment lines before the data
+
+    def column_names(self) -> list[str]:
+        return self.names or [f"col{i}" for i in range(self.ncols)]
+
+    @property
+    def sep(self) -> str:
+        return self.delimiter or " "
+
+
+@dataclass
+class Rows:
+    """A block of text rows: the exact tokens and the parsed positions."""
+
+    tokens: np.ndarray  # (m, ncols) str
+    xyz: np.ndarray     # (m, 3) float64
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def __getitem__(self, s: slice) -> Rows:
+        return Rows(self.tokens[s], self.xyz[s])
+
+
+def _first_bad(tokens: np.ndarray) -> int:
+    """Index of the first row that does not parse as numbers (bisection, no row loop)."""
+    lo, hi = 0, len(tokens)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        try:
+            tokens[lo:mid].astype(np.float64)
+        except ValueError:
+            hi = mid
+        else:
+            lo = mid
+    return lo
+
+
+def count_rows(path: Path) -> int:
+    """Non-blank, non-comment lines of a text file, counted in 4 MiB blocks."""
+    n = 0
+    with open(path, "rb") as fh:
+        while block := fh.read(1 << 22):
+            block += fh.readline()
+            n += len(_DATA_LINE.findall(block))
+    return n
+
+
+def _split(line: str, delimiter: str | None) -> list[str]:
+    return [t.strip() for t in line.split(delimiter)] if delimiter else line.split()
+
+
+class TextReader(CloudReader):
+    """Rows of a text table after ``skip`` lines of header."""
+
+    def __init__(self, codec, path: Path, header: TextHeader, count: int, skip: int,
+                 fmt: str):
+        super().__init__(codec, path, header, count, fmt)
+        self._fh = open(path, encoding="utf-8-sig", newline=None)
+        try:
+            list(islice(self._fh, skip))
+        except BaseException:
+            self._fh.close()
+            raise
+        self.rows = RowReader(self._fh, path.name, dtype=str, delimiter=header.delimiter,
+                              comments="#", ncols=header.ncols, line=skip + 1,
+                              expected=f"{count} points" if fmt == "off" else None)
+
+    def _read(self, m: int) -> Rows:
+        rows = self.rows.read(m)
+        if len(rows) < m:
+            raise CorruptInput(f"{self.name}: truncated: expected {self.count} points but the "
+                               f"file ends after {self.position + len(rows)}")
+        if self.header.delimiter:
+            rows = np.char.strip(rows)
+        coords = rows[:, list(self.header.xyz)]
+        try:
+            xyz = coords.astype(np.float64)
+        except ValueError:
+            i = _first_bad(coords)
+            raise CorruptInput(f"{self.name}: point {self.position + i + 1}: coordinates "
+                               f"{' '.join(coords[i])!r} are not numbers") from None
+        return Rows(rows, xyz)
+
+    def copy_rest(self, out) -> None:
+        while chunk := self._fh.read(1 << 20):
+            out.write(chunk.encode("utf-8"))
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def _first_lines(path: Path) -> tuple[list[str], str | None, int]:
+    """Comment lines at the top, the first other line (None if none) and its number."""
+    preamble = []
+    with open(path, encoding="utf-8-sig", newline=None) as fh:
+        try:
+            for i, line in enumerate(fh):
+                s = line.strip()
+                if s and not s.startswith("#"):
+                    return preamble, line, i
+                preamble.append(line.rstrip("\n"))
+        except UnicodeDecodeError:
+            raise CorruptInput(f"{path.name}: not a text file") from None
+    return preamble, None, len(preamble)
+
+
+class TextCodec(Codec):
+    name = "xyz"
+    extensions = (".xyz", ".txt", ".csv")
+
+    def open(self, path: Path) -> CloudReader:
+        if path.stat().st_size == 0:
+            raise CorruptInput(f"{path.name}: the file is empty")
+        preamble, first, at = _first_lines(path)
+        if first is None:
+            raise CorruptInput(f"{path.name}: no points in the file")
+        delimiter = next((d for d in (",", ";") if d in first), None)
+        tokens = _split(first.strip(), delimiter)
+        numeric = [_is_number(t) for t in tokens]
+        names, skip, rows = None, at, count_rows(path)
+        if not all(numeric[:3]):
+            names = [t.lstrip("/#").strip() for t in tokens]
+            skip, rows = at + 1, rows - 1
+        if len(tokens) < 3:
+            raise CorruptInput(f"{path.name}: line {at + 1} has {len(tokens)} column(s); "
+                               "a point needs x, y and z")
+        if rows <= 0:
+            raise CorruptInput(f"{path.name}: no points in the file")
+        xyz = (0, 1, 2)
+        if names:
+            low = [n.lower() for n in names]
+            if {"x", "y", "z"} <= set(low):
+                xyz = (low.index("x"), low.index("y"), low.index("z"))
+            # the types of the columns come from the first data row
+            with TextReader(self, path, TextHeader(path.name, len(tokens), xyz, names,
+                                                   delimiter), 1, skip, "xyz") as r:
+                numeric = [_is_number(t) for t in r.rows.read(1)[0]]
+        header = TextHeader(path.name, len(tokens), xyz, names, delimiter, tuple(numeric),
+                            preamble)
+        return TextReader(self, path, header, rows, skip, "xyz")
+
+    def xyz(self, header, rec: Rows) -> np.ndarray:
+        return rec.xyz
+
+    def columns(self, header, rec) -> dict[str, np.ndarray]:
+        out = {}
+        for i, n in enumerate(header.column_names()):
+            if i in header.xyz or not header.numeric[i]:
+                continue
+            try:
+                out[n] = rec.tokens[:, i].astype(np.float64)
+            except ValueError:
+                raise CorruptInput(f"{header.name}: column {n!r} is not numeric in every "
+                                   "row") from None
+        return out
+
+    def schema(self, header) -> dict[str, np.dtype]:
+        return {n: np.dtype(np.float64) for i, n in enumerate(header.column_names())
+                if i not in header.xyz and header.numeric[i]}
+
+    def writer(self, path: Path, source, opts: WriteOptions) -> FormatWriter:
+        if source.codec is self:
+            h = source.header
+            names = h.column_names()
+            layout: list[tuple[str, object]] = [("tok", i) for i in range(h.ncols)]
+            for a, i in enumerate(h.xyz):
+                layout[i] = ("xyz", a)
+            for i, n in enumerate(names):
+                if n in self.outputs_names(opts):
+                    layout[i] = ("new", n)
+            added = self.added(set(names) if h.names else set(), opts)
+            layout += [("new", n) for n in added]
+            head = h.preamble + ([h.sep.join(names + added)] if h.names else [])
+            return TableWriter(self, path, source, layout, head, h.sep)
+        schema, rename = self.foreign(source)
+        wanted = self.outputs_names(opts)
+        layout = [("xyz", a) for a in range(3)]
+        layout += [("new" if n in wanted else "col", n) for n in schema]
+        added = self.added(set(schema), opts)
+        layout += [("new", n) for n in added]
+        names = ["x", "y", "z", *schema, *added]
+        sep = "," if opts.suffix == ".csv" else " "
+        head = [sep.join(names)] if len(names) > 3 else []
+        _warn_dropped(source, opts)
+        return TableWriter(self, path, source, layout, head, sep, rename)
+
+    def outputs_names(self, opts: WriteOptions) -> set[str]:
+        """Names of the requested output columns (to overwrite columns of that name)."""
+        return set(self.added(set(), opts))
+
+
+def _warn_dropped(source, opts: WriteOptions) -> None:
+    lost = source.codec.dropped(source.header)
+    if lost:
+        import warnings
+
+        warnings.warn(f"{opts.dst.name}: not representable in {opts.suffix[1:].upper()}, "
+                      f"dropped: {lost}", FormatWarning, stacklevel=4)
+
+
+def _float_text(v: np.ndarray) -> np.ndarray:
+    return np.asarray(v, dtype=np.float32)
+
+
+class TableWriter(FormatWriter):
+    """Text rows from a layout of columns: ('tok', i) the source's i-th token column,
+    ('xyz', a) a new coordinate, ('new', name) a requested output, ('col', name) a named
+    attribute of a source in another format."""
+
+    def __init__(self, codec: Codec, path: Path, source, layout, head: list[str], sep: str,
+                 rename: dict[str, str] | None = None):
+        self.codec, self.source, self.layout, self.sep = codec, source, layout, sep
+        self.rename = rename or {}
+        self.foreign = source.codec is not codec
+        self._fh = open(path, "w", encoding="utf-8", newline="\n")
+        if head:
+            self._fh.write("\n".join(head) + "\n")
+
+    def write(self, rec, xyz, normals, score) -> None:
+        new = self.codec.outputs(normals, score)
+        cols = {}
+        if self.foreign:
+            cols = {self.rename.get(k, k): v for k, v in self.source.columns(rec).items()}
+        out = []
+        for kind, key in self.layout:
+            if kind == "tok":
+                out.append(rec.tokens[:, key])
+            elif kind == "xyz":
+                out.append(xyz[:, key])
+            elif kind == "new":
+                out.append(_float_text(new[key]))
+            else:
+                out.append(cols[key])
+        self._fh.write(format_rows(out, self.sep))
+
+    def finish(self, source) -> None:
+        self._fh.close()
+
+    def abort(self) -> None:
+        self._fh.close()
+
+
+register(TextCodec())

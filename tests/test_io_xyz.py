@@ -1,0 +1,136 @@
+"""Text clouds (XYZ/TXT/CSV) and OFF: extra columns kept as written, headers recognised,
+normals and scores added or overwritten by name, bad lines reported by number."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import shared_file
+from mrpca.core.errors import CorruptInput, UnsupportedFormat
+from mrpca.core.io import open_reader, read_cloud, write_cloud
+from test_io_ply import assert_unreadable
+
+
+def _lines(path) -> list[str]:
+    return path.read_text().splitlines()
+
+
+def test_xyz_round_trip_keeps_extra_columns_exactly(tmp_path):
+    src = tmp_path / "in.xyz"
+    src.write_text("# scanned 2024\n1.5 2 3 255 0 0 0.100\n4 5 6.25 0 255 0 0.2\n"
+                   "7 8 9 0 0 255 1e-3\n")
+    cloud = read_cloud(src)
+    np.testing.assert_array_equal(cloud.points, [[1.5, 2, 3], [4, 5, 6.25], [7, 8, 9]])
+    write_cloud(tmp_path / "out.xyz", cloud, cloud.points + [[0.1, 0, 0]])
+    assert _lines(tmp_path / "out.xyz") == [
+        "# scanned 2024", "1.6 2.0 3.0 255 0 0 0.100", "4.1 5.0 6.25 0 255 0 0.2",
+        "7.1 8.0 9.0 0 0 255 1e-3"]
+
+
+def test_csv_header_finds_xyz_by_name_and_keeps_the_column_order(tmp_path):
+    src = tmp_path / "in.csv"
+    src.write_text("id,X,Y,Z,intensity\n7,1,2,3,10\n8,4,5,6,20\n9,7,8,9,30\n")
+    cloud = read_cloud(src)
+    np.testing.assert_array_equal(cloud.points[:, 0], [1, 4, 7])
+    np.testing.assert_array_equal(cloud.attributes["intensity"], [10, 20, 30])
+    write_cloud(tmp_path / "out.csv", cloud, cloud.points * 2,
+                normals=np.tile([0.0, 0.0, 1.0], (3, 1)), outlier_score=np.zeros(3))
+    assert _lines(tmp_path / "out.csv") == [
+        "id,X,Y,Z,intensity,nx,ny,nz,mrpca_outlier",
+        "7,2.0,4.0,6.0,10,0.0,0.0,1.0,0.0", "8,8.0,10.0,12.0,20,0.0,0.0,1.0,0.0",
+        "9,14.0,16.0,18.0,30,0.0,0.0,1.0,0.0"]
+
+
+def test_existing_normal_columns_are_overwritten_not_duplicated(tmp_path):
+    src = tmp_path / "in.txt"
+    src.write_text("x y z nx ny nz\n0 0 0 1 0 0\n1 0 0 1 0 0\n0 1 0 1 0 0\n")
+    cloud = read_cloud(src)
+    write_cloud(tmp_path / "o.txt", cloud, cloud.points, normals=np.tile([0, 0, 1.0], (3, 1)))
+    lines = _lines(tmp_path / "o.txt")
+    assert lines[0] == "x y z nx ny nz"
+    assert lines[1] == "0.0 0.0 0.0 0.0 0.0 1.0"
+
+
+def test_headerless_xyz_appends_normal_columns(tmp_path):
+    src = tmp_path / "in.xyz"
+    src.write_text("0 0 0\n1 0 0\n0 1 0\n")
+    write_cloud(tmp_path / "o.xyz", read_cloud(src), np.eye(3),
+                normals=np.tile([0, 0, -1.0], (3, 1)))
+    assert _lines(tmp_path / "o.xyz")[0] == "1.0 0.0 0.0 0.0 0.0 -1.0"
+
+
+def test_positions_are_written_to_full_double_precision(tmp_path):
+    src = tmp_path / "in.xyz"
+    src.write_text("0 0 0\n1 1 1\n2 2 2\n")
+    pts = np.random.default_rng(0).normal(size=(3, 3)) * 1e6
+    write_cloud(tmp_path / "o.xyz", read_cloud(src), pts)
+    np.testing.assert_array_equal(read_cloud(tmp_path / "o.xyz").points, pts)
+
+
+def test_text_reader_streams_in_order_past_comments(tmp_path):
+    src = tmp_path / "in.xyz"
+    rows = [f"{i} {i % 7} {i % 3}" for i in range(1000)]
+    rows.insert(500, "# a comment in the middle")
+    rows.insert(10, "")
+    src.write_text("\n".join(rows) + "\n")
+    with open_reader(src) as r:
+        assert r.count == 1000
+        chunks = list(r.iter_chunks(128))
+    xyz = np.concatenate([c for _, c in chunks])
+    np.testing.assert_array_equal(xyz[:, 0], np.arange(1000))
+    assert [s for s, _ in chunks][:3] == [0, 128, 256]
+
+
+@pytest.mark.parametrize("text, match", [
+    ("", "the file is empty"),
+    ("# only a comment\n\n", "no points"),
+    ("x y z\n", "no points"),
+    ("1 2\n3 4\n", "has 2 column"),
+    ("1 2 3\n4 5 6\n7 8\n9 9 9\n", "line 3: cannot read '7 8'"),
+    ("1 2 3\n4 5 six\n", "point 2: coordinates '4 5 six' are not numbers"),
+    ("1 2 3\n4 5 6\n7 8", "truncated: the file ends in the middle of line 3"),
+])
+def test_malformed_text_is_corrupt_input_naming_the_line(text, match, tmp_path):
+    assert_unreadable(tmp_path / "bad.xyz", text.encode(), match)
+
+
+def test_binary_garbage_with_a_text_extension_is_corrupt_input(tmp_path):
+    assert_unreadable(tmp_path / "bad.txt", bytes(range(256)) * 10, "bad.txt")
+
+
+def test_unknown_extension_names_it_and_the_supported_ones(tmp_path):
+    assert_unreadable(tmp_path / "cloud.e57", b"1 2 3\n",
+                      r"'\.e57'.*\.las, \.laz, \.off, \.ply", UnsupportedFormat)
+
+
+# -- OFF --------------------------------------------------------------------------------
+
+def test_noff_cloud_keeps_its_normals_and_mesh_off_keeps_faces(tmp_path):
+    cloud = read_cloud(shared_file("pointclouds/sfpcd_fandisk_noisy_normals.off"))
+    assert cloud.points.shape == (25894, 3) and set(cloud.attributes) == {"nx", "ny", "nz"}
+    write_cloud(tmp_path / "f.off", cloud, cloud.points)
+    back = read_cloud(tmp_path / "f.off")
+    np.testing.assert_array_equal(back.points, cloud.points)
+    np.testing.assert_array_equal(back.attributes["nz"], cloud.attributes["nz"])
+    mesh = read_cloud(shared_file("meshes/punet_camel.off"))
+    write_cloud(tmp_path / "camel.off", mesh, mesh.points + 1.0,
+                normals=np.tile([1.0, 0, 0], (len(mesh), 1)))
+    out = read_cloud(tmp_path / "camel.off")
+    assert out.header.keyword(False) == "NOFF" and out.header.nf == 5000
+    assert out.trailer == mesh.trailer
+
+
+def test_off_cannot_store_an_outlier_score(tmp_path):
+    cloud = read_cloud(shared_file("pointclouds/sfpcd_cube_clean_normals.off"))
+    with pytest.raises(UnsupportedFormat, match="outlier score"):
+        write_cloud(tmp_path / "c.off", cloud, cloud.points,
+                    outlier_score=np.zeros(len(cloud)))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_truncated_off_says_how_many_vertices_were_read(tmp_path):
+    text = shared_file("meshes/fertility.off").read_text().splitlines()
+    p = tmp_path / "cut.off"
+    p.write_text("\n".join(text[:1002]) + "\n")
+    with pytest.raises(CorruptInput, match="expected 4494 points but the file ends after 1000"):
+        read_cloud(p)
