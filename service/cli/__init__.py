@@ -1,2 +1,79 @@
-def main(argv=None):  # placeholder replaced below
-    raise SystemExit("not yet")
+"""The ``mrpca`` command line: one module per command (``denoise``, ``eval``).
+
+Every command module has ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args)
+-> int``. Errors are reported here, in one place: an :class:`~mrpca.core.MRPCAError`
+becomes one line ``mrpca: error: <message>`` on stderr and the error's exit code;
+argparse errors exit 2; Ctrl-C exits 130; anything unexpected prints one line and
+suggests ``--debug``, which re-raises it with its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from collections.abc import Sequence
+
+from mrpca.core.errors import MRPCAError
+from mrpca.core.io import FormatWarning
+
+from . import denoise
+from . import eval as evaluate
+
+__all__ = ["COMMANDS", "build_parser", "main"]
+
+COMMANDS = (denoise, evaluate)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every command."""
+    parser = argparse.ArgumentParser(
+        prog="mrpca", description="Moving Robust PCA point-cloud denoising.")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the full traceback of unexpected errors")
+    # also accepted after the command; SUPPRESS keeps it from resetting the global one
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="show the full traceback of unexpected errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for cmd in COMMANDS:
+        p = sub.add_parser(cmd.NAME, help=cmd.HELP, description=cmd.HELP,
+                           parents=[common])
+        cmd.add_arguments(p)
+        p.set_defaults(run=cmd.run)
+    return parser
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"mrpca: warning: {_one_line(message) if isinstance(message, Warning) else message}",
+          file=sys.stderr)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``mrpca`` command line; returns the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) and usage errors (2)
+        return int(exc.code or 0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", FormatWarning)
+        warnings.showwarning = _show_warning
+        try:
+            return int(args.run(args) or 0)
+        except MRPCAError as exc:
+            print(f"mrpca: error: {_one_line(exc)}", file=sys.stderr)
+            return exc.exit_code
+        except KeyboardInterrupt:
+            print("mrpca: interrupted", file=sys.stderr)
+            return 130
+        except Exception as exc:
+            if args.debug:
+                raise
+            print(f"mrpca: error: unexpected {type(exc).__name__}: {_one_line(exc)} "
+                  "(run with --debug for the traceback)", file=sys.stderr)
+            return 1

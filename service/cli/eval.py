@@ -1,0 +1,72 @@
+"""``mrpca eval OUT --truth TRUTH``: accuracy of a denoised cloud against a truth.
+
+A mesh truth (OBJ, OFF or PLY with faces) gives exact point-to-triangle distances
+(:class:`mrpca.core.metrics.TriangleSurface`); a point truth gives nearest-point
+distances. Figures are also given as fractions of the truth's bounding-box diagonal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from mrpca.core.errors import InvalidInput
+from mrpca.core.io import open_reader, read_truth
+from mrpca.core.metrics import TriangleSurface, evaluate
+
+__all__ = ["NAME", "HELP", "add_arguments", "run", "accuracy"]
+
+NAME = "eval"
+HELP = "RMSE and Chamfer distance of a cloud against a true mesh or cloud"
+_FIGURES = ("rmse", "mean_distance", "max_distance", "chamfer")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``mrpca eval``."""
+    p.add_argument("cloud", type=Path, metavar="OUT", help="the cloud to evaluate")
+    p.add_argument("--truth", type=Path, required=True, metavar="TRUTH",
+                   help="ground truth: a mesh (.obj, .off, .ply with faces) or a cloud")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+
+def _points(path: Path) -> np.ndarray:
+    with open_reader(path) as r:
+        pts = r.xyz(r.read(r.count))
+    if not len(pts):
+        raise InvalidInput(f"{path.name}: the cloud is empty")
+    if not np.isfinite(pts).all():
+        raise InvalidInput(f"{path.name}: the cloud has NaN or infinite coordinates")
+    return pts
+
+
+def accuracy(cloud: Path, truth: Path) -> dict:
+    """The figures of ``mrpca eval`` as a dict (absolute and relative to the truth's
+    bounding-box diagonal)."""
+    pts = _points(cloud)
+    verts, faces = read_truth(truth)
+    if not len(verts) or not np.isfinite(verts).all():
+        raise InvalidInput(f"{truth.name}: the truth has no usable vertices")
+    surface = TriangleSurface(verts, faces) if faces is not None else None
+    rep = evaluate(pts, verts, surface)
+    d = float(np.linalg.norm(verts.max(axis=0) - verts.min(axis=0)))
+    out = rep.to_dict()
+    out["bbox_diagonal"] = d
+    for k in _FIGURES:
+        out[f"{k}_relative"] = out[k] / d if d > 0 else math.nan
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    """``mrpca eval``: print the accuracy figures."""
+    out = accuracy(args.cloud, args.truth)
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    print(f"{args.cloud.name}: {out['n']} points against the {out['truth']} truth "
+          f"{args.truth.name} (bounding-box diagonal {out['bbox_diagonal']:.6g})")
+    for k in _FIGURES:
+        print(f"  {k:<14} {out[k]:.6g}  ({out[f'{k}_relative']:.4g} of the diagonal)")
+    return 0

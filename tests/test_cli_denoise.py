@@ -1,0 +1,156 @@
+"""`mrpca denoise IN OUT` end to end: whole real files through the CLI, every attribute kept,
+only the positions changed (to the core's result), normals and scores written on request."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import laspy
+import numpy as np
+import pytest
+from conftest import shared_file
+from mrpca.core import Params
+from mrpca.core.io import read_cloud
+from mrpca.service.cli import denoise as denoise_cmd
+from mrpca.service.cli import main
+from test_io_las import assert_las_round_trip
+from test_io_ply import _vertices, make_ply
+
+FAST = ["--k", "6", "--iterations", "1", "--rpca-iters", "5"]
+
+
+@pytest.fixture
+def results(monkeypatch):
+    """The DenoiseResult of each run, as the core returned it."""
+    seen = []
+    real = denoise_cmd.denoise
+
+    def spy(*args, **kwargs):
+        seen.append(real(*args, **kwargs))
+        return seen[-1]
+
+    monkeypatch.setattr(denoise_cmd, "denoise", spy)
+    return seen
+
+
+@pytest.mark.parametrize("rel", [
+    "las/simple.las", "las/autzen_trim.laz", "las/test1_4.las", "las/1_4_w_evlr.laz",
+    pytest.param("las/las_with_several_extra_byte_bloc.laz", marks=pytest.mark.slow)])
+def test_las_and_laz_round_trip_through_mrpca_denoise(rel, tmp_path, results, capsys):
+    src = shared_file(rel)
+    dst = tmp_path / ("out" + src.suffix)
+    assert main(["denoise", str(src), str(dst), *FAST]) == 0
+    (res,) = results
+    assert res.params == Params(k=6, iterations=1, rpca_iters=5)
+    assert_las_round_trip(src, dst, res.positions)
+    assert "denoised" in capsys.readouterr().out
+
+
+def test_laz_to_las_conversion_through_the_cli(tmp_path, results):
+    src = shared_file("las/simple.laz")
+    assert main(["denoise", str(src), str(tmp_path / "o.las"), *FAST, "-q"]) == 0
+    assert_las_round_trip(src, tmp_path / "o.las", results[0].positions)
+    assert read_cloud(tmp_path / "o.las").format == "las"
+
+
+def test_normals_and_outlier_score_dims_when_asked(tmp_path, results):
+    src = shared_file("las/simple.las")
+    dst = tmp_path / "o.laz"
+    assert main(["denoise", str(src), str(dst), *FAST, "--normals", "--outlier-score",
+                 "-q"]) == 0
+    out = laspy.read(dst)
+    res = results[0]
+    for i, name in enumerate(("normal_x", "normal_y", "normal_z")):
+        np.testing.assert_array_equal(out[name], res.normals[:, i].astype(np.float32))
+    np.testing.assert_array_equal(out["mrpca_outlier"], res.outlier_score.astype(np.float32))
+    assert main(["denoise", str(src), str(tmp_path / "p.laz"), *FAST, "-q"]) == 0
+    assert list(laspy.read(tmp_path / "p.laz").point_format.extra_dimension_names) == []
+
+
+def test_orient_up_writes_upward_normals(tmp_path):
+    src = shared_file("las/simple.las")
+    assert main(["denoise", str(src), str(tmp_path / "o.las"), *FAST, "--orient", "up",
+                 "-q"]) == 0
+    assert (laspy.read(tmp_path / "o.las")["normal_z"] >= 0).all()
+
+
+@pytest.mark.parametrize("encoding", ["ascii", "binary_little_endian"])
+def test_ply_round_trip_through_the_cli_keeps_properties(encoding, tmp_path, results):
+    v = _vertices(400, seed=2)
+    src = make_ply(tmp_path / "in.ply", encoding, v)
+    assert main(["denoise", str(src), str(tmp_path / "o.ply"), *FAST, "-q"]) == 0
+    out = read_cloud(tmp_path / "o.ply")
+    assert out.header.encoding == encoding
+    np.testing.assert_array_equal(out.points,
+                                  results[0].positions.astype(np.float32).astype(float))
+    for name in ("red", "label", "quality", "nx"):
+        np.testing.assert_array_equal(out.attributes[name], v[name])
+
+
+@pytest.mark.parametrize("name, sep", [("in.xyz", " "), ("in.csv", ",")])
+def test_text_round_trip_through_the_cli_keeps_columns(name, sep, tmp_path, results):
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(300, 3))
+    src = tmp_path / name
+    src.write_text("".join(sep.join([*map(repr, p), str(i), "ok1"]) + "\n"
+                           for i, p in enumerate(pts.tolist())))
+    dst = tmp_path / ("o" + src.suffix)
+    assert main(["denoise", str(src), str(dst), *FAST, "--outlier-score", "-q"]) == 0
+    rows = [line.split(sep) for line in dst.read_text().splitlines()]
+    assert [r[3:5] for r in rows] == [[str(i), "ok1"] for i in range(300)]
+    got = np.array([[float(t) for t in r[:3]] for r in rows])
+    np.testing.assert_array_equal(got, results[0].positions)
+    assert all(0.0 <= float(r[5]) <= 1.0 for r in rows)
+
+
+def test_json_prints_per_iteration_stats(tmp_path, capsys):
+    src = shared_file("las/simple.las")
+    assert main(["denoise", str(src), str(tmp_path / "o.las"), "--k", "6", "--iterations",
+                 "2", "--rpca-iters", "5", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["points"] == 1065 and len(doc["iterations"]) == 2
+    assert doc["params"]["k"] == 6 and doc["iterations"][1]["iteration"] == 2
+    assert doc["mean_displacement"] > 0
+
+
+def test_progress_bar_draws_once_per_iteration(tmp_path, capsys):
+    src = shared_file("las/simple.las")
+    assert main(["denoise", str(src), str(tmp_path / "o.las"), "--k", "6", "--iterations",
+                 "3", "--rpca-iters", "5", "--progress", "-q"]) == 0
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert [s[:40].count("#") for s in captured.err.split("\r")[1:]] == [10, 20, 30]
+    assert "3/3 iterations" in captured.err
+
+
+def test_no_progress_when_stderr_is_not_a_terminal(tmp_path, capsys):
+    src = shared_file("las/simple.las")
+    assert main(["denoise", str(src), str(tmp_path / "o.las"), *FAST, "-q"]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_preset_and_overrides_build_the_params(tmp_path, results):
+    src = shared_file("las/simple.las")
+    assert main(["denoise", str(src), str(tmp_path / "o.las"), "--faithful", "--k", "8",
+                 "--iterations", "1", "--rpca-iters", "3", "-q"]) == 0
+    assert results[0].params == Params.faithful(k=8, iterations=1, rpca_iters=3)
+
+
+def test_help_names_each_parameter_with_symbol_and_default(capsys):
+    assert main(["denoise", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for flag, symbol in (("--k", "K"), ("--iterations", "r"), ("--rpca-iters", "t"),
+                         ("--lambda0", "λ0"), ("--sigma-theta", "σθ"), ("--tau", "τ")):
+        assert flag in text
+        assert f"[{symbol}; default:" in text
+
+
+def test_python_dash_m_runs_the_cli(tmp_path):
+    src = shared_file("las/simple.laz")
+    ok = subprocess.run([sys.executable, "-m", "mrpca.service.cli", "denoise", str(src),
+                         str(tmp_path / "o.laz"), *FAST, "-q"], capture_output=True,
+                        text=True, timeout=300)
+    assert (ok.returncode, ok.stdout, ok.stderr) == (0, "", "")
+    assert len(read_cloud(tmp_path / "o.laz")) == 1065

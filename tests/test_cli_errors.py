@@ -1,0 +1,156 @@
+"""Bad input through `mrpca`: one line `mrpca: error: <reason>` on stderr, the error's exit
+code, no traceback and no output file."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import shared_file
+from mrpca.core.errors import CorruptInput, InvalidInput, InvalidParameters, UnsupportedFormat
+from mrpca.service.cli import denoise as denoise_cmd
+from mrpca.service.cli import main
+from test_io_ply import _vertices, make_ply
+
+
+def fails(argv, capsys, code: int, match: str) -> str:
+    """Run the CLI; it must exit ``code`` with one error line containing ``match``."""
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == code, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mrpca: error: "), err
+    assert match in lines[0], lines[0]
+    return lines[0]
+
+
+def _denoise(tmp_path, src, *extra, out="o.ply"):
+    return ["denoise", str(src), str(tmp_path / out), "--k", "5", "--iterations", "1",
+            *extra]
+
+
+@pytest.mark.parametrize("name", ["empty.laz", "empty.las", "empty.ply", "empty.xyz",
+                                  "empty.off"])
+def test_empty_file_is_rejected(name, tmp_path, capsys):
+    (tmp_path / name).write_bytes(b"")
+    fails(_denoise(tmp_path, tmp_path / name), capsys, CorruptInput.exit_code,
+          f"{name}: the file is empty")
+    assert not (tmp_path / "o.ply").exists()
+
+
+@pytest.mark.parametrize("rel", ["las/autzen_trim.laz", "las/autzen_trim.las"])
+def test_truncated_las_and_laz_are_rejected(rel, tmp_path, capsys):
+    data = shared_file(rel).read_bytes()
+    cut = tmp_path / ("cut" + rel[-4:])
+    cut.write_bytes(data[:len(data) // 3])
+    fails(_denoise(tmp_path, cut), capsys, CorruptInput.exit_code,
+          "truncated: the header says 110000 points")
+
+
+@pytest.mark.parametrize("encoding", ["ascii", "binary_little_endian"])
+def test_truncated_ply_is_rejected(encoding, tmp_path, capsys):
+    src = make_ply(tmp_path / "in.ply", encoding, _vertices(300))
+    data = src.read_bytes()
+    src.write_bytes(data[:len(data) // 2])
+    fails(_denoise(tmp_path, src), capsys, CorruptInput.exit_code,
+          "truncated: the header says 300 vertices")
+
+
+@pytest.mark.parametrize("inp, out", [("in.pcd", "o.ply"), ("in.xyz", "o.e57")])
+def test_unknown_extension_is_rejected_before_any_work(inp, out, tmp_path, capsys):
+    (tmp_path / inp).write_text("1 2 3\n" * 20)
+    bad = inp if inp.endswith(".pcd") else out
+    fails(_denoise(tmp_path, tmp_path / inp, out=out), capsys, UnsupportedFormat.exit_code,
+          f"{bad}: unsupported file format")
+
+
+def test_fewer_than_k_plus_one_points(tmp_path, capsys):
+    (tmp_path / "few.xyz").write_text("0 0 0\n1 0 0\n0 1 0\n1 1 0\n1 1 1\n")
+    fails(_denoise(tmp_path, tmp_path / "few.xyz"), capsys, InvalidInput.exit_code,
+          "few.xyz: the cloud has 5 point(s); K=5 needs at least 6")
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf", "-inf"])
+def test_nan_or_inf_coordinates_in_xyz(bad, tmp_path, capsys):
+    rows = [f"{i} {i % 3} {i % 5}" for i in range(30)]
+    rows[7] = f"7 {bad} 2"
+    (tmp_path / "n.xyz").write_text("\n".join(rows) + "\n")
+    fails(_denoise(tmp_path, tmp_path / "n.xyz"), capsys, InvalidInput.exit_code,
+          "n.xyz: 1 point(s) have NaN or infinite coordinates (first at index 7)")
+
+
+@pytest.mark.parametrize("encoding", ["ascii", "binary_little_endian"])
+def test_nan_or_inf_coordinates_in_ply(encoding, tmp_path, capsys):
+    v = _vertices(40)
+    v["x"][3], v["z"][9] = np.nan, np.inf
+    src = make_ply(tmp_path / "n.ply", encoding, v)
+    fails(_denoise(tmp_path, src), capsys, InvalidInput.exit_code,
+          "2 point(s) have NaN or infinite coordinates (first at index 3)")
+
+
+def test_all_points_identical(tmp_path, capsys):
+    (tmp_path / "same.xyz").write_text("1 2 3\n" * 40)
+    fails(_denoise(tmp_path, tmp_path / "same.xyz"), capsys, InvalidInput.exit_code,
+          "all points are identical")
+
+
+def test_duplicate_points_are_legal(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    pts = np.repeat(rng.normal(size=(60, 3)), 3, axis=0)
+    (tmp_path / "dup.xyz").write_text("".join(" ".join(map(repr, p)) + "\n"
+                                              for p in pts.tolist()))
+    assert main(_denoise(tmp_path, tmp_path / "dup.xyz", "-q", out="o.xyz")) == 0
+    assert len((tmp_path / "o.xyz").read_text().splitlines()) == 180
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--k", "2"], "integer >= 3, got 2"),
+    (["--rpca-iters", "0"], "rpca_iters (t) must be an integer >= 1, got 0"),
+    (["--tau", "-1"], "tau (τ) must be a number >= 0"),
+    (["--lambda0", "-0.5"], "lambda0 (λ0) must be a number >= 0"),
+    (["--sigma-theta", "0"], "sigma_theta (σθ) must be a number > 0"),
+    (["--sigma-theta", "-3"], "sigma_theta (σθ) must be a number > 0"),
+    (["--faithful", "--preset", "paper"], "--faithful conflicts with --preset paper"),
+    (["--orient", "viewpoint"], "needs --viewpoint"),
+    (["--orient", "mst", "--no-normals"], "cannot go with --no-normals"),
+])
+def test_bad_parameters_are_rejected_before_reading(args, match, tmp_path, capsys):
+    # the input does not even exist: parameters are checked first
+    argv = ["denoise", str(tmp_path / "missing.laz"), str(tmp_path / "o.laz"), *args]
+    fails(argv, capsys, InvalidParameters.exit_code, match)
+
+
+def test_missing_input_file(tmp_path, capsys):
+    fails(_denoise(tmp_path, tmp_path / "missing.laz"), capsys, InvalidInput.exit_code,
+          "missing.laz: no such file")
+
+
+@pytest.mark.parametrize("argv", [["denoise"], ["denoise", "a.las", "b.las", "--k", "x"],
+                                  ["denoise", "a.las", "b.las", "--tau", "big"],
+                                  ["frobnicate"], []])
+def test_usage_errors_exit_2(argv, capsys):
+    assert main(argv) == 2
+    assert "usage:" in capsys.readouterr().err
+
+
+def test_ctrl_c_exits_130_without_traceback(tmp_path, capsys, monkeypatch):
+    def interrupted(job, progress=None):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(denoise_cmd, "execute", interrupted)
+    assert main(_denoise(tmp_path, shared_file("las/simple.las"))) == 130
+    err = capsys.readouterr().err
+    assert err == "mrpca: interrupted\n"
+
+
+def test_unexpected_error_is_one_line_unless_debug(tmp_path, capsys, monkeypatch):
+    def broken(job, progress=None):
+        raise ZeroDivisionError("float division by zero")
+
+    monkeypatch.setattr(denoise_cmd, "execute", broken)
+    line = fails(_denoise(tmp_path, shared_file("las/simple.las")), capsys, 1,
+                 "unexpected ZeroDivisionError: float division by zero")
+    assert line.endswith("(run with --debug for the traceback)")
+    with pytest.raises(ZeroDivisionError):
+        main(["--debug", *_denoise(tmp_path, shared_file("las/simple.las"))])
+    with pytest.raises(ZeroDivisionError):
+        main([*_denoise(tmp_path, shared_file("las/simple.las")), "--debug"])

@@ -1,0 +1,88 @@
+"""`mrpca eval OUT --truth TRUTH`: exact distances to a mesh or nearest-point distances to a
+cloud, absolute and relative to the truth's bounding-box diagonal."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import shared_file
+from mrpca.core import metrics, synthetic
+from mrpca.core.errors import CorruptInput, InvalidInput, UnsupportedFormat
+from mrpca.core.io import read_truth
+from mrpca.service.cli import main
+from test_cli_errors import fails
+
+
+def _write_xyz(path, pts) -> None:
+    path.write_text("".join(" ".join(map(repr, p)) + "\n" for p in pts.tolist()))
+
+
+def _eval_json(cloud, truth, capsys) -> dict:
+    assert main(["eval", str(cloud), "--truth", str(truth), "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_eval_against_a_mesh_uses_exact_triangle_distances(tmp_path, capsys):
+    truth = shared_file("meshes/fandisk.obj")
+    verts, faces = read_truth(truth)
+    surface = metrics.TriangleSurface(verts, faces)
+    noisy = synthetic.from_mesh(surface, 3000, noise=0.004, seed=1).points
+    _write_xyz(tmp_path / "c.xyz", noisy)
+    doc = _eval_json(tmp_path / "c.xyz", truth, capsys)
+    d = surface.distance(noisy)
+    assert doc["truth"] == "mesh" and doc["n"] == 3000
+    assert doc["rmse"] == pytest.approx(metrics.rmse(d), rel=1e-12)
+    assert doc["max_distance"] == pytest.approx(d.max(), rel=1e-12)
+    diag = np.linalg.norm(verts.max(0) - verts.min(0))
+    assert doc["bbox_diagonal"] == pytest.approx(diag)
+    assert doc["rmse_relative"] == pytest.approx(metrics.rmse(d) / diag)
+
+
+def test_points_on_the_truth_score_zero(tmp_path, capsys):
+    truth = shared_file("meshes/spot.obj")
+    verts, faces = read_truth(truth)
+    _write_xyz(tmp_path / "v.xyz", verts[faces].mean(axis=1))  # face centroids
+    doc = _eval_json(tmp_path / "v.xyz", truth, capsys)
+    assert doc["rmse"] == pytest.approx(0.0, abs=1e-12)
+    assert doc["max_distance"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_eval_against_a_point_truth_uses_nearest_points(tmp_path, capsys):
+    truth = shared_file("las/simple.las")
+    verts, _ = read_truth(truth)
+    shifted = verts + [0.0, 0.0, 0.5]
+    _write_xyz(tmp_path / "s.xyz", shifted)
+    doc = _eval_json(tmp_path / "s.xyz", truth, capsys)
+    assert doc["truth"] == "points"
+    assert doc["max_distance"] <= 0.5 + 1e-9 and doc["rmse"] > 0
+
+
+def test_human_readable_report_names_each_figure(tmp_path, capsys):
+    truth = shared_file("meshes/punet_camel.off")
+    verts, _ = read_truth(truth)
+    _write_xyz(tmp_path / "v.xyz", verts + 0.001)
+    assert main(["eval", str(tmp_path / "v.xyz"), "--truth", str(truth)]) == 0
+    out = capsys.readouterr().out
+    for word in ("rmse", "mean_distance", "max_distance", "chamfer", "of the diagonal"):
+        assert word in out
+
+
+@pytest.mark.parametrize("truth, code, match", [
+    ("missing.obj", InvalidInput.exit_code, "missing.obj: no such file"),
+    ("t.stl", UnsupportedFormat.exit_code, "unsupported truth format"),
+    ("bad.obj", CorruptInput.exit_code, "no 'v' vertex lines"),
+])
+def test_bad_truth_is_a_one_line_error(truth, code, match, tmp_path, capsys):
+    _write_xyz(tmp_path / "c.xyz", np.eye(3))
+    (tmp_path / "t.stl").write_text("solid x\n")
+    (tmp_path / "bad.obj").write_text("# nothing here\n")
+    fails(["eval", str(tmp_path / "c.xyz"), "--truth", str(tmp_path / truth)], capsys, code,
+          match)
+
+
+def test_nan_in_the_evaluated_cloud_is_rejected(tmp_path, capsys):
+    (tmp_path / "c.xyz").write_text("0 0 0\nnan 1 1\n")
+    fails(["eval", str(tmp_path / "c.xyz"), "--truth", str(shared_file("meshes/spot.obj"))],
+          capsys, InvalidInput.exit_code, "NaN or infinite")
