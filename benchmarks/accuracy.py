@@ -99,12 +99,14 @@ def punet_cases() -> list[D.Case]:
 
 
 def full_cases() -> list[D.Case]:
-    """Every case of the full table (see the module docstring of docs/benchmarks)."""
-    cases = sweep_cases()
-    cases += [D.Case(d, noise_kind="isotropic", sigma=s)
-              for d in SWEEP_DATASETS for s in D.SIGMAS]
+    """Every case of the full table: the sweep cases, isotropic noise, the other meshes,
+    5% gross outliers and the PU-Net protocol (docs/benchmarks/README.md gives the list)."""
     others = [m for m in D.MESHES if m not in SWEEP_DATASETS]
-    cases += [D.Case(m, sigma=s) for m in others for s in D.SIGMAS]
+    cases = sweep_cases()
+    cases += [D.Case(d, noise_kind="isotropic", sigma=0.01) for d in SWEEP_DATASETS]
+    cases += [D.Case(d, noise_kind="isotropic", sigma=s) for d in ("planes150", "fandisk")
+              for s in (0.005, 0.02)]
+    cases += [D.Case(m, sigma=s) for m in others for s in (0.01, 0.02)]
     cases += [D.Case(m, noise_kind="isotropic", sigma=0.01) for m in others]
     cases += [D.Case(d, sigma=0.01, outliers=D.OUTLIER_FRACTION)
               for d in (*SWEEP_DATASETS, *others)]
@@ -194,6 +196,18 @@ def run_mrpca(truth: Truth, params: Params, method: str = "mrpca") -> dict:
     dt = time.perf_counter() - t0
     out = Output(res.positions, res.normals, np.arange(len(res.positions)))
     return _row(truth, method, params.to_dict(), out, dt)
+
+
+def _mrpca_once(truth: Truth, params: Params, method: str,
+                done: list[tuple[Params, dict]]) -> dict:
+    """run_mrpca, reusing an earlier row of the same case with equal Params (the core is
+    deterministic, so equal parameters give the same bits)."""
+    for p, row in done:
+        if p == params:
+            return {**row, "method": method, "same_as": row["method"]}
+    row = run_mrpca(truth, params, method)
+    done.append((params, row))
+    return row
 
 
 def _scaled(setting: dict, case: D.Case) -> dict:
@@ -447,11 +461,12 @@ def run(cases: Sequence[D.Case], methods: Sequence[str], candidate: Params | Non
         log(f"{case.label}")
         if "input" in methods:
             rows.append(run_input(truth))
+        done: list[tuple[Params, dict]] = []
         for name, make in MRPCA_PRESETS.items():
             if name in methods:
-                rows.append(run_mrpca(truth, make(), name))
+                rows.append(_mrpca_once(truth, make(), name, done))
         if candidate is not None:
-            rows.append(run_mrpca(truth, candidate, "mrpca_candidate"))
+            rows.append(_mrpca_once(truth, candidate, "mrpca_candidate", done))
         for b in baselines:
             r = ctx.best(case, b)
             if r is not None:

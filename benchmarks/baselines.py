@@ -7,28 +7,13 @@ CGAL can drop points (MST orientation does) and does not promise to keep the ord
 CGAL wrappers carry each point's input row through CGAL as a property and read it back;
 nothing here assumes that order survives.
 
-Baselines and their sweep grids (:data:`BASELINES`; a figure in a table is the best
-setting of the grid by RMSE):
-
-========================  ======================================================  =========
-name                      grid                                                    needs
-========================  ======================================================  =========
-pca_projection            k in {10, 20, 30, 50, 80}, iterations in {1, 2, 3, 5}   numpy
-cgal_jet                  k in {12, 24, 48, 96}, passes in {1, 2}                 ``cgal``
-cgal_bilateral            k in {24, 48, 96}, sharpness in {15, 30} deg,           ``cgal``
-                          iterations in {1, 3, 6}
-cgal_wlop                 radius in {0.02, 0.04, 0.08} d_bb, 35 iterations        ``cgal``
-o3d_mls                   k in {20, 40, 80, 160}                                  ``open3d``
-o3d_laplacian             k in {10, 20, 40}, iterations in {1, 3, 10},            ``open3d``
-                          lambda 0.5
-o3d_taubin                k in {10, 20, 40}, iterations in {3, 10, 30},           ``open3d``
-                          lambda 0.5, mu -0.53
-========================  ======================================================  =========
-
-Bilateral smoothing starts from PCA normals (same k) oriented by CGAL's MST propagation,
-as CGAL's own example does. WLOP keeps as many points as the input (select_percentage
-100) so that its output is as dense as every other method's; its radius is given as a
-fraction of the input's bounding-box diagonal so that one grid serves every shape.
+The sweep grids are data, in :data:`BASELINES` (a figure in a table is the best setting of
+its grid by RMSE); ``docs/benchmarks/README.md`` lists them. Bilateral smoothing starts
+from PCA normals (same k) oriented by CGAL's MST propagation, as CGAL's own example does.
+WLOP outputs 20% of the input's points: its RMSE at 20% and at 100% agree within 1% and
+100% costs about 16 times as long, but its Chamfer distance then includes the sparser
+sampling. Its radius is a fraction of the input's bounding-box diagonal so that one grid
+serves every shape.
 """
 
 from __future__ import annotations
@@ -411,23 +396,24 @@ _LAM_MU = ({"lam": 0.5, "mu": -0.53}, {"lam": 0.9, "mu": -0.95})
 
 BASELINES: dict[str, Baseline] = {b.name: b for b in (
     Baseline("pca_projection", pca_projection,
-             _grid(k=(20, 40, 80, 120, 160), iterations=(1, 2, 3, 5)),
+             _grid(k=(20, 40, 80, 160, 240), iterations=(1, 2, 3, 5)),
              steps=pca_projection_steps),
     Baseline("cgal_jet", cgal_jet, _grid(k=(24, 48, 96, 192), iterations=(1, 2, 3)),
              "cgal", _cgal, cgal_jet_steps),
     Baseline("cgal_bilateral", cgal_bilateral,
-             _grid(k=(48, 96, 160), sharpness=(15.0, 30.0), iterations=(3, 6, 10)),
+             _grid(k=(48, 96, 160), sharpness=(15.0, 30.0), iterations=(2, 5)),
              "cgal", _cgal, cgal_bilateral_steps),
-    Baseline("cgal_wlop", cgal_wlop, _grid(radius=(0.03, 0.045, 0.06, 0.09), select=(20.0,)),
-             "cgal", _cgal),
-    Baseline("o3d_mls", o3d_mls, _grid(k=(40, 80, 160, 320)), "open3d", _o3d),
+    Baseline("cgal_wlop", cgal_wlop,
+             _grid(radius=(0.03, 0.045, 0.06, 0.09, 0.12), select=(20.0,)), "cgal", _cgal),
+    Baseline("o3d_mls", o3d_mls, _grid(k=(40, 80, 160, 320, 640)), "open3d", _o3d),
     Baseline("o3d_laplacian", o3d_laplacian,
              _grid(k=(10, 20, 40, 80), iterations=(3, 10, 30, 100), lam=(0.5,), fixed=(True,))
              + _grid(k=(20, 40, 80), iterations=(3, 10, 30), lam=(0.5,), fixed=(False,)),
              "open3d", _o3d),
     Baseline("o3d_taubin", o3d_taubin,
-             tuple({**g, **lm} for g in _grid(k=(20, 40, 80, 160), iterations=(10, 30, 100),
-                                             fixed=(True,)) for lm in _LAM_MU),
+             tuple({**g, **lm} for g in _grid(k=(20, 40, 80, 160, 320),
+                                             iterations=(10, 30, 100), fixed=(True,))
+                   for lm in _LAM_MU),
              "open3d", _o3d),
 )}
 
