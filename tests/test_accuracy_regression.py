@@ -1,0 +1,56 @@
+"""Accuracy regression: the headline figure of the accuracy benchmark, pinned loosely.
+
+Two planes at 150 deg, 20K points, Gaussian noise along the normals with sigma = 1% of
+d_bb (the paper's Figure 1 protocol): the default MRPCA must leave an RMSE to the true
+surface of at most 1.0e-3 * d_bb and at most 0.9 x the best iterated PCA projection of the
+sweep below (computed here, not copied from a table), so that no later change can quietly
+give the accuracy back. ``python -m benchmarks.accuracy --quick`` prints the full table.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+from conftest import REPO
+from mrpca.core import Params, denoise, metrics
+
+sys.path.insert(0, str(REPO))  # the benchmarks folder is not an installed package
+
+from benchmarks.baselines import pca_projection_steps  # noqa: E402
+from benchmarks.datasets import Case, make_cloud  # noqa: E402
+
+#: the iterated-PCA-projection sweep the default has to beat (k x iterations)
+PCA_K = (40, 80, 160)
+PCA_ITERATIONS = 3
+
+
+def _rmse_dbb(cloud, points: np.ndarray) -> float:
+    return metrics.rmse(cloud.surface.distance(points)) / cloud.d_bb
+
+
+def _best_pca_projection(cloud) -> tuple[float, dict]:
+    best = (np.inf, {})
+    for k in PCA_K:
+        for it, out in enumerate(pca_projection_steps(cloud.points, k), 1):
+            best = min(best, (_rmse_dbb(cloud, out.points), dict(k=k, iterations=it)),
+                       key=lambda b: b[0])
+            if it == PCA_ITERATIONS:
+                break
+    return best
+
+
+@pytest.mark.slow
+def test_default_beats_iterated_pca_projection_on_planes_150_at_1_percent():
+    cloud = make_cloud(Case("planes150", n=20_000, noise_kind="normal", sigma=0.01))
+    assert _rmse_dbb(cloud, cloud.points) == pytest.approx(0.01, rel=0.05)  # the noise asked
+
+    mrpca = _rmse_dbb(cloud, denoise(cloud.points, Params()).positions)
+    pca, setting = _best_pca_projection(cloud)
+
+    assert pca < 0.0015, f"the PCA projection sweep itself regressed: {pca:.2e} at {setting}"
+    assert mrpca <= 1.0e-3, f"default MRPCA RMSE {mrpca * 1e3:.2f}e-3 d_bb > 1.0e-3 d_bb"
+    assert mrpca <= 0.9 * pca, (
+        f"default MRPCA RMSE {mrpca * 1e3:.2f}e-3 d_bb is not <= 0.9 x the best iterated "
+        f"PCA projection {pca * 1e3:.2f}e-3 d_bb ({setting})")
