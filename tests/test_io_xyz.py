@@ -15,7 +15,7 @@ def _lines(path) -> list[str]:
     return path.read_text().splitlines()
 
 
-def test_xyz_round_trip_keeps_extra_columns_exactly(tmp_path):
+def test_xyz_round_trip_keeps_extra_column_values_and_integers(tmp_path):
     src = tmp_path / "in.xyz"
     src.write_text("# scanned 2024\n1.5 2 3 255 0 0 0.100\n4 5 6.25 0 255 0 0.2\n"
                    "7 8 9 0 0 255 1e-3\n")
@@ -23,8 +23,18 @@ def test_xyz_round_trip_keeps_extra_columns_exactly(tmp_path):
     np.testing.assert_array_equal(cloud.points, [[1.5, 2, 3], [4, 5, 6.25], [7, 8, 9]])
     write_cloud(tmp_path / "out.xyz", cloud, cloud.points + [[0.1, 0, 0]])
     assert _lines(tmp_path / "out.xyz") == [
-        "# scanned 2024", "1.6 2.0 3.0 255 0 0 0.100", "4.1 5.0 6.25 0 255 0 0.2",
-        "7.1 8.0 9.0 0 0 255 1e-3"]
+        "# scanned 2024", "1.6 2.0 3.0 255 0 0 0.1", "4.1 5.0 6.25 0 255 0 0.2",
+        "7.1 8.0 9.0 0 0 255 0.001"]
+
+
+def test_text_with_a_non_numeric_column_keeps_every_token_exactly(tmp_path):
+    src = tmp_path / "in.txt"
+    src.write_text("1 2 3 ground 0.100\n4 5 6 roof 1e-3\n7 8 9 tree 7\n")
+    cloud = read_cloud(src)
+    assert list(cloud.attributes) == ["col4"]  # the numeric one; labels stay text
+    write_cloud(tmp_path / "o.txt", cloud, cloud.points)
+    assert _lines(tmp_path / "o.txt") == ["1.0 2.0 3.0 ground 0.100", "4.0 5.0 6.0 roof 1e-3",
+                                          "7.0 8.0 9.0 tree 7"]
 
 
 def test_csv_header_finds_xyz_by_name_and_keeps_the_column_order(tmp_path):
@@ -87,7 +97,8 @@ def test_text_reader_streams_in_order_past_comments(tmp_path):
     ("x y z\n", "no points"),
     ("1 2\n3 4\n", "has 2 column"),
     ("1 2 3\n4 5 6\n7 8\n9 9 9\n", "line 3: cannot read '7 8'"),
-    ("1 2 3\n4 5 six\n", "point 2: coordinates '4 5 six' are not numbers"),
+    ("1 2 3\n4 5 six\n", "line 2: cannot read '4 5 six'"),
+    ("x y z c\n1 2 3 a\n4 5 six b\n", "point 2: coordinates '4 5 six' are not numbers"),
     ("1 2 3\n4 5 6\n7 8", "truncated: the file ends in the middle of line 3"),
 ])
 def test_malformed_text_is_corrupt_input_naming_the_line(text, match, tmp_path):

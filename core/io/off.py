@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..errors import CorruptInput, UnsupportedFormat
 from .base import CloudReader, FormatWarning, FormatWriter, WriteOptions, register
-from .xyz import TableWriter, TextCodec, TextHeader, TextReader, _is_number
+from .xyz import TableWriter, TextCodec, TextHeader, TextReader, column_kinds
 
 __all__ = ["OffCodec", "OffHeader", "read_off_header"]
 
@@ -24,8 +24,9 @@ _KEYWORD = re.compile(r"^(ST)?(C)?(N)?(4)?(n)?OFF$")
 class OffHeader(TextHeader):
     """A text table of vertices plus the OFF keyword and element counts."""
 
-    def __init__(self, name, ncols, names, numeric, *, st, c, n, nv, nf, ne, lines):
-        super().__init__(name, ncols, (0, 1, 2), names, None, numeric)
+    def __init__(self, name, ncols, names, first, *, st, c, n, nv, nf, ne, lines):
+        numeric, intlike = column_kinds(first)
+        super().__init__(name, ncols, (0, 1, 2), names, None, numeric, [], intlike)
         self.st, self.c, self.n = st, c, n
         self.nv, self.nf, self.ne, self.lines = nv, nf, ne, lines
 
@@ -82,7 +83,7 @@ def read_off_header(path: Path) -> OffHeader:
     if width < len(names) or width < 3:
         raise CorruptInput(f"{path.name}: line {first_line + 1}: a {words[0]} vertex needs "
                            f"{len(names)} values, found {width}")
-    return OffHeader(path.name, width, names, tuple(_is_number(t) for t in first), st=st,
+    return OffHeader(path.name, width, names, first, st=st,
                      c=c, n=n, nv=nv, nf=nf, ne=ne, lines=line + 1)
 
 
@@ -126,8 +127,7 @@ class OffCodec(TextCodec):
 
 class _OffWriter(TableWriter):
     def finish(self, source) -> None:
-        self._fh.flush()
-        source.copy_rest(self._fh.buffer)
+        source.copy_rest(self._fh)
         self._fh.close()
 
 

@@ -288,7 +288,7 @@ class _PlyWriter(FormatWriter):
         for n, v in self.codec.outputs(normals, score).items():
             arr[n] = v
         if self.header.encoding == "ascii":
-            self._fh.write(format_rows([arr[n] for n in self.dtype.names]).encode("ascii"))
+            self._fh.write(format_rows([arr[n] for n in self.dtype.names]))
         else:
             self._fh.write(arr.tobytes())
 

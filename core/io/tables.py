@@ -15,8 +15,8 @@ import numpy as np
 
 from ..errors import CorruptInput
 
-__all__ = ["RowReader", "format_rows", "ragged_rows", "counted_polygons", "fan_triangles",
-           "text_io"]
+__all__ = ["RowReader", "as_text", "counted_polygons", "fan_triangles", "format_rows",
+           "ragged_rows", "text_io"]
 
 
 def _loadtxt(lines: list[str], dtype, delimiter, comments, ncols):
@@ -112,24 +112,64 @@ class RowReader:
         return blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
 
 
-def _as_text(col: np.ndarray) -> np.ndarray:
-    """Column values as text: integers plainly, floats in shortest round-trip form."""
+_ROWS_PER_JOIN = 1 << 16
+
+
+def _tight(col: np.ndarray) -> np.ndarray:
+    """A bytes column no wider than its longest value."""
+    width = int(np.char.str_len(col).max()) if len(col) else 1
+    return col.astype(f"S{max(width, 1)}")
+
+
+def as_text(col: np.ndarray, intlike: bool = False) -> np.ndarray:
+    """Column values as bytes text: integers plainly, floats in the shortest form that
+    reads back to the same value (float32 as float32), strings UTF-8; with ``intlike``,
+    integral floats are written as integers."""
     col = np.asarray(col)
-    if col.dtype.kind in "US":
-        return col.astype(str)
+    if col.dtype.kind == "U":
+        try:
+            return _tight(col.astype("S"))
+        except UnicodeEncodeError:
+            return _tight(np.char.encode(col, "utf-8"))
+    if col.dtype.kind == "S":
+        return _tight(col)
     if col.dtype.kind == "b":
         col = col.astype(np.uint8)
-    return col.astype(str)
+    if intlike and col.dtype.kind == "f":
+        whole = np.isfinite(col) & (col == np.round(col)) & (np.abs(col) < 2.0**53)
+        if whole.all():
+            return _tight(col.astype(np.int64).astype("S"))
+        text = col.astype("S")
+        if whole.any():
+            ints = np.where(whole, col, 0).astype(np.int64).astype(text.dtype)
+            text = np.where(whole, ints, text)
+        return _tight(text)
+    return _tight(col.astype("S"))
 
 
-def format_rows(columns: list[np.ndarray], sep: str = " ") -> str:
-    """Join equal-length columns into text lines (one per row, each ending in a newline)."""
+def format_rows(columns: list[np.ndarray], sep: str = " ") -> bytes:
+    """Join equal-length text columns (from :func:`as_text`, or any values) into lines.
+
+    Each column is a fixed-width bytes array padded with NULs; the columns and separators
+    are laid side by side as one byte matrix and the padding is dropped, which builds
+    every line at once (row blocks keep the matrix in cache).
+    """
     if not columns or len(columns[0]) == 0:
-        return ""
-    line = _as_text(columns[0])
-    for col in columns[1:]:
-        line = np.char.add(np.char.add(line, sep), _as_text(col))
-    return "\n".join(line.tolist()) + "\n"
+        return b""
+    cols = [c if c.dtype.kind == "S" else as_text(c) for c in columns]
+    sep_byte, out = sep.encode()[0], []
+    for a in range(0, len(cols[0]), _ROWS_PER_JOIN):
+        block = [c[a:a + _ROWS_PER_JOIN] for c in cols]
+        m = len(block[0])
+        parts = []
+        for j, c in enumerate(block):
+            if j:
+                parts.append(np.full((m, 1), sep_byte, np.uint8))
+            parts.append(np.ascontiguousarray(c).view(np.uint8).reshape(m, c.dtype.itemsize))
+        parts.append(np.full((m, 1), ord("\n"), np.uint8))
+        flat = np.hstack(parts).ravel()
+        out.append(flat[flat != 0].tobytes())
+    return b"".join(out)
 
 
 def ragged_rows(lines: list[str] | list[bytes]) -> tuple[np.ndarray, np.ndarray]:

@@ -2,8 +2,10 @@
 
 An optional first line of column names is recognised (it does not parse as numbers);
 ``x``, ``y``, ``z`` are found by name when it has them, otherwise they are the first three
-columns. Every other column is kept as its exact text; lines starting with ``#`` are
-comments. Positions are written in the shortest text that reads back to the same double.
+columns; lines starting with ``#`` are comments. Every other column keeps its values:
+numeric tables are parsed as numbers (fast) and written back in the shortest text that
+reads back to the same value, integer columns as integers; a table with any non-numeric
+column keeps every column's exact text. Positions are written to full double precision.
 """
 
 from __future__ import annotations
@@ -17,11 +19,12 @@ import numpy as np
 
 from ..errors import CorruptInput
 from .base import CloudReader, Codec, FormatWarning, FormatWriter, WriteOptions, register
-from .tables import RowReader, format_rows
+from .tables import RowReader, as_text, format_rows
 
-__all__ = ["Rows", "TextCodec", "TextHeader", "TextReader", "TableWriter"]
+__all__ = ["Rows", "TextCodec", "TextHeader", "TextReader", "TableWriter", "column_kinds"]
 
 _DATA_LINE = re.compile(rb"^[ \t]*[^\s#]", re.M)
+_INTEGER = re.compile(r"^[+-]?\d+$")
 
 
 def _is_number(token: str) -> bool:
@@ -43,9 +46,15 @@ class TextHeader:
     delimiter: str | None = None        # None: whitespace
     numeric: tuple[bool, ...] = ()      # which columns hold numbers (from the first row)
     preamble: list[str] = field(default_factory=list)  # comment lines before the data
+    intlike: tuple[bool, ...] = ()      # which columns hold integers (from the first row)
 
     def column_names(self) -> list[str]:
         return self.names or [f"col{i}" for i in range(self.ncols)]
+
+    @property
+    def fast(self) -> bool:
+        """Every column is numeric: rows are parsed as numbers, not kept as text."""
+        return all(self.numeric)
 
     @property
     def sep(self) -> str:
@@ -54,16 +63,17 @@ class TextHeader:
 
 @dataclass
 class Rows:
-    """A block of text rows: the exact tokens and the parsed positions."""
+    """A block of text rows: every column (float64, or the exact text when a column is
+    not numeric) and the positions."""
 
-    tokens: np.ndarray  # (m, ncols) str
+    values: np.ndarray  # (m, ncols) float64 or str
     xyz: np.ndarray     # (m, 3) float64
 
     def __len__(self) -> int:
-        return len(self.tokens)
+        return len(self.values)
 
     def __getitem__(self, s: slice) -> Rows:
-        return Rows(self.tokens[s], self.xyz[s])
+        return Rows(self.values[s], self.xyz[s])
 
 
 def _first_bad(tokens: np.ndarray) -> int:
@@ -106,7 +116,9 @@ class TextReader(CloudReader):
         except BaseException:
             self._fh.close()
             raise
-        self.rows = RowReader(self._fh, path.name, dtype=str, delimiter=header.delimiter,
+        self.rows = RowReader(self._fh, path.name,
+                              dtype=np.float64 if header.fast else str,
+                              delimiter=header.delimiter,
                               comments="#", ncols=header.ncols, line=skip + 1,
                               expected=f"{count} points" if fmt == "off" else None)
 
@@ -115,6 +127,8 @@ class TextReader(CloudReader):
         if len(rows) < m:
             raise CorruptInput(f"{self.name}: truncated: expected {self.count} points but the "
                                f"file ends after {self.position + len(rows)}")
+        if self.header.fast:
+            return Rows(rows, rows[:, list(self.header.xyz)])
         if self.header.delimiter:
             rows = np.char.strip(rows)
         coords = rows[:, list(self.header.xyz)]
@@ -134,19 +148,29 @@ class TextReader(CloudReader):
         self._fh.close()
 
 
-def _first_lines(path: Path) -> tuple[list[str], str | None, int]:
-    """Comment lines at the top, the first other line (None if none) and its number."""
-    preamble = []
+def _first_lines(path: Path) -> tuple[list[str], list[tuple[int, str]]]:
+    """Comment lines at the top and the first two other lines with their numbers."""
+    preamble: list[str] = []
+    found: list[tuple[int, str]] = []
     with open(path, encoding="utf-8-sig", newline=None) as fh:
         try:
             for i, line in enumerate(fh):
                 s = line.strip()
                 if s and not s.startswith("#"):
-                    return preamble, line, i
-                preamble.append(line.rstrip("\n"))
+                    found.append((i, line))
+                    if len(found) == 2:
+                        break
+                elif not found:
+                    preamble.append(line.rstrip("\n"))
         except UnicodeDecodeError:
             raise CorruptInput(f"{path.name}: not a text file") from None
-    return preamble, None, len(preamble)
+    return preamble, found
+
+
+def column_kinds(tokens: list[str]) -> tuple[tuple[bool, ...], tuple[bool, ...]]:
+    """Which tokens are numbers, and which integers."""
+    return (tuple(_is_number(t) for t in tokens),
+            tuple(bool(_INTEGER.match(t)) for t in tokens))
 
 
 class TextCodec(Codec):
@@ -156,32 +180,30 @@ class TextCodec(Codec):
     def open(self, path: Path) -> CloudReader:
         if path.stat().st_size == 0:
             raise CorruptInput(f"{path.name}: the file is empty")
-        preamble, first, at = _first_lines(path)
-        if first is None:
+        preamble, found = _first_lines(path)
+        if not found:
             raise CorruptInput(f"{path.name}: no points in the file")
+        at, first = found[0]
         delimiter = next((d for d in (",", ";") if d in first), None)
         tokens = _split(first.strip(), delimiter)
-        numeric = [_is_number(t) for t in tokens]
-        names, skip, rows = None, at, count_rows(path)
-        if not all(numeric[:3]):
-            names = [t.lstrip("/#").strip() for t in tokens]
-            skip, rows = at + 1, rows - 1
         if len(tokens) < 3:
             raise CorruptInput(f"{path.name}: line {at + 1} has {len(tokens)} column(s); "
                                "a point needs x, y and z")
-        if rows <= 0:
-            raise CorruptInput(f"{path.name}: no points in the file")
+        names, skip, rows, data = None, at, count_rows(path), tokens
         xyz = (0, 1, 2)
-        if names:
+        if not all(column_kinds(tokens)[0][:3]):
+            names = [t.lstrip("/#").strip() for t in tokens]
+            skip, rows = at + 1, rows - 1
+            if len(found) < 2:
+                raise CorruptInput(f"{path.name}: no points in the file")
+            data = _split(found[1][1].strip(), delimiter)
             low = [n.lower() for n in names]
             if {"x", "y", "z"} <= set(low):
                 xyz = (low.index("x"), low.index("y"), low.index("z"))
-            # the types of the columns come from the first data row
-            with TextReader(self, path, TextHeader(path.name, len(tokens), xyz, names,
-                                                   delimiter), 1, skip, "xyz") as r:
-                numeric = [_is_number(t) for t in r.rows.read(1)[0]]
-        header = TextHeader(path.name, len(tokens), xyz, names, delimiter, tuple(numeric),
-                            preamble)
+        # the types of the columns come from the first data row
+        numeric, intlike = column_kinds(data)
+        header = TextHeader(path.name, len(tokens), xyz, names, delimiter, numeric,
+                            preamble, intlike)
         return TextReader(self, path, header, rows, skip, "xyz")
 
     def xyz(self, header, rec: Rows) -> np.ndarray:
@@ -193,7 +215,7 @@ class TextCodec(Codec):
             if i in header.xyz or not header.numeric[i]:
                 continue
             try:
-                out[n] = rec.tokens[:, i].astype(np.float64)
+                out[n] = rec.values[:, i].astype(np.float64)
             except ValueError:
                 raise CorruptInput(f"{header.name}: column {n!r} is not numeric in every "
                                    "row") from None
@@ -243,10 +265,6 @@ def _warn_dropped(source, opts: WriteOptions) -> None:
                       f"dropped: {lost}", FormatWarning, stacklevel=4)
 
 
-def _float_text(v: np.ndarray) -> np.ndarray:
-    return np.asarray(v, dtype=np.float32)
-
-
 class TableWriter(FormatWriter):
     """Text rows from a layout of columns: ('tok', i) the source's i-th token column,
     ('xyz', a) a new coordinate, ('new', name) a requested output, ('col', name) a named
@@ -257,9 +275,10 @@ class TableWriter(FormatWriter):
         self.codec, self.source, self.layout, self.sep = codec, source, layout, sep
         self.rename = rename or {}
         self.foreign = source.codec is not codec
-        self._fh = open(path, "w", encoding="utf-8", newline="\n")
+        self.intlike = () if self.foreign else source.header.intlike
+        self._fh = open(path, "wb")
         if head:
-            self._fh.write("\n".join(head) + "\n")
+            self._fh.write(("\n".join(head) + "\n").encode("utf-8"))
 
     def write(self, rec, xyz, normals, score) -> None:
         new = self.codec.outputs(normals, score)
@@ -269,11 +288,11 @@ class TableWriter(FormatWriter):
         out = []
         for kind, key in self.layout:
             if kind == "tok":
-                out.append(rec.tokens[:, key])
+                out.append(as_text(rec.values[:, key], self.intlike[key]))
             elif kind == "xyz":
                 out.append(xyz[:, key])
             elif kind == "new":
-                out.append(_float_text(new[key]))
+                out.append(np.asarray(new[key], dtype=np.float32))
             else:
                 out.append(cols[key])
         self._fh.write(format_rows(out, self.sep))
