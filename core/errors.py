@@ -2,11 +2,11 @@
 
 ::
 
-    MRPCAError                  base of everything mrpca raises on purpose
-    ├── InvalidParameters       a parameter outside its allowed range (names it, its value, the range)
-    ├── InvalidInput            the points themselves cannot be denoised (too few, NaN, all identical)
-    ├── UnsupportedFormat       a file extension or format variant mrpca cannot read or write
-    └── CorruptInput            a file that claims a format but cannot be read (truncated, malformed)
+    MRPCAError              base of everything mrpca raises on purpose
+    ├── InvalidParameters   a parameter outside its range (names it, its value, the range)
+    ├── InvalidInput        the points cannot be denoised (too few, NaN, all identical)
+    ├── UnsupportedFormat   a file extension or format variant mrpca cannot read or write
+    └── CorruptInput        a file that claims a format but cannot be read (truncated...)
 
 Higher layers add their own subclasses (the service's ``JobNotFound``, ``AuthError`` ...),
 always under :class:`MRPCAError`, so that one ``except MRPCAError`` catches every

@@ -29,8 +29,13 @@ import numpy as np
 
 from .errors import InvalidInput
 from .knn import KnnIndex
+from .noise import NoiseEstimate, auto_k, estimate_noise, sample_stride
 from .params import Params
 from .rpca import solve as rpca_solve
+
+#: the 'mad' outlier rule flags residuals beyond this many robust scales (Iglewicz and
+#: Hoaglin's 3.5 modified-z-score cut-off)
+MAD_CUTOFF = 3.5
 
 __all__ = [
     "DenoiseResult",
@@ -71,12 +76,17 @@ class DenoiseResult:
         unit normals of the last iteration's local planes (unoriented unless
         :func:`mrpca.core.orient_normals` is applied).
     outlier_score : (N,) float64
-        fraction of the last iteration's neighbourhoods containing the point in which
-        its outlier column o_l was non-zero (0 = always an inlier, 1 = always an outlier).
+        fraction of the neighbourhoods containing the point that flag it as an outlier
+        (0 = never, 1 = always), by ``params.outlier_rule``: 'mad', the first iteration's
+        neighbourhoods (the input as given), residual beyond 3.5 robust residual scales;
+        'lambda' (the paper), the last iteration's, outlier column o_l non-zero.
     stats : list of IterationStats
     lam : float
-        the absolute lambda used (lambda0 * d / sqrt(N)).
+        the lambda used (absolute, or the local-scale multiplier for ``scale="local"``).
     params : Params
+        the parameters the run used, automatic choices resolved (e.g. the K picked).
+    frame : CloudFrame
+        the whole-cloud figures (origin, noise estimate).
     """
 
     positions: np.ndarray
@@ -85,6 +95,7 @@ class DenoiseResult:
     stats: list[IterationStats]
     lam: float
     params: Params = field(repr=False, default_factory=Params)
+    frame: CloudFrame | None = field(repr=False, default=None)
 
 
 @dataclass
@@ -104,7 +115,10 @@ class CloudFrame:
     """Whole-cloud quantities, computed once and handed to every tile.
 
     ``origin`` is subtracted from all coordinates before any arithmetic (LAS offsets of
-    1e5-1e6 m would otherwise cost float precision); ``lam`` is the absolute lambda.
+    1e5-1e6 m would otherwise cost float precision); ``lam`` is the absolute lambda (for
+    ``scale="local"``, the multiplier of each neighbourhood's residual scale); ``k`` the
+    neighbourhood size, resolved from the measured noise when ``Params.k == "auto"``.
+    Use :meth:`resolve` to get the concrete parameters every tile runs with.
     """
 
     n: int
@@ -113,15 +127,37 @@ class CloudFrame:
     upper: tuple[float, float, float]
     rms_radius: float
     lam: float
+    k: int
+    noise: NoiseEstimate | None = None
 
     @property
     def bbox_diagonal(self) -> float:
         return float(np.linalg.norm(np.subtract(self.upper, self.lower)))
 
+    def resolve(self, params: Params) -> Params:
+        """``params`` with every automatic choice replaced by this cloud's value."""
+        return params.replace(k=self.k) if params.k != self.k else params
+
+    @staticmethod
+    def needs_sample(params: Params) -> bool:
+        """Whether building the frame needs the noise subsample (see :mod:`.noise`)."""
+        return params.k == "auto"
+
     @classmethod
-    def from_moments(cls, n, lower, upper, sum_, sumsq, params: Params) -> CloudFrame:
-        """Build from streaming moments: count, min, max, sum and sum of squared norms
-        of the coordinates taken relative to the bounding-box centre."""
+    def from_moments(cls, n, lower, upper, sum_, sumsq, params: Params,
+                     sample: np.ndarray | None = None) -> CloudFrame:
+        """Build from streaming figures.
+
+        Parameters
+        ----------
+        n, lower, upper : the point count and bounding box.
+        sum_, sumsq : the sum of the coordinates and of their squared norms, taken
+            relative to the bounding-box centre.
+        sample : (S, 3) float64, optional
+            the points whose global id is a multiple of ``noise.sample_stride(n)``, in id
+            order and relative to the bounding-box centre; needed when
+            :meth:`needs_sample`.
+        """
         lower = np.asarray(lower, dtype=np.float64)
         upper = np.asarray(upper, dtype=np.float64)
         origin = 0.5 * (lower + upper)
@@ -133,15 +169,25 @@ class CloudFrame:
             d = float(np.linalg.norm(upper - lower)) if params.scale == "bbox" else \
                 math.sqrt(12.0) * rms
             lam = params.lambda0 * d / math.sqrt(n)
+        noise = None
+        k = params.k
+        if cls.needs_sample(params):
+            if sample is None:
+                raise ValueError("k='auto' needs the noise subsample (see mrpca.core.noise)")
+            noise = estimate_noise(sample, int(n))
+            k = auto_k(noise, int(n))
         return cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
-                   upper=tuple(upper.tolist()), rms_radius=rms, lam=lam)
+                   upper=tuple(upper.tolist()), rms_radius=rms, lam=lam, k=int(k),
+                   noise=noise)
 
     @classmethod
     def of(cls, points: np.ndarray, params: Params) -> CloudFrame:
+        """The frame of an in-memory cloud (the same figures a streaming run computes)."""
         lower, upper = points.min(axis=0), points.max(axis=0)
         local = points - 0.5 * (lower + upper)
+        sample = local[::sample_stride(len(points))] if cls.needs_sample(params) else None
         return cls.from_moments(len(points), lower, upper, local.sum(axis=0),
-                                np.einsum("ij,ij->", local, local), params)
+                                np.einsum("ij,ij->", local, local), params, sample=sample)
 
 
 def validate_points(points, params: Params) -> np.ndarray:
@@ -160,9 +206,9 @@ def validate_points(points, params: Params) -> np.ndarray:
         first = int(np.flatnonzero(bad)[0])
         raise InvalidInput(f"{int(bad.sum())} point(s) have NaN or infinite coordinates "
                            f"(first at index {first})")
-    if n < params.k + 1:
-        raise InvalidInput(f"the cloud has {n} point(s); K={params.k} needs at least "
-                           f"{params.k + 1}")
+    need = 4 if params.k == "auto" else params.k + 1
+    if n < need:
+        raise InvalidInput(f"the cloud has {n} point(s); K={params.k} needs at least {need}")
     if (pts.max(axis=0) == pts.min(axis=0)).all():
         raise InvalidInput("all points are identical: there is no surface to fit")
     return pts
@@ -211,6 +257,9 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     current = np.ascontiguousarray(current, dtype=np.float64)
     m = len(current)
     k = params.k
+    if not isinstance(k, int):
+        raise ValueError("iterate() needs a concrete k: resolve the parameters with "
+                         "CloudFrame.resolve first")
     if targets is None:
         targets = np.arange(m)
     chunk = chunk or max(256, 1_500_000 // k)
@@ -256,12 +305,17 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         # sequential, order-preserving accumulation (see the module docstring)
         np.add.at(num, flat, contrib.reshape(-1, 3))
         np.add.at(den, flat, w2.ravel())
-        np.add.at(n_out, flat, res.outlier.ravel().astype(np.float64))
+        if params.outlier_rule == "lambda":
+            flagged = res.outlier
+        else:
+            r = Y - res.L
+            flagged = np.sqrt((r * r).sum(-1)) > MAD_CUTOFF * res.scale[:, None]
+        np.add.at(n_out, flat, flagged.ravel().astype(np.float64))
         np.add.at(n_mem, flat, 1.0)
         normals[c] = res.normal
         iters[c] = res.iters
         if best:
-            _keep_best_fit(flat, np.repeat(res.residual, k), np.repeat(gid[c], k),
+            _keep_best_fit(flat, np.repeat(res.fit, k), np.repeat(gid[c], k),
                            np.repeat(res.normal, k, axis=0), best_fit, best_gid, best_normal)
 
     t = np.asarray(targets)
@@ -327,17 +381,21 @@ def denoise(points, params: Params | None = None, *,
     params = params or Params()
     pts = validate_points(points, params)
     frame = frame or CloudFrame.of(pts, params)
+    params = frame.resolve(params)
     origin = np.asarray(frame.origin)
     original = pts - origin
     current = original.copy()
     normals = None
     stats: list[IterationStats] = []
     res = None
+    score = None
     for it in range(1, params.iterations + 1):
         t0 = time.perf_counter()
         res = iterate(current, original, normals, frame.lam, params, workers=workers)
         disp = np.linalg.norm(res.positions - current, axis=1)
         current, normals = res.positions, res.normals
+        if score is None or params.outlier_rule == "lambda":
+            score = res.outlier_score  # 'mad': the first iteration's, on the input
         st = IterationStats(
             iteration=it, mean_displacement=float(disp.mean()),
             max_displacement=float(disp.max()),
@@ -350,5 +408,5 @@ def denoise(points, params: Params | None = None, *,
             progress(it, params.iterations, st)
     assert res is not None
     return DenoiseResult(positions=current + origin, normals=normals,
-                         outlier_score=res.outlier_score, stats=stats, lam=frame.lam,
-                         params=params)
+                         outlier_score=score, stats=stats, lam=frame.lam,
+                         params=params, frame=frame)

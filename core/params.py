@@ -7,11 +7,15 @@ and validation all read that table, so they cannot drift apart.
 Presets
 -------
 ``Params()``
-    the project's default: rotation- and translation-invariant (local-PCA start, exact
-    block updates, an orientation-free scale for lambda).
+    the project's default: rotation- and translation-invariant, adapted to the cloud: K
+    from the measured noise-to-spacing ratio, lambda in units of each neighbourhood's
+    robust residual scale, exact block updates, best-fit normals (docs/algorithm.md has
+    the measurements behind each choice).
 ``Params.paper()``
     the paper's recommended values (K=30, r=5, t=50, tol=1e-6, lambda0=1, sigma_theta=15 deg,
-    tau=1e-6) with the default, invariant algorithm.
+    tau=1e-6) and its lambda rule lambda0 * d / sqrt(N), with the invariant choices of the
+    default (local-PCA start, exact block updates, d = sqrt(12) x RMS radius instead of the
+    axis-aligned diagonal, best-fit normals).
 ``Params.faithful()``
     Algorithm 1 and 2 exactly as written in the paper: U initialised to [e1, e2], one
     Procrustes step per RPCA iteration, lambda = lambda0 * d_bb / sqrt(N) with the axis-aligned
@@ -45,10 +49,13 @@ class ParamSpec:
     maximum: float | None = None
     exclusive_minimum: bool = False
     choices: tuple[str, ...] | None = None
+    auto: bool = False  # also accepts the string "auto" (chosen from the cloud)
 
     def range_text(self) -> str:
         if self.choices:
             return "one of " + ", ".join(repr(c) for c in self.choices)
+        if self.auto:
+            return "'auto' or " + dataclasses.replace(self, auto=False).range_text()
         lo = "" if self.minimum is None else (
             f"> {self.minimum:g}" if self.exclusive_minimum else f">= {self.minimum:g}")
         hi = "" if self.maximum is None else f"<= {self.maximum:g}"
@@ -57,15 +64,16 @@ class ParamSpec:
 
 
 PARAMETERS: tuple[ParamSpec, ...] = (
-    ParamSpec("k", "K", int, 30, "neighbourhood size: points in each local RPCA fit, the point "
-              "itself included", minimum=3),
-    ParamSpec("iterations", "r", int, 5, "outer MRPCA iterations (Algorithm 2)", minimum=1),
+    ParamSpec("k", "K", int, "auto", "neighbourhood size: points in each local RPCA fit, the "
+              "point itself included; 'auto' picks it from the measured noise-to-spacing ratio",
+              minimum=3, auto=True),
+    ParamSpec("iterations", "r", int, 6, "outer MRPCA iterations (Algorithm 2)", minimum=1),
     ParamSpec("rpca_iters", "t", int, 50, "maximum RPCA iterations per neighbourhood "
               "(Algorithm 1)", minimum=1),
     ParamSpec("tol", "tol", float, 1e-6, "RPCA stop: relative change of the objective (P5) "
               "between two iterations", minimum=0.0),
-    ParamSpec("lambda0", "λ0", float, 1.0, "outlier-sparsity multiplier: λ = λ0·d/√N",
-              minimum=0.0),
+    ParamSpec("lambda0", "λ0", float, 1.5, "outlier-sparsity multiplier (see scale): λ = λ0·d/√N, "
+              "or λ0 × the local residual scale", minimum=0.0),
     ParamSpec("sigma_theta", "σθ", float, 15.0, "normal-similarity bandwidth of eq. (2), "
               "degrees", minimum=0.0, exclusive_minimum=True),
     ParamSpec("tau", "τ", float, 1e-6, "data-fidelity weight pulling each point toward its "
@@ -75,7 +83,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("solver", "", str, "exact", "RPCA update: 'exact' (closed-form m, U, S for fixed "
               "O) or 'procrustes' (the paper's single Procrustes step)",
               choices=("exact", "procrustes")),
-    ParamSpec("scale", "d", str, "rms", "what λ0 multiplies: 'bbox' (the paper: λ = λ0·d_bb/√N, "
+    ParamSpec("scale", "d", str, "local", "what λ0 multiplies: 'bbox' (the paper: λ = λ0·d_bb/√N, "
               "d_bb the axis-aligned box diagonal), 'rms' (λ = λ0·d/√N with d = √12 × the RMS "
               "radius, rotation invariant) or 'local' (λ = λ0 × each neighbourhood's robust "
               "residual scale, 1.4826 × median distance to its PCA plane)",
@@ -84,6 +92,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "(used in eq. (2) and output): 'centre' (the paper: the one centred at the point) "
               "or 'best' (the best-fitting neighbourhood that contains the point, which keeps "
               "normals sharp next to creases)", choices=("centre", "best")),
+    ParamSpec("outlier_rule", "", str, "mad", "what the outlier score counts, per point, over "
+              "the neighbourhoods containing it: 'mad' (first iteration, on the input: residual "
+              "above 3.5 robust residual scales of the neighbourhood) or 'lambda' (the paper: "
+              "last iteration, outlier column o_l non-zero)", choices=("mad", "lambda")),
     ParamSpec("engine", "", str, "auto", "RPCA kernel: 'numba' (compiled), 'numpy' (batched "
               "arrays) or 'auto' (numba when installed)", choices=("auto", "numba", "numpy")),
 )
@@ -91,9 +103,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
 _SPECS = {p.name: p for p in PARAMETERS}
 
 _PAPER = dict(k=30, iterations=5, rpca_iters=50, tol=1e-6, lambda0=1.0, sigma_theta=15.0,
-              tau=1e-6)
+              tau=1e-6, scale="rms")
 _FAITHFUL_ALGO = dict(init="canonical", solver="procrustes", scale="bbox",
-                      normal_source="centre")
+                      normal_source="centre", outlier_rule="lambda")
 
 #: The paper's Table 1: K, lambda0, r, t, tol, sigma_theta, tau per model.
 TABLE1: dict[str, dict[str, float]] = {
@@ -130,6 +142,8 @@ def _check(spec: ParamSpec, value: Any) -> Any:
     """Validate and normalise one value against its spec; raise InvalidParameters."""
     bad = f"{spec.name} ({spec.symbol}) must be {spec.range_text()}, got {value!r}" \
         if spec.symbol else f"{spec.name} must be {spec.range_text()}, got {value!r}"
+    if spec.auto and value == "auto":
+        return value
     if spec.choices is not None:
         if not isinstance(value, str) or value not in spec.choices:
             raise InvalidParameters(bad)
@@ -189,6 +203,7 @@ class Params:
     solver: str = _SPECS["solver"].default
     scale: str = _SPECS["scale"].default
     normal_source: str = _SPECS["normal_source"].default
+    outlier_rule: str = _SPECS["outlier_rule"].default
     engine: str = field(default=_SPECS["engine"].default, compare=False)
 
     def __post_init__(self) -> None:
@@ -228,8 +243,7 @@ class Params:
     @property
     def is_faithful(self) -> bool:
         """True when every algorithmic choice is the paper's."""
-        return (self.init, self.solver, self.scale, self.normal_source) == (
-            "canonical", "procrustes", "bbox", "centre")
+        return all(getattr(self, k) == v for k, v in _FAITHFUL_ALGO.items())
 
     def replace(self, **changes: Any) -> Params:
         """A copy with some fields changed (validated again)."""

@@ -58,15 +58,18 @@ class RPCAResult:
         columns whose outlier component o_l is non-zero at the end.
     iters : (B,) int32
         RPCA iterations used.
-    residual : (B,) float64
-        fit quality: 1.4826 x the median distance of the columns to the fitted plane.
+    fit : (B,) float64
+        relative thickness of the fit (smaller is flatter, see :func:`_fit_quality`).
+    scale : (B,) float64
+        the neighbourhood's robust residual scale :func:`local_residual_scale`.
     """
 
     L: np.ndarray
     normal: np.ndarray
     outlier: np.ndarray
     iters: np.ndarray
-    residual: np.ndarray
+    fit: np.ndarray
+    scale: np.ndarray
 
 
 def numba_available() -> bool:
@@ -111,13 +114,21 @@ def solve(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
 MAD_GAUSS = 1.482602218505602
 
 
+#: floor of the local residual scale, relative to the neighbourhood's RMS radius: below
+#: it a residual is rounding, not noise, and must not decide what is an outlier
+_SCALE_FLOOR = 1e-6
+
+
 def local_residual_scale(Y: np.ndarray) -> np.ndarray:
     """Robust residual scale of each neighbourhood: 1.4826 x the median absolute distance
-    of its columns to their least-squares (PCA) plane. (B,) float64."""
+    of its columns to their least-squares (PCA) plane, at least 1e-6 x the neighbourhood's
+    RMS radius. (B,) float64."""
     Yo = Y - Y.mean(axis=1, keepdims=True)
+    C = _cov(Yo)
     _, nrm = _pca_frames(Yo)
     d = np.abs((Yo * nrm[:, None, :]).sum(-1))
-    return MAD_GAUSS * np.median(d, axis=1)
+    rms = np.sqrt((C[:, 0, 0] + C[:, 1, 1] + C[:, 2, 2]) / Y.shape[1])
+    return np.maximum(MAD_GAUSS * np.median(d, axis=1), _SCALE_FLOOR * rms)
 
 
 # --- small batched linear algebra ------------------------------------------------------
@@ -249,6 +260,32 @@ def _pca_frames(Yo: np.ndarray):
     return U, nrm
 
 
+#: a fit whose smaller in-plane spread is below this fraction of the larger is a needle
+_NEEDLE = 1e-6
+
+
+def _fit_quality(Yd: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+    """Relative thickness of each fitted plane: the robust scale of the columns' distances
+    to it (1.4826 x median) over the RMS spread of the columns along its weaker in-plane
+    axis. Flat, well-spread neighbourhoods score low; one straddling a crease scores high;
+    a needle or a point cluster (no second in-plane direction) scores inf, since its
+    plane means nothing. Yd: (B, K, 3) columns minus the plane's mean; nrm: unit normals.
+    """
+    K = Yd.shape[1]
+    d = np.abs((Yd * nrm[:, None, :]).sum(-1))
+    thick = MAD_GAUSS * np.median(d, axis=1)
+    ea, eb = _perp_basis(nrm)
+    pa = (Yd * ea[:, None, :]).sum(-1)
+    pb = (Yd * eb[:, None, :]).sum(-1)
+    saa, sab, sbb = (pa * pa).sum(1), (pa * pb).sum(1), (pb * pb).sum(1)
+    half = 0.5 * (saa - sbb)
+    root = np.sqrt(half * half + sab * sab)
+    lo = np.maximum(0.5 * (saa + sbb) - root, 0.0)
+    hi = 0.5 * (saa + sbb) + root
+    ok = lo > _NEEDLE * hi
+    return np.where(ok, thick / np.sqrt(np.where(ok, lo, 1.0) / K), np.inf)
+
+
 def _shrink(R: np.ndarray, lam: np.ndarray):
     """Group soft-thresholding of columns; returns O and the per-column objective."""
     nr = np.sqrt((R * R).sum(-1))
@@ -267,14 +304,15 @@ def solve_numpy(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
     """Batched numpy Algorithm 1 with an active set (see :func:`solve`)."""
     Y = np.ascontiguousarray(Y, dtype=np.float64)
     lam = np.ascontiguousarray(lam, dtype=np.float64)
+    scale = local_residual_scale(Y)
     if local_scale:
-        lam = lam * local_residual_scale(Y)[:, None]
+        lam = lam * scale[:, None]
     B, K, _ = Y.shape
     L = np.empty_like(Y)
     normal = np.empty((B, 3))
     outlier = np.zeros((B, K), dtype=bool)
     iters = np.zeros(B, dtype=np.int32)
-    residual = np.zeros(B)
+    fit = np.zeros(B)
 
     act = np.arange(B)  # active neighbourhoods (indices into the batch)
     Ya, la = Y, lam
@@ -323,8 +361,7 @@ def solve_numpy(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
             normal[rows] = nn / np.linalg.norm(nn, axis=1, keepdims=True)
             outlier[rows] = out[done]
             iters[rows] = it
-            dist = np.abs(((Ya[done] - m[done][:, None, :]) * normal[rows][:, None, :]).sum(-1))
-            residual[rows] = MAD_GAUSS * np.median(dist, axis=1)
+            fit[rows] = _fit_quality(Ya[done] - m[done][:, None, :], normal[rows])
             keep = ~done
             act = act[keep]
             if not len(act):
@@ -332,4 +369,4 @@ def solve_numpy(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
             Ya, la, O = Ya[keep], la[keep], O[keep]
             if solver == "procrustes":
                 U = U[keep]
-    return RPCAResult(L=L, normal=normal, outlier=outlier, iters=iters, residual=residual)
+    return RPCAResult(L=L, normal=normal, outlier=outlier, iters=iters, fit=fit, scale=scale)

@@ -14,7 +14,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .rpca import _DEGENERATE, _RANK_EPS, MAD_GAUSS, RPCAResult
+from .rpca import _DEGENERATE, _NEEDLE, _RANK_EPS, _SCALE_FLOOR, MAD_GAUSS, RPCAResult
 
 __all__ = ["solve_numba"]
 
@@ -101,9 +101,8 @@ def _frame_sym3(c00, c01, c02, c11, c12, c22, need_u):
 
 
 @nb.njit(**_opts)
-def _spread_perp(yo, K, r0, r1, r2):
-    """Unit vector orthogonal to r along which the columns yo spread most."""
-    # basis of the plane orthogonal to r: cross with the axis least aligned with r
+def _perp_pair(r0, r1, r2):
+    """The basis (e_a, e_b) of the plane orthogonal to unit r used by rpca._perp_basis."""
     if abs(r0) <= abs(r1) and abs(r0) <= abs(r2):
         t0, t1, t2 = 0.0, r2, -r1        # r x e0
     elif abs(r1) <= abs(r2):
@@ -111,10 +110,14 @@ def _spread_perp(yo, K, r0, r1, r2):
     else:
         t0, t1, t2 = r1, -r0, 0.0        # r x e2
     nt = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-    ea0, ea1, ea2 = t0 / nt, t1 / nt, t2 / nt
-    eb0 = r1 * ea2 - r2 * ea1
-    eb1 = r2 * ea0 - r0 * ea2
-    eb2 = r0 * ea1 - r1 * ea0
+    a0, a1, a2 = t0 / nt, t1 / nt, t2 / nt
+    return a0, a1, a2, r1 * a2 - r2 * a1, r2 * a0 - r0 * a2, r0 * a1 - r1 * a0
+
+
+@nb.njit(**_opts)
+def _spread_perp(yo, K, r0, r1, r2):
+    """Unit vector orthogonal to r along which the columns yo spread most."""
+    ea0, ea1, ea2, eb0, eb1, eb2 = _perp_pair(r0, r1, r2)
     saa = 0.0
     sab = 0.0
     sbb = 0.0
@@ -162,12 +165,38 @@ def _local_scale(Yb, K):
     d = np.empty(K)
     for l in range(K):
         d[l] = abs((Yb[l, 0] - m0) * n0 + (Yb[l, 1] - m1) * n1 + (Yb[l, 2] - m2) * n2)
-    return MAD_GAUSS * np.median(d)
+    rms = math.sqrt((c00 + c11 + c22) / K)
+    return max(MAD_GAUSS * np.median(d), _SCALE_FLOOR * rms)
+
+
+@nb.njit(**_opts)
+def _fit_quality(Yb, K, m0, m1, m2, n0, n1, n2, scratch):
+    """Relative thickness of the fitted plane (see rpca._fit_quality)."""
+    a0, a1, a2, b0, b1, b2 = _perp_pair(n0, n1, n2)
+    saa = 0.0
+    sab = 0.0
+    sbb = 0.0
+    for l in range(K):
+        z0, z1, z2 = Yb[l, 0] - m0, Yb[l, 1] - m1, Yb[l, 2] - m2
+        scratch[l] = abs(z0 * n0 + z1 * n1 + z2 * n2)
+        pa = z0 * a0 + z1 * a1 + z2 * a2
+        pb = z0 * b0 + z1 * b1 + z2 * b2
+        saa += pa * pa
+        sab += pa * pb
+        sbb += pb * pb
+    thick = MAD_GAUSS * np.median(scratch)
+    half = 0.5 * (saa - sbb)
+    root = math.sqrt(half * half + sab * sab)
+    lo = max(0.5 * (saa + sbb) - root, 0.0)
+    hi = 0.5 * (saa + sbb) + root
+    if not lo > _NEEDLE * hi:
+        return np.inf
+    return thick / math.sqrt(lo / K)
 
 
 @nb.njit(parallel=True, **_opts)
 def _kernel(Y, lam_in, exact, canonical, max_iter, tol, local_scale, L, normal, outlier,
-            iters, residual):
+            iters, fit, scale):
     B, K = lam_in.shape
     for b in nb.prange(B):
         O = np.zeros((K, 3))
@@ -175,8 +204,9 @@ def _kernel(Y, lam_in, exact, canonical, max_iter, tol, local_scale, L, normal, 
         S = np.empty((K, 2))
         U = np.empty((3, 2))
         lam = lam_in[b]
+        scale[b] = _local_scale(Y[b], K)
         if local_scale:
-            lam = lam * _local_scale(Y[b], K)
+            lam = lam * scale[b]
         if not exact:
             if canonical:
                 U[:, :] = 0.0
@@ -321,12 +351,8 @@ def _kernel(Y, lam_in, exact, canonical, max_iter, tol, local_scale, L, normal, 
             if it > 1 and abs(f_prev - fsum) <= tol * abs(f_prev):
                 break
             f_prev = fsum
-        # fit quality: robust scale of the columns' distances to the final plane
-        n0, n1, n2 = normal[b, 0], normal[b, 1], normal[b, 2]
-        for l in range(K):
-            S[l, 0] = abs((Y[b, l, 0] - m0) * n0 + (Y[b, l, 1] - m1) * n1
-                          + (Y[b, l, 2] - m2) * n2)
-        residual[b] = MAD_GAUSS * np.median(S[:, 0])
+        fit[b] = _fit_quality(Y[b], K, m0, m1, m2, normal[b, 0], normal[b, 1], normal[b, 2],
+                              S[:, 0])
 
 
 def solve_numba(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
@@ -339,8 +365,9 @@ def solve_numba(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
     normal = np.empty((B, 3))
     outlier = np.zeros((B, K), dtype=np.bool_)
     iters = np.zeros(B, dtype=np.int32)
-    residual = np.zeros(B)
+    fit = np.zeros(B)
+    scale = np.zeros(B)
     if B:
         _kernel(Y, lam, solver == "exact", init == "canonical", int(max_iter), float(tol),
-                bool(local_scale), L, normal, outlier, iters, residual)
-    return RPCAResult(L=L, normal=normal, outlier=outlier, iters=iters, residual=residual)
+                bool(local_scale), L, normal, outlier, iters, fit, scale)
+    return RPCAResult(L=L, normal=normal, outlier=outlier, iters=iters, fit=fit, scale=scale)
