@@ -63,6 +63,18 @@ def test_unknown_extension_is_rejected_before_any_work(inp, out, tmp_path, capsy
           f"{bad}: unsupported file format")
 
 
+def test_outlier_score_into_off_is_refused_before_any_work(tmp_path, capsys):
+    fails(_denoise(tmp_path, tmp_path / "missing.xyz", "--outlier-score", out="o.off"),
+          capsys, UnsupportedFormat.exit_code, "OFF has no place for the outlier score")
+
+
+def test_format_warnings_are_one_line_each(tmp_path, capsys):
+    src = shared_file("meshes/punet_camel.off")
+    assert main(_denoise(tmp_path, src, "-q", out="o.xyz")) == 0
+    assert capsys.readouterr().err == \
+        "mrpca: warning: o.xyz: not representable in XYZ, dropped: 5000 faces\n"
+
+
 def test_fewer_than_k_plus_one_points(tmp_path, capsys):
     (tmp_path / "few.xyz").write_text("0 0 0\n1 0 0\n0 1 0\n1 1 0\n1 1 1\n")
     fails(_denoise(tmp_path, tmp_path / "few.xyz"), capsys, InvalidInput.exit_code,

@@ -31,6 +31,7 @@ __all__ = [
     "FormatWarning",
     "OUTLIER_NAME",
     "WriteOptions",
+    "check_output",
     "codec_for",
     "open_reader",
     "open_writer",
@@ -91,6 +92,9 @@ class Codec:
     def dropped(self, header: Any) -> str | None:
         """What besides the points a conversion to another format loses (e.g. faces)."""
         return None
+
+    def check(self, opts: WriteOptions) -> None:
+        """Refuse, before anything is written, outputs the format cannot hold."""
 
     def writer(self, path: Path, source: Source, opts: WriteOptions) -> FormatWriter:
         raise NotImplementedError
@@ -359,6 +363,7 @@ class CloudWriter:
                 bounds = (lo, hi)
             self.opts = WriteOptions(self.dst, normals=normals,
                                      outlier_score=outlier_score, bounds=bounds)
+            codec.check(self.opts)
             self._file = AtomicFile(self.dst)
         except BaseException:
             self._close_source()
@@ -443,6 +448,14 @@ class CloudWriter:
             self.close()
         else:
             self.abort()
+
+
+def check_output(dst: str | os.PathLike, *, normals: bool = False,
+                 outlier_score: bool = False) -> None:
+    """Raise now what writing ``dst`` with these outputs would raise (an unsupported
+    extension, a format that cannot hold the outlier score), before any work is done."""
+    codec_for(dst).check(WriteOptions(Path(dst), normals=normals,
+                                      outlier_score=outlier_score))
 
 
 def open_writer(dst: str | os.PathLike, src: str | os.PathLike | Cloud, *,

@@ -98,10 +98,12 @@ class OffCodec(TextCodec):
     def dropped(self, header) -> str | None:
         return f"{header.nf} faces" if header.nf else None
 
-    def writer(self, path: Path, source, opts: WriteOptions) -> FormatWriter:
+    def check(self, opts: WriteOptions) -> None:
         if opts.outlier_score:
             raise UnsupportedFormat(f"{opts.dst.name}: OFF has no place for the outlier "
                                     "score; write .ply, .las/.laz or .xyz instead")
+
+    def writer(self, path: Path, source, opts: WriteOptions) -> FormatWriter:
         if source.codec is self:
             h = source.header
             layout: list[tuple[str, object]] = [("xyz", a) for a in range(3)]

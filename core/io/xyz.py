@@ -184,7 +184,7 @@ class TextCodec(Codec):
         if not found:
             raise CorruptInput(f"{path.name}: no points in the file")
         at, first = found[0]
-        delimiter = next((d for d in (",", ";") if d in first), None)
+        delimiter = next((d for d in (";", ",") if d in first), None)
         tokens = _split(first.strip(), delimiter)
         if len(tokens) < 3:
             raise CorruptInput(f"{path.name}: line {at + 1} has {len(tokens)} column(s); "

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from mrpca.core import Params, denoise
 from mrpca.core.errors import InvalidInput, InvalidParameters
-from mrpca.core.io import codec_for, read_cloud, write_cloud
+from mrpca.core.io import check_output, codec_for, read_cloud, write_cloud
 from mrpca.core.mrpca import IterationStats
 from mrpca.core.orient import METHODS, orient_normals
 from mrpca.core.params import PARAMETERS, TABLE1, ParamSpec
@@ -152,7 +152,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "objects), 'up' (n_z >= 0, aerial scans), 'viewpoint' (toward "
                         "--viewpoint) or 'none' [default: none]")
     o.add_argument("--viewpoint", type=_viewpoint, metavar="X,Y,Z",
-                   help="orient normals toward this point (implies --orient viewpoint)")
+                   help="orient normals toward this point (implies --orient viewpoint; "
+                        "write --viewpoint=-1,2,3 when the first number is negative)")
     o.add_argument("--outlier-score", action=argparse.BooleanOptionalAction, default=False,
                    help="write the outlier score (mrpca_outlier, 0..1) [default: no]")
     r = p.add_argument_group("reporting")
@@ -182,8 +183,9 @@ def job_from_args(args: argparse.Namespace) -> DenoiseJob:
     if orient != "none" and not normals:
         raise InvalidParameters(f"--orient {orient} orients the written normals; it "
                                 "cannot go with --no-normals")
-    for path in (args.input, args.output):
-        codec_for(path)  # an unsupported extension fails now, not after the work
+    # what cannot be read or written fails now, not after the work
+    codec_for(args.input)
+    check_output(args.output, normals=normals, outlier_score=args.outlier_score)
     return DenoiseJob(src=args.input, dst=args.output, params=params, orient=orient,
                       viewpoint=args.viewpoint, normals=normals,
                       outlier_score=args.outlier_score)
@@ -211,7 +213,8 @@ def run(args: argparse.Namespace) -> int:
                    iterations=[s.to_dict() for s in out.stats])
         print(json.dumps(doc, indent=2))
     elif not args.quiet:
-        print(f"denoised {out.points} points in {out.seconds:.2f} s "
-              f"({len(out.stats)} iteration{'s' if len(out.stats) != 1 else ''}, mean displacement "
-              f"{out.mean_displacement:.4g}) -> {job.dst}")
+        its = len(out.stats)
+        print(f"denoised {out.points} points in {out.seconds:.2f} s ({its} iteration"
+              f"{'s' if its != 1 else ''}, mean displacement {out.mean_displacement:.4g}) "
+              f"-> {job.dst}")
     return 0
