@@ -134,13 +134,18 @@ class LasCodec(Codec):
 
 
 def _source_bounds(source) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of a source's own positions, by one streaming pass over its file."""
+    """Bounds of a source's own positions (one streaming pass over a file), padded by 5%
+    of the extent: the scale for a file made from another format without given bounds."""
     from .base import open_reader
 
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-    with open_reader(source.path) as r:
-        for _, xyz in r.iter_chunks(1 << 20):
-            lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
+    cloud = getattr(source, "cloud", None)
+    if cloud is not None:
+        lo, hi = cloud.points.min(axis=0), cloud.points.max(axis=0)
+    else:
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        with open_reader(source.path) as r:
+            for _, xyz in r.iter_chunks(1 << 20):
+                lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
     pad = 0.05 * (hi - lo).max()
     return lo - pad, hi + pad
 
