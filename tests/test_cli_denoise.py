@@ -115,6 +115,15 @@ def test_json_prints_per_iteration_stats(tmp_path, capsys):
     assert doc["mean_displacement"] > 0
 
 
+def test_json_reports_the_k_that_auto_picked(tmp_path, capsys, results):
+    src = shared_file("las/simple.las")
+    assert main(["denoise", str(src), str(tmp_path / "o.las"), "--k", "auto", "--iterations",
+                 "1", "--rpca-iters", "5", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["params"]["k"] == results[0].params.k
+    assert isinstance(doc["params"]["k"], int) and doc["params"]["k"] >= 3
+
+
 def test_progress_bar_draws_once_per_iteration(tmp_path, capsys):
     src = shared_file("las/simple.las")
     assert main(["denoise", str(src), str(tmp_path / "o.las"), "--k", "6", "--iterations",

@@ -56,6 +56,7 @@ class DenoiseOutcome:
     seconds: float
     mean_displacement: float
     lam: float
+    params: Params          # as run: automatic choices (K = 'auto') resolved
     stats: list[IterationStats] = field(default_factory=list)
 
 
@@ -79,7 +80,7 @@ def run_in_process(job: DenoiseJob, progress: ProgressFn | None = None) -> Denoi
     disp = np.linalg.norm(result.positions - cloud.points, axis=1)
     return DenoiseOutcome(points=len(cloud), seconds=time.perf_counter() - t0,
                           mean_displacement=float(disp.mean()), lam=result.lam,
-                          stats=result.stats)
+                          params=result.params, stats=result.stats)
 
 
 def execute(job: DenoiseJob, progress: ProgressFn | None = None) -> DenoiseOutcome:
@@ -209,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         doc = dict(input=str(job.src), output=str(job.dst), points=out.points,
                    seconds=out.seconds, mean_displacement=out.mean_displacement,
-                   lam=out.lam, params=job.params.to_dict(),
+                   lam=out.lam, params=out.params.to_dict(),
                    iterations=[s.to_dict() for s in out.stats])
         print(json.dumps(doc, indent=2))
     elif not args.quiet:
