@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .rpca import numba_available
+
 __all__ = ["Neighbourhoods", "KnnIndex"]
 
 # Relative band within which two squared distances may be ordered differently by the
@@ -43,6 +45,22 @@ def _sq_dist(points: np.ndarray, centre_idx: np.ndarray, cand: np.ndarray) -> np
     return (diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]) + diff[..., 2] * diff[..., 2]
 
 
+def _order_rows(points, ids, c, cand, compiled):
+    """Sort each row of candidates by (squared distance, id), the centre itself first;
+    returns the sorted candidates and their squared distances (-1 for the centre)."""
+    if compiled:
+        from .knn_numba import order_rows
+
+        cand = cand.copy()
+        d2 = np.empty(cand.shape)
+        order_rows(points, ids, c, cand, d2)
+        return cand, d2
+    d2 = _sq_dist(points, c, cand)
+    d2[cand == c[:, None]] = -1.0  # the point itself always comes first
+    order = np.lexsort((ids[cand], d2), axis=-1)
+    return np.take_along_axis(cand, order, axis=1), np.take_along_axis(d2, order, axis=1)
+
+
 class KnnIndex:
     """A k-d tree over ``points`` answering K-neighbourhood queries.
 
@@ -61,6 +79,7 @@ class KnnIndex:
         self.n = len(self.points)
         self.ids = np.arange(self.n, dtype=np.int64) if ids is None else np.asarray(ids, np.int64)
         self.workers = workers
+        self.compiled = numba_available()
         self.tree = cKDTree(self.points, leafsize=16, balanced_tree=False, compact_nodes=False)
 
     def query(self, k: int, centres: np.ndarray | None = None) -> Neighbourhoods:
@@ -79,11 +98,7 @@ class KnnIndex:
             c = centres[todo]
             _, cand = self.tree.query(self.points[c], k=kk, workers=self.workers)
             cand = cand.reshape(len(todo), kk).astype(np.intp, copy=False)
-            d2 = _sq_dist(self.points, c, cand)
-            d2[cand == c[:, None]] = -1.0  # the point itself always comes first
-            order = np.lexsort((self.ids[cand], d2), axis=-1)
-            cand = np.take_along_axis(cand, order, axis=1)
-            d2 = np.take_along_axis(d2, order, axis=1)
+            cand, d2 = _order_rows(self.points, self.ids, c, cand, self.compiled)
             if kk == self.n:
                 ok = np.ones(len(todo), dtype=bool)
             else:

@@ -27,11 +27,12 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from .accumulate import Accumulator
 from .errors import InvalidInput
 from .knn import KnnIndex
 from .noise import NoiseEstimate, auto_k, estimate_noise, sample_stride
 from .params import Params
-from .rpca import solve as rpca_solve
+from .rpca import solve_neighbourhoods
 
 #: the 'mad' outlier rule flags residuals beyond this many robust scales (Iglewicz and
 #: Hoaglin's 3.5 modified-z-score cut-off)
@@ -214,20 +215,6 @@ def validate_points(points, params: Params) -> np.ndarray:
     return pts
 
 
-def normal_weights(normals_i: np.ndarray, normals_l: np.ndarray, sigma_theta_deg: float):
-    """Eq. (2): w = exp(-theta^2 / sigma^2), theta = arccos|n_i . n_l| (unoriented).
-
-    Column 0 is the centre itself, whose angle is 0: its weight is exactly 1 (computing it
-    would give arccos of a rounded 1, about 1.5e-8 rad, and a zero weight for tiny sigma).
-    """
-    dot = np.abs((normals_l * normals_i[:, None, :]).sum(-1))
-    theta = np.arccos(np.minimum(dot, 1.0))
-    sig = math.radians(sigma_theta_deg)
-    w = np.exp(-(theta * theta) / (sig * sig))
-    w[:, 0] = 1.0
-    return w
-
-
 def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray | None,
             lam: float, params: Params, *, ids: np.ndarray | None = None,
             targets: np.ndarray | None = None,
@@ -265,19 +252,11 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     chunk = chunk or max(256, 1_500_000 // k)
     index = KnnIndex(current, ids=ids, workers=workers)
 
-    num = np.zeros((m, 3))
-    den = np.zeros(m)
-    n_out = np.zeros(m)
-    n_mem = np.zeros(m)
+    acc = Accumulator(m, best=params.normal_source == "best", engine=params.engine)
+    gid = np.arange(m, dtype=np.int64) if ids is None else np.asarray(ids, np.int64)
     normals = np.full((m, 3), np.nan)
     iters = np.zeros(m, dtype=np.int32)
     radius = np.full(m, np.nan)
-    best = params.normal_source == "best"
-    if best:
-        gid = np.arange(m, dtype=np.int64) if ids is None else np.asarray(ids, np.int64)
-        best_fit = np.full(m, np.inf)
-        best_gid = np.full(m, np.iinfo(np.int64).max)
-        best_normal = np.full((m, 3), np.nan)
     solved = 0
     for start in range(0, m, chunk):
         cand = np.arange(start, min(start + chunk, m))
@@ -290,62 +269,28 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         if not len(c):
             continue
         solved += len(c)
-        centre = current[c]
-        Y = current[idx] - centre[:, None, :]
-        if prev_normals is None:
-            w = np.ones(idx.shape)
-        else:
-            w = normal_weights(prev_normals[c], prev_normals[idx], params.sigma_theta)
-        res = rpca_solve(Y, lam * w, solver=params.solver, init=params.init,
-                         max_iter=params.rpca_iters, tol=params.tol, engine=params.engine,
-                         local_scale=params.scale == "local")
-        w2 = w * w
-        contrib = (res.L + centre[:, None, :]) * w2[..., None]
-        flat = idx.ravel()
-        # sequential, order-preserving accumulation (see the module docstring)
-        np.add.at(num, flat, contrib.reshape(-1, 3))
-        np.add.at(den, flat, w2.ravel())
-        if params.outlier_rule == "lambda":
-            flagged = res.outlier
-        else:
-            r = Y - res.L
-            flagged = np.sqrt((r * r).sum(-1)) > MAD_CUTOFF * res.scale[:, None]
-        np.add.at(n_out, flat, flagged.ravel().astype(np.float64))
-        np.add.at(n_mem, flat, 1.0)
+        res = solve_neighbourhoods(
+            current, c, idx, prev_normals, lam, sigma_theta=params.sigma_theta,
+            solver=params.solver, init=params.init, max_iter=params.rpca_iters,
+            tol=params.tol, local_scale=params.scale == "local",
+            mad_cutoff=None if params.outlier_rule == "lambda" else MAD_CUTOFF,
+            engine=params.engine)
+        acc.add(idx, current[c], res.L, res.w * res.w, res.flagged, res.fit, gid[c],
+                res.normal)
         normals[c] = res.normal
         iters[c] = res.iters
-        if best:
-            _keep_best_fit(flat, np.repeat(res.fit, k), np.repeat(gid[c], k),
-                           np.repeat(res.normal, k, axis=0), best_fit, best_gid, best_normal)
 
     t = np.asarray(targets)
     tau = params.tau
-    pos = (num[t] + tau * np.asarray(original, dtype=np.float64)) / (den[t] + tau)[:, None]
+    pos = (acc.num[t] + tau * np.asarray(original, dtype=np.float64)) / (acc.den[t] + tau)[:, None]
     if np.isnan(normals[t]).any():
         raise RuntimeError("internal error: a target's own neighbourhood was not solved")
-    score = np.divide(n_out[t], n_mem[t], out=np.zeros(len(t)), where=n_mem[t] > 0)
-    if best:
-        normals = best_normal
+    score = np.divide(acc.n_out[t], acc.n_mem[t], out=np.zeros(len(t)),
+                      where=acc.n_mem[t] > 0)
+    if acc.best:
+        normals = acc.best_normal
     return IterationResult(positions=pos, normals=normals[t], outlier_score=score,
                            rpca_iters=iters[t], radius=radius, n_solved=solved)
-
-
-def _keep_best_fit(member, fit, centre_gid, normal, best_fit, best_gid, best_normal):
-    """For each member point keep the normal of its best-fitting neighbourhood so far.
-
-    Candidates are (fit, centre's global id) pairs, compared lexicographically, so the
-    choice does not depend on the order in which neighbourhoods arrive (tiles, chunks).
-    """
-    order = np.lexsort((centre_gid, fit, member))
-    member, fit, centre_gid = member[order], fit[order], centre_gid[order]
-    first = np.ones(len(member), dtype=bool)
-    first[1:] = member[1:] != member[:-1]
-    j, f, g = member[first], fit[first], centre_gid[first]
-    better = (f < best_fit[j]) | ((f == best_fit[j]) & (g < best_gid[j]))
-    j = j[better]
-    best_fit[j] = f[better]
-    best_gid[j] = g[better]
-    best_normal[j] = normal[order[first][better]]
 
 
 ProgressFn = Callable[[int, int, IterationStats], None]

@@ -27,7 +27,7 @@ Stopping: after iteration j >= 2, stop when |f_{j-1} - f_j| <= tol * |f_{j-1}|, 
 ``max_iter`` iterations. The first iteration is never tested (there is no f_0).
 
 The engine here is plain batched numpy; :mod:`mrpca.core.rpca_numba` holds the compiled
-kernel with the same arithmetic, and :func:`solve` dispatches between them.
+kernel with the same updates, and :func:`solve_neighbourhoods` dispatches between them.
 """
 
 from __future__ import annotations
@@ -36,7 +36,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RPCAResult", "solve", "solve_numpy", "numba_available"]
+from .weights import normal_weights
+
+__all__ = ["RPCAResult", "NeighbourhoodSolution", "solve_neighbourhoods", "solve_numpy",
+           "numba_available"]
 
 # M is treated as rank-deficient when sqrt(det(M^T M)) <= _RANK_EPS * trace(M^T M).
 _RANK_EPS = 1e-12
@@ -80,34 +83,77 @@ def numba_available() -> bool:
     return True
 
 
-def solve(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
-          engine="auto", local_scale=False) -> RPCAResult:
-    """Run Algorithm 1 on every neighbourhood of the batch.
+@dataclass
+class NeighbourhoodSolution(RPCAResult):
+    """:class:`RPCAResult` plus what the outer iteration needs from a batch.
+
+    Attributes
+    ----------
+    w : (B, K) float64
+        eq. (2) weights of the columns (1 in the first iteration; 1 for the centre).
+    flagged : (B, K) bool
+        columns counted by the outlier score (``mad_cutoff`` rule, or ``outlier``).
+    """
+
+    w: np.ndarray = None
+    flagged: np.ndarray = None
+
+
+def solve_neighbourhoods(points, c, idx, prev_normals, lam, *, sigma_theta=15.0,
+                         solver="exact", init="pca", max_iter=50, tol=1e-6,
+                         local_scale=False, mad_cutoff=None,
+                         engine="auto") -> NeighbourhoodSolution:
+    """Weigh (eq. 2) and solve (Algorithm 1) the neighbourhoods of a batch of centres.
 
     Parameters
     ----------
-    Y : (B, K, 3) float64
-        neighbourhood columns, best given relative to a point of the neighbourhood.
-    lam : (B, K) float64
-        per-column outlier thresholds lambda * w_l.
-    solver : {'exact', 'procrustes'}
-    init : {'pca', 'canonical'}
-        start of U for the procrustes solver (the exact solver needs none).
+    points : (M, 3) float64
+        current positions.
+    c : (B,) intp
+        centre of each neighbourhood; ``idx[:, 0] == c``.
+    idx : (B, K) intp
+        members of each neighbourhood (indices into ``points``).
+    prev_normals : (M, 3) float64 or None
+        the previous iteration's normals (None: all weights 1).
+    lam : float
+        threshold multiplier: column l of neighbourhood i gets lam * w_il (times the
+        neighbourhood's robust residual scale when ``local_scale``).
+    mad_cutoff : float or None
+        flag columns whose residual exceeds this many residual scales (the 'mad' outlier
+        rule); None flags the columns with a non-zero outlier component (the paper's).
     engine : {'auto', 'numba', 'numpy'}
-    local_scale : bool
-        multiply each neighbourhood's thresholds by its robust residual scale
-        :func:`local_residual_scale` (the ``scale="local"`` rule), so that ``lam`` is in
-        units of the local noise.
+
+    Returns
+    -------
+    NeighbourhoodSolution
+        estimates L relative to each centre, normals, weights, flags, iteration counts.
     """
     if engine == "auto":
         engine = "numba" if numba_available() else "numpy"
+    kw = dict(sigma_theta=sigma_theta, solver=solver, init=init, max_iter=max_iter, tol=tol,
+              local_scale=local_scale, mad_cutoff=mad_cutoff)
     if engine == "numba":
         from .rpca_numba import solve_numba
 
-        return solve_numba(Y, lam, solver=solver, init=init, max_iter=max_iter, tol=tol,
-                           local_scale=local_scale)
-    return solve_numpy(Y, lam, solver=solver, init=init, max_iter=max_iter, tol=tol,
-                       local_scale=local_scale)
+        return solve_numba(points, c, idx, prev_normals, lam, **kw)
+    return _solve_neighbourhoods_numpy(points, c, idx, prev_normals, lam, **kw)
+
+
+def _solve_neighbourhoods_numpy(points, c, idx, prev_normals, lam, *, sigma_theta, solver,
+                                init, max_iter, tol, local_scale, mad_cutoff):
+    Y = points[idx] - points[c][:, None, :]
+    if prev_normals is None:
+        w = np.ones(idx.shape)
+    else:
+        w = normal_weights(prev_normals[c], prev_normals[idx], sigma_theta)
+    res = solve_numpy(Y, lam * w, solver=solver, init=init, max_iter=max_iter, tol=tol,
+                      local_scale=local_scale)
+    if mad_cutoff is None:
+        flagged = res.outlier
+    else:
+        r = Y - res.L
+        flagged = np.sqrt((r * r).sum(-1)) > mad_cutoff * res.scale[:, None]
+    return NeighbourhoodSolution(**vars(res), w=w, flagged=flagged)
 
 
 #: consistency factor of the median absolute deviation for Gaussian residuals

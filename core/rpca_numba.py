@@ -14,7 +14,14 @@ import math
 import numba as nb
 import numpy as np
 
-from .rpca import _DEGENERATE, _NEEDLE, _RANK_EPS, _SCALE_FLOOR, MAD_GAUSS, RPCAResult
+from .rpca import (
+    _DEGENERATE,
+    _NEEDLE,
+    _RANK_EPS,
+    _SCALE_FLOOR,
+    MAD_GAUSS,
+    NeighbourhoodSolution,
+)
 
 __all__ = ["solve_numba"]
 
@@ -195,18 +202,37 @@ def _fit_quality(Yb, K, m0, m1, m2, n0, n1, n2, scratch):
 
 
 @nb.njit(parallel=True, **_opts)
-def _kernel(Y, lam_in, exact, canonical, max_iter, tol, local_scale, L, normal, outlier,
-            iters, fit, scale):
-    B, K = lam_in.shape
+def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, exact, canonical,
+            max_iter, tol, local_scale, mad_cutoff, L, normal, outlier, iters, fit, scale,
+            w_out, flagged):
+    B, K = idx.shape
     for b in nb.prange(B):
         O = np.zeros((K, 3))
         yo = np.empty((K, 3))
         S = np.empty((K, 2))
         U = np.empty((3, 2))
-        lam = lam_in[b]
-        scale[b] = _local_scale(Y[b], K)
-        if local_scale:
-            lam = lam * scale[b]
+        Y = np.empty((K, 3))
+        lam = np.empty(K)
+        ci = centres[b]
+        # gather the columns relative to the centre, and the eq. (2) weights
+        for l in range(K):
+            j = idx[b, l]
+            Y[l, 0] = points[j, 0] - points[ci, 0]
+            Y[l, 1] = points[j, 1] - points[ci, 1]
+            Y[l, 2] = points[j, 2] - points[ci, 2]
+            if have_normals and l > 0:
+                dot = abs(prev_normals[j, 0] * prev_normals[ci, 0]
+                          + prev_normals[j, 1] * prev_normals[ci, 1]
+                          + prev_normals[j, 2] * prev_normals[ci, 2])
+                theta = math.acos(min(dot, 1.0))
+                w_out[b, l] = math.exp(-(theta * theta) * inv_sig2)
+            else:
+                w_out[b, l] = 1.0
+        scale[b] = _local_scale(Y, K)
+        for l in range(K):
+            lam[l] = lam0 * w_out[b, l]
+            if local_scale:
+                lam[l] *= scale[b]
         if not exact:
             if canonical:
                 U[:, :] = 0.0
@@ -215,15 +241,15 @@ def _kernel(Y, lam_in, exact, canonical, max_iter, tol, local_scale, L, normal, 
             else:
                 m0 = m1 = m2 = 0.0
                 for l in range(K):
-                    m0 += Y[b, l, 0]
-                    m1 += Y[b, l, 1]
-                    m2 += Y[b, l, 2]
+                    m0 += Y[l, 0]
+                    m1 += Y[l, 1]
+                    m2 += Y[l, 2]
                 m0 /= K
                 m1 /= K
                 m2 /= K
                 c00 = c01 = c02 = c11 = c12 = c22 = 0.0
                 for l in range(K):
-                    z0, z1, z2 = Y[b, l, 0] - m0, Y[b, l, 1] - m1, Y[b, l, 2] - m2
+                    z0, z1, z2 = Y[l, 0] - m0, Y[l, 1] - m1, Y[l, 2] - m2
                     c00 += z0 * z0
                     c01 += z0 * z1
                     c02 += z0 * z2
@@ -239,16 +265,16 @@ def _kernel(Y, lam_in, exact, canonical, max_iter, tol, local_scale, L, normal, 
         for it in range(1, max_iter + 1):
             m0 = m1 = m2 = 0.0
             for l in range(K):
-                m0 += Y[b, l, 0] - O[l, 0]
-                m1 += Y[b, l, 1] - O[l, 1]
-                m2 += Y[b, l, 2] - O[l, 2]
+                m0 += Y[l, 0] - O[l, 0]
+                m1 += Y[l, 1] - O[l, 1]
+                m2 += Y[l, 2] - O[l, 2]
             m0 /= K
             m1 /= K
             m2 /= K
             for l in range(K):
-                yo[l, 0] = Y[b, l, 0] - O[l, 0] - m0
-                yo[l, 1] = Y[b, l, 1] - O[l, 1] - m1
-                yo[l, 2] = Y[b, l, 2] - O[l, 2] - m2
+                yo[l, 0] = Y[l, 0] - O[l, 0] - m0
+                yo[l, 1] = Y[l, 1] - O[l, 1] - m1
+                yo[l, 2] = Y[l, 2] - O[l, 2] - m2
             if exact:
                 c00 = c01 = c02 = c11 = c12 = c22 = 0.0
                 for l in range(K):
@@ -324,9 +350,9 @@ def _kernel(Y, lam_in, exact, canonical, max_iter, tol, local_scale, L, normal, 
                 L[b, l, 0] = q0
                 L[b, l, 1] = q1
                 L[b, l, 2] = q2
-                r0 = Y[b, l, 0] - q0
-                r1 = Y[b, l, 1] - q1
-                r2 = Y[b, l, 2] - q2
+                r0 = Y[l, 0] - q0
+                r1 = Y[l, 1] - q1
+                r2 = Y[l, 2] - q2
                 nr = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
                 lm = lam[l]
                 excess = nr - lm
@@ -351,23 +377,40 @@ def _kernel(Y, lam_in, exact, canonical, max_iter, tol, local_scale, L, normal, 
             if it > 1 and abs(f_prev - fsum) <= tol * abs(f_prev):
                 break
             f_prev = fsum
-        fit[b] = _fit_quality(Y[b], K, m0, m1, m2, normal[b, 0], normal[b, 1], normal[b, 2],
+        if mad_cutoff > 0.0:
+            cut = mad_cutoff * scale[b]
+            for l in range(K):
+                r0 = Y[l, 0] - L[b, l, 0]
+                r1 = Y[l, 1] - L[b, l, 1]
+                r2 = Y[l, 2] - L[b, l, 2]
+                flagged[b, l] = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) > cut
+        else:
+            for l in range(K):
+                flagged[b, l] = outlier[b, l]
+        fit[b] = _fit_quality(Y, K, m0, m1, m2, normal[b, 0], normal[b, 1], normal[b, 2],
                               S[:, 0])
 
 
-def solve_numba(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
-                local_scale=False) -> RPCAResult:
-    """Compiled Algorithm 1 (see :func:`mrpca.core.rpca.solve`)."""
-    Y = np.ascontiguousarray(Y, dtype=np.float64)
-    lam = np.ascontiguousarray(lam, dtype=np.float64)
-    B, K, _ = Y.shape
-    L = np.empty_like(Y)
+def solve_numba(points, c, idx, prev_normals, lam, *, sigma_theta, solver, init, max_iter,
+                tol, local_scale, mad_cutoff):
+    """Compiled neighbourhood solve (see :func:`mrpca.core.rpca.solve_neighbourhoods`)."""
+    B, K = idx.shape
+    L = np.empty((B, K, 3))
     normal = np.empty((B, 3))
     outlier = np.zeros((B, K), dtype=np.bool_)
+    flagged = np.zeros((B, K), dtype=np.bool_)
+    w = np.empty((B, K))
     iters = np.zeros(B, dtype=np.int32)
     fit = np.zeros(B)
     scale = np.zeros(B)
+    have = prev_normals is not None
+    nrm = np.ascontiguousarray(prev_normals, dtype=np.float64) if have else np.zeros((1, 3))
+    sig = math.radians(sigma_theta)
     if B:
-        _kernel(Y, lam, solver == "exact", init == "canonical", int(max_iter), float(tol),
-                bool(local_scale), L, normal, outlier, iters, fit, scale)
-    return RPCAResult(L=L, normal=normal, outlier=outlier, iters=iters, fit=fit, scale=scale)
+        _kernel(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(c),
+                np.ascontiguousarray(idx), nrm, have, 1.0 / (sig * sig), float(lam),
+                solver == "exact", init == "canonical", int(max_iter), float(tol),
+                bool(local_scale), float(mad_cutoff or 0.0), L, normal, outlier, iters, fit,
+                scale, w, flagged)
+    return NeighbourhoodSolution(L=L, normal=normal, outlier=outlier, iters=iters, fit=fit,
+                                 scale=scale, w=w, flagged=flagged)
