@@ -2,6 +2,7 @@
 
 Public names::
 
+    denoise_file, FileResult          a file of any size, streamed in and out
     denoise_tiled, TiledResult        an in-memory cloud, tile by tile (equals mrpca.core.denoise)
     Bounds, Tile, TilePlan, plan_tiles   the tile planner and its box value type
     local_client                      a Client on a fresh local cluster (processes, 127.0.0.1)
@@ -12,7 +13,7 @@ Needs the ``worker`` extra (``pip install 'mrpca[worker]'``) for runs of more th
 tile; a cloud of one tile runs in the calling process.
 """
 
-from .api import DEFAULT_TILE_POINTS, TiledResult, denoise_tiled
+from .api import DEFAULT_TILE_POINTS, FileResult, TiledResult, denoise_file, denoise_tiled
 from .bounds import Bounds
 from .cluster import local_client
 from .errors import Cancelled, ClusterUnavailable
@@ -23,9 +24,11 @@ __all__ = [
     "Cancelled",
     "ClusterUnavailable",
     "DEFAULT_TILE_POINTS",
+    "FileResult",
     "Tile",
     "TilePlan",
     "TiledResult",
+    "denoise_file",
     "denoise_tiled",
     "local_client",
     "plan_tiles",

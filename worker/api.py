@@ -7,22 +7,23 @@ import contextlib
 import tempfile
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from mrpca.core import CloudFrame, DenoiseResult, Params
+from mrpca.core import CloudFrame, DenoiseResult, IterationStats, Params
 from mrpca.core.errors import InvalidParameters
 from mrpca.core.mrpca import validate_points
+from mrpca.core.orient import orient_normals
 
 from .cluster import check_workers, runner_for
 from .graph import Outcome, drive
-from .ingest import Ingested, ingest_array, load_ingested
-from .merge import merge_arrays
-from .storage import RunDir, array_identity, run_key
+from .ingest import Ingested, chunk_points, ingest_array, ingest_file, load_ingested
+from .merge import merge_arrays, merge_file
+from .storage import RunDir, array_identity, file_identity, run_key
 from .tiling import check_split, check_tile_points
 
-__all__ = ["DEFAULT_TILE_POINTS", "TiledResult", "denoise_tiled"]
+__all__ = ["DEFAULT_TILE_POINTS", "FileResult", "TiledResult", "denoise_file", "denoise_tiled"]
 
 #: default target of points per tile
 DEFAULT_TILE_POINTS = 1_000_000
@@ -82,13 +83,33 @@ def open_run(work_dir, key: str) -> Iterator[tuple[RunDir, bool]]:
     yield run, False
 
 
+@contextlib.contextmanager
+def tiled_job(identity: dict, ingest: Callable[[RunDir], Ingested], params: Params, *,
+              tile_points: int, split: str, work_dir, keep_work: bool, client, scheduler,
+              workers, progress, cancel, halo) -> Iterator[tuple[RunDir, Ingested, Outcome]]:
+    """Ingest (or find ingested) and run every stage of a job; yields (run, ingest,
+    outcome) for the merge, then removes the work files unless asked to keep them."""
+    key = run_key(input=identity, params=params.to_dict(), tile_points=int(tile_points),
+                  split=split)
+    with open_run(work_dir, key) as (run, temporary):
+        ing = load_ingested(run) or ingest(run)
+        with runner_for(client, scheduler, workers, ing.n_tiles) as runner:
+            out = run_stages(run, ing, params, runner, progress=progress, cancel=cancel,
+                             halo=halo)
+        yield run, ing, out
+        if not (temporary or keep_work):
+            run.remove()
+
+
 def run_stages(run: RunDir, ing: Ingested, params: Params, runner, *, progress, cancel,
                halo) -> Outcome:
-    """Drive every stage of an ingested job (shared by both entry points)."""
+    """Drive every stage of an ingested job."""
     check_workers(runner, run.root)
+    origin = np.asarray(ing.frame.origin)
+    cloud = (*(np.asarray(ing.frame.lower) - origin), *(np.asarray(ing.frame.upper) - origin))
     return drive(run, n_tiles=ing.n_tiles, n_points=ing.n, params=params,
-                 lam=ing.frame.lam, eps=ing.eps, runner=runner, progress=progress,
-                 cancel=cancel, halo_init=halo)
+                 lam=ing.frame.lam, eps=ing.eps, cloud=cloud, runner=runner,
+                 progress=progress, cancel=cancel, halo_init=halo)
 
 
 def denoise_tiled(points, params: Params | None = None, client=None, *,
@@ -131,18 +152,125 @@ def denoise_tiled(points, params: Params | None = None, client=None, *,
     params = params or Params()
     check_options(tile_points, split, halo)
     pts = validate_points(points, params)
-    key = run_key(input=array_identity(pts), params=params.to_dict(),
-                  tile_points=int(tile_points), split=split)
-    with open_run(work_dir, key) as (run, temporary):
-        ing = load_ingested(run) or ingest_array(run, pts, params, int(tile_points), split)
-        with runner_for(client, scheduler, workers, ing.n_tiles) as runner:
-            out = run_stages(run, ing, params, runner, progress=progress, cancel=cancel,
-                             halo=halo)
+    with tiled_job(array_identity(pts),
+                   lambda run: ingest_array(run, pts, params, int(tile_points), split),
+                   params, tile_points=tile_points, split=split, work_dir=work_dir,
+                   keep_work=keep_work, client=client, scheduler=scheduler, workers=workers,
+                   progress=progress, cancel=cancel, halo=halo) as (run, ing, out):
         pos, nrm, score = merge_arrays(run, out.finals, ing.n, ing.frame.origin)
-        if not (temporary or keep_work):
-            run.remove()
     return TiledResult(positions=pos, normals=nrm, outlier_score=score, stats=out.stats,
                        lam=ing.frame.lam, params=params, tiles=ing.n_tiles,
                        halo_overhead=out.halo_overhead, reruns=out.reruns,
                        reused=out.reused, seconds=time.perf_counter() - t0,
                        frame=ing.frame)
+
+
+@dataclass
+class FileResult:
+    """What :func:`denoise_file` did (small, JSON-friendly via :meth:`to_dict`)."""
+
+    src: str
+    dst: str
+    count: int
+    tiles: int
+    split: str
+    stats: list[IterationStats]
+    lam: float
+    frame: CloudFrame
+    halo_overhead: list[float]
+    reruns: int
+    reused: int
+    seconds: float
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["stats"] = [s.to_dict() for s in self.stats]
+        return d
+
+
+def _check_orient(orient: str, viewpoint, n_tiles: int) -> None:
+    if orient != "mst":  # validates the method and the viewpoint with orient's messages
+        orient_normals(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), orient,
+                       viewpoint=viewpoint)
+    elif n_tiles > 1:
+        raise InvalidParameters(
+            f"orient='mst' propagates signs across the whole cloud and is not available "
+            f"for a cloud of {n_tiles} tiles; use orient='up' or 'viewpoint' (exact per "
+            f"point), or a tile_points of at least the point count")
+
+
+def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None, *,
+                 client=None, scheduler: str | None = None, workers: int | None = None,
+                 tile_points: int = DEFAULT_TILE_POINTS, split: str = "auto",
+                 work_dir: str | Path | None = None, progress: ProgressFn | None = None,
+                 cancel=None, normals: bool = False, outlier_score: bool = False,
+                 orient: str = "none", viewpoint=None, halo: float | None = None,
+                 keep_work: bool = False) -> FileResult:
+    """Denoise a point-cloud file of any size into ``dst``, tile by tile.
+
+    The input is streamed twice (bounds and a planning sample, then the tile shards) and
+    the output written in the input's point order with only X/Y/Z changed (plus the
+    optional normal and outlier-score dimensions); no process holds more than a tile
+    and its halo. The result equals :func:`mrpca.core.denoise` on the same points with
+    the same :class:`~mrpca.core.CloudFrame` (``result.frame``).
+
+    Parameters
+    ----------
+    src, dst : path
+        input and output files (formats from the extensions, see :mod:`mrpca.core.io`).
+    params : Params, optional
+    client, scheduler, workers
+        where to run: a ``distributed.Client``; or a scheduler address
+        ("tcp://host:port"); or, for a cloud of more than one tile, an embedded
+        LocalCluster of ``workers`` processes (default one per core). A cloud of one
+        tile runs in this process.
+    tile_points : int
+        target points per tile.
+    split : {'auto', '2d', '3d'}
+    work_dir : path, optional
+        tile shards and stage outputs (default: a temporary folder; a path every worker
+        can reach for a remote cluster). Rerunning with the same folder resumes.
+    progress : callable(done, total, info), optional
+        after each finished tile-stage, in the caller's thread.
+    cancel : threading.Event, optional
+        set it to stop the run (raises :class:`mrpca.worker.Cancelled`).
+    normals, outlier_score : bool
+        add the normal (and outlier-score) dimensions to the output.
+    orient : {'none', 'up', 'viewpoint', 'mst'}
+        sign of the written normals; 'mst' only for a one-tile cloud.
+    viewpoint : (3,) float, optional
+        for ``orient='viewpoint'``.
+    halo : float, optional
+        first-stage halo width (default measured; too narrow is detected and widened).
+    keep_work : bool
+        keep the work files after success.
+
+    Returns
+    -------
+    FileResult
+    """
+    from mrpca.core.io import open_reader
+
+    t0 = time.perf_counter()
+    params = params or Params()
+    check_options(tile_points, split, halo)
+    src, dst = Path(src), Path(dst)
+    with open_reader(src) as r:
+        count = r.count
+    n_tiles_planned = max(1, -(-count // int(tile_points)))
+    _check_orient(orient, viewpoint, n_tiles_planned)
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise InvalidParameters(f"the output {dst} is the input: choose another path")
+    with tiled_job(file_identity(src),
+                   lambda run: ingest_file(run, src, params, int(tile_points), split),
+                   params, tile_points=tile_points, split=split, work_dir=work_dir,
+                   keep_work=keep_work, client=client, scheduler=scheduler, workers=workers,
+                   progress=progress, cancel=cancel, halo=halo) as (run, ing, out):
+        chunk = ing.n if orient == "mst" else chunk_points(int(tile_points))
+        merge_file(run, out.finals, ing.n, ing.frame.origin, src, dst, chunk=chunk,
+                   normals=normals, outlier_score=outlier_score, orient=orient,
+                   viewpoint=viewpoint)
+    return FileResult(src=str(src), dst=str(dst), count=ing.n, tiles=ing.n_tiles,
+                      split=ing.plan.split, stats=out.stats, lam=ing.frame.lam,
+                      frame=ing.frame, halo_overhead=out.halo_overhead, reruns=out.reruns,
+                      reused=out.reused, seconds=time.perf_counter() - t0)

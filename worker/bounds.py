@@ -71,9 +71,12 @@ def of_points(points: np.ndarray) -> Bounds:
     return Bounds(tuple(points.min(axis=0).tolist()), tuple(points.max(axis=0).tolist()))
 
 
-def grow(b: Bounds, h: float) -> Bounds:
-    """``b`` grown by ``h`` on every face (infinite faces stay infinite)."""
-    return Bounds(tuple((b.lo_array - h).tolist()), tuple((b.hi_array + h).tolist()))
+def grow(b: Bounds, h) -> Bounds:
+    """``b`` grown by ``h`` on every face, or face by face when ``h`` holds six widths
+    ``[lo_x, lo_y, lo_z, hi_x, hi_y, hi_z]`` (infinite faces stay infinite)."""
+    w = np.broadcast_to(np.asarray(h, dtype=np.float64).reshape(-1), (6,)) \
+        if np.ndim(h) else np.full(6, float(h))
+    return Bounds(tuple((b.lo_array - w[:3]).tolist()), tuple((b.hi_array + w[3:]).tolist()))
 
 
 def contains(b: Bounds, points: np.ndarray) -> np.ndarray:

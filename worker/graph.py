@@ -32,7 +32,7 @@ from . import halo
 from .bounds import Bounds, grow, intersecting
 from .errors import Cancelled
 from .stages import PrepareSpec, StageSpec, prepare_tile, run_stage
-from .storage import RunDir, _hkey, read_json, save_array, write_json
+from .storage import RunDir, halo_key, read_json, save_array, write_json
 
 __all__ = ["InlineRunner", "DaskRunner", "Outcome", "drive"]
 
@@ -40,6 +40,12 @@ __all__ = ["InlineRunner", "DaskRunner", "Outcome", "drive"]
 ProgressFn = Callable[[int, int, dict], None]
 
 _POLL = 0.1  # seconds between checks of the cancel event while waiting
+
+
+def _first_score(params) -> bool:
+    """Whether :func:`mrpca.core.denoise` reports the first iteration's outlier score
+    (the 'mad' rule, measured on the input) rather than the last one's."""
+    return getattr(params, "outlier_rule", "lambda") != "lambda"
 
 
 class _InlineFuture:
@@ -105,7 +111,7 @@ class Outcome:
     halo_overhead: list[float]       # per stage: halo points / owned points
     reruns: int = 0                  # tile-stages rerun with a wider halo
     reused: int = 0                  # tile-stages found finished in the work directory
-    halo_widths: list[float] = field(default_factory=list)  # per stage: largest h
+    halo_widths: list[float] = field(default_factory=list)  # per stage: widest face
 
 
 @dataclass
@@ -120,6 +126,7 @@ class _Driver:
     progress: ProgressFn | None
     cancel: object | None
     halo_init: float | None
+    cloud: tuple[float, ...]
     nonce: str = field(default_factory=lambda: uuid.uuid4().hex[:8])
     done_count: int = 0
     reruns: int = 0
@@ -173,7 +180,7 @@ class _Driver:
                 found[t] = s
             else:
                 spec = PrepareSpec(root=str(self.run.root), tile=t, k=self.params.k,
-                                   eps=self.eps, measure=self.n_tiles > 1)
+                                   eps=self.eps, cloud=self.cloud)
                 inflight[self.runner.submit(prepare_tile, spec,
                                             f"mrpca-{self.nonce}-prep-t{t}")] = t
         while inflight:
@@ -181,21 +188,32 @@ class _Driver:
                 found[t] = s
         return found
 
-    def initial_halo(self, prep: dict[int, dict]) -> dict[int, float]:
-        """First-stage halo of each tile: INITIAL_FACTOR times the largest border
-        kNN radius of the tile and of the tiles within that reach."""
+    def initial_halo(self, prep: dict[int, dict]) -> dict[int, np.ndarray]:
+        """First-stage halo of each tile, face by face: INITIAL_FACTOR times the largest
+        border kNN radius on either side of the face (the tile's own points near it, and
+        the facing border of the tiles beyond it)."""
         if self.halo_init is not None:
-            return {t: float(self.halo_init) for t in prep}
+            return {t: np.full(6, float(self.halo_init)) for t in prep}
         boxes = np.array([prep[t]["box"] for t in range(self.n_tiles)])
-        r_near = np.array([prep[t]["r_near"] for t in range(self.n_tiles)])
+        r_near = np.array([prep[t]["r_near"] for t in range(self.n_tiles)])  # (T, 6)
         h = {}
         for t in range(self.n_tiles):
-            reach = grow(Bounds.from_list(boxes[t]), halo.INITIAL_FACTOR * r_near[t])
-            h[t] = halo.INITIAL_FACTOR * float(r_near[intersecting(boxes, reach)].max())
+            reach = grow(Bounds.from_list(boxes[t]), halo.INITIAL_FACTOR * r_near[t].max())
+            near = intersecting(boxes, reach)
+            near[t] = False
+            r = r_near[t].copy()
+            for a in range(3):
+                beyond_lo = near & (boxes[:, 3 + a] <= boxes[t, a])
+                beyond_hi = near & (boxes[:, a] >= boxes[t, 3 + a])
+                if beyond_lo.any():
+                    r[a] = max(r[a], r_near[beyond_lo, 3 + a].max())
+                if beyond_hi.any():
+                    r[3 + a] = max(r[3 + a], r_near[beyond_hi, a].max())
+            h[t] = halo.INITIAL_FACTOR * r
         return h
 
     # -- one stage -----------------------------------------------------------------------
-    def _sources(self, t: int, h: float, prev: dict[int, dict], boxes: np.ndarray,
+    def _sources(self, t: int, h: np.ndarray, prev: dict[int, dict], boxes: np.ndarray,
                  full: Callable[[int], str]) -> tuple[str, ...]:
         """The neighbours' files tile ``t`` draws its halo from: the border strip where
         it holds every point the halo needs, the whole output otherwise."""
@@ -212,22 +230,23 @@ class _Driver:
             out.append(full(u) if inner_meets else prev[u]["rim"])
         return tuple(out)
 
-    def _needs(self, chosen: dict[int, dict]) -> dict[int, float]:
-        """The halo each tile needs: its own balls (b) and its neighbours' points (a)."""
-        need = {t: s["need_own"] for t, s in chosen.items()}
+    def _needs(self, chosen: dict[int, dict]) -> dict[int, np.ndarray]:
+        """The halo each tile needs, face by face: its own balls (b) and its
+        neighbours' points (a)."""
+        need = {t: np.asarray(s["need_own"]) for t, s in chosen.items()}
         for s in chosen.values():
             for j, v in s["need_of"].items():
-                need[int(j)] = max(need[int(j)], v)
+                need[int(j)] = np.maximum(need[int(j)], v)
         return need
 
-    def stage(self, k: int, prev: dict[int, dict], h: dict[int, float]):
-        """Run stage ``k`` to completion; return (chosen summaries, needs)."""
+    def stage(self, k: int, prev: dict[int, dict], h: dict[int, np.ndarray]):
+        """Run stage ``k`` to completion; return (chosen summaries, needs, seconds)."""
         t0 = time.perf_counter()
         key = "box" if k == 1 else "box_next"
         boxes = np.array([prev[t][key] for t in range(self.n_tiles)], dtype=np.float64)
         boxes_path = self.run.stage_dir(k) / "boxes.npy"
         save_array(boxes_path, boxes)
-        rim_w = 2.0 * max(h.values())
+        rim_w = 2.0 * max(float(np.max(v)) for v in h.values())
         if k == 1:
             def full(u):
                 return self.run.rel(self.run.tile(u))
@@ -240,16 +259,27 @@ class _Driver:
         inflight: dict = {}
         busy: set[int] = set()
 
-        def submit(t: int, hh: float) -> None:
-            spec = StageSpec(root=str(self.run.root), tile=t, stage=k, h=float(hh),
+        def submit(t: int, hh: np.ndarray) -> None:
+            hh = tuple(float(v) for v in hh)
+            spec = StageSpec(root=str(self.run.root), tile=t, stage=k, h=hh,
                              box=tuple(boxes[t].tolist()),
                              own=None if k == 1 else prev[t]["out"],
-                             sources=self._sources(t, hh, prev, boxes, full),
+                             sources=self._sources(t, np.asarray(hh), prev, boxes, full),
                              boxes=self.run.rel(boxes_path), rim_w=rim_w, lam=self.lam,
-                             params=self.params, eps=self.eps)
-            f = self.runner.submit(run_stage, spec, f"mrpca-{self.nonce}-s{k}-t{t}-{_hkey(hh)}")
-            inflight[f] = (t, float(hh))
+                             params=self.params, eps=self.eps,
+                             keep_score=_first_score(self.params))
+            f = self.runner.submit(run_stage, spec,
+                                   f"mrpca-{self.nonce}-s{k}-t{t}-{halo_key(hh)}")
+            inflight[f] = t
             busy.add(t)
+
+        def widened(h_used, need) -> np.ndarray:
+            h_used = np.asarray(h_used)
+            return np.where(need > h_used, halo.GROWTH * need, h_used)
+
+        def latest(t: int) -> dict:
+            # reruns only widen faces, so the widest attempt is the latest one
+            return max(attempts[t], key=lambda a: sum(a["h"]))
 
         for t in range(self.n_tiles):
             if attempts[t]:
@@ -258,23 +288,24 @@ class _Driver:
                 submit(t, h[t])
         while True:
             while inflight:
-                for (t, _h), s in self._wait(inflight):
+                for t, s in self._wait(inflight):
                     busy.discard(t)
                     first = not attempts[t]
                     attempts[t].append(s)
                     self._report(t, k, reused=False, first=first, rerun=not first)
-                    best = max(attempts[t], key=lambda a: a["h"])
-                    if best["need_own"] > best["h"] and t not in busy:
+                    best = latest(t)
+                    own = np.asarray(best["need_own"])
+                    if (own > best["h"]).any() and t not in busy:
                         self.reruns += 1
-                        submit(t, halo.GROWTH * best["need_own"])
-            chosen = {t: max(a, key=lambda s: s["h"]) for t, a in attempts.items()}
+                        submit(t, widened(best["h"], own))
+            chosen = {t: latest(t) for t in attempts}
             need = self._needs(chosen)
-            failing = [t for t in chosen if need[t] > chosen[t]["h"]]
+            failing = [t for t in chosen if (need[t] > chosen[t]["h"]).any()]
             if not failing:
                 break
             for t in failing:
                 self.reruns += 1
-                submit(t, halo.GROWTH * need[t])
+                submit(t, widened(chosen[t]["h"], need[t]))
         return chosen, need, time.perf_counter() - t0
 
     def stats_of(self, k: int, chosen: dict[int, dict], seconds: float) -> dict:
@@ -326,16 +357,19 @@ class _Driver:
             h = self.initial_halo(prev)
         else:
             prev = {int(t): s for t, s in rec["chosen"].items()}
-            h = {int(t): v for t, v in rec["h_next"].items()}
+            h = {int(t): np.asarray(v) for t, v in rec["h_next"].items()}
         for k in range(k0 + 1, self.params.iterations + 1):
             chosen, need, seconds = self.stage(k, prev, h)
             st = self.stats_of(k, chosen, seconds)
             over = sum(s["n_halo"] for s in chosen.values()) / self.n_points
-            width = max(s["h"] for s in chosen.values())
-            h = {t: max(chosen[t]["h"], halo.GROWTH * need[t]) for t in chosen}
+            width = max(max(s["h"]) for s in chosen.values())
+            # the next stage's positions differ little: its halo follows what this one
+            # needed, counting the balls that poked past the cloud's edge (it moves too)
+            h = {t: halo.next_halo(chosen[t]["h"], np.maximum(need[t], chosen[t]["need_fit"]))
+                 for t in chosen}
             write_json(self.run.done(k), {
                 "chosen": {str(t): s for t, s in chosen.items()}, "stats": st,
-                "h_next": {str(t): v for t, v in h.items()}, "halo_overhead": over,
+                "h_next": {str(t): v.tolist() for t, v in h.items()}, "halo_overhead": over,
                 "halo_width": width})
             self.run.drop_attempts(k, {s["out"] for s in chosen.values()})
             self.run.drop_stage(k - 1)
@@ -348,7 +382,7 @@ class _Driver:
 
 
 def drive(run: RunDir, *, n_tiles: int, n_points: int, params, lam: float, eps: float,
-          runner, progress: ProgressFn | None = None, cancel=None,
+          cloud: tuple[float, ...], runner, progress: ProgressFn | None = None, cancel=None,
           halo_init: float | None = None) -> Outcome:
     """Run (or resume) every stage of the tiled job whose tiles are in ``run``.
 
@@ -360,6 +394,8 @@ def drive(run: RunDir, *, n_tiles: int, n_points: int, params, lam: float, eps: 
     params : mrpca.core.Params
     lam, eps : float
         the whole cloud's absolute lambda; the absolute tie margin of the checks.
+    cloud : 6 floats
+        the whole cloud's box in the local frame.
     runner : InlineRunner or DaskRunner
     progress : callable(done, total, info), optional
     cancel : threading.Event, optional
@@ -368,4 +404,4 @@ def drive(run: RunDir, *, n_tiles: int, n_points: int, params, lam: float, eps: 
     """
     return _Driver(run=run, n_tiles=n_tiles, n_points=n_points, params=params, lam=lam,
                    eps=eps, runner=runner, progress=progress, cancel=cancel,
-                   halo_init=halo_init).drive()
+                   halo_init=halo_init, cloud=tuple(cloud)).drive()

@@ -13,26 +13,33 @@ result equals the untiled one when
     ball inside G (else its kNN may be truncated); the task reports the halo its own
     balls need (:func:`halo_needed_own`).
 
-Both figures carry a margin (``TIE`` relative to the radius plus an absolute ``eps``) so
-that a point on a ball's surface or a box face is never decided by rounding. A stage
-whose ``h`` is below either figure is rerun with a wider halo; a truncated neighbourhood
-is never accepted.
+The halo has a width per face of the box (six numbers, ``[lo_x, lo_y, lo_z, hi_x,
+hi_y, hi_z]``): a sparse region on one side of a tile widens that side only. Both
+figures are per face, for the faces are independent (a point is outside ``G`` when it
+is beyond any one face). Both carry a margin (``TIE`` relative to the radius plus an
+absolute ``eps``) so that a point on a ball's surface or a box face is never decided by
+rounding. A stage whose ``h`` is below either figure on any face is rerun with a wider
+halo; a truncated neighbourhood is never accepted.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .bounds import Bounds, distance, grow, linf_distance, within
+from .bounds import Bounds, distance, grow, within
 
 __all__ = ["TIE", "GROWTH", "INITIAL_FACTOR", "reaches", "in_halo", "halo_needed_own",
-           "halo_needed_by", "ball_leaves", "rim_mask"]
+           "halo_needed_by", "border_radius", "next_halo", "rim_mask"]
 
 #: relative band on radii within which "reaches" / "inside" are decided conservatively
 TIE = 1e-9
-#: factor on the measured need when a stage is rerun (or the next stage's halo is set)
+#: factor on the measured need when a stage is rerun
 GROWTH = 1.2
+#: the next stage's halo lies between NEXT_MIN and NEXT_MAX times this stage's need
+NEXT_MIN = 1.5
+NEXT_MAX = 3.0
 #: initial halo = INITIAL_FACTOR x the largest K-th-neighbour distance near tile borders
+#: (a ball reaching the tile reaches at most 2 r past its face)
 INITIAL_FACTOR = 2.2
 
 
@@ -41,56 +48,88 @@ def reaches(box: Bounds, points: np.ndarray, radius: np.ndarray, eps: float) -> 
     return distance(box, points) <= radius * (1.0 + TIE) + eps
 
 
-def in_halo(box: Bounds, h: float, points: np.ndarray) -> np.ndarray:
-    """Whether each point lies in the tile plus halo ``grow(box, h)``: (N,) bool."""
+def in_halo(box: Bounds, h, points: np.ndarray) -> np.ndarray:
+    """Whether each point lies in the tile plus halo ``grow(box, h)`` (``h``: six face
+    widths): (N,) bool."""
     return within(grow(box, h), points)
 
 
 def _ball_excess(box: Bounds, points: np.ndarray, radius: np.ndarray) -> np.ndarray:
-    """The smallest h with each ball B(p, r) inside ``grow(box, h)``: (N,)."""
+    """Per face, how far each ball B(p, r) pokes out of ``box``: (N, 6)."""
     r = radius[:, None]
-    out = np.maximum(box.lo_array - (points - r), (points + r) - box.hi_array)
-    return out.max(axis=1)
+    return np.hstack([box.lo_array - (points - r), (points + r) - box.hi_array])
 
 
-def ball_leaves(box: Bounds, points: np.ndarray, radius: np.ndarray) -> np.ndarray:
-    """Whether each ball B(p, r) pokes out of ``box``: (N,) bool."""
-    return _ball_excess(box, points, radius) > 0
+def _shared_faces(box: Bounds, cloud: Bounds) -> np.ndarray:
+    """Which faces of ``box`` lie inside the cloud's box (may face another tile): (6,)."""
+    return np.r_[box.lo_array > cloud.lo_array, box.hi_array < cloud.hi_array]
+
+
+def border_radius(box: Bounds, cloud: Bounds, points: np.ndarray,
+                  radius: np.ndarray) -> np.ndarray:
+    """Per face of ``box``, the largest K-th-neighbour distance of the tile's own points
+    near that face (within 2 r of it): (6,), 0 on the faces the tile shares with no one.
+
+    Balls crossing the face miss the neighbours beyond it, so their radius is too large:
+    an overestimate on purpose, for a first halo too narrow costs a rerun of the whole
+    tile-stage while one too wide costs only kNN queries of the extra points (only
+    balls reaching the tile are solved). Later stages use the width measured.
+    """
+    shared = _shared_faces(box, cloud)
+    depth = np.hstack([points - box.lo_array, box.hi_array - points])  # (N, 6)
+    near = (depth <= 2.0 * radius[:, None]) & shared
+    out = np.zeros(6)
+    for f in np.flatnonzero(near.any(axis=0)):
+        out[f] = radius[near[:, f]].max()
+    return out
 
 
 def halo_needed_own(box: Bounds, points: np.ndarray, radius: np.ndarray, eps: float,
-                    cloud: Bounds) -> float:
-    """Check (b): the halo width that keeps every given ball strictly inside the grown
-    box, margin included (0 when there are no balls).
+                    cloud: Bounds | None = None) -> np.ndarray:
+    """Check (b): per face, the halo width that keeps every given ball strictly inside
+    the grown box, margin included: (6,), 0 when there are no balls.
 
     A ball may poke out of a face of the grown box where that face already lies beyond
     the whole cloud's box ``cloud`` (there is no point out there to miss), so on each
     face the need is the smaller of "the ball fits" and "the face passes the cloud's
-    edge" (nothing at all when the tile's face is the cloud's face).
+    edge" (nothing at all when the tile's face is the cloud's face). The faces are
+    independent: a point is outside the grown box when it is beyond any one face.
+    Without ``cloud``, the widths that fit every ball whatever lies beyond.
     """
     if not len(points):
-        return 0.0
-    r = radius[:, None]
-    margin = TIE * r + eps
-    fit_lo = box.lo_array - (points - r) + margin
-    fit_hi = (points + r) - box.hi_array + margin
-    edge_lo = box.lo_array - cloud.lo_array
-    edge_hi = cloud.hi_array - box.hi_array
-    edge_lo = np.where(edge_lo > 0, edge_lo + eps, 0.0)
-    edge_hi = np.where(edge_hi > 0, edge_hi + eps, 0.0)
-    need = np.maximum(np.minimum(fit_lo, edge_lo), np.minimum(fit_hi, edge_hi))
-    return float(max(need.max(), 0.0))
+        return np.zeros(6)
+    fit = _ball_excess(box, points, radius) + (TIE * radius + eps)[:, None]
+    if cloud is None:
+        return np.maximum(fit.max(axis=0), 0.0)
+    edge = np.r_[box.lo_array - cloud.lo_array, cloud.hi_array - box.hi_array]
+    edge = np.where(edge > 0, edge + eps, 0.0)
+    return np.maximum(np.minimum(fit, edge).max(axis=0), 0.0)
 
 
 def halo_needed_by(box: Bounds, points: np.ndarray, radius: np.ndarray,
-                   eps: float) -> float:
-    """Check (a), seen from the owner of ``points``: the halo width another tile of
-    ``box`` needs so that every one of these points whose ball reaches its box is in
-    its halo, margin included (0 when none reaches)."""
+                   eps: float) -> np.ndarray:
+    """Check (a), seen from the owner of ``points``: per face, the halo width another
+    tile of ``box`` needs so that every one of these points whose ball reaches its box
+    is in its halo, margin included: (6,), 0 when none reaches."""
     hit = reaches(box, points, radius, eps)
     if not hit.any():
-        return 0.0
-    return float(linf_distance(box, points[hit]).max() + 2.0 * eps)
+        return np.zeros(6)
+    p = points[hit]
+    gap = np.hstack([box.lo_array - p, p - box.hi_array])
+    return np.where(gap > 0, gap + 2.0 * eps, 0.0).max(axis=0)
+
+
+def next_halo(h_used, need) -> np.ndarray:
+    """The next stage's face widths from this stage's widths and needs: at least
+    NEXT_MIN x the need, at most NEXT_MAX x it (a width far above the need shrinks).
+
+    The largest ball near a face changes from one iteration to the next (by up to 2x in
+    tests on a cube); a rerun costs a whole tile-stage while extra width costs only kNN
+    queries of halo points, so the margin is generous.
+    """
+    need = np.asarray(need, dtype=np.float64)
+    return np.maximum(NEXT_MIN * need, np.minimum(np.asarray(h_used, dtype=np.float64),
+                                                  NEXT_MAX * need))
 
 
 def rim_mask(box: Bounds, width: float, points: np.ndarray) -> np.ndarray:

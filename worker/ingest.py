@@ -16,15 +16,28 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import shutil
+from pathlib import Path
 
 import numpy as np
 from mrpca.core import CloudFrame
+from mrpca.core.errors import CorruptInput, InvalidInput
 
-from .storage import TILE_DTYPE, RunDir, read_json, save_array, write_json
+from .storage import (
+    TILE_DTYPE,
+    RunDir,
+    append_raw,
+    read_json,
+    read_pickle,
+    save_raw,
+    write_json,
+    write_pickle,
+)
 from .tiling import TilePlan, plan_tiles
 
-__all__ = ["Ingested", "ingest_array", "load_ingested", "write_tiles", "frame_to_dict",
-           "frame_from_dict"]
+__all__ = ["Ingested", "ingest_array", "ingest_file", "load_ingested", "bin_points",
+           "chunk_points"]
 
 # absolute tie margin of the exactness checks, relative to the cloud's size
 _EPS_REL = 1e-12
@@ -45,16 +58,6 @@ class Ingested:
         return len(self.plan)
 
 
-def frame_to_dict(frame: CloudFrame) -> dict:
-    return dataclasses.asdict(frame)
-
-
-def frame_from_dict(d: dict) -> CloudFrame:
-    return CloudFrame(n=int(d["n"]), origin=tuple(d["origin"]), lower=tuple(d["lower"]),
-                      upper=tuple(d["upper"]), rms_radius=float(d["rms_radius"]),
-                      lam=float(d["lam"]))
-
-
 def _eps(frame: CloudFrame) -> float:
     return _EPS_REL * max(frame.bbox_diagonal, math.ulp(1.0))
 
@@ -62,47 +65,140 @@ def _eps(frame: CloudFrame) -> float:
 def _finish(run: RunDir, n: int, frame: CloudFrame, plan: TilePlan, counts) -> Ingested:
     ing = Ingested(n=n, frame=frame, plan=plan, counts=tuple(int(c) for c in counts),
                    eps=_eps(frame))
-    write_json(run.manifest, {"complete": True, "n": n, "frame": frame_to_dict(frame),
-                              "plan": plan.to_dict(), "counts": list(ing.counts),
-                              "eps": ing.eps})
+    write_pickle(run.frame, frame)
+    write_json(run.manifest, {"complete": True, "n": n, "plan": plan.to_dict(),
+                              "counts": list(ing.counts), "eps": ing.eps})
     return ing
 
 
 def load_ingested(run: RunDir) -> Ingested | None:
     """The ingest recorded in ``run`` when it completed and its shards are all there."""
     m = read_json(run.manifest)
-    if m is None or not m.get("complete"):
+    frame = read_pickle(run.frame)
+    if m is None or not m.get("complete") or not isinstance(frame, CloudFrame):
         return None
     plan = TilePlan.from_dict(m["plan"])
-    if not all(run.tile(t).exists() for t in range(len(plan))):
-        return None
-    return Ingested(n=int(m["n"]), frame=frame_from_dict(m["frame"]), plan=plan,
-                    counts=tuple(m["counts"]), eps=float(m["eps"]))
+    counts = tuple(int(c) for c in m["counts"])
+    for t in range(len(plan)):
+        p = run.tile(t)
+        if not p.exists() or p.stat().st_size != counts[t] * TILE_DTYPE.itemsize:
+            return None
+    return Ingested(n=int(m["n"]), frame=frame, plan=plan,
+                    counts=counts, eps=float(m["eps"]))
 
 
-def write_tiles(run: RunDir, ids: np.ndarray, local: np.ndarray, labels: np.ndarray,
-                n_tiles: int) -> np.ndarray:
-    """Write one shard per tile from points already in memory; return the counts."""
-    order = np.argsort(labels, kind="stable")  # ids stay ascending within each tile
+def bin_points(ids: np.ndarray, local: np.ndarray, labels: np.ndarray, n_tiles: int,
+               put) -> np.ndarray:
+    """Group points by tile and hand each tile's records to ``put(tile, records)``
+    (ids stay ascending within a tile); return the per-tile counts."""
+    order = np.argsort(labels, kind="stable")
     counts = np.bincount(labels, minlength=n_tiles)
     starts = np.concatenate([[0], np.cumsum(counts)])
-    for t in range(n_tiles):
+    for t in np.flatnonzero(counts):
         sel = order[starts[t]:starts[t + 1]]
         recs = np.empty(len(sel), TILE_DTYPE)
         recs["id"], recs["xyz"] = ids[sel], local[sel]
-        save_array(run.tile(t), recs)
+        put(int(t), recs)
     return counts
 
 
-def ingest_array(run: RunDir, points, params, tile_points: int, split: str) -> Ingested:
+def ingest_array(run: RunDir, points: np.ndarray, params, tile_points: int,
+                 split: str) -> Ingested:
     """Cut an in-memory cloud (validated, (N, 3) float64) into tiles; the whole cloud
     plans the tiles."""
-    pts = points
-    frame = CloudFrame.of(pts, params)
-    local = pts - np.asarray(frame.origin)
-    plan = plan_tiles(local, len(pts), tile_points, split)
+    frame = CloudFrame.of(points, params)
+    local = points - np.asarray(frame.origin)
+    plan = plan_tiles(local, len(points), tile_points, split)
     labels = plan.assign(local)
-    counts = write_tiles(run, np.arange(len(pts), dtype=np.int64), local, labels, len(plan))
+    counts = bin_points(np.arange(len(points), dtype=np.int64), local, labels, len(plan),
+                        lambda t, recs: save_raw(run.tile(t), recs))
     if (counts == 0).any():
         raise RuntimeError("internal error: the tile plan left a tile empty")
-    return _finish(run, len(pts), frame, plan, counts)
+    return _finish(run, len(points), frame, plan, counts)
+
+
+# -- streaming a file ---------------------------------------------------------------------
+
+#: points read per chunk at most (a chunk is also never larger than a tile)
+CHUNK_POINTS = 1 << 20
+#: planning sample: this many points per tile (and at least SAMPLE_MIN in all)
+SAMPLE_PER_TILE = 2_000
+SAMPLE_MIN = 200_000
+
+
+def chunk_points(tile_points: int) -> int:
+    """Points per read/write chunk for a run of ``tile_points`` per tile."""
+    return max(1, min(int(tile_points), CHUNK_POINTS))
+
+
+def _check_count(name: str, n: int, params) -> None:
+    if n == 0:
+        raise InvalidInput(f"{name}: the cloud is empty")
+    if n < params.k + 1:
+        raise InvalidInput(f"{name}: the cloud has {n} point(s); K={params.k} needs at least "
+                           f"{params.k + 1}")
+
+
+def _scan(src: Path, chunk: int, sample_target: int):
+    """Pass 1: count, bounds and a strided sample of the file's points."""
+    from mrpca.core.io import open_reader
+
+    with open_reader(src) as r:
+        n = r.count
+        stride = max(1, math.ceil(n / max(sample_target, 1)))
+        lo = np.full(3, np.inf)
+        hi = np.full(3, -np.inf)
+        samples = []
+        for start, xyz in r.iter_chunks(chunk):
+            bad = ~np.isfinite(xyz).all(axis=1)
+            if bad.any():
+                first = start + int(np.flatnonzero(bad)[0])
+                raise InvalidInput(f"{src.name}: {int(bad.sum())} point(s) of a chunk have NaN "
+                                   f"or infinite coordinates (first at index {first})")
+            lo = np.minimum(lo, xyz.min(axis=0))
+            hi = np.maximum(hi, xyz.max(axis=0))
+            samples.append(xyz[(-start) % stride::stride])
+    sample = np.concatenate(samples) if samples else np.zeros((0, 3))
+    return n, lo, hi, sample
+
+
+def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
+                split: str) -> Ingested:
+    """Stream a point-cloud file into tile shards in two passes (see the module
+    docstring); memory is a chunk plus the planning sample, whatever the file's size."""
+    from mrpca.core.io import open_reader
+
+    src = Path(src)
+    chunk = chunk_points(tile_points)
+    with open_reader(src) as r:
+        n_expected = r.count
+    _check_count(src.name, n_expected, params)
+    n_tiles = max(1, math.ceil(n_expected / tile_points))
+    n, lo, hi, sample = _scan(src, chunk, max(SAMPLE_MIN, SAMPLE_PER_TILE * n_tiles))
+    if (lo == hi).all():
+        raise InvalidInput(f"{src.name}: all points are identical: there is no surface to fit")
+    origin = 0.5 * (lo + hi)
+    plan = plan_tiles(sample - origin, n, tile_points, split)
+
+    partial = run.root / "tiles.partial"
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
+    total = np.zeros(3)
+    total_sq = 0.0
+    counts = np.zeros(len(plan), dtype=np.int64)
+    with open_reader(src) as r:
+        if r.count != n:
+            raise CorruptInput(f"{src.name}: the file changed while it was being read")
+        for start, xyz in r.iter_chunks(chunk):
+            local = xyz - origin
+            total += local.sum(axis=0)
+            total_sq += float(np.einsum("ij,ij->", local, local))
+            ids = np.arange(start, start + len(xyz), dtype=np.int64)
+            counts += bin_points(ids, local, plan.assign(local), len(plan),
+                                 lambda t, recs: append_raw(partial / run.tile(t).name, recs))
+    if counts.sum() != n or (counts == 0).any():
+        raise CorruptInput(f"{src.name}: the file changed while it was being read")
+    shutil.rmtree(run.tiles_dir, ignore_errors=True)
+    os.replace(partial, run.tiles_dir)
+    frame = CloudFrame.from_moments(n, lo, hi, total, total_sq, params)
+    return _finish(run, n, frame, plan, counts)

@@ -1,9 +1,9 @@
 """Merge: the owned points of every tile's last stage, back in the input's order.
 
 Each tile's output is sorted by global id, so the points of an id range are one slice
-of each tile's (memory-mapped) file: :func:`iter_merged` yields the cloud in id order,
-one range at a time, holding only that range. :func:`merge_arrays` assembles a whole
-in-memory result from it.
+of each tile's file: :func:`iter_merged` yields the cloud in id order, one range at a
+time, holding only that range (and one row index per tile and range).
+:func:`merge_arrays` assembles a whole in-memory result from it.
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from .storage import RunDir, load_array
+from .storage import RowReader, RunDir
 
-__all__ = ["iter_merged", "merge_arrays"]
+__all__ = ["iter_merged", "merge_arrays", "merge_file"]
 
 
 def iter_merged(run: RunDir, finals: dict[int, dict], n: int, origin,
@@ -22,9 +22,9 @@ def iter_merged(run: RunDir, finals: dict[int, dict], n: int, origin,
     """Yield ``(start, positions, normals, outlier_score)`` for consecutive id ranges
     of ``chunk`` points; positions are back in the input's frame (``+ origin``)."""
     origin = np.asarray(origin, dtype=np.float64)
-    outs = [load_array(run.root / finals[t]["out"]) for t in sorted(finals)]
+    outs = [RowReader(run.root / finals[t]["out"]) for t in sorted(finals)]
     edges = np.arange(0, n + chunk, chunk).clip(max=n)
-    cuts = [np.searchsorted(o["id"], edges) for o in outs]
+    cuts = [o.column_cuts("id", edges, chunk) for o in outs]
     for b in range(len(edges) - 1):
         start, stop = int(edges[b]), int(edges[b + 1])
         if stop <= start:
@@ -34,7 +34,7 @@ def iter_merged(run: RunDir, finals: dict[int, dict], n: int, origin,
         score = np.empty(stop - start)
         filled = 0
         for o, c in zip(outs, cuts, strict=True):
-            part = o[c[b]:c[b + 1]]
+            part = o.read(int(c[b]), int(c[b + 1]))
             if not len(part):
                 continue
             j = part["id"] - start
@@ -53,3 +53,29 @@ def merge_arrays(run: RunDir, finals: dict[int, dict], n: int, origin):
     parts = list(iter_merged(run, finals, n, origin, chunk=max(n, 1)))
     (_, pos, nrm, score), = parts
     return pos, nrm, score
+
+
+def merge_file(run: RunDir, finals: dict[int, dict], n: int, origin, src, dst, *,
+               chunk: int, normals: bool = False, outlier_score: bool = False,
+               orient: str = "none", viewpoint=None) -> None:
+    """Write ``dst``: ``src`` with new X/Y/Z (and the optional normal / outlier-score
+    dimensions), every other attribute copied, points in the input's order, streamed a
+    chunk at a time; the file appears (atomically) only when complete.
+
+    ``orient`` 'up' or 'viewpoint' is applied chunk by chunk (it is per point); 'mst'
+    needs the whole cloud at once, so the caller allows it only for a one-tile cloud
+    (``chunk >= n``).
+    """
+    from mrpca.core.io import open_writer
+    from mrpca.core.orient import orient_normals
+
+    origin = np.asarray(origin, dtype=np.float64)
+    boxes = np.array([finals[t]["box_next"] for t in sorted(finals)])
+    bounds = (boxes[:, :3].min(axis=0) + origin, boxes[:, 3:].max(axis=0) + origin)
+    with open_writer(dst, src, normals=normals, outlier_score=outlier_score,
+                     bounds=bounds) as w:
+        for _, pos, nrm, score in iter_merged(run, finals, n, origin, chunk):
+            if normals and orient != "none":
+                nrm = orient_normals(pos, nrm, orient, viewpoint=viewpoint)
+            w.write(pos, normals=nrm if normals else None,
+                    outlier_score=score if outlier_score else None)

@@ -57,36 +57,36 @@ class PrepareSpec:
     tile: int
     k: int
     eps: float
-    measure: bool = True         # False for a cloud of one tile: it needs no halo
+    cloud: tuple[float, ...]     # the whole cloud's box (6 floats, local frame)
 
 
 def prepare_tile(spec: PrepareSpec) -> dict:
     """Measure tile ``spec.tile`` on its original positions and write its border strip.
 
     Returns the summary (also written to disk): ``n``, ``box`` (tight box of the
-    owned points), ``r_near`` (largest K-th-neighbour distance, within the tile alone,
-    of the points whose ball leaves the box: an upper bound of the true one) and the
-    strip's width ``rim_w``.
+    owned points), ``r_near`` (:func:`.halo.border_radius`: the largest K-th-neighbour
+    distance near the faces shared with other tiles) and the strip's width ``rim_w``.
     """
     run = RunDir(spec.root)
     threads = task_threads()
     recs = load_array(run.tile(spec.tile), mmap=False)
     xyz = np.ascontiguousarray(recs["xyz"])
     box = of_points(xyz)
-    if spec.measure:
+    cloud = Bounds.from_list(spec.cloud)
+    if box == cloud:  # a cloud of one tile needs no halo (nor the kNN to size it)
+        r_near = np.zeros(6)
+    else:
         k = min(spec.k, len(xyz))
         radius = KnnIndex(xyz, ids=recs["id"], workers=threads).query(k).radius
-        leaves = halo.ball_leaves(box, xyz, radius)
-        r_near = float(radius[leaves].max() if leaves.any() else radius.max())
-    else:
-        r_near = 0.0
-    rim_w = 2.0 * halo.INITIAL_FACTOR * r_near
+        r_near = halo.border_radius(box, cloud, xyz, radius)
+    rim_w = 2.0 * halo.INITIAL_FACTOR * float(np.max(r_near))
     keep = halo.rim_mask(box, rim_w, xyz)
     rim = np.zeros(int(keep.sum()), OUT_DTYPE)
     rim["id"], rim["xyz"], rim["normal"] = recs["id"][keep], xyz[keep], np.nan
     summary_path, rim_path = run.prepared(spec.tile)
     save_array(rim_path, rim)
-    summary = {"tile": spec.tile, "n": int(len(xyz)), "box": box.to_list(), "r_near": r_near,
+    summary = {"tile": spec.tile, "n": int(len(xyz)), "box": box.to_list(),
+               "r_near": r_near.tolist(),
                "rim_w": rim_w, "rim": run.rel(rim_path), "rim_n": int(len(rim))}
     write_json(summary_path, summary)
     return summary
@@ -99,7 +99,7 @@ class StageSpec:
     root: str
     tile: int
     stage: int
-    h: float                     # halo width
+    h: tuple[float, ...]         # halo width of each face (6 floats)
     box: tuple[float, ...]       # tight box of the owned stage k-1 positions (6 floats)
     own: str | None              # own stage k-1 output; None at stage 1 (originals)
     sources: tuple[str, ...]     # neighbours' stage k-1 outputs or rims
@@ -108,6 +108,7 @@ class StageSpec:
     lam: float
     params: object               # mrpca.core.Params, passed through
     eps: float
+    keep_score: bool = False     # report the first stage's outlier score, not this one's
 
 
 def _gather(spec: StageSpec, run: RunDir, box: Bounds):
@@ -115,6 +116,7 @@ def _gather(spec: StageSpec, run: RunDir, box: Bounds):
     recs = load_array(run.tile(spec.tile), mmap=False)
     ids_o = recs["id"]
     original = np.ascontiguousarray(recs["xyz"])
+    score_o = None
     if spec.own is None:
         pos_o, nrm_o = original, None
     else:
@@ -123,6 +125,7 @@ def _gather(spec: StageSpec, run: RunDir, box: Bounds):
             raise RuntimeError(f"internal error: stage output {spec.own} does not match "
                                f"tile {spec.tile}")
         pos_o, nrm_o = np.ascontiguousarray(own["xyz"]), np.ascontiguousarray(own["normal"])
+        score_o = own["score"]
     parts = [(ids_o, pos_o, nrm_o)]
     for src in spec.sources:
         a = load_array(run.root / src)
@@ -138,19 +141,19 @@ def _gather(spec: StageSpec, run: RunDir, box: Bounds):
     pos = np.concatenate([p[1] for p in parts])[order]
     nrm = None if nrm_o is None else np.concatenate([p[2] for p in parts])[order]
     targets = np.flatnonzero(order < len(ids_o))  # owned, in ascending id order
-    return ids_o, original, pos_o, ids, pos, nrm, targets
+    return ids_o, original, pos_o, score_o, ids, pos, nrm, targets
 
 
 def _needs_of_others(spec: StageSpec, boxes: np.ndarray, me: Bounds, pos_o: np.ndarray,
-                     radius_o: np.ndarray) -> dict[str, float]:
+                     radius_o: np.ndarray) -> dict[str, list[float]]:
     """Check (a) for the other tiles: the halo each needs for this tile's points."""
     near = intersecting(boxes, grow(me, float(radius_o.max())))
     near[spec.tile] = False
     needs = {}
     for j in np.flatnonzero(near):
         need = halo.halo_needed_by(Bounds.from_list(boxes[j]), pos_o, radius_o, spec.eps)
-        if need > 0:
-            needs[str(j)] = need
+        if need.any():
+            needs[str(j)] = need.tolist()
     return needs
 
 
@@ -159,8 +162,9 @@ def run_stage(spec: StageSpec) -> dict:
 
     Writes the owned points' new positions, normals and outlier scores, the border
     strip of the new positions, and a summary; returns the summary: the halo this tile
-    needs for its own balls (``need_own``, check (b)) and the halo each other tile needs
-    for this tile's points (``need_of``, check (a)), the tight box of the new positions,
+    needs for its own balls (``need_own``, check (b); ``need_fit`` the same ignoring the
+    cloud's edge) and the halo each other tile needs for this tile's points
+    (``need_of``, check (a)), the tight box of the new positions,
     halo and solve counts, and sums for the iteration's statistics.
     """
     t0 = time.perf_counter()
@@ -168,7 +172,7 @@ def run_stage(spec: StageSpec) -> dict:
     threads = task_threads()
     _limit_threads(threads)
     box = Bounds.from_list(spec.box)
-    ids_o, original, pos_o, ids, pos, nrm, targets = _gather(spec, run, box)
+    ids_o, original, pos_o, score_o, ids, pos, nrm, targets = _gather(spec, run, box)
 
     def centre_filter(cand: np.ndarray, radius: np.ndarray) -> np.ndarray:
         return halo.reaches(box, pos[cand], radius, spec.eps)
@@ -179,21 +183,25 @@ def run_stage(spec: StageSpec) -> dict:
     cloud = union(Bounds.from_list(b) for b in boxes)
     solved = halo.reaches(box, pos, res.radius, spec.eps)
     need_own = halo.halo_needed_own(box, pos[solved], res.radius[solved], spec.eps, cloud)
+    # what the balls need regardless of the cloud's edge: steadier from stage to stage
+    need_fit = halo.halo_needed_own(box, pos[solved], res.radius[solved], spec.eps)
     radius_o = res.radius[targets]
     need_of = _needs_of_others(spec, boxes, box, pos_o, radius_o)
 
     out = np.zeros(len(ids_o), OUT_DTYPE)
+    score = score_o if spec.keep_score and score_o is not None else res.outlier_score
     out["id"], out["xyz"], out["normal"], out["score"] = (ids_o, res.positions, res.normals,
-                                                          res.outlier_score)
+                                                          score)
     new_box = of_points(res.positions)
     summary_path, out_path, rim_path = run.output(spec.stage, spec.tile, spec.h)
     save_array(out_path, out)
     save_array(rim_path, out[halo.rim_mask(new_box, spec.rim_w, res.positions)])
     disp = np.linalg.norm(res.positions - pos_o, axis=1)
     summary = {
-        "tile": spec.tile, "stage": spec.stage, "h": spec.h, "n": int(len(ids_o)),
+        "tile": spec.tile, "stage": spec.stage, "h": list(spec.h), "n": int(len(ids_o)),
         "n_halo": int(len(ids) - len(ids_o)), "n_solved": int(res.n_solved),
-        "need_own": need_own, "need_of": need_of, "box_next": new_box.to_list(),
+        "need_own": need_own.tolist(), "need_fit": need_fit.tolist(), "need_of": need_of,
+        "box_next": new_box.to_list(),
         "rim_w": spec.rim_w, "out": run.rel(out_path), "rim": run.rel(rim_path),
         "disp_sum": float(disp.sum()), "disp_max": float(disp.max()),
         "iters_sum": int(res.rpca_iters.sum()), "iters_max": int(res.rpca_iters.max()),

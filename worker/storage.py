@@ -6,11 +6,13 @@ and of every setting that changes the result, so a rerun with the same inputs fi
 own files again and a different run never does)::
 
     <work_dir>/<key>/
-        manifest.json                   the plan, the cloud frame, ingest complete
-        tiles/t00007.npy                tile 7: ids and original positions (local frame)
+        manifest.json                   the plan and tile counts: ingest complete
+        frame.pickle                    the whole cloud's CloudFrame
+        tiles/t00007.bin                tile 7: ids and original positions (local frame),
+                                        raw TILE_DTYPE records in ascending id order
         stages/s000/t00007.json         preparation of tile 7 (box, kNN radii near borders)
         stages/s000/t00007.rim.npy      its border strip (neighbours' stage-1 halo)
-        stages/s003/t00007-h<hex>.npy   stage 3 of tile 7 run with halo width h
+        stages/s003/t00007-h<hex>.npy   stage 3 of tile 7 run with halo widths h
         stages/s003/t00007-h<hex>.rim.npy
         stages/s003/t00007-h<hex>.json  its summary: the exactness figures, statistics
         stages/s003/done.json           every tile of stage 3 passed its checks
@@ -27,15 +29,16 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import pickle
 import shutil
-import struct
 import uuid
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["TILE_DTYPE", "OUT_DTYPE", "RunDir", "run_key", "file_identity",
-           "array_identity", "save_array", "load_array", "write_json", "read_json"]
+__all__ = ["TILE_DTYPE", "OUT_DTYPE", "RunDir", "RowReader", "run_key", "file_identity",
+           "array_identity", "halo_key", "save_array", "save_raw", "append_raw",
+           "load_array", "write_json", "read_json", "write_pickle", "read_pickle"]
 
 #: a tile shard: global id (index in the input) and original position in the local frame
 TILE_DTYPE = np.dtype([("id", "<i8"), ("xyz", "<f8", (3,))])
@@ -64,9 +67,64 @@ def save_array(path: str | os.PathLike, array: np.ndarray) -> None:
         tmp.unlink(missing_ok=True)
 
 
+def save_raw(path: str | os.PathLike, records: np.ndarray) -> None:
+    """Write records as a raw binary file atomically (a tile shard)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_name(path)
+    try:
+        records.tofile(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def append_raw(path: str | os.PathLike, records: np.ndarray) -> None:
+    """Append records to a raw binary file (a tile shard being ingested)."""
+    with open(path, "ab") as f:
+        f.write(np.ascontiguousarray(records).data)
+
+
 def load_array(path: str | os.PathLike, mmap: bool = True) -> np.ndarray:
-    """Read a ``.npy`` file written by :func:`save_array` (memory-mapped by default)."""
+    """Read a ``.npy`` file written by :func:`save_array` or a raw tile shard (``.bin``
+    of :data:`TILE_DTYPE`), memory-mapped by default."""
+    if Path(path).suffix == ".bin":
+        if mmap:
+            return np.memmap(path, dtype=TILE_DTYPE, mode="r")
+        return np.fromfile(path, dtype=TILE_DTYPE)
     return np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
+
+
+class RowReader:
+    """Reads row ranges of a ``.npy`` record file with plain reads (no memory map, so
+    the pages read do not stay in the process's resident set)."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        with open(self.path, "rb") as f:
+            fmt = np.lib.format
+            read_header = fmt.read_array_header_1_0 if fmt.read_magic(f) == (1, 0) \
+                else fmt.read_array_header_2_0
+            shape, _, dtype = read_header(f)
+            self.offset = f.tell()
+        self.dtype = dtype
+        self.n = int(shape[0])
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        """Rows ``start:stop``."""
+        stop = min(stop, self.n)
+        if stop <= start:
+            return np.zeros(0, self.dtype)
+        return np.fromfile(self.path, dtype=self.dtype, count=stop - start,
+                           offset=self.offset + start * self.dtype.itemsize)
+
+    def column_cuts(self, name: str, edges: np.ndarray, chunk: int) -> np.ndarray:
+        """``searchsorted(column, edges)`` for a sorted column, read ``chunk`` rows at a
+        time."""
+        cuts = np.zeros(len(edges), dtype=np.int64)
+        for start in range(0, self.n, chunk):
+            cuts += np.searchsorted(self.read(start, start + chunk)[name], edges)
+        return cuts
 
 
 def write_json(path: str | os.PathLike, obj) -> None:
@@ -79,6 +137,27 @@ def write_json(path: str | os.PathLike, obj) -> None:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def write_pickle(path: str | os.PathLike, obj) -> None:
+    """Pickle ``obj`` atomically (values of other layers the worker passes through, such
+    as the CloudFrame, whose fields it does not depend on)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_name(path)
+    try:
+        tmp.write_bytes(pickle.dumps(obj))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def read_pickle(path: str | os.PathLike):
+    """The object pickled at ``path`` by this layer, or None when missing or unreadable."""
+    try:
+        return pickle.loads(Path(path).read_bytes())
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, TypeError):
+        return None
 
 
 def read_json(path: str | os.PathLike) -> dict | None:
@@ -116,9 +195,10 @@ def run_key(**parts) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
-def _hkey(h: float) -> str:
-    """The exact bits of a halo width, as a file-name part."""
-    return struct.pack(">d", float(h)).hex()
+def halo_key(h) -> str:
+    """A file-name part naming the exact bits of a halo's face widths."""
+    w = np.asarray(h, dtype=">f8").reshape(-1)
+    return hashlib.sha1(w.tobytes()).hexdigest()[:16]
 
 
 class RunDir:
@@ -132,11 +212,15 @@ class RunDir:
         return self.root / "manifest.json"
 
     @property
+    def frame(self) -> Path:
+        return self.root / "frame.pickle"
+
+    @property
     def tiles_dir(self) -> Path:
         return self.root / "tiles"
 
     def tile(self, t: int) -> Path:
-        return self.tiles_dir / f"t{t:05d}.npy"
+        return self.tiles_dir / f"t{t:05d}.bin"
 
     def stage_dir(self, k: int) -> Path:
         return self.root / "stages" / f"s{k:03d}"
@@ -146,9 +230,10 @@ class RunDir:
         d = self.stage_dir(0)
         return d / f"t{t:05d}.json", d / f"t{t:05d}.rim.npy"
 
-    def output(self, k: int, t: int, h: float) -> tuple[Path, Path, Path]:
-        """(summary, output, rim) of stage ``k`` of tile ``t`` run with halo ``h``."""
-        base = self.stage_dir(k) / f"t{t:05d}-h{_hkey(h)}"
+    def output(self, k: int, t: int, h) -> tuple[Path, Path, Path]:
+        """(summary, output, rim) of stage ``k`` of tile ``t`` run with halo ``h`` (its
+        six face widths)."""
+        base = self.stage_dir(k) / f"t{t:05d}-h{halo_key(h)}"
         return (base.with_name(base.name + ".json"), base.with_name(base.name + ".npy"),
                 base.with_name(base.name + ".rim.npy"))
 

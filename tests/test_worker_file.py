@@ -1,0 +1,68 @@
+"""denoise_file streams a real LAS/LAZ file through the tiles and back: the output has the
+input's points in the input's order, every dimension but X/Y/Z bit-identical (extra bytes
+included), the VLRs and CRS kept, and X/Y/Z equal to the in-memory core on the same
+points, written by the same writer."""
+
+from __future__ import annotations
+
+import laspy
+import numpy as np
+import pytest
+from conftest import shared_file
+from mrpca.core import Params, denoise
+from mrpca.core.errors import InvalidParameters
+from mrpca.core.io import read_cloud, write_cloud
+from mrpca.worker import denoise_file, local_client
+
+PARAMS = Params(k=10, iterations=1)
+
+
+@pytest.fixture(scope="module")
+def client():
+    with local_client(2) as c:
+        yield c
+
+
+def vlr_payloads(header) -> dict:
+    return {(v.user_id, v.record_id): v.record_data_bytes() for v in header.vlrs
+            if hasattr(v, "record_data_bytes")}
+
+
+@pytest.mark.parametrize("name, tile_points", [
+    ("las/autzen_trim.laz", 25_000),
+    ("las/las_with_several_extra_byte_bloc.laz", 175_000),
+])
+def test_denoised_file_keeps_every_attribute_and_equals_the_core(client, tmp_path, name,
+                                                                tile_points):
+    src = shared_file(name)
+    dst = tmp_path / "tiled.laz"
+    got = denoise_file(src, dst, PARAMS, client=client, tile_points=tile_points,
+                       normals=True, outlier_score=True)
+    assert got.tiles >= 4 and got.split == "2d"
+
+    cloud = read_cloud(src)
+    ref = denoise(cloud.points, PARAMS, frame=got.frame)
+    ref_path = tmp_path / "core.laz"
+    write_cloud(ref_path, cloud, ref.positions, normals=ref.normals,
+                outlier_score=ref.outlier_score)
+
+    a, s, r = laspy.read(dst), laspy.read(src), laspy.read(ref_path)
+    assert a.header.point_count == s.header.point_count == got.count
+    for dim in s.point_format.dimension_names:
+        if dim not in ("X", "Y", "Z"):
+            assert np.array_equal(a[dim], s[dim]), f"{dim} changed"
+    assert set(s.point_format.extra_dimension_names) <= set(a.point_format.extra_dimension_names)
+    assert a.points.array.tobytes() == r.points.array.tobytes(), "differs from the core"
+    assert np.array_equal(a.header.scales, s.header.scales)
+    src_vlrs, out_vlrs = vlr_payloads(s.header), vlr_payloads(a.header)
+    crs = {k: v for k, v in src_vlrs.items() if k[0] == "LASF_Projection"}
+    assert crs and all(out_vlrs.get(k) == v for k, v in crs.items()), "CRS VLRs lost"
+    assert {k for k in src_vlrs if k[0] != "LASF_Spec"} <= set(out_vlrs)
+
+
+def test_mst_orientation_across_tiles_is_refused_with_reason(tmp_path):
+    src = shared_file("las/autzen_trim.laz")
+    with pytest.raises(InvalidParameters, match="mst.*tiles"):
+        denoise_file(src, tmp_path / "o.laz", PARAMS, tile_points=25_000, normals=True,
+                     orient="mst")
+    assert not (tmp_path / "o.laz").exists()
