@@ -159,7 +159,10 @@ class BaselineCache:
         if not self.dirty:
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_suffix(".tmp")
+        if self.path.exists():  # another run may have added entries meanwhile: keep them
+            on_disk = json.loads(self.path.read_text()).get("entries", {})
+            self.entries = {**on_disk, **self.entries}
+        tmp = self.path.with_suffix(f".tmp{os.getpid()}")
         tmp.write_text(json.dumps({"format": 1, "entries": self.entries}, indent=0,
                                   sort_keys=True))
         os.replace(tmp, self.path)

@@ -153,6 +153,8 @@ def load_mesh(name: str) -> TriangleSurface:
     if not path.exists():
         raise DataUnavailable(f"mesh file not found: {path} (set MRPCA_SHARED_DATA)")
     v, f = _read_truth()(path)
+    if f is None:
+        raise DataUnavailable(f"{path} has no faces: a mesh dataset needs triangles")
     v, f = _merge_duplicate_vertices(np.asarray(v, np.float64), np.asarray(f, np.intp))
     return TriangleSurface(v, f)
 
