@@ -3,14 +3,17 @@
 Public names::
 
     denoise, iterate, Params, DenoiseResult, CloudFrame      the algorithm
+    orient_normals                                           normal orientation
+    io                                                       point-cloud files
     MRPCAError, InvalidParameters, InvalidInput,
     UnsupportedFormat, CorruptInput                          the exception tree
     synthetic, metrics                                       test clouds and accuracy figures
 """
 
-from . import metrics, synthetic
+from . import io, metrics, synthetic
 from .errors import CorruptInput, InvalidInput, InvalidParameters, MRPCAError, UnsupportedFormat
 from .mrpca import CloudFrame, DenoiseResult, IterationStats, denoise, iterate
+from .orient import orient_normals
 from .params import PARAMETERS, Params
 
 __all__ = [
@@ -25,7 +28,9 @@ __all__ = [
     "Params",
     "UnsupportedFormat",
     "denoise",
+    "io",
     "iterate",
     "metrics",
+    "orient_normals",
     "synthetic",
 ]

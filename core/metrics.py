@@ -70,10 +70,21 @@ class TriangleSurface:
         self.faces = np.asarray(self.faces, dtype=np.intp)
         tri = self.vertices[self.faces]
         self._a, self._b, self._c = tri[:, 0], tri[:, 1], tri[:, 2]
-        self._centroid = tri.mean(axis=1)
-        self._reach = np.sqrt(((tri - self._centroid[:, None]) ** 2).sum(-1)).max(axis=1)
-        self._rmax = float(self._reach.max()) if len(self._reach) else 0.0
-        self._tree = cKDTree(self._centroid)
+        centroid = tri.mean(axis=1)
+        reach = np.sqrt(((tri - centroid[:, None]) ** 2).sum(-1)).max(axis=1)
+        # The candidate bound of a k-d tree over centroids is "centroid distance minus the
+        # largest reach", useless for small triangles when a few are large: triangles are
+        # grouped by reach (each group within a factor 4), one tree per group.
+        self._groups = []
+        order = np.argsort(reach, kind="stable")
+        start = 0
+        while start < len(order):
+            lo = reach[order[start]]
+            stop = int(np.searchsorted(reach[order], max(4.0 * lo, 1e-300), side="right"))
+            stop = max(stop, start + 1)
+            idx = order[start:stop]
+            self._groups.append((idx, float(reach[idx].max()), cKDTree(centroid[idx])))
+            start = stop
 
     @property
     def area(self) -> np.ndarray:
@@ -83,24 +94,26 @@ class TriangleSurface:
         """Exact unsigned distance of each point to the mesh."""
         points = np.asarray(points, dtype=np.float64)
         out = np.empty(len(points))
-        nf = len(self.faces)
         for s in range(0, len(points), chunk):
             p = points[s:s + chunk]
-            todo = np.arange(len(p))
-            k = min(16, nf)
-            res = np.empty(len(p))
-            while len(todo):
-                dc, j = self._tree.query(p[todo], k=k)
-                dc, j = dc.reshape(len(todo), k), j.reshape(len(todo), k)
-                d = point_triangle_distance(p[todo][:, None, :], self._a[j], self._b[j],
-                                            self._c[j])
-                best = d.min(axis=1)
-                # any triangle not among the k has centroid distance >= dc[:, -1], hence
-                # distance >= dc[:, -1] - rmax: the best is final when that bound exceeds it
-                ok = (k == nf) | (dc[:, -1] - self._rmax >= best)
-                res[todo[ok]] = best[ok]
-                todo = todo[~ok]
-                k = min(4 * k, nf)
+            res = np.full(len(p), np.inf)
+            for tri_idx, rmax, tree in self._groups:
+                nf = len(tri_idx)
+                todo = np.arange(len(p))
+                k = min(16, nf)
+                while len(todo):
+                    dc, j = tree.query(p[todo], k=k)
+                    dc, j = dc.reshape(len(todo), k), tri_idx[j.reshape(len(todo), k)]
+                    d = point_triangle_distance(p[todo][:, None, :], self._a[j], self._b[j],
+                                                self._c[j])
+                    best = np.minimum(d.min(axis=1), res[todo])
+                    # a triangle of this group not among the k has centroid distance
+                    # >= dc[:, -1], hence distance >= dc[:, -1] - rmax: the best so far is
+                    # final for this group when it is within that bound
+                    ok = (k == nf) | (best <= np.maximum(dc[:, -1] - rmax, 0.0))
+                    res[todo] = best
+                    todo = todo[~ok]
+                    k = min(4 * k, nf)
             out[s:s + chunk] = res
         return out
 
