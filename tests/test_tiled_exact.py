@@ -90,3 +90,12 @@ def test_neighbour_balls_reaching_across_a_gap_widen_the_halo(client):
     got = denoise_tiled(pts, params, client, tile_points=len(pts) // 2, split="2d", halo=0.07)
     assert got.tiles == 2 and got.reruns >= 1
     assert_same_result(got, ref, pts)
+
+
+def test_automatic_k_is_chosen_once_for_the_whole_cloud(client):
+    pts = synthetic.two_planes(20_000, 150.0, noise=0.01, seed=4).points
+    params = Params(iterations=2)  # k="auto": picked from the whole cloud's noise
+    ref = denoise(pts, params)
+    got = denoise_tiled(pts, params, client, tile_points=2_500)
+    assert got.tiles >= 8 and got.params.k == ref.params.k != "auto"
+    assert_same_result(got, ref, pts)

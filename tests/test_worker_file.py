@@ -9,7 +9,7 @@ import laspy
 import numpy as np
 import pytest
 from conftest import shared_file
-from mrpca.core import Params, denoise
+from mrpca.core import CloudFrame, Params, denoise
 from mrpca.core.errors import InvalidParameters
 from mrpca.core.io import read_cloud, write_cloud
 from mrpca.worker import denoise_file, local_client
@@ -28,20 +28,23 @@ def vlr_payloads(header) -> dict:
             if hasattr(v, "record_data_bytes")}
 
 
-@pytest.mark.parametrize("name, tile_points", [
-    ("las/autzen_trim.laz", 25_000),
-    ("las/las_with_several_extra_byte_bloc.laz", 175_000),
+@pytest.mark.parametrize("name, tile_points, params", [
+    # automatic K: the streamed noise subsample must pick the K the core picks
+    ("las/autzen_trim.laz", 25_000, Params(iterations=1)),
+    ("las/las_with_several_extra_byte_bloc.laz", 175_000, PARAMS),
 ])
 def test_denoised_file_keeps_every_attribute_and_equals_the_core(client, tmp_path, name,
-                                                                tile_points):
+                                                                tile_points, params):
     src = shared_file(name)
     dst = tmp_path / "tiled.laz"
-    got = denoise_file(src, dst, PARAMS, client=client, tile_points=tile_points,
+    got = denoise_file(src, dst, params, client=client, tile_points=tile_points,
                        normals=True, outlier_score=True)
     assert got.tiles >= 4 and got.split == "2d"
 
     cloud = read_cloud(src)
-    ref = denoise(cloud.points, PARAMS, frame=got.frame)
+    assert CloudFrame.of(cloud.points, params).k == got.params.k, \
+        "the streamed frame chose another K than the in-memory one"
+    ref = denoise(cloud.points, params, frame=got.frame)
     ref_path = tmp_path / "core.laz"
     write_cloud(ref_path, cloud, ref.positions, normals=ref.normals,
                 outlier_score=ref.outlier_score)

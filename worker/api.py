@@ -45,8 +45,6 @@ class TiledResult(DenoiseResult):
     reused : int
         tile-stages found finished in the work directory (a resumed run).
     seconds : float
-    frame : CloudFrame
-        the whole-cloud origin and lambda every tile used.
     """
 
     tiles: int = 0
@@ -54,7 +52,6 @@ class TiledResult(DenoiseResult):
     reruns: int = 0
     reused: int = 0
     seconds: float = 0.0
-    frame: CloudFrame | None = None
 
 
 def check_options(tile_points, split, halo) -> None:
@@ -94,8 +91,8 @@ def tiled_job(identity: dict, ingest: Callable[[RunDir], Ingested], params: Para
     with open_run(work_dir, key) as (run, temporary):
         ing = load_ingested(run) or ingest(run)
         with runner_for(client, scheduler, workers, ing.n_tiles) as runner:
-            out = run_stages(run, ing, params, runner, progress=progress, cancel=cancel,
-                             halo=halo)
+            out = run_stages(run, ing, ing.frame.resolve(params), runner, progress=progress,
+                             cancel=cancel, halo=halo)
         yield run, ing, out
         if not (temporary or keep_work):
             run.remove()
@@ -159,10 +156,10 @@ def denoise_tiled(points, params: Params | None = None, client=None, *,
                    progress=progress, cancel=cancel, halo=halo) as (run, ing, out):
         pos, nrm, score = merge_arrays(run, out.finals, ing.n, ing.frame.origin)
     return TiledResult(positions=pos, normals=nrm, outlier_score=score, stats=out.stats,
-                       lam=ing.frame.lam, params=params, tiles=ing.n_tiles,
+                       lam=ing.frame.lam, params=ing.frame.resolve(params),
+                       frame=ing.frame, tiles=ing.n_tiles,
                        halo_overhead=out.halo_overhead, reruns=out.reruns,
-                       reused=out.reused, seconds=time.perf_counter() - t0,
-                       frame=ing.frame)
+                       reused=out.reused, seconds=time.perf_counter() - t0)
 
 
 @dataclass
@@ -174,6 +171,7 @@ class FileResult:
     count: int
     tiles: int
     split: str
+    params: Params          # as run: automatic choices resolved (the K picked)
     stats: list[IterationStats]
     lam: float
     frame: CloudFrame
@@ -184,6 +182,7 @@ class FileResult:
 
     def to_dict(self) -> dict:
         d = asdict(self)
+        d["params"] = self.params.to_dict()
         d["stats"] = [s.to_dict() for s in self.stats]
         return d
 
@@ -271,6 +270,7 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
                    normals=normals, outlier_score=outlier_score, orient=orient,
                    viewpoint=viewpoint)
     return FileResult(src=str(src), dst=str(dst), count=ing.n, tiles=ing.n_tiles,
-                      split=ing.plan.split, stats=out.stats, lam=ing.frame.lam,
+                      split=ing.plan.split, params=ing.frame.resolve(params),
+                      stats=out.stats, lam=ing.frame.lam,
                       frame=ing.frame, halo_overhead=out.halo_overhead, reruns=out.reruns,
                       reused=out.reused, seconds=time.perf_counter() - t0)

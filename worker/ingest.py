@@ -9,7 +9,8 @@ works on.
 :func:`ingest_array` takes an in-memory cloud. :func:`ingest_file` streams a file in two
 passes and never holds more than a chunk and a planning sample: pass 1 reads bounds,
 count and a strided sample (the tile plan is made from the sample); pass 2 computes the
-moments for lambda and appends each chunk's points to their tiles' shards.
+moments for lambda (and the noise subsample an automatic K is chosen from) and appends
+each chunk's points to their tiles' shards.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from mrpca.core import CloudFrame
 from mrpca.core.errors import CorruptInput, InvalidInput
+from mrpca.core.noise import sample_stride
 
 from .storage import (
     TILE_DTYPE,
@@ -132,11 +134,13 @@ def chunk_points(tile_points: int) -> int:
 
 
 def _check_count(name: str, n: int, params) -> None:
+    # the same rule as mrpca.core.mrpca.validate_points (an automatic K needs 4 points)
+    need = 4 if params.k == "auto" else params.k + 1
     if n == 0:
         raise InvalidInput(f"{name}: the cloud is empty")
-    if n < params.k + 1:
+    if n < need:
         raise InvalidInput(f"{name}: the cloud has {n} point(s); K={params.k} needs at least "
-                           f"{params.k + 1}")
+                           f"{need}")
 
 
 def _scan(src: Path, chunk: int, sample_target: int):
@@ -186,6 +190,9 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     total = np.zeros(3)
     total_sq = 0.0
     counts = np.zeros(len(plan), dtype=np.int64)
+    # the frame's noise subsample: ids that are multiples of the stride, in id order
+    stride = sample_stride(n) if CloudFrame.needs_sample(params) else 0
+    noise_sample = []
     with open_reader(src) as r:
         if r.count != n:
             raise CorruptInput(f"{src.name}: the file changed while it was being read")
@@ -194,11 +201,14 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
             total += local.sum(axis=0)
             total_sq += float(np.einsum("ij,ij->", local, local))
             ids = np.arange(start, start + len(xyz), dtype=np.int64)
+            if stride:
+                noise_sample.append(local[(-start) % stride::stride])
             counts += bin_points(ids, local, plan.assign(local), len(plan),
                                  lambda t, recs: append_raw(partial / run.tile(t).name, recs))
     if counts.sum() != n or (counts == 0).any():
         raise CorruptInput(f"{src.name}: the file changed while it was being read")
     shutil.rmtree(run.tiles_dir, ignore_errors=True)
     os.replace(partial, run.tiles_dir)
-    frame = CloudFrame.from_moments(n, lo, hi, total, total_sq, params)
+    frame = CloudFrame.from_moments(n, lo, hi, total, total_sq, params,
+                                    sample=np.concatenate(noise_sample) if stride else None)
     return _finish(run, n, frame, plan, counts)
