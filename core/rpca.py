@@ -15,10 +15,16 @@ by block-coordinate descent. Two update rules are offered:
     matrix as the SVD formula, without an SVD.
 
 ``exact``
-    for fixed O the optimal m, U, S are the mean and the top-2 principal directions of
-    Y - O (a 3x3 symmetric eigenproblem), so each iteration minimises the (m, U, S) block
-    exactly instead of taking one Procrustes step. Same objective, same stationary points,
-    far fewer iterations (see docs/algorithm.md for the measurements).
+    two exact block minimisations of the same objective. For fixed O the optimal m, U, S
+    are the mean and the top-2 principal directions of Y - O (a 3x3 symmetric
+    eigenproblem). For fixed m, U the optimal (S, O) jointly is S = U^T (Y - m 1^T - O)
+    with each o_l along the normal n: o_l = n soft(d_l, lambda_l), d_l = n . (y_l - m),
+    since an in-plane part of o_l costs lambda_l ||o_l|| and buys nothing. (Algorithm 1
+    updates O with S held fixed, which gives o_l an in-plane part that then decays by a
+    factor 1 - lambda_l/||r_l|| per iteration: the slow mode behind its 50 iterations.)
+    The objective is then Huber's loss of the distances d_l, the estimate L the
+    projection of every column on the fitted plane. Same objective, same stationary
+    points, far fewer iterations (docs/algorithm.md has the measurements).
 
 S_g is group soft-thresholding, x (||x|| - lambda)_+ / ||x||, per column. With it the
 objective per column is Huber's loss of the residual norm with threshold lambda_l.
@@ -389,9 +395,9 @@ def solve_numpy(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
             nrm = np.cross(U[:, :, 0], U[:, :, 1])
         else:
             _, nrm = _pca_frames(Yo)
-            d = (Yo * nrm[:, None, :]).sum(-1)
-            US = Yo - d[..., None] * nrm[:, None, :]
-        Lcur = US + m[:, None, :]
+            d = ((Ya - m[:, None, :]) * nrm[:, None, :]).sum(-1)
+            US = None
+        Lcur = Ya - d[..., None] * nrm[:, None, :] if US is None else US + m[:, None, :]
         R = Ya - Lcur
         O, out, f = _shrink(R, la)
 

@@ -339,10 +339,13 @@ def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, ex
             fsum = 0.0
             for l in range(K):
                 if exact:
-                    d = yo[l, 0] * n0 + yo[l, 1] * n1 + yo[l, 2] * n2
-                    q0 = yo[l, 0] - d * n0 + m0
-                    q1 = yo[l, 1] - d * n1 + m1
-                    q2 = yo[l, 2] - d * n2 + m2
+                    # the original column's distance to the new plane; with S optimised
+                    # jointly, the outlier component lies along the normal (see rpca.py)
+                    d = ((Y[l, 0] - m0) * n0 + (Y[l, 1] - m1) * n1
+                         + (Y[l, 2] - m2) * n2)
+                    q0 = Y[l, 0] - d * n0
+                    q1 = Y[l, 1] - d * n1
+                    q2 = Y[l, 2] - d * n2
                 else:
                     q0 = S[l, 0] * U[0, 0] + S[l, 1] * U[0, 1] + m0
                     q1 = S[l, 0] * U[1, 0] + S[l, 1] * U[1, 1] + m1
