@@ -28,9 +28,8 @@ SETTINGS = dict(k=30, iterations=5, rpca_iters=50, tol=1e-6)
 
 def _case(n: int, mode: str, engine: str) -> dict:
     import numpy as np
-    from scipy.spatial import cKDTree
-
     from mrpca.core import Params, denoise, synthetic
+    from scipy.spatial import cKDTree
 
     cloud = synthetic.two_planes(n, 150.0, noise=0.01, seed=1)
     make = Params.faithful if mode == "faithful" else Params
