@@ -48,6 +48,7 @@ class NoiseEstimate:
     scale_k: int      # subsample neighbourhood size at which the surface looked flat
     sample: int       # points in the subsample
     stride: int       # every stride-th point (by global id) was sampled
+    feature_k: int = 0  # full-cloud K beyond which features dominate (0: none seen)
 
     @property
     def ratio(self) -> float:
@@ -63,8 +64,11 @@ def sample_stride(n: int) -> int:
 
 
 def auto_k(est: NoiseEstimate, n: int) -> int:
-    """The neighbourhood size for a measured noise-to-spacing ratio."""
+    """The neighbourhood size for a measured noise-to-spacing ratio, no larger than the
+    scale at which the cloud's features start to show (``feature_k``)."""
     k = K_REF * est.ratio ** K_EXPONENT
+    if est.feature_k:
+        k = min(k, est.feature_k)
     return int(min(max(round(k), K_MIN), K_MAX, n - 1))
 
 
@@ -87,18 +91,25 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     tree = cKDTree(sample)
     _, idx = tree.query(centres, k=scales[-1] + 1, workers=-1)
     nbr = sample[idx]                      # (C, Kmax+1, 3), self first
-    chosen = None
+    rows = []
     for k in scales:
         Y = nbr[:, : k + 1]
         Yo = Y - Y.mean(axis=1, keepdims=True)
         C = np.einsum("cki,ckj->cij", Yo, Yo) / (k + 1)
-        lam3 = np.linalg.eigvalsh(C)[:, 0]
-        thick = float(np.median(np.sqrt(np.maximum(lam3, 0.0))))
+        t = np.sqrt(np.maximum(np.linalg.eigvalsh(C)[:, 0], 0.0))
+        p50, p90 = np.percentile(t, [50, 90])
         radius = float(np.median(np.linalg.norm(Y[:, -1] - Y[:, 0], axis=1)))
-        chosen = (k, thick, radius)
-        if radius >= FLATNESS * thick:
-            break
-    k, thick, radius = chosen
+        rows.append((k, float(p50), radius, float(p90 / p50) if p50 > 0 else math.inf))
+    # noise: the first scale at which the neighbourhoods are flat
+    k, thick, radius, _ = next((r for r in rows if r[2] >= FLATNESS * r[1]), rows[-1])
+    # features: the spread of the thickness across neighbourhoods narrows with scale as
+    # long as the surface is flat at that scale (less sampling noise), and widens again
+    # once curvature and creases reach into the neighbourhoods; where it is narrowest,
+    # larger neighbourhoods stop helping
+    spread = [r[3] for r in rows]
+    best = int(np.argmin(spread))
+    feature_k = 0 if best == len(rows) - 1 else rows[best][0] * stride
     rho_sample = (k + 1) / (math.pi * radius * radius) if radius > 0 else math.inf
     spacing = 1.0 / math.sqrt(rho_sample * n_total / s) if radius > 0 else 0.0
-    return NoiseEstimate(sigma=thick, spacing=spacing, scale_k=k, sample=s, stride=stride)
+    return NoiseEstimate(sigma=thick, spacing=spacing, scale_k=k, sample=s, stride=stride,
+                         feature_k=int(feature_k))

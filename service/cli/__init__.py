@@ -17,12 +17,12 @@ from collections.abc import Sequence
 from mrpca.core.errors import MRPCAError
 from mrpca.core.io import FormatWarning
 
-from . import denoise
+from . import demo, denoise, serve
 from . import eval as evaluate
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
-COMMANDS = (denoise, evaluate)
+COMMANDS = (denoise, evaluate, demo, serve)
 
 
 def build_parser() -> argparse.ArgumentParser:
