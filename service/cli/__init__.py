@@ -17,12 +17,12 @@ from collections.abc import Sequence
 from mrpca.core.errors import MRPCAError
 from mrpca.core.io import FormatWarning
 
-from . import demo, denoise, serve
+from . import demo, denoise, dismiss, jobs, result, serve, status, submit
 from . import eval as evaluate
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
-COMMANDS = (denoise, evaluate, demo, serve)
+COMMANDS = (denoise, evaluate, demo, serve, submit, jobs, status, result, dismiss)
 
 
 def build_parser() -> argparse.ArgumentParser:

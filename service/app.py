@@ -1,0 +1,428 @@
+"""The FastAPI application: OGC API - Processes routes over the job store and runner.
+
+:func:`create_app` checks the settings (the auth rule, the data root) at once, so a
+server that must not start never starts; its lifespan opens the store, connects to the
+Dask scheduler (or starts an embedded ``LocalCluster``, closed at shutdown), and
+resumes the jobs a stop left unfinished.
+
+Every error a client can cause is a JSON exception ``{type, title, status, detail}``
+with a 4xx status: the service's own errors and the core's through one table
+(:mod:`.errors`), FastAPI's validation errors (400 for a body that is not JSON, 422
+for one of the wrong shape, 415 for a body that is not JSON at all), unknown routes
+(404) and methods (405).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from collections.abc import Iterator
+from contextlib import asynccontextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import Depends, FastAPI, Query, Request, Response
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, StreamingResponse
+from mrpca.core.errors import InvalidParameters, MRPCAError
+from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from .auth import Auth
+from .errors import (
+    ERRORS,
+    BadRequest,
+    JobDismissed,
+    JobFailed,
+    JobNotFound,
+    MethodNotAllowed,
+    NotFound,
+    ProcessNotFound,
+    ResultNotReady,
+    ServiceError,
+    UnsupportedMediaType,
+    UploadNotFound,
+    problem_of,
+)
+from .inputs import formats, media_type
+from .jobs import ExecuteRequest, create_job
+from .ogc import (
+    CONFORMANCE,
+    PROCESS_ID,
+    Conformance,
+    ExceptionDoc,
+    Health,
+    JobList,
+    LandingPage,
+    Link,
+    ProcessDescription,
+    ProcessList,
+    StatusInfo,
+    UploadInfo,
+    landing,
+    process_description,
+    process_summary,
+    status_info,
+    upload_info,
+)
+from .runner import JobRunner
+from .settings import Settings
+from .store import STATES, JobRecord, JobStore, UploadRecord
+from .uploads import receive_upload, remove_upload
+
+__all__ = ["Service", "create_app"]
+
+log = logging.getLogger("mrpca.service")
+
+_CHUNK = 1 << 20
+
+
+@dataclass
+class Service:
+    """What the routes share: settings, auth, the store, the runner and its client."""
+
+    settings: Settings
+    auth: Auth
+    store: JobStore | None = None
+    runner: JobRunner | None = None
+    client: Any = None
+    _stack: contextlib.ExitStack = field(default_factory=contextlib.ExitStack)
+
+    def start(self) -> None:
+        """Open the store, connect the cluster, resume unfinished jobs (once)."""
+        if self.runner is not None:
+            return
+        s = self.settings
+        Path(s.data_dir).mkdir(parents=True, exist_ok=True)
+        self.store = JobStore(Path(s.data_dir) / "jobs.sqlite")
+        self._stack.callback(self.store.close)
+        try:
+            self.client = self._stack.enter_context(_dask_client(s))
+        except BaseException:
+            self._stack.close()
+            raise
+        self.runner = JobRunner(self.store, s, self.client)
+        self._stack.callback(self.runner.close)
+        self.runner.resume()
+
+    def close(self) -> None:
+        self._stack.close()
+
+
+@contextlib.contextmanager
+def _dask_client(s: Settings) -> Iterator[Any]:
+    if s.scheduler is None:
+        from mrpca.worker import local_client
+
+        with local_client(s.workers) as c:
+            yield c
+        return
+    from distributed import Client
+    from mrpca.worker import ClusterUnavailable
+
+    try:
+        c = Client(s.scheduler, timeout="10s")
+    except (OSError, TimeoutError) as exc:
+        raise ClusterUnavailable(f"cannot reach the Dask scheduler at {s.scheduler}: "
+                                 f"{exc}") from None
+    try:
+        yield c
+    finally:
+        c.close()
+
+
+# -- errors -----------------------------------------------------------------------------
+
+def _problem(exc: MRPCAError) -> JSONResponse:
+    doc = problem_of(exc)
+    headers = {"WWW-Authenticate": "Bearer"} if doc["status"] == 401 else None
+    return JSONResponse(doc, status_code=doc["status"], headers=headers)
+
+
+def _validation_message(exc: RequestValidationError) -> str:
+    parts = []
+    for e in exc.errors():
+        loc = ".".join(str(p) for p in e.get("loc", ()) if p != "body")
+        parts.append(f"{loc}: {e.get('msg', 'invalid')}" if loc else e.get("msg", "invalid"))
+    return "; ".join(parts) or "the request is not valid"
+
+
+def _is_json(request: Request) -> bool:
+    ctype = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
+    return ctype == "application/json" or ctype.endswith("+json")
+
+
+def _install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(MRPCAError)
+    async def mrpca_error(request: Request, exc: MRPCAError) -> JSONResponse:
+        return _problem(exc)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
+        if any(e.get("type") == "json_invalid" for e in exc.errors()):
+            return _problem(BadRequest(f"the body is not valid JSON: "
+                                       f"{_validation_message(exc)}"))
+        if request.method in ("POST", "PUT") and not _is_json(request):
+            return _problem(UnsupportedMediaType(
+                "the body must be JSON (Content-Type: application/json)"))
+        return _problem(InvalidParameters(_validation_message(exc)))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if exc.status_code == 404:
+            return _problem(NotFound(f"no route {request.url.path}"))
+        if exc.status_code == 405:
+            return _problem(MethodNotAllowed(f"{request.method} is not allowed on "
+                                             f"{request.url.path}"))
+        kind = next((k for k in ERRORS if k.status == exc.status_code), None)
+        err = kind.error(str(exc.detail)) if kind else ServiceError(str(exc.detail))
+        doc = problem_of(err) | {"status": exc.status_code}
+        return JSONResponse(doc, status_code=exc.status_code)
+
+    @app.exception_handler(Exception)
+    async def unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unexpected error on %s %s", request.method, request.url.path)
+        return JSONResponse({"type": "urn:mrpca:error:internal", "title": "Internal error",
+                             "status": 500, "detail": "internal error (see the server's "
+                                                      "log)"}, status_code=500)
+
+
+def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` for the error statuses a route may answer."""
+    out: dict[int | str, dict[str, Any]] = {
+        c: {"model": ExceptionDoc, "description": next(k.title for k in ERRORS
+                                                       if k.status == c)}
+        for c in codes}
+    out["4XX"] = {"model": ExceptionDoc, "description": "any other client error"}
+    return out
+
+
+# -- the application --------------------------------------------------------------------
+
+def _base(request: Request) -> str:
+    return str(request.base_url)
+
+
+def _owner(request: Request) -> str:
+    return request.app.state.service.auth.owner(request)
+
+
+# module-level: the routes' annotations are resolved in this module's namespace
+Owner = Annotated[str, Depends(_owner)]
+Base = Annotated[str, Depends(_base)]
+
+
+def create_app(settings: Settings) -> FastAPI:
+    """The job server's application for ``settings`` (checked now: InvalidParameters
+    says what is wrong)."""
+    svc = Service(settings=settings, auth=Auth(settings.check()))
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        await run_in_threadpool(svc.start)
+        try:
+            yield
+        finally:
+            await run_in_threadpool(svc.close)
+
+    app = FastAPI(title="mrpca job server", version="1.0.0", lifespan=lifespan,
+                  description="OGC API - Processes - Part 1 (1.0) for Moving Robust PCA "
+                              "point-cloud denoising. Job routes need an API key "
+                              "(Authorization: Bearer KEY or X-API-Key) when the server "
+                              "has keys.")
+    app.state.service = svc
+    _install_error_handlers(app)
+
+    def own_job(job_id: str, who: str) -> JobRecord:
+        job = svc.store.get_job(job_id, owner=who)
+        if job is None:
+            raise JobNotFound(f"no job {job_id}")
+        return job
+
+    def own_upload(upload_id: str, who: str) -> UploadRecord:
+        up = svc.store.get_upload(upload_id, who)
+        if up is None:
+            raise UploadNotFound(f"no upload {upload_id}")
+        return up
+
+    def check_process(process_id: str) -> None:
+        if process_id != PROCESS_ID:
+            raise ProcessNotFound(f"no process {process_id}; this server has {PROCESS_ID}")
+
+    @app.get("/", response_model=LandingPage, tags=["discovery"])
+    def landing_page(b: Base) -> LandingPage:
+        """Landing page: links to the API description, conformance, processes, jobs."""
+        return landing(b)
+
+    @app.get("/conformance", response_model=Conformance, tags=["discovery"])
+    def conformance() -> Conformance:
+        """The OGC conformance classes this server implements."""
+        return Conformance(conformsTo=list(CONFORMANCE))
+
+    @app.get("/healthz", response_model=Health, tags=["discovery"])
+    def healthz() -> Health:
+        """Liveness: the store answers and the cluster's worker count."""
+        svc.store.unfinished()
+        workers = len(svc.client.scheduler_info().get("workers", {}))
+        return Health(status="ok", workers=workers)
+
+    @app.get("/processes", response_model=ProcessList, tags=["processes"])
+    def processes(b: Base) -> ProcessList:
+        """The processes offered (one: mrpca)."""
+        return ProcessList(processes=[process_summary(b)],
+                           links=[Link(href=b.rstrip("/") + "/processes", rel="self",
+                                       type="application/json")])
+
+    @app.get("/processes/{processID}", response_model=ProcessDescription,
+             responses=_errors(404), tags=["processes"])
+    def process(processID: str, b: Base) -> ProcessDescription:
+        """The process description: every input with its type, range, default and the
+        paper's symbol; both outputs."""
+        check_process(processID)
+        return process_description(b)
+
+    @app.post("/processes/{processID}/execution", status_code=201, response_model=StatusInfo,
+              response_model_exclude_none=True,
+              responses=_errors(400, 401, 403, 404, 415, 422), tags=["processes"])
+    def execute(processID: str, body: ExecuteRequest, who: Owner, b: Base,
+                response: Response) -> StatusInfo:
+        """Run the process asynchronously: 201 and ``Location: /jobs/{jobID}``. The
+        cloud, the parameters and the output options are checked first (415 for an
+        unknown format, 422 for an unreadable cloud or invalid parameters, 403 for a
+        path outside the data root)."""
+        check_process(processID)
+        job = create_job(body, who, svc.store, svc.runner, svc.settings)
+        response.headers["Location"] = b.rstrip("/") + f"/jobs/{job.id}"
+        return status_info(b, job)
+
+    @app.get("/jobs", response_model=JobList, response_model_exclude_none=True,
+             responses=_errors(401), tags=["jobs"])
+    def jobs(who: Owner, b: Base,
+             status: Annotated[list[str] | None, Query(description="keep these states")]
+             = None,
+             limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+             offset: Annotated[int, Query(ge=0, le=10**9)] = 0) -> JobList:
+        """The caller's jobs, newest first."""
+        states = tuple(status or ())
+        bad = [s for s in states if s not in STATES]
+        if bad:
+            raise InvalidParameters(f"status must be among {', '.join(STATES)}, got "
+                                    f"{', '.join(map(repr, bad))}")
+        found, total = svc.store.list_jobs(who, states=states, limit=limit, offset=offset)
+        root = b.rstrip("/") + "/jobs"
+        links = [Link(href=root, rel="self", type="application/json")]
+        if offset + len(found) < total:
+            links.append(Link(href=f"{root}?limit={limit}&offset={offset + limit}", rel="next",
+                              type="application/json"))
+        return JobList(jobs=[status_info(b, j) for j in found], links=links,
+                       numberMatched=total)
+
+    @app.get("/jobs/{jobID}", response_model=StatusInfo, response_model_exclude_none=True,
+             responses=_errors(401, 404), tags=["jobs"])
+    def job_status(jobID: str, who: Owner, b: Base) -> StatusInfo:
+        """A job's statusInfo: status, message, progress 0-100, timings, links."""
+        return status_info(b, own_job(jobID, who))
+
+    @app.delete("/jobs/{jobID}", response_model=StatusInfo, response_model_exclude_none=True,
+                responses=_errors(401, 404), tags=["jobs"])
+    def dismiss(jobID: str, who: Owner, b: Base) -> StatusInfo:
+        """Dismiss a job: a running one is cancelled (its Dask tasks stop); its files are
+        removed."""
+        own_job(jobID, who)
+        svc.runner.dismiss(jobID)
+        return status_info(b, own_job(jobID, who))
+
+    def finished(jobID: str, who: str) -> JobRecord:
+        job = own_job(jobID, who)
+        if job.state == "failed":
+            raise JobFailed(f"job {jobID} failed: {job.error}")
+        if job.state == "dismissed":
+            raise JobDismissed(f"job {jobID} was dismissed: its results were removed")
+        if job.state != "successful" or not job.result_path:
+            raise ResultNotReady(f"job {jobID} is {job.state}: its results are not ready")
+        return job
+
+    def stream_cloud(job: JobRecord) -> StreamingResponse:
+        try:  # an open file stays readable even if a dismiss removes it meanwhile
+            f = open(job.result_path, "rb")  # noqa: SIM115 (closed by the generator)
+        except OSError:
+            raise JobDismissed(f"job {job.id}: its results were removed") from None
+        size = os.fstat(f.fileno()).st_size
+
+        def chunks():
+            with f:
+                while block := f.read(_CHUNK):
+                    yield block
+
+        fmt = job.options["format"]
+        name = f"{Path(job.input_name).stem}-denoised.{fmt}"
+        headers = {"Content-Disposition": f'attachment; filename="{name}"',
+                   "Link": f'</jobs/{job.id}/results/report>; rel="describedby"',
+                   "Content-Length": str(size)}
+        return StreamingResponse(chunks(), media_type=media_type(fmt), headers=headers)
+
+    cloud_types = {media_type(f): {"schema": {"type": "string", "format": "binary"}}
+                   for f in formats()}
+    results_doc = {"application/json": {"schema": {"type": "object"}}}
+
+    @app.get("/jobs/{jobID}/results", responses={
+        200: {"description": "the denoised cloud (or, for response 'document', a JSON "
+                             "document of both outputs)",
+              "content": {**cloud_types, **results_doc}}, **_errors(401, 404, 409)},
+        response_class=Response, tags=["jobs"])
+    def results(jobID: str, who: Owner, b: Base) -> Response:
+        """The denoised cloud, streamed, in the input's format unless the request chose
+        another; its statistics are at ``results/report``."""
+        job = finished(jobID, who)
+        if job.options.get("response") == "document":
+            root = b.rstrip("/") + f"/jobs/{jobID}/results"
+            return JSONResponse({
+                "cloud": {"href": root + "/cloud", "type": media_type(job.options["format"])},
+                "report": {"value": job.report, "mediaType": "application/json"}})
+        return stream_cloud(job)
+
+    @app.get("/jobs/{jobID}/results/cloud", responses={
+        200: {"description": "the denoised cloud", "content": cloud_types},
+        **_errors(401, 404, 409)}, response_class=Response, tags=["jobs"])
+    def result_cloud(jobID: str, who: Owner) -> Response:
+        """The denoised cloud, streamed."""
+        return stream_cloud(finished(jobID, who))
+
+    @app.get("/jobs/{jobID}/results/report", response_model=dict[str, Any],
+             responses=_errors(401, 404, 409), tags=["jobs"])
+    def result_report(jobID: str, who: Owner) -> dict[str, Any]:
+        """Statistics of the run: per-iteration figures, tiles, tile-stages reused."""
+        return finished(jobID, who).report or {}
+
+    @app.post("/uploads", status_code=201, response_model=UploadInfo,
+              responses=_errors(400, 401, 413, 415, 422), tags=["uploads"],
+              openapi_extra={"requestBody": {"required": True, "content": {
+                  t: {"schema": {"type": "string", "format": "binary"}}
+                  for t in ("application/octet-stream", *cloud_types)}}})
+    async def upload(request: Request, who: Owner, b: Base, response: Response,
+                     filename: Annotated[str | None, Query(
+                         description="the file's name; its extension gives the format")]
+                     = None) -> UploadInfo:
+        """Upload a cloud (the body is the file), streamed to disk and checked; give the
+        returned ``href`` as ``inputs.cloud.href``."""
+        up = await receive_upload(request, who, svc.settings, svc.store)
+        response.headers["Location"] = b.rstrip("/") + f"/uploads/{up.id}"
+        return upload_info(up)
+
+    @app.get("/uploads/{uploadID}", response_model=UploadInfo,
+             responses=_errors(401, 404), tags=["uploads"])
+    def get_upload(uploadID: str, who: Owner) -> UploadInfo:
+        """An upload's size, format and point count."""
+        return upload_info(own_upload(uploadID, who))
+
+    @app.delete("/uploads/{uploadID}", status_code=204, response_class=Response,
+                responses=_errors(401, 404), tags=["uploads"])
+    def delete_upload(uploadID: str, who: Owner) -> Response:
+        """Delete an upload (jobs made from it keep their input)."""
+        remove_upload(own_upload(uploadID, who), svc.store)
+        return Response(status_code=204)
+
+    return app
+

@@ -1,0 +1,168 @@
+"""What a job reads: an upload of the caller's, or a file under the server's data root;
+checked before the job is accepted.
+
+An execution request names its cloud by ``{"href": ...}``: ``/uploads/<id>`` (or a URL
+whose path is that: the server fetches nothing from anywhere) or a path, relative to
+the data root or absolute inside it. A path that resolves outside the root (``..``, an
+absolute path elsewhere, a symlink out) is :class:`~.errors.Forbidden`. The file is
+opened (format and header) and, up to ``scan_points`` points, read whole to refuse
+NaN/Inf coordinates now rather than in the job. Messages name the file as the caller
+named it, never by the server's own paths.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+from urllib.parse import unquote, urlsplit
+
+import numpy as np
+from mrpca.core import Params
+from mrpca.core.errors import InvalidInput, MRPCAError
+from mrpca.core.io import codec_for, open_reader
+
+from .errors import BadRequest, Forbidden, UploadNotFound
+from .settings import Settings
+from .store import JobStore, UploadRecord
+
+__all__ = ["MEDIA_TYPES", "CloudInfo", "Resolved", "check_count", "formats",
+           "inspect_cloud", "media_type", "resolve_href", "safe_name"]
+
+#: media type of each point-cloud extension the service names
+MEDIA_TYPES = {
+    "las": "application/vnd.las",
+    "laz": "application/vnd.laszip",
+    "ply": "application/x-ply",
+    "xyz": "text/plain",
+    "txt": "text/plain",
+    "csv": "text/csv",
+    "off": "application/x-off",
+}
+
+_CHUNK = 1 << 20
+_UPLOAD_PATH = re.compile(r"^/?uploads/([A-Za-z0-9_-]{1,64})/?$")
+
+
+def formats() -> tuple[str, ...]:
+    """The extensions (without the dot) that mrpca reads and writes."""
+    out = []
+    for ext in MEDIA_TYPES:
+        try:
+            codec_for(f"x.{ext}")
+        except MRPCAError:
+            continue
+        out.append(ext)
+    return tuple(out)
+
+
+def media_type(fmt: str) -> str:
+    return MEDIA_TYPES.get(fmt.lower().lstrip("."), "application/octet-stream")
+
+
+def safe_name(name: str) -> str:
+    """A file name safe to create (the last part of ``name``, odd characters replaced),
+    keeping the extension that gives the format."""
+    base = PurePosixPath(str(name).replace("\\", "/")).name
+    base = re.sub(r"[^A-Za-z0-9._-]", "_", base).lstrip(".")
+    return base[:120] or "cloud"
+
+
+@dataclass(frozen=True)
+class CloudInfo:
+    """What a check of a cloud file found."""
+
+    format: str
+    points: int
+    scanned: bool  # every point was read and is finite
+
+
+def _restate(exc: MRPCAError, path: Path, shown: str) -> MRPCAError:
+    """The same error in the caller's terms (their name for the file, not our path)."""
+    text = str(exc).replace(str(path), shown).replace(path.name, PurePosixPath(shown).name)
+    return type(exc)(text)
+
+
+def inspect_cloud(path: Path, shown: str, scan: bool) -> CloudInfo:
+    """Open ``path`` (format, header, point count) and, if ``scan``, read every point
+    and refuse NaN/Inf coordinates. Raises UnsupportedFormat, CorruptInput or
+    InvalidInput naming the file as ``shown``."""
+    try:
+        with open_reader(path) as r:
+            fmt, count = r.format, r.count
+            if not scan:
+                return CloudInfo(fmt, count, False)
+            for start, xyz in r.iter_chunks(_CHUNK):
+                bad = ~np.isfinite(xyz).all(axis=1)
+                if bad.any():
+                    first = start + int(np.flatnonzero(bad)[0])
+                    raise InvalidInput(f"{shown}: {int(bad.sum())} point(s) of a chunk have "
+                                       f"NaN or infinite coordinates (first at index {first})")
+    except MRPCAError as exc:
+        raise _restate(exc, path, shown) from None
+    except OSError as exc:
+        raise InvalidInput(f"{shown}: cannot be read ({exc.strerror or exc})") from None
+    return CloudInfo(fmt, count, True)
+
+
+def check_count(points: int, params: Params, shown: str) -> None:
+    """Refuse a cloud too small for the neighbourhood size."""
+    if points == 0:
+        raise InvalidInput(f"{shown}: the cloud is empty")
+    need = 4 if params.k == "auto" else params.k + 1
+    if points < need:
+        raise InvalidInput(f"{shown}: the cloud has {points} point(s); K={params.k} needs at "
+                           f"least {need}")
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """The file a job will read, and the name shown to its owner."""
+
+    path: Path
+    shown: str
+    upload: UploadRecord | None = None
+
+
+def resolve_href(href: object, owner: str, store: JobStore, settings: Settings) -> Resolved:
+    """The file ``href`` names for ``owner`` (see the module docstring)."""
+    if not isinstance(href, str) or not href.strip():
+        raise BadRequest("inputs.cloud.href must be a non-empty string: /uploads/<id> or a "
+                         "path under the server's data root")
+    if "\x00" in href:
+        raise BadRequest("inputs.cloud.href must not contain NUL characters")
+    upload = _UPLOAD_PATH.match(href)
+    path = href
+    if upload is None and "://" in href:
+        parts = urlsplit(href)
+        if parts.scheme == "file":
+            path = unquote(parts.path)
+        elif parts.scheme in ("http", "https"):
+            upload = _UPLOAD_PATH.match(unquote(parts.path))
+            if upload is None:
+                raise BadRequest(f"{href}: this server fetches nothing from other addresses: "
+                                 f"upload the file (POST /uploads) and give its href")
+        else:
+            raise BadRequest(f"{href}: unsupported scheme {parts.scheme!r}: give "
+                             f"/uploads/<id> or a path under the server's data root")
+    if upload is not None:
+        up = store.get_upload(upload.group(1), owner)
+        if up is None or not Path(up.path).is_file():
+            raise UploadNotFound(f"no upload {upload.group(1)}")
+        return Resolved(Path(up.path), up.name, up)
+    return Resolved(_under_root(path, settings), href)
+
+
+def _under_root(text: str, settings: Settings) -> Path:
+    if settings.data_root is None:
+        raise Forbidden(f"{text}: this server has no data root: upload the file "
+                        f"(POST /uploads) and give its href")
+    root = Path(settings.data_root).resolve()
+    try:
+        p = Path(text)
+        resolved = (p if p.is_absolute() else root / p).resolve()
+    except (OSError, ValueError, RuntimeError):  # RuntimeError: a symlink loop
+        raise Forbidden(f"{text}: not a path under the data root") from None
+    if not resolved.is_relative_to(root) or resolved == root:
+        raise Forbidden(f"{text}: outside the server's data root")
+    return resolved

@@ -1,0 +1,220 @@
+"""An execution request turned into an accepted job, checked before it is accepted.
+
+``{"inputs": {"cloud": {"href": ...}, <MRPCA parameters>, <output options>},
+"outputs": {...}, "response": "raw" | "document"}``: parameters go by their
+:data:`~mrpca.core.params.PARAMETERS` names (plain values or ``{"value": ...}``) and are
+validated by :class:`~mrpca.core.Params` (422 naming the parameter, its value and the
+range); the cloud is resolved (:mod:`.inputs`), opened and counted; the output format
+and options are checked as the writer would check them. Only then is the job recorded
+and queued.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import uuid
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+from typing import Annotated, Any, Literal
+
+from mrpca.core import Params
+from mrpca.core.errors import InvalidParameters, UnsupportedFormat
+from mrpca.core.io import check_output
+from mrpca.core.orient import METHODS
+from mrpca.core.params import PARAMETERS
+from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema, create_model
+
+from .inputs import MEDIA_TYPES, check_count, formats, inspect_cloud, resolve_href
+from .ogc import PRESETS, PROCESS_ID, option_schemas, param_schema
+from .runner import JobRunner
+from .settings import Settings
+from .store import JobRecord, JobStore
+
+__all__ = ["ExecuteRequest", "Href", "create_job"]
+
+_OUTPUTS = ("cloud", "report")
+_PARAM_NAMES = tuple(s.name for s in PARAMETERS)
+
+
+class Href(BaseModel):
+    """A reference to a cloud: ``/uploads/<id>`` or a path under the data root."""
+
+    href: str
+    type: str | None = None
+
+
+def _described(schema: dict, description: str) -> Any:
+    # validated by Params and the option checks below (their messages name the value
+    # and the range); the schema only describes it
+    return (Annotated[Any, WithJsonSchema({**schema, "description": description})], None)
+
+
+_Inputs = create_model(
+    "ExecuteInputs",
+    __config__=ConfigDict(extra="allow"),
+    cloud=(Href, ...),
+    **{s.name: _described(param_schema(s), s.help) for s in PARAMETERS},
+    **{name: _described(doc["schema"], doc["description"])
+       for name, doc in option_schemas().items()},
+)
+
+
+class ExecuteRequest(BaseModel):
+    """An OGC API - Processes execution request for the ``mrpca`` process."""
+
+    inputs: _Inputs  # type: ignore[valid-type]
+    outputs: dict[str, Any] | None = Field(
+        default=None, description="'cloud' and/or 'report'; cloud.format.mediaType "
+                                  "chooses the output format")
+    response: Literal["raw", "document"] = Field(
+        default="raw", description="what GET /jobs/{id}/results returns: the cloud "
+                                   "itself (raw) or a JSON document of both outputs")
+
+
+def _plain(value: Any) -> Any:
+    """An OGC qualified value ``{"value": v}`` or a plain one."""
+    if isinstance(value, dict) and set(value) <= {"value", "mediaType"} and "value" in value:
+        return value["value"]
+    return value
+
+
+def _bool(name: str, value: Any) -> bool | None:
+    if value is None or isinstance(value, bool):
+        return value
+    raise InvalidParameters(f"{name} must be true or false, got {value!r}")
+
+
+def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str | None:
+    if value is None:
+        return None
+    if isinstance(value, str) and value.lower().lstrip(".") in choices:
+        return value.lower().lstrip(".")
+    raise InvalidParameters(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+
+
+def _viewpoint(value: Any) -> list[float] | None:
+    if value is None:
+        return None
+    ok = isinstance(value, list) and len(value) == 3 and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        for v in value)
+    if not ok:
+        raise InvalidParameters(f"viewpoint must be [X, Y, Z] (three finite numbers), got "
+                                f"{value!r}")
+    return [float(v) for v in value]
+
+
+def _output_format(outputs: dict[str, Any] | None) -> str | None:
+    """The format asked for by ``outputs.cloud.format.mediaType``, if any."""
+    if not outputs:
+        return None
+    unknown = set(outputs) - set(_OUTPUTS)
+    if unknown:
+        raise InvalidParameters(f"unknown output(s) {', '.join(sorted(map(str, unknown)))}; "
+                                f"the outputs are {', '.join(_OUTPUTS)}")
+    cloud = outputs.get("cloud")
+    fmt = cloud.get("format") if isinstance(cloud, dict) else None
+    media = fmt.get("mediaType") if isinstance(fmt, dict) else None
+    if media is None:
+        return None
+    for ext in formats():  # text/plain is .xyz, the first of its extensions
+        if MEDIA_TYPES[ext] == media:
+            return ext
+    raise InvalidParameters(f"outputs.cloud.format.mediaType must be one of "
+                            f"{', '.join(sorted({MEDIA_TYPES[f] for f in formats()}))}, got "
+                            f"{media!r}")
+
+
+@dataclass(frozen=True)
+class Execution:
+    """A parsed request: the cloud's href, the parameters and the output options."""
+
+    href: str
+    params: Params
+    options: dict[str, Any]
+
+
+def parse(req: ExecuteRequest) -> Execution:
+    """Validate everything but the cloud itself."""
+    given = {k: _plain(v) for k, v in req.inputs.model_dump(exclude={"cloud"}).items()
+             if v is not None}
+    given.update({k: _plain(v) for k, v in (req.inputs.model_extra or {}).items()})
+    preset = _choice("preset", given.pop("preset", None), PRESETS) or "default"
+    fmt = _choice("format", given.pop("format", None), formats())
+    media_fmt = _output_format(req.outputs)
+    if fmt and media_fmt and fmt != media_fmt:
+        raise InvalidParameters(f"format {fmt!r} and outputs.cloud.format ({media_fmt!r}) "
+                                f"disagree: give one")
+    normals = _bool("normals", given.pop("normals", None))
+    outlier = _bool("outlier_score", given.pop("outlier_score", None)) or False
+    viewpoint = _viewpoint(given.pop("viewpoint", None))
+    orient = _choice("orient", given.pop("orient", None), METHODS) or \
+        ("viewpoint" if viewpoint is not None else "none")
+    if viewpoint is not None and orient != "viewpoint":
+        raise InvalidParameters(f"viewpoint goes with orient 'viewpoint', not {orient!r}")
+    if orient == "viewpoint" and viewpoint is None:
+        raise InvalidParameters("orient 'viewpoint' needs viewpoint [X, Y, Z]")
+    if normals is None:
+        normals = orient != "none"
+    if orient != "none" and not normals:
+        raise InvalidParameters(f"orient {orient!r} orients the written normals; it cannot "
+                                f"go with normals false")
+    unknown = set(given) - set(_PARAM_NAMES)
+    if unknown:
+        raise InvalidParameters(f"unknown input(s) {', '.join(sorted(unknown))}; the inputs "
+                                f"are cloud, {', '.join(_PARAM_NAMES)}, "
+                                f"{', '.join(option_schemas())}")
+    params = Params.preset(preset, **given)
+    return Execution(href=req.inputs.cloud.href, params=params,
+                     options=dict(format=fmt or media_fmt, normals=normals,
+                                  outlier_score=outlier, orient=orient, viewpoint=viewpoint,
+                                  response=req.response))
+
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copyfile(src, dst)
+
+
+def create_job(req: ExecuteRequest, owner: str, store: JobStore, runner: JobRunner,
+               settings: Settings) -> JobRecord:
+    """Check the request and its cloud; record and queue the job (state ``accepted``)."""
+    ex = parse(req)
+    src = resolve_href(ex.href, owner, store, settings)
+    if src.upload is not None:
+        points, suffix = src.upload.points, Path(src.upload.name).suffix
+    else:
+        info = inspect_cloud(src.path, src.shown, scan=False)
+        if info.points <= settings.scan_points:
+            inspect_cloud(src.path, src.shown, scan=True)
+        points, suffix = info.points, src.path.suffix
+    check_count(points, ex.params, src.shown)
+    options = dict(ex.options, format=ex.options["format"] or suffix.lower().lstrip("."))
+    try:
+        check_output(f"result.{options['format']}", normals=options["normals"],
+                     outlier_score=options["outlier_score"])
+    except UnsupportedFormat as exc:
+        raise InvalidParameters(f"format {options['format']!r}: "
+                                f"{str(exc).partition(': ')[2] or exc}") from None
+    if options["orient"] == "mst" and points > settings.tile_points:
+        raise InvalidParameters(
+            f"orient 'mst' propagates signs across the whole cloud and needs a cloud of one "
+            f"tile ({settings.tile_points} points on this server); this one has {points}: "
+            f"use orient 'up' or 'viewpoint'")
+    job_id = uuid.uuid4().hex
+    folder = runner.job_dir(job_id)
+    folder.mkdir(parents=True)
+    path = src.path
+    if src.upload is not None:  # the job keeps its own link: the upload may go
+        path = folder / f"input{suffix.lower()}"
+        _link_or_copy(src.path, path)
+    job = JobRecord(id=job_id, owner=owner, process=PROCESS_ID, params=ex.params.to_dict(),
+                    options=options, input_ref=ex.href, input_path=str(path),
+                    input_name=PurePosixPath(src.shown).name, message="queued")
+    store.add_job(job)
+    runner.submit(job_id)
+    return job

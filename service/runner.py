@@ -1,0 +1,189 @@
+"""Running jobs: a small thread pool of the server, each job one call of
+:func:`mrpca.worker.denoise_file` on the server's one Dask client.
+
+Every job has its folder under the data directory::
+
+    <data_dir>/jobs/<id>/input.<ext>     its own link to an uploaded input
+    <data_dir>/jobs/<id>/work/           the worker's tile shards and stage outputs
+    <data_dir>/jobs/<id>/result.<ext>    the denoised cloud (written atomically)
+
+Progress: the worker calls back after each finished tile-stage (in the job's thread);
+each call is one small transaction of the store (the tile-stage's record and the job's
+progress), so a poll sees the work within a fraction of a second.
+
+Resume: a job is restarted with the same work folder, where the worker finds every
+tile-stage it had finished and reuses it. On start the runner requeues the jobs a stop
+left ``accepted`` or ``running``; a shutdown stops running jobs (their state stays
+unfinished) so that the next start resumes them. Dismiss sets the job's cancel event:
+the worker cancels its Dask tasks, and the job's folder is removed once its thread
+has stopped.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import shutil
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from mrpca.core import Params
+from mrpca.core.errors import MRPCAError
+from mrpca.worker import Cancelled, denoise_file
+
+from .settings import Settings
+from .store import JobRecord, JobStore
+
+__all__ = ["JobRunner"]
+
+log = logging.getLogger("mrpca.service")
+
+
+class JobRunner:
+    """Runs the store's jobs on ``client`` (a ``distributed.Client``), ``settings.jobs``
+    at a time.
+
+    Parameters
+    ----------
+    store : JobStore
+    settings : Settings
+    client : distributed.Client
+    """
+
+    def __init__(self, store: JobStore, settings: Settings, client):
+        self.store, self.settings, self.client = store, settings, client
+        self.jobs_dir = Path(settings.data_dir) / "jobs"
+        self._pool = ThreadPoolExecutor(max_workers=settings.jobs,
+                                        thread_name_prefix="mrpca-job")
+        self._lock = threading.Lock()
+        self._active: dict[str, threading.Event] = {}
+        self._closing = False
+
+    # -- paths ----------------------------------------------------------------------------
+    def job_dir(self, job_id: str) -> Path:
+        return self.jobs_dir / job_id
+
+    def result_path(self, job: JobRecord) -> Path:
+        return self.job_dir(job.id) / f"result.{job.options['format']}"
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def resume(self) -> int:
+        """Queue every job a stop left unfinished; return how many."""
+        jobs = self.store.unfinished()
+        for job in jobs:
+            self.store.requeue(job.id, "resumed after a server restart" if job.runs else
+                               "queued")
+            self.submit(job.id)
+        if jobs:
+            log.info("resuming %d unfinished job(s)", len(jobs))
+        return len(jobs)
+
+    def submit(self, job_id: str) -> None:
+        """Queue an ``accepted`` job."""
+        self._pool.submit(self._run, job_id)
+
+    def close(self) -> None:
+        """Stop: running jobs are interrupted and stay unfinished (the next start resumes
+        them); queued ones stay ``accepted``."""
+        with self._lock:
+            self._closing = True
+            for ev in self._active.values():
+                ev.set()
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def dismiss(self, job_id: str) -> None:
+        """Dismiss a job: cancel its run if it has one, remove its files."""
+        with self._lock:
+            self.store.dismiss(job_id)
+            ev = self._active.get(job_id)
+            if ev is not None:
+                ev.set()  # its thread removes the files once the worker has stopped
+                return
+        self._remove(job_id)
+
+    def _remove(self, job_id: str) -> None:
+        shutil.rmtree(self.job_dir(job_id), ignore_errors=True)
+
+    # -- one job --------------------------------------------------------------------------
+    def _run(self, job_id: str) -> None:
+        with self._lock:
+            if self._closing or not self.store.begin(job_id):
+                return  # dismissed while queued, or the server is stopping
+            cancel = threading.Event()
+            self._active[job_id] = cancel
+        try:
+            self._execute(job_id, cancel)
+        finally:
+            with self._lock:
+                self._active.pop(job_id, None)
+                job = self.store.get_job(job_id)
+                if job is not None and job.state == "dismissed":
+                    self._remove(job_id)
+
+    def _execute(self, job_id: str, cancel: threading.Event) -> None:
+        job = self.store.get_job(job_id)
+        assert job is not None
+        src = Path(job.input_path)
+        if not src.is_file():
+            self.store.fail(job_id, f"the input {job.input_ref} is gone: it was removed "
+                                    f"before the job could finish")
+            return
+        opts = job.options
+        iterations = int(job.params["iterations"])
+
+        def progress(done: int, total: int, info: dict) -> None:
+            if info.get("rerun"):
+                return
+            stage = int(info["stage"])
+            self.store.record_stage(
+                job_id, stage=stage, tile=int(info["tile"]), reused=bool(info["reused"]),
+                done=done, total=total,
+                message=f"iteration {stage} of {iterations}: {done}/{total} tile-stages")
+
+        dst = self.result_path(job)
+        try:
+            result = denoise_file(
+                src, dst, Params.from_dict(job.params), client=self.client,
+                tile_points=self.settings.tile_points, work_dir=self.job_dir(job_id) / "work",
+                progress=progress, cancel=cancel, normals=opts["normals"],
+                outlier_score=opts["outlier_score"], orient=opts["orient"],
+                viewpoint=opts.get("viewpoint"))
+        except Cancelled:
+            if self._closing and self.store.get_job(job_id).state != "dismissed":
+                self.store.requeue(job_id, "interrupted by a server shutdown; resumes at "
+                                           "the next start")
+            return
+        except MRPCAError as exc:
+            self.store.fail(job_id, " ".join(str(exc).split()))
+            shutil.rmtree(self.job_dir(job_id) / "work", ignore_errors=True)
+            return
+        except Exception as exc:  # a bug, not the user's input: keep the traceback in the log
+            log.exception("job %s failed", job_id)
+            self.store.fail(job_id, f"internal error: {type(exc).__name__}: {exc}")
+            return
+        self.store.succeed(job_id, str(dst), _report(result, self.store.stage_counts(job_id)))
+
+
+def _jsonable(obj):
+    """``obj`` with numpy scalars made plain and non-finite floats made None (strict
+    JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "item") and not isinstance(obj, (str, bytes)):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _report(result, stage_counts: dict[int, int]) -> dict:
+    """The job's statistics: what :class:`mrpca.worker.FileResult` says, less the
+    server's paths, and the tile-stages each start of the job computed."""
+    d = result.to_dict()
+    for private in ("src", "dst"):
+        d.pop(private, None)
+    d["tile_stages_by_start"] = {str(k): v for k, v in sorted(stage_counts.items())}
+    return _jsonable(d)

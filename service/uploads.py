@@ -1,0 +1,98 @@
+"""``POST /uploads``: a point-cloud file streamed to disk, checked, and kept for jobs.
+
+The body is the file itself (``application/octet-stream`` or the format's media type),
+its name in ``?filename=`` or ``Content-Disposition``; the name's extension gives the
+format, refused (415) before a byte is read. The body is written chunk by chunk as it
+arrives, never held whole in memory; past ``max_upload_bytes`` (or a larger
+``Content-Length``) the upload stops with 413 and its bytes are deleted. The spooled
+file is then read (header, every point finite) so that a job never starts from a file
+that cannot be denoised: 422 with the reason otherwise.
+"""
+
+from __future__ import annotations
+
+import email.message
+import shutil
+import uuid
+from pathlib import Path
+
+from mrpca.core.io import codec_for
+from starlette.concurrency import run_in_threadpool
+from starlette.requests import Request
+
+from .errors import BadRequest, PayloadTooLarge, UnsupportedMediaType
+from .inputs import MEDIA_TYPES, inspect_cloud, safe_name
+from .settings import Settings
+from .store import JobStore, UploadRecord
+
+__all__ = ["receive_upload", "remove_upload"]
+
+_ACCEPTED = frozenset({"application/octet-stream", *MEDIA_TYPES.values()})
+
+
+def _disposition_name(header: str | None) -> str | None:
+    if not header:
+        return None
+    msg = email.message.Message()
+    msg["content-disposition"] = header
+    return msg.get_filename()
+
+
+def _declared_length(request: Request) -> int | None:
+    try:
+        return int(request.headers["content-length"])
+    except (KeyError, ValueError):
+        return None
+
+
+def _too_large(limit: int) -> PayloadTooLarge:
+    return PayloadTooLarge(f"the upload is larger than this server accepts ({limit} bytes)")
+
+
+async def receive_upload(request: Request, owner: str, settings: Settings,
+                         store: JobStore) -> UploadRecord:
+    """Spool the request's body to ``<data_dir>/uploads/<id>/<name>``, check it and
+    record it for ``owner``."""
+    given = request.query_params.get("filename") or \
+        _disposition_name(request.headers.get("content-disposition"))
+    if not given:
+        raise BadRequest("name the file: POST /uploads?filename=cloud.laz (its extension "
+                         "gives the format)")
+    name = safe_name(given)
+    codec_for(name)  # an unknown format is refused before the body is read
+    ctype = request.headers.get("content-type", "application/octet-stream")
+    ctype = ctype.split(";", 1)[0].strip().lower()
+    if ctype not in _ACCEPTED:
+        raise UnsupportedMediaType(
+            f"the body must be the file itself (application/octet-stream or its format's "
+            f"media type), not {ctype}")
+    limit = settings.max_upload_bytes
+    declared = _declared_length(request)
+    if declared is not None and declared > limit:
+        raise _too_large(limit)
+    upload_id = uuid.uuid4().hex
+    folder = Path(settings.data_dir) / "uploads" / upload_id
+    folder.mkdir(parents=True)
+    path = folder / name
+    size = 0
+    try:
+        with open(path, "wb") as f:
+            async for chunk in request.stream():
+                size += len(chunk)
+                if size > limit:
+                    raise _too_large(limit)
+                f.write(chunk)
+        info = await run_in_threadpool(inspect_cloud, path, name, True)
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    record = UploadRecord(id=upload_id, owner=owner, name=name, path=str(path), size=size,
+                          format=info.format, points=info.points)
+    store.add_upload(record)
+    return record
+
+
+def remove_upload(record: UploadRecord, store: JobStore) -> None:
+    """Forget an upload and delete its file (jobs made from it keep their own link)."""
+    store.delete_upload(record.id)
+    shutil.rmtree(Path(record.path).parent, ignore_errors=True)
