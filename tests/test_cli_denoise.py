@@ -11,7 +11,7 @@ import laspy
 import numpy as np
 import pytest
 from conftest import shared_file
-from mrpca.core import Params
+from mrpca.core import Params, denoise
 from mrpca.core.io import read_cloud
 from mrpca.service.cli import denoise as denoise_cmd
 from mrpca.service.cli import main
@@ -23,15 +23,17 @@ FAST = ["--k", "6", "--iterations", "1", "--rpca-iters", "5"]
 
 @pytest.fixture
 def results(monkeypatch):
-    """The DenoiseResult of each run, as the core returned it."""
+    """For each run of the command, what the in-memory core gives on the same points with
+    the same parameters: the file written through the worker must hold exactly that."""
     seen = []
-    real = denoise_cmd.denoise
+    real = denoise_cmd.execute
 
-    def spy(*args, **kwargs):
-        seen.append(real(*args, **kwargs))
-        return seen[-1]
+    def spy(job, progress=None):
+        out = real(job, progress)
+        seen.append(denoise(read_cloud(job.src).points, job.params))
+        return out
 
-    monkeypatch.setattr(denoise_cmd, "denoise", spy)
+    monkeypatch.setattr(denoise_cmd, "execute", spy)
     return seen
 
 
@@ -112,7 +114,7 @@ def test_json_prints_per_iteration_stats(tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     assert doc["points"] == 1065 and len(doc["iterations"]) == 2
     assert doc["params"]["k"] == 6 and doc["iterations"][1]["iteration"] == 2
-    assert doc["mean_displacement"] > 0
+    assert all(it["mean_displacement"] > 0 for it in doc["iterations"])
 
 
 def test_json_reports_the_k_that_auto_picked(tmp_path, capsys, results):
@@ -124,14 +126,14 @@ def test_json_reports_the_k_that_auto_picked(tmp_path, capsys, results):
     assert isinstance(doc["params"]["k"], int) and doc["params"]["k"] >= 3
 
 
-def test_progress_bar_draws_once_per_iteration(tmp_path, capsys):
+def test_progress_bar_draws_once_per_tile_stage(tmp_path, capsys):
     src = shared_file("las/simple.las")
     assert main(["denoise", str(src), str(tmp_path / "o.las"), "--k", "6", "--iterations",
                  "3", "--rpca-iters", "5", "--progress", "-q"]) == 0
     captured = capsys.readouterr()
     assert captured.out == ""
     assert [s[:40].count("#") for s in captured.err.split("\r")[1:]] == [10, 20, 30]
-    assert "3/3 iterations" in captured.err
+    assert "3/3 tile-stages" in captured.err
 
 
 def test_no_progress_when_stderr_is_not_a_terminal(tmp_path, capsys):

@@ -2,9 +2,9 @@
 
 The options of the algorithm are generated from :data:`mrpca.core.params.PARAMETERS`
 (one source for names, symbols, defaults and ranges). The work itself is one call,
-:func:`execute`, on a :class:`DenoiseJob`: today it runs in-process through
-:func:`mrpca.core.denoise`; a tiled Dask executor can take its place behind the same
-command without touching the argument handling or the reporting.
+:func:`execute`, on a :class:`DenoiseJob`: :func:`mrpca.worker.denoise_file`, which runs a
+cloud that fits in one tile in this process and a larger one tile by tile on a Dask
+cluster (an embedded local one, or ``--scheduler``), streaming the file in and out.
 """
 
 from __future__ import annotations
@@ -12,23 +12,20 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from mrpca.core import Params, denoise
+from mrpca.core import Params
 from mrpca.core.errors import InvalidInput, InvalidParameters
-from mrpca.core.io import check_output, codec_for, read_cloud, write_cloud
-from mrpca.core.mrpca import IterationStats
-from mrpca.core.orient import METHODS, orient_normals
+from mrpca.core.io import check_output, codec_for
+from mrpca.core.orient import METHODS
 from mrpca.core.params import PARAMETERS, TABLE1, ParamSpec
 
 from .progress import ProgressBar
 
-__all__ = ["NAME", "HELP", "DenoiseJob", "DenoiseOutcome", "add_arguments", "execute",
-           "run", "run_in_process"]
+__all__ = ["NAME", "HELP", "DenoiseJob", "add_arguments", "execute", "run"]
 
 NAME = "denoise"
 HELP = "denoise a point-cloud file (LAS/LAZ, PLY, XYZ/TXT/CSV, OFF)"
@@ -46,46 +43,30 @@ class DenoiseJob:
     viewpoint: tuple[float, float, float] | None = None
     normals: bool = False
     outlier_score: bool = False
+    scheduler: str | None = None
+    workers: int | None = None
+    tile_points: int | None = None
+    split: str = "auto"
+    work_dir: Path | None = None
 
 
-@dataclass
-class DenoiseOutcome:
-    """What a run reports back."""
-
-    points: int
-    seconds: float
-    mean_displacement: float
-    lam: float
-    params: Params          # as run: automatic choices (K = 'auto') resolved
-    stats: list[IterationStats] = field(default_factory=list)
+ProgressFn = Callable[[int, int, dict], None]
 
 
-ProgressFn = Callable[[int, int, IterationStats], None]
+def execute(job: DenoiseJob, progress: ProgressFn | None = None):
+    """Run a job through :func:`mrpca.worker.denoise_file`; returns its FileResult."""
+    from mrpca.worker import DEFAULT_TILE_POINTS, denoise_file
 
-
-def run_in_process(job: DenoiseJob, progress: ProgressFn | None = None) -> DenoiseOutcome:
-    """Read the whole cloud, denoise it with :func:`mrpca.core.denoise`, write it."""
-    t0 = time.perf_counter()
-    cloud = read_cloud(job.src)
     try:
-        result = denoise(cloud.points, job.params, progress=progress)
+        return denoise_file(
+            job.src, job.dst, job.params, scheduler=job.scheduler, workers=job.workers,
+            tile_points=job.tile_points or DEFAULT_TILE_POINTS, split=job.split,
+            work_dir=job.work_dir, progress=progress, normals=job.normals,
+            outlier_score=job.outlier_score, orient=job.orient, viewpoint=job.viewpoint)
     except InvalidInput as exc:  # say which file cannot be denoised
+        if job.src.name in str(exc):
+            raise
         raise InvalidInput(f"{job.src.name}: {exc}") from None
-    normals = None
-    if job.normals:
-        normals = orient_normals(result.positions, result.normals, job.orient,
-                                 viewpoint=job.viewpoint)
-    write_cloud(job.dst, cloud, result.positions, normals=normals,
-                outlier_score=result.outlier_score if job.outlier_score else None)
-    disp = np.linalg.norm(result.positions - cloud.points, axis=1)
-    return DenoiseOutcome(points=len(cloud), seconds=time.perf_counter() - t0,
-                          mean_displacement=float(disp.mean()), lam=result.lam,
-                          params=result.params, stats=result.stats)
-
-
-def execute(job: DenoiseJob, progress: ProgressFn | None = None) -> DenoiseOutcome:
-    """Run a job: the one place that chooses how (today: in-process)."""
-    return run_in_process(job, progress)
 
 
 # -- arguments --------------------------------------------------------------------------
@@ -157,6 +138,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "write --viewpoint=-1,2,3 when the first number is negative)")
     o.add_argument("--outlier-score", action=argparse.BooleanOptionalAction, default=False,
                    help="write the outlier score (mrpca_outlier, 0..1) [default: no]")
+    x = p.add_argument_group("execution (clouds larger than one tile run on Dask)")
+    x.add_argument("--scheduler", metavar="ADDRESS",
+                   help="address of a running Dask scheduler (tcp://host:8786) [default: an "
+                        "embedded local cluster, started only when the cloud needs more "
+                        "than one tile]")
+    x.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes of the embedded cluster [default: one per core]")
+    x.add_argument("--tile-points", type=int, metavar="N",
+                   help="target points per tile [default: 1000000]")
+    x.add_argument("--split", choices=("auto", "2d", "3d"), default="auto",
+                   help="tiles split x/y only ('2d', aerial scans), in 3-D, or 'auto' (2-D "
+                        "when the cloud is flat) [default: auto]")
+    x.add_argument("--work-dir", type=Path, metavar="DIR",
+                   help="tile shards and stage outputs; a path every worker can reach for a "
+                        "remote cluster; rerunning with the same folder resumes [default: a "
+                        "temporary folder]")
     r = p.add_argument_group("reporting")
     r.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="a progress bar on stderr [default: when stderr is a terminal]")
@@ -187,20 +184,26 @@ def job_from_args(args: argparse.Namespace) -> DenoiseJob:
     # what cannot be read or written fails now, not after the work
     codec_for(args.input)
     check_output(args.output, normals=normals, outlier_score=args.outlier_score)
+    if args.workers is not None and args.workers < 1:
+        raise InvalidParameters(f"--workers must be at least 1, got {args.workers}")
+    if args.tile_points is not None and args.tile_points < 1:
+        raise InvalidParameters(f"--tile-points must be at least 1, got {args.tile_points}")
     return DenoiseJob(src=args.input, dst=args.output, params=params, orient=orient,
                       viewpoint=args.viewpoint, normals=normals,
-                      outlier_score=args.outlier_score)
+                      outlier_score=args.outlier_score, scheduler=args.scheduler,
+                      workers=args.workers, tile_points=args.tile_points, split=args.split,
+                      work_dir=args.work_dir)
 
 
 def run(args: argparse.Namespace) -> int:
     """``mrpca denoise``: validate, execute, report."""
     job = job_from_args(args)
     show = args.progress if args.progress is not None else sys.stderr.isatty()
-    bar = ProgressBar("iterations") if show else None
+    bar = ProgressBar("tile-stages") if show else None
 
-    def progress(it: int, total: int, st: IterationStats) -> None:
+    def progress(done: int, total: int, info: dict) -> None:
         if bar is not None:
-            bar.update(it, total, f"moved {st.mean_displacement:.3g}")
+            bar.update(done, total, f"iteration {info.get('stage')}")
 
     try:
         out = execute(job, progress)
@@ -208,14 +211,16 @@ def run(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     if args.json:
-        doc = dict(input=str(job.src), output=str(job.dst), points=out.points,
-                   seconds=out.seconds, mean_displacement=out.mean_displacement,
-                   lam=out.lam, params=out.params.to_dict(),
+        doc = dict(input=str(job.src), output=str(job.dst), points=out.count,
+                   tiles=out.tiles, split=out.split, seconds=out.seconds, lam=out.lam,
+                   params=out.params.to_dict(), halo_overhead=out.halo_overhead,
                    iterations=[s.to_dict() for s in out.stats])
         print(json.dumps(doc, indent=2))
     elif not args.quiet:
         its = len(out.stats)
-        print(f"denoised {out.points} points in {out.seconds:.2f} s ({its} iteration"
-              f"{'s' if its != 1 else ''}, mean displacement {out.mean_displacement:.4g}) "
-              f"-> {job.dst}")
+        moved = out.stats[-1].mean_displacement if out.stats else 0.0
+        tiles = f", {out.tiles} tiles" if out.tiles > 1 else ""
+        print(f"denoised {out.count} points in {out.seconds:.2f} s (K={out.params.k}, {its} "
+              f"iteration{'s' if its != 1 else ''}{tiles}; the last moved points by "
+              f"{moved:.4g} on average) -> {job.dst}")
     return 0
