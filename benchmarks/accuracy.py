@@ -430,6 +430,21 @@ def settings_table(rows: Sequence[dict]) -> str:
     return "\n".join(lines)
 
 
+def grids_table() -> str:
+    """Every baseline's sweep grid (Markdown), read from the registry itself."""
+    lines = ["| baseline | settings | grid |", "|---|---:|---|"]
+    for b in BASELINES.values():
+        axes: dict[str, list] = {}
+        for s in b.grid:
+            for k, v in s.items():
+                axes.setdefault(k, [])
+                if v not in axes[k]:
+                    axes[k].append(v)
+        text = "; ".join(f"{k} in {{{', '.join(map(str, v))}}}" for k, v in axes.items())
+        lines.append(f"| {b.name} | {len(b.grid)} | {text} |")
+    return "\n".join(lines)
+
+
 def _verdict(rows: Sequence[dict], method: str) -> str:
     lines = []
     by_case: dict[str, list[dict]] = {}
@@ -506,7 +521,9 @@ def write_reports(rows: Sequence[dict], stem: str, command: str) -> tuple[Path, 
     if any(r["method"] == "mrpca_candidate" for r in rows):
         parts += ["## Where the candidate is not ahead", "",
                   _verdict(rows, "mrpca_candidate"), ""]
-    parts += ["## Chosen baseline settings", "", settings_table(rows), ""]
+    parts += ["## Chosen baseline settings", "", settings_table(rows), "",
+              "## Sweep grids", "", "(o3d_laplacian and o3d_taubin grids are unions of "
+              "products: see `benchmarks/baselines.py`.)", "", grids_table(), ""]
     mpath.write_text("\n".join(parts))
     return jpath, mpath
 

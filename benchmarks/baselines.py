@@ -26,6 +26,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import cached_property
 from itertools import product
 from pathlib import Path
 from typing import Any
@@ -349,7 +350,7 @@ class Baseline:
             return str(exc)
         return None
 
-    @property
+    @cached_property
     def version(self) -> str:
         """Hash of its code (and its library's version): part of every cache key."""
         src = inspect.getsource(self.fn)

@@ -42,7 +42,6 @@ punet_cd, punet_p2m (PU-Net cases only)
 from __future__ import annotations
 
 import hashlib
-import inspect
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -157,13 +156,30 @@ def _punet(truth: Truth, pts: np.ndarray, dist_to_mesh: np.ndarray) -> dict:
 
 
 def _version() -> str:
-    """Hash of the code that makes the figures (not of docs): part of every cache key."""
-    parts = [score, _inlier_rows, _punet, Truth, metrics.rmse, metrics.chamfer,
-             metrics.normal_error_deg, metrics.point_triangle_distance,
-             metrics.TriangleSurface, pca_normals]
-    src = "".join(inspect.getsource(p) for p in parts)
-    src += repr((UNIT, NORMAL_K, EDGE_SIGMAS, P2M_SAMPLE))
-    return hashlib.sha1(src.encode()).hexdigest()[:10]
+    """A fingerprint of what the scoring code *computes*: the figures of a fixed small
+    output on a fixed small case of each kind, rounded to 9 digits, plus the constants.
+
+    Part of every cache key. Taken from results rather than from source text, so that a
+    faster or reworded metric (core/metrics.py is shared) keeps the cache, while any change
+    in a figure invalidates it.
+    """
+    rng = np.random.default_rng(7)
+    figures = []
+    for case, cloud in (
+            (Case("probe"), synthetic.two_planes(1500, 150.0, noise=0.01, outliers=0.05,
+                                                 seed=3)),
+            (Case("probe", protocol="punet"), synthetic.octahedron(1500, noise=0.01,
+                                                                    seed=4))):
+        truth = Truth(case, cloud)
+        moved = cloud.points + 0.002 * rng.standard_normal(cloud.points.shape)
+        for out in (Output(moved, None, np.arange(len(moved))),
+                    Output(moved[::-2], cloud.normals[::-2], np.arange(len(moved))[::-2]),
+                    Output(moved[::3], None, None)):
+            row = score(truth, out, 0.0)
+            figures.append({k: v if isinstance(v, str) or v is None else float(f"{v:.9g}")
+                            for k, v in sorted(row.items())})
+    text = repr((figures, UNIT, NORMAL_K, EDGE_SIGMAS, P2M_SAMPLE))
+    return hashlib.sha1(text.encode()).hexdigest()[:10]
 
 
 SCORING_VERSION = _version()
