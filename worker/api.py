@@ -83,17 +83,23 @@ def open_run(work_dir, key: str) -> Iterator[tuple[RunDir, bool]]:
 @contextlib.contextmanager
 def tiled_job(identity: dict, ingest: Callable[[RunDir], Ingested], params: Params, *,
               tile_points: int, split: str, work_dir, keep_work: bool, client, scheduler,
-              workers, progress, cancel, halo) -> Iterator[tuple[RunDir, Ingested, Outcome]]:
+              workers, progress, cancel,
+              halo) -> Iterator[tuple[RunDir, Ingested, Outcome, dict[str, float]]]:
     """Ingest (or find ingested) and run every stage of a job; yields (run, ingest,
-    outcome) for the merge, then removes the work files unless asked to keep them."""
+    outcome, seconds per phase) for the merge, then removes the work files unless asked
+    to keep them."""
     key = run_key(input=identity, params=params.to_dict(), tile_points=int(tile_points),
                   split=split)
     with open_run(work_dir, key) as (run, temporary):
+        t0 = time.perf_counter()
         ing = load_ingested(run) or ingest(run)
+        t1 = time.perf_counter()
         with runner_for(client, scheduler, workers, ing.n_tiles) as runner:
             out = run_stages(run, ing, ing.frame.resolve(params), runner, progress=progress,
                              cancel=cancel, halo=halo)
-        yield run, ing, out
+        phases = {"ingest": t1 - t0, "stages": time.perf_counter() - t1,
+                  "tasks": out.task_seconds}
+        yield run, ing, out, phases
         if not (temporary or keep_work):
             run.remove()
 
@@ -153,7 +159,7 @@ def denoise_tiled(points, params: Params | None = None, client=None, *,
                    lambda run: ingest_array(run, pts, params, int(tile_points), split),
                    params, tile_points=tile_points, split=split, work_dir=work_dir,
                    keep_work=keep_work, client=client, scheduler=scheduler, workers=workers,
-                   progress=progress, cancel=cancel, halo=halo) as (run, ing, out):
+                   progress=progress, cancel=cancel, halo=halo) as (run, ing, out, _):
         pos, nrm, score = merge_arrays(run, out.finals, ing.n, ing.frame.origin)
     return TiledResult(positions=pos, normals=nrm, outlier_score=score, stats=out.stats,
                        lam=ing.frame.lam, params=ing.frame.resolve(params),
@@ -179,6 +185,8 @@ class FileResult:
     reruns: int
     reused: int
     seconds: float
+    phases: dict[str, float]   # seconds of 'ingest', 'stages' (every tile-stage), 'merge',
+    #                            and 'tasks': the stage tasks' own time summed over workers
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -264,13 +272,16 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
                    lambda run: ingest_file(run, src, params, int(tile_points), split),
                    params, tile_points=tile_points, split=split, work_dir=work_dir,
                    keep_work=keep_work, client=client, scheduler=scheduler, workers=workers,
-                   progress=progress, cancel=cancel, halo=halo) as (run, ing, out):
+                   progress=progress, cancel=cancel, halo=halo) as (run, ing, out, phases):
+        t_merge = time.perf_counter()
         chunk = ing.n if orient == "mst" else chunk_points(int(tile_points))
         merge_file(run, out.finals, ing.n, ing.frame.origin, src, dst, chunk=chunk,
                    normals=normals, outlier_score=outlier_score, orient=orient,
                    viewpoint=viewpoint)
+        phases["merge"] = time.perf_counter() - t_merge
     return FileResult(src=str(src), dst=str(dst), count=ing.n, tiles=ing.n_tiles,
                       split=ing.plan.split, params=ing.frame.resolve(params),
                       stats=out.stats, lam=ing.frame.lam,
                       frame=ing.frame, halo_overhead=out.halo_overhead, reruns=out.reruns,
-                      reused=out.reused, seconds=time.perf_counter() - t0)
+                      reused=out.reused, seconds=time.perf_counter() - t0,
+                      phases=phases)

@@ -112,6 +112,7 @@ class Outcome:
     reruns: int = 0                  # tile-stages rerun with a wider halo
     reused: int = 0                  # tile-stages found finished in the work directory
     halo_widths: list[float] = field(default_factory=list)  # per stage: widest face
+    task_seconds: float = 0.0        # time spent in the stage tasks (reruns included)
 
 
 @dataclass
@@ -131,6 +132,7 @@ class _Driver:
     done_count: int = 0
     reruns: int = 0
     reused: int = 0
+    task_seconds: float = 0.0
 
     @property
     def total(self) -> int:
@@ -290,6 +292,7 @@ class _Driver:
             while inflight:
                 for t, s in self._wait(inflight):
                     busy.discard(t)
+                    self.task_seconds += s["seconds"]
                     first = not attempts[t]
                     attempts[t].append(s)
                     self._report(t, k, reused=False, first=first, rerun=not first)
@@ -378,7 +381,8 @@ class _Driver:
             widths.append(width)
             prev = chosen
         return Outcome(finals=prev, stats=stats, halo_overhead=overhead, reruns=self.reruns,
-                       reused=self.reused, halo_widths=widths)
+                       reused=self.reused, halo_widths=widths,
+                       task_seconds=self.task_seconds)
 
 
 def drive(run: RunDir, *, n_tiles: int, n_points: int, params, lam: float, eps: float,
