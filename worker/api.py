@@ -16,7 +16,7 @@ from mrpca.core.errors import InvalidParameters
 from mrpca.core.mrpca import validate_points
 from mrpca.core.orient import orient_normals
 
-from .cluster import check_workers, runner_for
+from .cluster import check_worker_count, check_workers, runner_for
 from .graph import Outcome, drive
 from .ingest import Ingested, chunk_points, ingest_array, ingest_file, load_ingested
 from .merge import merge_arrays, merge_file
@@ -54,10 +54,11 @@ class TiledResult(DenoiseResult):
     seconds: float = 0.0
 
 
-def check_options(tile_points, split, halo) -> None:
+def check_options(tile_points, split, halo, workers) -> None:
     """Validate the tiling options at the boundary (InvalidParameters names the bad one)."""
     check_tile_points(tile_points)
     check_split(split)
+    check_worker_count(workers)
     if halo is not None and not (isinstance(halo, (int, float)) and halo > 0
                                  and np.isfinite(halo)):
         raise InvalidParameters(f"halo must be a number > 0 (a width in the cloud's units), "
@@ -153,7 +154,7 @@ def denoise_tiled(points, params: Params | None = None, client=None, *,
     """
     t0 = time.perf_counter()
     params = params or Params()
-    check_options(tile_points, split, halo)
+    check_options(tile_points, split, halo, workers)
     pts = validate_points(points, params)
     with tiled_job(array_identity(pts),
                    lambda run: ingest_array(run, pts, params, int(tile_points), split),
@@ -260,7 +261,7 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
 
     t0 = time.perf_counter()
     params = params or Params()
-    check_options(tile_points, split, halo)
+    check_options(tile_points, split, halo, workers)
     src, dst = Path(src), Path(dst)
     with open_reader(src) as r:
         count = r.count

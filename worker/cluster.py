@@ -15,13 +15,14 @@ from mrpca.core.errors import InvalidParameters
 from .errors import ClusterUnavailable
 from .graph import DaskRunner, InlineRunner
 
-__all__ = ["runner_for", "local_client", "check_workers"]
+__all__ = ["runner_for", "local_client", "check_workers", "check_worker_count"]
 
 _CONNECT_TIMEOUT = "10s"
 _WORKER_WAIT_S = 30
 
 
-def _check_worker_count(workers) -> None:
+def check_worker_count(workers) -> None:
+    """Raise InvalidParameters unless ``workers`` is None or an integer >= 1."""
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 1):
         raise InvalidParameters(f"workers must be an integer >= 1, got {workers!r}")
@@ -37,7 +38,7 @@ def runner_for(client=None, scheduler: str | None = None, workers: int | None = 
     one on an embedded ``LocalCluster`` of ``workers`` processes (default: one per core),
     one thread each, listening on 127.0.0.1 only.
     """
-    _check_worker_count(workers)
+    check_worker_count(workers)
     if client is not None and scheduler is not None:
         raise InvalidParameters("give either client or scheduler, not both")
     if client is not None:
@@ -76,7 +77,7 @@ def local_client(workers: int | None = None):
     """A ``distributed.Client`` on a fresh ``LocalCluster`` of ``workers`` processes
     (default: one per core), one thread each, on 127.0.0.1 only and without a
     dashboard; both are closed on exit."""
-    _check_worker_count(workers)
+    check_worker_count(workers)
     from distributed import Client, LocalCluster
 
     n = workers or os.cpu_count() or 1
