@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import threading
 from collections.abc import Iterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
@@ -112,25 +113,62 @@ class Service:
 
 
 @contextlib.contextmanager
-def _dask_client(s: Settings) -> Iterator[Any]:
-    if s.scheduler is None:
-        from mrpca.worker import local_client
+def _in_own_thread(factory) -> Iterator[Any]:
+    """Enter ``factory()`` and exit it in one dedicated thread: a ``distributed.Client``
+    used as a context manager restores a context variable on exit, which must happen in
+    the context it was set in, whichever threads start and stop the service."""
+    ready, stop = threading.Event(), threading.Event()
+    box: dict[str, Any] = {}
 
-        with local_client(s.workers) as c:
-            yield c
-        return
+    def hold() -> None:
+        try:
+            with factory() as value:
+                box["value"] = value
+                ready.set()
+                stop.wait()
+        except BaseException as exc:  # reported to the starter, or logged at the stop
+            box["error"] = exc
+            if ready.is_set():
+                log.warning("closing the cluster: %s", exc)
+            ready.set()
+
+    t = threading.Thread(target=hold, name="mrpca-cluster", daemon=True)
+    t.start()
+    ready.wait()
+    if "error" in box:
+        raise box["error"]
+    try:
+        yield box["value"]
+    finally:
+        stop.set()
+        t.join()
+
+
+@contextlib.contextmanager
+def _connect(address: str) -> Iterator[Any]:
     from distributed import Client
     from mrpca.worker import ClusterUnavailable
 
     try:
-        c = Client(s.scheduler, timeout="10s")
+        # the default client: the worker's waits (distributed.wait) look it up
+        c = Client(address, timeout="10s")
     except (OSError, TimeoutError) as exc:
-        raise ClusterUnavailable(f"cannot reach the Dask scheduler at {s.scheduler}: "
+        raise ClusterUnavailable(f"cannot reach the Dask scheduler at {address}: "
                                  f"{exc}") from None
     try:
         yield c
     finally:
         c.close()
+
+
+def _dask_client(s: Settings):
+    """The service's one Dask client: connected to ``s.scheduler``, or on an embedded
+    LocalCluster of ``s.workers`` processes."""
+    if s.scheduler is not None:
+        return _connect(s.scheduler)
+    from mrpca.worker import local_client
+
+    return _in_own_thread(lambda: local_client(s.workers))
 
 
 # -- errors -----------------------------------------------------------------------------

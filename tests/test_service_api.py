@@ -1,0 +1,351 @@
+"""The job server's HTTP contract against a real `mrpca serve` process: API keys, limits
+and bad input (always a JSON error with a reason and a 4xx status, never a 500), the
+OGC discovery documents, and a bounded schemathesis run over the OpenAPI schema."""
+
+from __future__ import annotations
+
+import shutil
+import zlib
+
+import numpy as np
+import pytest
+from conftest import shared_file
+from mrpca.core.params import PARAMETERS
+from test_service_serve import Server, execute, upload, wait_job
+
+KEY_A, KEY_B = "key-of-alice", "key-of-bob"
+LIMIT = 64 * 1024
+SMALL = dict(k=10, iterations=1)
+
+
+def nan_ply(path, n=60, bad=17):
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(n, 3))
+    pts[bad, 1] = np.nan
+    rows = "\n".join(" ".join(repr(float(v)) for v in p) for p in pts)
+    path.write_text(f"ply\nformat ascii 1.0\nelement vertex {n}\nproperty double x\n"
+                    f"property double y\nproperty double z\nend_header\n{rows}\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    base = tmp_path_factory.mktemp("api")
+    root = base / "root"
+    (root / "sub").mkdir(parents=True)
+    shutil.copy(shared_file("las/simple.laz"), root / "sub" / "simple.laz")
+    nan_ply(root / "nan.ply")
+    (root / "notes.docx").write_bytes(b"PK\x03\x04 not a cloud")
+    outside = base / "outside"
+    outside.mkdir()
+    shutil.copy(shared_file("las/simple.laz"), outside / "secret.laz")
+    (root / "escape.laz").symlink_to(outside / "secret.laz")
+    (root / "escape-dir").symlink_to(outside, target_is_directory=True)
+    return root
+
+
+@pytest.fixture(scope="module")
+def server(root):
+    srv = Server(root.parent / "data", "--workers", "1", "--data-root", str(root),
+                 "--max-upload-bytes", str(LIMIT), env={"MRPCA_API_KEYS": f"{KEY_A},{KEY_B}"},
+                 key=KEY_A)
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def alice(server):
+    with server.http(KEY_A) as h:
+        yield h
+
+
+@pytest.fixture(scope="module")
+def bob(server):
+    with server.http(KEY_B) as h:
+        yield h
+
+
+@pytest.fixture(scope="module")
+def alices_job(alice):
+    up = upload(alice, shared_file("las/simple.laz"))
+    assert up.status_code == 201, up.text
+    r = execute(alice, up.json()["href"], **SMALL)
+    assert r.status_code == 201, r.text
+    job = wait_job(alice, r.json()["jobID"])
+    assert job["status"] == "successful", job
+    return {"id": job["jobID"], "upload": up.json()}
+
+
+def problem(r, status: int, *words: str) -> str:
+    """``r`` is the one error shape with ``status``; its detail holds every word."""
+    assert r.status_code == status, (r.status_code, r.text)
+    assert r.headers["content-type"].startswith("application/json"), r.headers
+    doc = r.json()
+    assert set(doc) == {"type", "title", "status", "detail"} and doc["status"] == status, doc
+    for w in words:
+        assert w in doc["detail"], doc
+    return doc["detail"]
+
+
+def job_routes(job_id: str, upload_id: str) -> list[tuple[str, str, dict]]:
+    return [("GET", "/jobs", {}), ("GET", f"/jobs/{job_id}", {}),
+            ("GET", f"/jobs/{job_id}/results", {}), ("GET", f"/jobs/{job_id}/results/cloud", {}),
+            ("GET", f"/jobs/{job_id}/results/report", {}), ("DELETE", f"/jobs/{job_id}", {}),
+            ("POST", "/processes/mrpca/execution",
+             {"json": {"inputs": {"cloud": {"href": f"/uploads/{upload_id}"}}}}),
+            ("POST", "/uploads", {"params": {"filename": "a.laz"}, "content": b"x"}),
+            ("GET", f"/uploads/{upload_id}", {}), ("DELETE", f"/uploads/{upload_id}", {})]
+
+
+# -- auth --------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("headers", [{}, {"Authorization": "Bearer not-a-key"},
+                                     {"X-API-Key": "not-a-key"}, {"Authorization": "Basic eA=="}],
+                         ids=["no-key", "wrong-bearer", "wrong-x-api-key", "basic"])
+def test_no_key_or_a_wrong_key_is_401_on_every_job_route(server, alices_job, headers):
+    import httpx
+
+    with httpx.Client(base_url=server.url, headers=headers, timeout=30) as h:
+        for method, path, kw in job_routes(alices_job["id"], alices_job["upload"]["id"]):
+            r = h.request(method, path, **kw)
+            problem(r, 401, "API key")
+            assert r.headers.get("www-authenticate") == "Bearer", (method, path)
+    with server.http(KEY_A) as a:  # nothing was dismissed or deleted by those calls
+        assert a.get(f"/jobs/{alices_job['id']}").json()["status"] == "successful"
+
+
+def test_either_header_carries_the_key(server, alices_job):
+    import httpx
+
+    with httpx.Client(base_url=server.url, headers={"X-API-Key": KEY_A}) as h:
+        assert h.get(f"/jobs/{alices_job['id']}").status_code == 200
+
+
+def test_other_owners_job_is_a_404_on_every_job_route(alice, bob, alices_job):
+    job_id = alices_job["id"]
+    missing = "0" * 32
+    for path in (f"/jobs/{job_id}", f"/jobs/{job_id}/results", f"/jobs/{job_id}/results/cloud",
+                 f"/jobs/{job_id}/results/report"):
+        theirs = problem(bob.get(path), 404, "no job")
+        nobody = problem(bob.get(path.replace(job_id, missing)), 404, "no job")
+        assert theirs.replace(job_id, missing) == nobody, "a 404 must not tell that it exists"
+    problem(bob.delete(f"/jobs/{job_id}"), 404, f"no job {job_id}")
+    assert job_id not in [j["jobID"] for j in bob.get("/jobs").json()["jobs"]]
+    up = alices_job["upload"]
+    problem(bob.get(f"/uploads/{up['id']}"), 404, "no upload")
+    problem(execute(bob, up["href"], **SMALL), 404, "no upload")
+    problem(bob.delete(f"/uploads/{up['id']}"), 404, "no upload")
+    # Alice still has everything
+    assert alice.get(f"/jobs/{job_id}").json()["status"] == "successful"
+    assert job_id in [j["jobID"] for j in alice.get("/jobs").json()["jobs"]]
+    assert alice.get(f"/jobs/{job_id}/results").status_code == 200
+
+
+def test_store_keeps_a_hash_of_the_key_never_the_key(server, alices_job):
+    raw = (server.data_dir / "jobs.sqlite").read_bytes()
+    wal = server.data_dir / "jobs.sqlite-wal"
+    raw += wal.read_bytes() if wal.exists() else b""
+    assert KEY_A.encode() not in raw and KEY_B.encode() not in raw
+
+
+# -- limits and bad input ------------------------------------------------------------------
+
+def test_oversize_upload_is_413_and_leaves_nothing(server, alice):
+    before = set((server.data_dir / "uploads").glob("*"))
+    r = alice.post("/uploads", params={"filename": "big.laz"}, content=b"\0" * (LIMIT + 1))
+    problem(r, 413, str(LIMIT))
+
+    def chunks():  # no Content-Length: the limit is enforced while the body streams in
+        for _ in range(LIMIT // 4096 + 2):
+            yield b"\0" * 4096
+
+    problem(alice.post("/uploads", params={"filename": "big.laz"}, content=chunks()), 413)
+    assert set((server.data_dir / "uploads").glob("*")) == before
+
+
+def test_unknown_format_is_415(alice):
+    problem(alice.post("/uploads", params={"filename": "scan.e57"}, content=b"abc"), 415,
+            "scan.e57", "unsupported file format")
+    problem(execute(alice, "notes.docx", **SMALL), 415, "notes.docx", "unsupported")
+
+
+def test_truncated_las_is_422_with_the_reason(alice, tmp_path):
+    data = shared_file("las/simple.las").read_bytes()
+    cut = tmp_path / "cut.las"
+    cut.write_bytes(data[:len(data) // 3])
+    problem(upload(alice, cut), 422, "cut.las", "truncated")
+
+
+def test_nan_in_a_ply_is_422(alice, tmp_path, root):
+    problem(upload(alice, nan_ply(tmp_path / "bad.ply")), 422, "bad.ply", "NaN",
+            "index 17")
+    problem(execute(alice, "nan.ply", **SMALL), 422, "nan.ply", "NaN")
+
+
+def test_k_larger_than_the_cloud_is_422(alice):
+    up = upload(alice, shared_file("las/simple.laz")).json()
+    problem(execute(alice, up["href"], k=5000), 422, "1065 point(s)", "K=5000")
+
+
+@pytest.mark.parametrize("inputs, words", [
+    (dict(k=2), ["k (K)", "got 2", ">= 3"]),
+    (dict(sigma_theta=0), ["sigma_theta", "> 0"]),
+    (dict(tau="big"), ["tau", "'big'"]),
+    (dict(iterations=1.5), ["iterations", "1.5"]),
+    (dict(lambda0={"value": -1}), ["lambda0", "-1"]),
+    (dict(flavour=3), ["unknown input(s) flavour"]),
+    (dict(format="e57"), ["format must be one of"]),
+    (dict(format="off", outlier_score=True), ["OFF has no place for the outlier score"]),
+    (dict(orient="viewpoint"), ["needs viewpoint"]),
+    (dict(normals="yes"), ["normals must be true or false"]),
+    (dict(preset="magic"), ["preset must be one of"]),
+])
+def test_invalid_parameters_are_422_naming_them(alice, inputs, words):
+    problem(execute(alice, "sub/simple.laz", **inputs), 422, *words)
+
+
+@pytest.mark.parametrize("href", ["../outside/secret.laz", "sub/../../outside/secret.laz",
+                                  "escape.laz", "escape-dir/secret.laz", "/etc/hostname",
+                                  "file:///etc/hostname", "."])
+def test_path_outside_the_data_root_is_403(alice, href):
+    problem(execute(alice, href, **SMALL), 403, "outside the server's data root")
+
+
+def test_a_path_under_the_data_root_runs(alice):
+    r = execute(alice, "sub/simple.laz", **SMALL)
+    assert r.status_code == 201, r.text
+    assert wait_job(alice, r.json()["jobID"])["status"] == "successful"
+
+
+def test_other_addresses_are_never_fetched(alice):
+    problem(execute(alice, "http://192.0.2.1/x.laz", **SMALL), 400, "fetches nothing")
+    problem(execute(alice, "ftp://127.0.0.1/x.laz", **SMALL), 400, "unsupported scheme")
+
+
+@pytest.mark.parametrize("kw, status, words", [
+    (dict(content=b"{not json", headers={"Content-Type": "application/json"}), 400,
+     ["not valid JSON"]),
+    (dict(content=b'{"inputs": {}}', headers={"Content-Type": "text/plain"}), 415,
+     ["must be JSON"]),
+    (dict(json={"inputs": 5}), 422, ["inputs"]),
+    (dict(json=[1, 2]), 422, []),
+    (dict(json={"inputs": {"cloud": {"href": 7}}}), 422, ["inputs.cloud.href"]),
+    (dict(json={"inputs": {"cloud": {"href": "sub/simple.laz"}}, "response": "fax"}), 422,
+     ["response"]),
+    (dict(json={"inputs": {"cloud": {"href": "sub/simple.laz"}}, "outputs": {"x": {}}}), 422,
+     ["unknown output"]),
+])
+def test_malformed_execution_requests_are_4xx_json(alice, kw, status, words):
+    problem(alice.post("/processes/mrpca/execution", **kw), status, *words)
+
+
+def test_malformed_uploads_and_routes_are_4xx_json(alice):
+    problem(alice.post("/uploads", content=b"x"), 400, "filename")
+    problem(alice.post("/uploads", params={"filename": "a.laz"}, content=b"--x--",
+                       headers={"Content-Type": "multipart/form-data; boundary=x"}), 415,
+            "the file itself")
+    problem(alice.post("/uploads", params={"filename": "empty.laz"}, content=b""), 422,
+            "empty.laz")
+    problem(alice.get("/no/such/route"), 404, "/no/such/route")
+    problem(alice.put("/jobs"), 405, "PUT")
+    problem(alice.get("/processes/other"), 404, "no process other")
+    problem(alice.post("/processes/other/execution", json={"inputs": {
+        "cloud": {"href": "sub/simple.laz"}}}), 404, "no process")
+    problem(alice.get("/jobs", params={"status": "sleeping"}), 422, "status")
+    problem(alice.get("/jobs", params={"limit": 0}), 422, "limit")
+
+
+def test_a_job_that_fails_says_why_and_has_no_results(alice, root):
+    (root / "flat.xyz").write_text("1 2 3\n" * 200)  # readable, but nothing to fit
+    r = execute(alice, "flat.xyz", **SMALL)
+    assert r.status_code == 201, r.text
+    job_id = r.json()["jobID"]
+    done = wait_job(alice, job_id)
+    assert done["status"] == "failed" and "all points are identical" in done["message"], done
+    for path in ("results", "results/cloud", "results/report"):
+        problem(alice.get(f"/jobs/{job_id}/{path}"), 409, "failed", "identical")
+    assert not (root.parent / "data" / "jobs" / job_id / "work").exists(), "work files kept"
+
+
+# -- discovery ------------------------------------------------------------------------------
+
+def test_discovery_documents_follow_ogc_api_processes(server, alice):
+    import httpx
+
+    h = httpx.Client(base_url=server.url)  # discovery needs no key
+    landing = h.get("/").json()
+    rels = {link["rel"] for link in landing["links"]}
+    assert {"self", "service-desc", "service-doc",
+            "http://www.opengis.net/def/rel/ogc/1.0/conformance",
+            "http://www.opengis.net/def/rel/ogc/1.0/processes"} <= rels
+    conf = h.get("/conformance").json()["conformsTo"]
+    assert "http://www.opengis.net/spec/ogcapi-processes-1/1.0/conf/core" in conf
+    assert "http://www.opengis.net/spec/ogcapi-processes-1/1.0/conf/job-list" in conf
+    assert [p["id"] for p in h.get("/processes").json()["processes"]] == ["mrpca"]
+    desc = h.get("/processes/mrpca").json()
+    assert "async-execute" in desc["jobControlOptions"]
+    assert desc["inputs"]["cloud"]["minOccurs"] == 1
+    for spec in PARAMETERS:
+        doc = desc["inputs"][spec.name]
+        assert doc["schema"]["default"] == spec.default
+        assert doc["description"] == spec.help
+        assert doc["symbol"] == (spec.symbol or None)
+        schema = doc["schema"]["anyOf"][0] if spec.auto else doc["schema"]
+        if spec.choices:
+            assert schema["enum"] == list(spec.choices)
+        else:
+            assert schema["type"] == ("integer" if spec.type is int else "number")
+            key = "exclusiveMinimum" if spec.exclusive_minimum else "minimum"
+            assert schema.get(key) == spec.minimum
+    assert set(desc["outputs"]) == {"cloud", "report"}
+    assert h.get("/docs").status_code == 200
+    assert h.get("/openapi.json").json()["paths"]["/jobs/{jobID}"]
+    assert h.get("/healthz").json() == {"status": "ok", "workers": 1}
+
+
+# -- the schema, fuzzed ---------------------------------------------------------------------
+
+schemathesis = pytest.importorskip("schemathesis", reason="needs schemathesis (the dev extra)")
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from schemathesis.checks import not_a_server_error  # noqa: E402
+from schemathesis.specs.openapi.checks import (  # noqa: E402
+    content_type_conformance,
+    negative_data_rejection,
+    response_headers_conformance,
+    response_schema_conformance,
+    status_code_conformance,
+)
+
+FUZZ_CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance,
+               response_headers_conformance, response_schema_conformance,
+               negative_data_rejection]
+
+
+FUZZ_EXAMPLES = 40  # per operation (about 17 of them): a few hundred requests
+
+
+def test_fuzzed_requests_find_no_500_and_no_schema_violation(server, alice):
+    # a job and an upload of its own, so that the IDs in paths also reach real ones
+    up = upload(alice, shared_file("las/simple.laz")).json()
+    job = execute(alice, up["href"], **SMALL).json()["jobID"]
+    wait_job(alice, job)
+    real = {"processID": "mrpca", "jobID": job, "uploadID": up["id"]}
+    schema = schemathesis.openapi.from_url(server.url + "/openapi.json")
+    ran = 0
+    for result in schema.get_all_operations():
+        op = result.ok()
+
+        @given(case=op.as_strategy())
+        @settings(max_examples=FUZZ_EXAMPLES, derandomize=True, deadline=None, database=None,
+                  suppress_health_check=list(HealthCheck))
+        def one(case):
+            params = case.path_parameters or {}
+            for name in params:  # every other example names a real resource
+                if name in real and zlib.crc32(repr((case.body, case.query)).encode()) % 2:
+                    params[name] = real[name]
+            case.call_and_validate(headers=server.headers(KEY_A), checks=FUZZ_CHECKS,
+                                   timeout=60)
+
+        one()
+        ran += 1
+    assert ran >= 15, f"only {ran} operations in the schema"
