@@ -220,9 +220,14 @@ def _scaled(setting: dict, case: D.Case) -> dict:
     return {**setting, "k": max(6, int(round(setting["k"] * case.n / 20_000)))}
 
 
+class NotCached(LookupError):
+    """A baseline row is not in the cache and the run was told not to compute it."""
+
+
 def _baseline_rows(truth: Truth, baseline: Baseline, settings: Sequence[dict],
-                   cache: BaselineCache, log=None) -> list[dict]:
-    """Rows of ``baseline`` at ``settings`` on the case, from the cache or run now."""
+                   cache: BaselineCache, log=None, cached_only: bool = False) -> list[dict]:
+    """Rows of ``baseline`` at ``settings`` on the case, from the cache or run now
+    (``cached_only``: raise NotCached instead of running)."""
     rows: dict[int, dict] = {}
     todo = []
     for i, s in enumerate(settings):
@@ -231,6 +236,8 @@ def _baseline_rows(truth: Truth, baseline: Baseline, settings: Sequence[dict],
             rows[i] = hit
         else:
             todo.append(i)
+    if todo and cached_only:
+        raise NotCached(f"{baseline.name} on {truth.case.label}: {len(todo)} setting(s)")
     if todo:
         if log:
             log(f"  {baseline.name}: {len(todo)} setting(s) on {truth.case.label}")
@@ -264,6 +271,7 @@ def _sigma_level(case: D.Case, truth: Truth) -> float:
 class _Context:
     cache: BaselineCache
     log: Any = None
+    cached_only: bool = False
 
     def __post_init__(self):
         self._truths: dict[str, Truth] = {}
@@ -283,7 +291,7 @@ class _Context:
                 if case.sigma != sigma:
                     continue
                 rows = _baseline_rows(self.truth(case), baseline, baseline.grid, self.cache,
-                                      self.log)
+                                      self.log, self.cached_only)
                 best = _best(rows)
                 for i, r in enumerate(rows):
                     ok = best is not None and "error" not in r
@@ -295,15 +303,19 @@ class _Context:
     def best(self, case: D.Case, baseline: Baseline) -> dict | None:
         """The baseline's row on the case: best of the grid, or the transferred setting."""
         truth = self.truth(case)
-        if _is_sweep_case(case):
-            best = _best(_baseline_rows(truth, baseline, baseline.grid, self.cache,
-                                        self.log))
-            if best is not None:
-                best = {**best, "chosen": "best of sweep"}
-            return best
-        setting = _scaled(self.transferred(baseline, _sigma_level(case, truth)), case)
-        rows = _baseline_rows(truth, baseline, [setting], self.cache, self.log)
-        return {**rows[0], "chosen": "transferred"} if "error" not in rows[0] else rows[0]
+        try:
+            if _is_sweep_case(case):
+                best = _best(_baseline_rows(truth, baseline, baseline.grid, self.cache,
+                                            self.log, self.cached_only))
+                return None if best is None else {**best, "chosen": "best of sweep"}
+            setting = _scaled(self.transferred(baseline, _sigma_level(case, truth)), case)
+            row = _baseline_rows(truth, baseline, [setting], self.cache, self.log,
+                                 self.cached_only)[0]
+        except NotCached as exc:
+            if self.log:
+                self.log(f"  not cached, left out: {exc}")
+            return None
+        return {**row, "chosen": "transferred"} if "error" not in row else row
 
 
 def _available(names: Iterable[str], log=None) -> list[Baseline]:
@@ -333,20 +345,22 @@ def best_baselines(cases: Sequence[D.Case | dict | str], names: Iterable[str] | 
 
 
 def evaluate_candidate(params_dict: dict, cases: Sequence[D.Case | dict | str] | None = None,
-                       *, baselines: Iterable[str] | None = None, log=None) -> list[dict]:
+                       *, baselines: Iterable[str] | None = None, log=None,
+                       cached_only: bool = False) -> list[dict]:
     """Compare one MRPCA setting with the cached best baselines.
 
     Returns one row per case and method (``mrpca_candidate``, ``input`` and every
     available baseline). The candidate's row also carries ``beats``: for each figure
     (rmse, chamfer, edge_rmse), whether it is below every baseline's, and ``margin``: its
-    figure over the best baseline's (< 1 wins).
+    figure over the best baseline's (< 1 wins). ``cached_only`` leaves out baselines whose
+    rows are not cached instead of running them.
 
     >>> rows = evaluate_candidate({"k": 100, "sigma_theta": 30}, ["dbb/planes150/n20000/"
     ...                           "normal/s0.01/o0/seed0"])  # doctest: +SKIP
     """
     params = Params.from_dict(params_dict)
     cases = [case_from(c) for c in (cases if cases is not None else quick_cases())]
-    ctx = _Context(BaselineCache(), log)
+    ctx = _Context(BaselineCache(), log, cached_only)
     rows = []
     for case in cases:
         truth = ctx.truth(case)
@@ -465,9 +479,10 @@ def _verdict(rows: Sequence[dict], method: str) -> str:
 
 # -- the command line ---------------------------------------------------------------------
 def run(cases: Sequence[D.Case], methods: Sequence[str], candidate: Params | None = None,
-        log=print) -> list[dict]:
-    """Every method on every case; baselines from the cache where they can be."""
-    ctx = _Context(BaselineCache(), log)
+        log=print, cached_only: bool = False) -> list[dict]:
+    """Every method on every case; baselines from the cache where they can be
+    (``cached_only``: baseline rows not in the cache are left out, never computed)."""
+    ctx = _Context(BaselineCache(), log, cached_only)
     baselines = _available([m for m in methods if m in BASELINES], log)
     rows = []
     for case in cases:
@@ -540,6 +555,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--mrpca-params", help="JSON dict of Params fields: adds mrpca_candidate")
     ap.add_argument("--out", help="report name under docs/benchmarks (default by mode)")
     ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument("--cached-only", action="store_true",
+                    help="leave out baseline rows that are not cached instead of running them")
     args = ap.parse_args(argv)
 
     cases = full_cases() if args.full or args.only else (
@@ -558,7 +575,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     candidate = Params.from_dict(json.loads(args.mrpca_params)) if args.mrpca_params else None
 
     t0 = time.perf_counter()
-    rows = run(cases, methods, candidate, log=lambda m: print(m, file=sys.stderr, flush=True))
+    rows = run(cases, methods, candidate, log=lambda m: print(m, file=sys.stderr, flush=True),
+               cached_only=args.cached_only)
     for fig in ("rmse", "chamfer", "edge_rmse"):
         print(text_table(rows, fig), end="\n\n")
     print(f"{len(rows)} rows in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
