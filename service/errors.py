@@ -184,7 +184,7 @@ ERRORS: tuple[ErrorKind, ...] = (
 
 _BY_TYPE = {k.type: k for k in ERRORS}
 _BY_STATUS: dict[int, ErrorKind] = {}
-for _k in reversed(ERRORS):  # the most general kind of each status wins
+for _k in ERRORS:  # the most general kind of each status (listed last) wins
     _BY_STATUS[_k.status] = _k
 
 

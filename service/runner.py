@@ -156,13 +156,22 @@ class JobRunner:
             return
         except MRPCAError as exc:
             self.store.fail(job_id, " ".join(str(exc).split()))
-            shutil.rmtree(self.job_dir(job_id) / "work", ignore_errors=True)
+            self._drop_work(job)
             return
         except Exception as exc:  # a bug, not the user's input: keep the traceback in the log
             log.exception("job %s failed", job_id)
             self.store.fail(job_id, f"internal error: {type(exc).__name__}: {exc}")
             return
+        self._drop_work(job)
         self.store.succeed(job_id, str(dst), _report(result, self.store.stage_counts(job_id)))
+
+    def _drop_work(self, job: JobRecord) -> None:
+        """Free what a finished job no longer needs: its work files and its own link to
+        an uploaded input (the result stays)."""
+        folder = self.job_dir(job.id)
+        shutil.rmtree(folder / "work", ignore_errors=True)
+        if Path(job.input_path).parent == folder:
+            Path(job.input_path).unlink(missing_ok=True)
 
 
 def _jsonable(obj):

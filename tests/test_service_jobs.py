@@ -270,3 +270,11 @@ def test_twenty_jobs_submitted_at_once_by_concurrent_clients_all_finish(server,
     states = {i: getattr(r, "status", r) for i, r in results.items()}
     assert len(states) == 20 and all(s == "successful" for s in states.values()), states
     assert len({r.id for r in results.values()}) == 20
+
+
+def test_a_job_with_the_default_parameters_reports_the_k_it_chose(server):
+    with Client(server.url, api_key=KEY) as c:
+        job = c.submit(shared_file("las/simple.laz"), iterations=1)
+        assert job.wait(poll=0.1).status == "successful"
+        k = job.report()["params"]["k"]
+    assert isinstance(k, int) and k >= 3, k
