@@ -32,8 +32,8 @@ SHAPES = {"planes": lambda n, noise, seed: synthetic.two_planes(n, 150.0, noise=
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shape", choices=tuple(SHAPES), default="planes",
                    help="two planes at 150 degrees, or a cube [default: planes]")
-    p.add_argument("--points", type=int, default=200_000,
-                   help="points in the cloud [default: 200000]")
+    p.add_argument("--points", type=int, default=100_000,
+                   help="points in the cloud [default: 100000]")
     p.add_argument("--noise", type=float, default=0.005,
                    help="noise sigma along the normals, as a fraction of the bounding-box "
                         "diagonal [default: 0.005]")
