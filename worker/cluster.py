@@ -75,14 +75,15 @@ def runner_for(client=None, scheduler: str | None = None, workers: int | None = 
 @contextlib.contextmanager
 def local_client(workers: int | None = None):
     """A ``distributed.Client`` on a fresh ``LocalCluster`` of ``workers`` processes
-    (default: one per core), one thread each, on 127.0.0.1 only and without a
-    dashboard; both are closed on exit."""
+    (default: one per core), one thread each, listening on 127.0.0.1 only; both are
+    closed on exit."""
     check_worker_count(workers)
     from distributed import Client, LocalCluster
 
     n = workers or os.cpu_count() or 1
+    # the scheduler's HTTP endpoint (health, dashboard) on a free port of 127.0.0.1
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
+                      dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR) as cluster, \
             Client(cluster) as c:
         yield c
 

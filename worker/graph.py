@@ -232,6 +232,16 @@ class _Driver:
             out.append(full(u) if inner_meets else prev[u]["rim"])
         return tuple(out)
 
+    def _rim_widths(self, boxes: np.ndarray, h: dict[int, np.ndarray]) -> np.ndarray:
+        """Per tile, the width of border strip its neighbours will likely need next:
+        twice the widest face of any tile whose halo reaches it (halos are followed
+        from stage to stage within NEXT_MAX, and a neighbour falls back to the whole
+        output when the strip is not enough)."""
+        widest = np.array([float(np.max(h[t])) for t in range(self.n_tiles)])
+        grown = np.hstack([boxes[:, :3] - widest[:, None], boxes[:, 3:] + widest[:, None]])
+        return np.array([2.0 * widest[intersecting(grown, Bounds.from_list(b))].max()
+                         for b in boxes])
+
     def _needs(self, chosen: dict[int, dict]) -> dict[int, np.ndarray]:
         """The halo each tile needs, face by face: its own balls (b) and its
         neighbours' points (a)."""
@@ -248,7 +258,7 @@ class _Driver:
         boxes = np.array([prev[t][key] for t in range(self.n_tiles)], dtype=np.float64)
         boxes_path = self.run.stage_dir(k) / "boxes.npy"
         save_array(boxes_path, boxes)
-        rim_w = 2.0 * max(float(np.max(v)) for v in h.values())
+        rim_w = self._rim_widths(boxes, h)
         if k == 1:
             def full(u):
                 return self.run.rel(self.run.tile(u))
@@ -267,7 +277,7 @@ class _Driver:
                              box=tuple(boxes[t].tolist()),
                              own=None if k == 1 else prev[t]["out"],
                              sources=self._sources(t, np.asarray(hh), prev, boxes, full),
-                             boxes=self.run.rel(boxes_path), rim_w=rim_w, lam=self.lam,
+                             boxes=self.run.rel(boxes_path), rim_w=rim_w[t], lam=self.lam,
                              params=self.params, eps=self.eps,
                              keep_score=_first_score(self.params))
             f = self.runner.submit(run_stage, spec,
