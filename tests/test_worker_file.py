@@ -5,6 +5,8 @@ points, written by the same writer."""
 
 from __future__ import annotations
 
+import threading
+
 import laspy
 import numpy as np
 import pytest
@@ -12,7 +14,7 @@ from conftest import shared_file
 from mrpca.core import CloudFrame, Params, denoise
 from mrpca.core.errors import InvalidParameters
 from mrpca.core.io import read_cloud, write_cloud
-from mrpca.worker import denoise_file, local_client
+from mrpca.worker import Cancelled, denoise_file, local_client
 
 PARAMS = Params(k=10, iterations=1)
 
@@ -69,3 +71,27 @@ def test_mst_orientation_across_tiles_is_refused_with_reason(tmp_path):
         denoise_file(src, tmp_path / "o.laz", PARAMS, tile_points=25_000, normals=True,
                      orient="mst")
     assert not (tmp_path / "o.laz").exists()
+
+
+def test_interrupted_file_job_resumes_and_writes_the_same_file(client, tmp_path):
+    src = shared_file("las/autzen_trim.laz")
+    params = Params(k=10, iterations=2)
+    whole = tmp_path / "whole.laz"
+    denoise_file(src, whole, params, client=client, tile_points=25_000)
+
+    cancel = threading.Event()
+
+    def stop_after_six(done, total, info):
+        if done >= 6:
+            cancel.set()
+
+    work = tmp_path / "work"
+    with pytest.raises(Cancelled):
+        denoise_file(src, tmp_path / "resumed.laz", params, client=client,
+                     tile_points=25_000, work_dir=work, progress=stop_after_six,
+                     cancel=cancel)
+    assert not (tmp_path / "resumed.laz").exists()
+    got = denoise_file(src, tmp_path / "resumed.laz", params, client=client,
+                       tile_points=25_000, work_dir=work)
+    assert got.reused >= 6
+    assert (tmp_path / "resumed.laz").read_bytes() == whole.read_bytes()
