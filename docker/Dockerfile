@@ -27,16 +27,23 @@ RUN pip wheel --wheel-dir /wheels ".[service]" \
 # -- final: the wheels installed, no compiler, no source tree, a non-root user ------------
 FROM ${PYTHON_IMAGE}
 ARG UID=10001
+# NUMBA_CACHE_DIR: the compiled kernels' cache must be writable by any uid the image runs
+# as (site-packages is not), or importing mrpca fails
 ENV PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     MRPCA_HOST=0.0.0.0 \
     MRPCA_PORT=8080 \
-    MRPCA_DATA_DIR=/data
-# --no-index: only the wheels the builder made, so the image is what was tested
+    MRPCA_DATA_DIR=/data \
+    NUMBA_CACHE_DIR=/tmp/numba-cache
+# --no-index: only the wheels the builder made; then the commands must start (a broken
+# image fails its build, not its first job)
 RUN --mount=type=bind,from=builder,source=/wheels,target=/wheels \
     pip install --no-index --find-links=/wheels --requirement /wheels/requirements.txt \
+    && NUMBA_CACHE_DIR=/tmp/build-check python -c "import mrpca.core.rpca_numba, mrpca.worker, mrpca.service.app" \
+    && mrpca serve --help > /dev/null \
+    && rm -rf /tmp/build-check \
     && groupadd --system --gid "${UID}" mrpca \
     && useradd --system --uid "${UID}" --gid mrpca --create-home --home-dir /home/mrpca mrpca \
     && mkdir -p /data \

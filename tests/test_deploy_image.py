@@ -217,6 +217,8 @@ def test_image_environment_names_real_settings_and_refuses_to_serve_open():
     with pytest.raises(InvalidParameters, match="without API keys"):
         settings.check()  # bound to every interface: keys are required
     assert Settings.load(env=dict(env, MRPCA_API_KEYS="k")).check()
+    # the compiled kernels' cache must be writable by any uid, or importing mrpca fails
+    assert _image_env()["NUMBA_CACHE_DIR"].startswith("/tmp/")
     exposed = {int(p.split("/")[0]) for w, a in final_stage() if w == "EXPOSE"
                for p in a.split()}
     assert settings.port in exposed and 8786 in exposed
