@@ -150,10 +150,28 @@ def test_health_checks_of_compose_answer_on_every_process(stack):
     assert r.returncode == 1 and "HTTP 404" in r.stderr
 
 
-def test_uploaded_laz_is_denoised_on_the_workers_and_downloaded(stack, tmp_path):
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """plane.laz denoised in this process, in one tile."""
     from mrpca.core import Params
     from mrpca.worker import denoise_file
 
+    ref = tmp_path_factory.mktemp("reference") / "in-process.laz"
+    denoise_file(shared_file("las/plane.laz"), ref, Params(**PARAMS))
+    return ref
+
+
+def assert_same_points(path: Path, ref: Path) -> None:
+    """The same cloud as ``ref``, up to one unit of the LAS scale (the tiled result equals
+    the untiled one to 1e-9 of the cloud's size, then both are quantised)."""
+    a, r = laspy.read(path), laspy.read(ref)
+    assert a.header.point_count == r.header.point_count
+    for dim in ("X", "Y", "Z"):
+        diff = np.abs(np.asarray(a[dim], np.int64) - np.asarray(r[dim], np.int64))
+        assert diff.max() <= 1, f"{dim} differs from the in-process run by {diff.max()} units"
+
+
+def test_uploaded_laz_is_denoised_on_the_workers_and_downloaded(stack, reference, tmp_path):
     src = shared_file("las/plane.laz")
     before = stack.client.run(lambda dask_worker: dask_worker.state.executed_count)
 
@@ -178,6 +196,7 @@ def test_uploaded_laz_is_denoised_on_the_workers_and_downloaded(stack, tmp_path)
     out.write_bytes(got.content)
     a, s = laspy.read(out), laspy.read(src)
     assert a.header.point_count == s.header.point_count == 28_185
+    assert not np.array_equal(a.Z, s.Z), "the result is the input"
 
     report = stack.http.get(f"/jobs/{job}/results/report").json()
     assert report["tiles"] >= 4
@@ -186,13 +205,20 @@ def test_uploaded_laz_is_denoised_on_the_workers_and_downloaded(stack, tmp_path)
     assert len(ran) == 2 and all(n > 0 for n in ran.values()), \
         f"the tile tasks did not run on both workers: {ran}"
 
-    # the same file denoised in this process, in one tile: the same points
-    ref = tmp_path / "in-process.laz"
-    denoise_file(src, ref, Params(**PARAMS))
-    r_ = laspy.read(ref)
-    for dim in ("X", "Y", "Z"):
-        diff = np.abs(np.asarray(a[dim], np.int64) - np.asarray(r_[dim], np.int64))
-        assert diff.max() <= 1, f"{dim} differs from the in-process run by {diff.max()} units"
-    assert not np.array_equal(a.Z, s.Z), "the result is the input"
+    assert_same_points(out, reference)
     # the job's work folder lived on the shared data dir and is gone after success
     assert not list((stack.data / "jobs" / job).glob("work/*/*.npy"))
+
+
+def test_mrpca_denoise_runs_on_the_same_cluster_with_a_shared_work_dir(stack, reference,
+                                                                      tmp_path):
+    # the "existing Dask cluster" path of docs/deploy.md, without the server
+    src, out, work = shared_file("las/plane.laz"), tmp_path / "cli.laz", stack.root / "cli-work"
+    r = subprocess.run([_program("mrpca"), "denoise", str(src), str(out),
+                        "--scheduler", stack.scheduler, "--work-dir", str(work),
+                        "--tile-points", str(TILE_POINTS), "--json", "--no-progress",
+                        *(f"--{k}={v}" for k, v in PARAMS.items())],
+                       capture_output=True, text=True, timeout=JOB_S)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["tiles"] >= 4
+    assert_same_points(out, reference)
