@@ -25,6 +25,11 @@ import tomllib
 from mrpca.service.cli import build_parser
 from mrpca.service.settings import SETTINGS, Settings
 
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    tomllib = pytest.importorskip("tomli")
+
 REPO = Path(__file__).resolve().parents[1]
 DOCKERFILE = REPO / "docker" / "Dockerfile"
 HEALTHCHECK = REPO / "docker" / "healthcheck.py"
