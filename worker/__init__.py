@@ -6,7 +6,8 @@ Public names::
     denoise_tiled, TiledResult        an in-memory cloud, tile by tile (equals mrpca.core.denoise)
     Bounds, Tile, TilePlan, plan_tiles   the tile planner and its box value type
     local_client                      a Client on a fresh local cluster (processes, 127.0.0.1)
-    Cancelled, ClusterUnavailable     errors of this layer (under mrpca.core.MRPCAError)
+    Cancelled, ClusterUnavailable,
+    WorkerLost                        errors of this layer (under mrpca.core.MRPCAError)
     DEFAULT_TILE_POINTS
 
 Needs the ``worker`` extra (``pip install 'mrpca[worker]'``) for runs of more than one
@@ -16,7 +17,7 @@ tile; a cloud of one tile runs in the calling process.
 from .api import DEFAULT_TILE_POINTS, FileResult, TiledResult, denoise_file, denoise_tiled
 from .bounds import Bounds
 from .cluster import local_client
-from .errors import Cancelled, ClusterUnavailable
+from .errors import Cancelled, ClusterUnavailable, WorkerLost
 from .tiling import Tile, TilePlan, plan_tiles
 
 __all__ = [
@@ -28,6 +29,7 @@ __all__ = [
     "Tile",
     "TilePlan",
     "TiledResult",
+    "WorkerLost",
     "denoise_file",
     "denoise_tiled",
     "local_client",

@@ -5,14 +5,16 @@
     MRPCAError
     ├── Cancelled            the caller's cancel event was set; the work directory keeps
     │                        every finished tile-stage, so a rerun resumes
-    └── ClusterUnavailable   the Dask scheduler named by ``scheduler=`` cannot be reached
+    ├── ClusterUnavailable   the Dask scheduler named by ``scheduler=`` cannot be reached
+    └── WorkerLost           a task's worker died on every try (out of memory?); the work
+                             directory keeps every finished tile-stage
 """
 
 from __future__ import annotations
 
 from mrpca.core.errors import MRPCAError
 
-__all__ = ["Cancelled", "ClusterUnavailable"]
+__all__ = ["Cancelled", "ClusterUnavailable", "WorkerLost"]
 
 
 class Cancelled(MRPCAError):
@@ -25,3 +27,9 @@ class ClusterUnavailable(MRPCAError):
     """The Dask scheduler given by address cannot be reached, or has no workers."""
 
     exit_code = 6
+
+
+class WorkerLost(MRPCAError):
+    """Dask gave up on a task after its worker died on every allowed try."""
+
+    exit_code = 7

@@ -30,7 +30,7 @@ from mrpca.core import IterationStats
 
 from . import halo
 from .bounds import Bounds, grow, intersecting
-from .errors import Cancelled
+from .errors import Cancelled, WorkerLost
 from .stages import PrepareSpec, StageSpec, prepare_tile, run_stage
 from .storage import RunDir, halo_key, read_json, save_array, write_json
 
@@ -78,6 +78,10 @@ class InlineRunner:
     def cancel(self, futures) -> None:
         pass
 
+    @staticmethod
+    def lost(exc: BaseException) -> bool:
+        return False
+
 
 class DaskRunner:
     """Submits tasks to a ``distributed.Client``."""
@@ -99,6 +103,13 @@ class DaskRunner:
     def cancel(self, futures) -> None:
         if futures:
             self.client.cancel(list(futures))
+
+    @staticmethod
+    def lost(exc: BaseException) -> bool:
+        """Whether ``exc`` says the scheduler gave up on a task whose workers died."""
+        from distributed import KilledWorker
+
+        return isinstance(exc, KilledWorker)
 
 
 @dataclass
@@ -153,13 +164,18 @@ class _Driver:
             done = self.runner.wait_any(list(inflight), _POLL)
             if done:
                 out = []
-                try:
-                    for f in done:
-                        meta = inflight.pop(f)
+                for f in done:
+                    meta = inflight.pop(f)
+                    try:
                         out.append((meta, f.result()))
-                except BaseException:
-                    self.runner.cancel(list(inflight))
-                    raise
+                    except BaseException as exc:
+                        self.runner.cancel(list(inflight))
+                        if self.runner.lost(exc):
+                            raise WorkerLost(
+                                f"the task of tile {meta} killed its worker on every try "
+                                f"(out of memory? try a smaller tile_points); finished "
+                                f"tile-stages are kept for a rerun") from None
+                        raise
                 return out
 
     def _report(self, tile: int, stage: int, reused: bool, first: bool, rerun: bool) -> None:

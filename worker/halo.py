@@ -29,7 +29,7 @@ import numpy as np
 from .bounds import Bounds, distance, grow, within
 
 __all__ = ["TIE", "GROWTH", "INITIAL_FACTOR", "reaches", "in_halo", "halo_needed_own",
-           "halo_needed_by", "border_radius", "next_halo", "rim_mask"]
+           "halo_needed_by", "border_radius", "shared_faces", "next_halo", "rim_mask"]
 
 #: relative band on radii within which "reaches" / "inside" are decided conservatively
 TIE = 1e-9
@@ -60,7 +60,7 @@ def _ball_excess(box: Bounds, points: np.ndarray, radius: np.ndarray) -> np.ndar
     return np.hstack([box.lo_array - (points - r), (points + r) - box.hi_array])
 
 
-def _shared_faces(box: Bounds, cloud: Bounds) -> np.ndarray:
+def shared_faces(box: Bounds, cloud: Bounds) -> np.ndarray:
     """Which faces of ``box`` lie inside the cloud's box (may face another tile): (6,)."""
     return np.r_[box.lo_array > cloud.lo_array, box.hi_array < cloud.hi_array]
 
@@ -75,7 +75,7 @@ def border_radius(box: Bounds, cloud: Bounds, points: np.ndarray,
     tile-stage while one too wide costs only kNN queries of the extra points (only
     balls reaching the tile are solved). Later stages use the width measured.
     """
-    shared = _shared_faces(box, cloud)
+    shared = shared_faces(box, cloud)
     depth = np.hstack([points - box.lo_array, box.hi_array - points])  # (N, 6)
     near = (depth <= 2.0 * radius[:, None]) & shared
     out = np.zeros(6)

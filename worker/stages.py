@@ -60,6 +60,28 @@ class PrepareSpec:
     cloud: tuple[float, ...]     # the whole cloud's box (6 floats, local frame)
 
 
+#: points of a tile whose kNN radius sets the band near its faces that prepare_tile measures
+_SAMPLE = 2_000
+#: the band: this many times the largest sampled radius
+_BAND = 3.0
+
+
+def _border_radius(xyz: np.ndarray, ids: np.ndarray, box: Bounds, cloud: Bounds, k: int,
+                   threads: int) -> np.ndarray:
+    """:func:`.halo.border_radius` measured on the points near the shared faces only: a
+    strided sample gives the typical radius, and only the band of _BAND times its largest
+    value along the faces is queried (a sparser point further in is missed at worst, and
+    then a stage's check widens the halo)."""
+    index = KnnIndex(xyz, ids=ids, workers=threads)
+    band = _BAND * float(index.query(k, np.arange(0, len(xyz), max(1, len(xyz) // _SAMPLE)))
+                         .radius.max())
+    depth = np.hstack([xyz - box.lo_array, box.hi_array - xyz])
+    near = np.flatnonzero(((depth <= band) & halo.shared_faces(box, cloud)).any(axis=1))
+    if not len(near):
+        return np.zeros(6)
+    return halo.border_radius(box, cloud, xyz[near], index.query(k, near).radius)
+
+
 def prepare_tile(spec: PrepareSpec) -> dict:
     """Measure tile ``spec.tile`` on its original positions and write its border strip.
 
@@ -76,9 +98,7 @@ def prepare_tile(spec: PrepareSpec) -> dict:
     if box == cloud:  # a cloud of one tile needs no halo (nor the kNN to size it)
         r_near = np.zeros(6)
     else:
-        k = min(spec.k, len(xyz))
-        radius = KnnIndex(xyz, ids=recs["id"], workers=threads).query(k).radius
-        r_near = halo.border_radius(box, cloud, xyz, radius)
+        r_near = _border_radius(xyz, recs["id"], box, cloud, min(spec.k, len(xyz)), threads)
     rim_w = 2.0 * halo.INITIAL_FACTOR * float(np.max(r_near))
     keep = halo.rim_mask(box, rim_w, xyz)
     rim = np.zeros(int(keep.sum()), OUT_DTYPE)
@@ -168,6 +188,7 @@ def run_stage(spec: StageSpec) -> dict:
     halo and solve counts, and sums for the iteration's statistics.
     """
     t0 = time.perf_counter()
+    started = time.time()
     run = RunDir(spec.root)
     threads = task_threads()
     _limit_threads(threads)
@@ -206,7 +227,7 @@ def run_stage(spec: StageSpec) -> dict:
         "disp_sum": float(disp.sum()), "disp_max": float(disp.max()),
         "iters_sum": int(res.rpca_iters.sum()), "iters_max": int(res.rpca_iters.max()),
         "score_sum": float(res.outlier_score.sum()),
-        "seconds": time.perf_counter() - t0,
+        "seconds": time.perf_counter() - t0, "started": started, "finished": time.time(),
     }
     write_json(summary_path, summary)
     return summary
