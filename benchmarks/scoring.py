@@ -118,9 +118,10 @@ def score(truth: Truth, out: Output, seconds: float) -> dict:
     """All figures of ``out`` on ``truth`` (see the module docstring)."""
     cloud, unit = truth.cloud, UNIT * truth.d_bb
     keep, rows = _inlier_rows(truth, out)
-    pos = out.points[rows]
-    dist = cloud.surface.distance(pos)
-    used = out.points[np.unique(rows)]
+    uniq, back = np.unique(rows, return_inverse=True)
+    used = out.points[uniq]
+    used_dist = cloud.surface.distance(used)   # the costly part: once per output point
+    dist = used_dist[back.reshape(-1)]
     row: dict = dict(
         rmse=metrics.rmse(dist) / unit,
         chamfer=metrics.chamfer(used, truth.reference) / unit,
@@ -140,7 +141,7 @@ def score(truth: Truth, out: Output, seconds: float) -> dict:
     true_n = cloud.normals[truth.inliers[keep]]
     row["normal_deg"] = float(np.mean(metrics.normal_error_deg(nrm, true_n)))
     if truth.case.protocol == "punet":
-        row.update(_punet(truth, used, cloud.surface.distance(used)))
+        row.update(_punet(truth, used, used_dist))
     return row
 
 
