@@ -16,6 +16,7 @@ from mrpca.core.errors import InvalidParameters
 from mrpca.service.cli import main
 from mrpca.service.client import Client
 from mrpca.service.errors import AuthError, JobDismissed, JobFailed, JobNotFound
+from mrpca.service.runner import SWEEP_S
 from test_service_serve import DaskCluster, Server, execute, upload, wait_job
 
 KEY = "jobs-test-key"
@@ -235,11 +236,15 @@ def test_dismissing_a_running_job_stops_its_tasks_and_removes_its_files(server, 
     r = http.delete(f"/jobs/{job_id}")
     assert r.status_code == 200 and r.json()["status"] == "dismissed", r.text
     deadline = time.monotonic() + 60
-    while (folder.exists() or any(k.startswith("mrpca-") for k in cluster.tasks())) \
-            and time.monotonic() < deadline:
+
+    def busy() -> list[str]:
+        return [k for k in cluster.tasks() + cluster.executing() if k.startswith("mrpca-")]
+
+    while (folder.exists() or busy()) and time.monotonic() < deadline:
         time.sleep(0.2)
+    assert not busy(), "the dismissed job's Dask tasks go on"
+    time.sleep(3 * SWEEP_S)  # what a task cancelled while running wrote is swept too
     assert not folder.exists(), "the dismissed job's files are still there"
-    assert not [k for k in cluster.tasks() if k.startswith("mrpca-")], "Dask tasks left"
     stopped = http.get(f"/jobs/{job_id}").json()
     time.sleep(1.0)
     later = http.get(f"/jobs/{job_id}").json()

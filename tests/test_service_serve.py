@@ -66,6 +66,17 @@ class DaskCluster:
             return c.run_on_scheduler(lambda dask_scheduler: [
                 str(k) for k in dask_scheduler.tasks])
 
+    def executing(self) -> list[str]:
+        """Keys of the tasks the workers are running now (a cancelled task runs on to
+        its end: a thread cannot be stopped)."""
+        from distributed import Client
+
+        busy = ("executing", "long-running", "cancelled", "resumed")
+        with Client(self.address, timeout="30s") as c:
+            per_worker = c.run(lambda dask_worker: [
+                str(k) for k, ts in dask_worker.state.tasks.items() if ts.state in busy])
+        return [k for keys in per_worker.values() for k in keys]
+
     def close(self) -> None:
         for p in (self.workers, self.scheduler):
             _stop(p)
@@ -268,3 +279,21 @@ def upload(http: httpx.Client, path: Path, name: str | None = None) -> httpx.Res
 def execute(http: httpx.Client, href: str, **inputs) -> httpx.Response:
     return http.post("/processes/mrpca/execution",
                      json={"inputs": {"cloud": {"href": href}, **inputs}})
+
+
+def test_every_route_and_error_status_is_documented(tmp_path):
+    from mrpca.service.app import create_app
+    from mrpca.service.errors import ERRORS
+    from mrpca.service.settings import Settings
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "service.md").read_text()
+    app = create_app(Settings(data_dir=tmp_path))
+    routes = {(m, r.path.replace("{processID}", "mrpca").replace("{uploadID}", "{id}"))
+              for r in app.routes for m in getattr(r, "methods", ()) if m != "HEAD"}
+    for method, path in sorted(routes):
+        if path.startswith(("/docs", "/redoc", "/openapi.json")):
+            continue
+        assert f"{method} {path}" in doc, f"{method} {path} is not in docs/service.md"
+    for k in ERRORS:
+        assert f"| {k.status} |" in doc, f"status {k.status} is not in docs/service.md"
+        assert k.type.rsplit(":", 1)[-1].rsplit("/", 1)[-1] in doc, k.type
