@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+from mrpca.core.errors import InvalidInput
 
 from .errors import (
     JobDismissed,
@@ -222,7 +223,11 @@ class Client:
     def upload(self, path: str | os.PathLike) -> Upload:
         """Stream a local point-cloud file to the server (checked there)."""
         path = Path(path)
-        with open(path, "rb") as f:
+        try:
+            f = open(path, "rb")  # noqa: SIM115 (closed below)
+        except OSError as exc:
+            raise InvalidInput(f"{path}: cannot be read ({exc.strerror or exc})") from None
+        with f:
             doc = self._json("POST", "/uploads", params={"filename": path.name}, content=f,
                              headers={"Content-Type": "application/octet-stream"})
         return Upload(**{k: doc[k] for k in Upload.__dataclass_fields__})

@@ -12,7 +12,7 @@ import time
 import laspy
 import pytest
 from conftest import shared_file
-from mrpca.core.errors import InvalidParameters
+from mrpca.core.errors import InvalidInput, InvalidParameters
 from mrpca.service.cli import main
 from mrpca.service.client import Client
 from mrpca.service.errors import AuthError, JobDismissed, JobFailed, JobNotFound
@@ -283,3 +283,11 @@ def test_a_job_with_the_default_parameters_reports_the_k_it_chose(server):
         assert job.wait(poll=0.1).status == "successful"
         k = job.report()["params"]["k"]
     assert isinstance(k, int) and k >= 3, k
+
+
+def test_submitting_a_missing_local_file_says_so(server, tmp_path, capsys):
+    assert main(["submit", str(tmp_path / "nowhere.laz"), "--server", server.url,
+                 "--api-key", KEY]) == InvalidInput.exit_code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nowhere.laz: cannot be read (No such file or directory)" \
+        in err[0], err
