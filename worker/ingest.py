@@ -153,15 +153,20 @@ def _scan(src: Path, chunk: int, sample_target: int):
         lo = np.full(3, np.inf)
         hi = np.full(3, -np.inf)
         samples = []
+        n_bad, first = 0, -1
         for start, xyz in r.iter_chunks(chunk):
             bad = ~np.isfinite(xyz).all(axis=1)
-            if bad.any():
-                first = start + int(np.flatnonzero(bad)[0])
-                raise InvalidInput(f"{src.name}: {int(bad.sum())} point(s) of a chunk have NaN "
-                                   f"or infinite coordinates (first at index {first})")
+            if bad.any():  # counted over the whole file, reported after the pass
+                if first < 0:
+                    first = start + int(np.flatnonzero(bad)[0])
+                n_bad += int(bad.sum())
+                continue
             lo = np.minimum(lo, xyz.min(axis=0))
             hi = np.maximum(hi, xyz.max(axis=0))
             samples.append(xyz[(-start) % stride::stride])
+    if n_bad:
+        raise InvalidInput(f"{src.name}: {n_bad} point(s) have NaN or infinite coordinates "
+                           f"(first at index {first})")
     sample = np.concatenate(samples) if samples else np.zeros((0, 3))
     return n, lo, hi, sample
 
