@@ -33,7 +33,7 @@ from typing import Any
 
 from .errors import InvalidParameters
 
-__all__ = ["Params", "ParamSpec", "PARAMETERS", "TABLE1"]
+__all__ = ["Params", "ParamSpec", "PARAMETERS", "PRESETS", "TABLE1"]
 
 
 @dataclass(frozen=True)
@@ -136,6 +136,10 @@ TABLE1: dict[str, dict[str, float]] = {
     "octahedron": dict(k=100, lambda0=2, iterations=12, rpca_iters=100, tol=1e-12,
                        sigma_theta=15, tau=1e-6),
 }
+
+
+#: every name :meth:`Params.preset` accepts
+PRESETS: tuple[str, ...] = ("default", "paper", "faithful", *TABLE1)
 
 
 def _check(spec: ParamSpec, value: Any) -> Any:

@@ -13,7 +13,7 @@ from datetime import datetime, timezone
 from typing import Any, Literal
 
 from mrpca.core.orient import METHODS
-from mrpca.core.params import PARAMETERS, TABLE1, ParamSpec
+from mrpca.core.params import PARAMETERS, PRESETS, ParamSpec
 from pydantic import BaseModel, ConfigDict, Field
 
 from .inputs import formats, media_type
@@ -25,7 +25,6 @@ __all__ = ["CONFORMANCE", "PROCESS_ID", "PRESETS", "ExceptionDoc", "JobList", "L
            "process_summary", "status_info", "upload_info"]
 
 PROCESS_ID = "mrpca"
-PRESETS = ("default", "paper", "faithful", *TABLE1)
 _SPEC = "http://www.opengis.net/spec/ogcapi-processes-1/1.0/conf/"
 _REL = "http://www.opengis.net/def/rel/ogc/1.0/"
 

@@ -21,7 +21,7 @@ from mrpca.core import Params
 from mrpca.core.errors import InvalidInput, InvalidParameters
 from mrpca.core.io import check_output, codec_for
 from mrpca.core.orient import METHODS
-from mrpca.core.params import PARAMETERS, TABLE1, ParamSpec
+from mrpca.core.params import PARAMETERS, PRESETS, TABLE1, ParamSpec
 
 from .progress import ProgressBar
 
@@ -29,7 +29,6 @@ __all__ = ["NAME", "HELP", "DenoiseJob", "add_arguments", "execute", "run"]
 
 NAME = "denoise"
 HELP = "denoise a point-cloud file (LAS/LAZ, PLY, XYZ/TXT/CSV, OFF)"
-PRESETS = ("default", "paper", "faithful", *TABLE1)
 
 
 @dataclass
@@ -107,6 +106,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", type=Path, metavar="IN", help="input point cloud")
     p.add_argument("output", type=Path, metavar="OUT",
                    help="output file; its extension chooses the format")
+    add_algorithm_arguments(p)
+    add_execution_arguments(p)
+    add_reporting_arguments(p)
+
+
+def add_algorithm_arguments(p: argparse.ArgumentParser) -> None:
+    """The algorithm parameters, presets and output options (shared with ``mrpca submit``)."""
     g = p.add_argument_group("algorithm parameters (override the preset)")
     for spec in PARAMETERS:
         symbol = f"{spec.symbol}; " if spec.symbol else ""
@@ -138,6 +144,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "write --viewpoint=-1,2,3 when the first number is negative)")
     o.add_argument("--outlier-score", action=argparse.BooleanOptionalAction, default=False,
                    help="write the outlier score (mrpca_outlier, 0..1) [default: no]")
+
+
+def add_execution_arguments(p: argparse.ArgumentParser) -> None:
+    """Where and how the work runs (``mrpca denoise`` only: a server decides for itself)."""
     x = p.add_argument_group("execution (clouds larger than one tile run on Dask)")
     x.add_argument("--scheduler", metavar="ADDRESS",
                    help="address of a running Dask scheduler (tcp://host:8786) [default: an "
@@ -154,6 +164,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="tile shards and stage outputs; a path every worker can reach for a "
                         "remote cluster; rerunning with the same folder resumes [default: a "
                         "temporary folder]")
+
+
+def add_reporting_arguments(p: argparse.ArgumentParser) -> None:
+    """Progress bar and summary options."""
     r = p.add_argument_group("reporting")
     r.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="a progress bar on stderr [default: when stderr is a terminal]")
@@ -184,15 +198,18 @@ def job_from_args(args: argparse.Namespace) -> DenoiseJob:
     # what cannot be read or written fails now, not after the work
     codec_for(args.input)
     check_output(args.output, normals=normals, outlier_score=args.outlier_score)
-    if args.workers is not None and args.workers < 1:
-        raise InvalidParameters(f"--workers must be at least 1, got {args.workers}")
-    if args.tile_points is not None and args.tile_points < 1:
-        raise InvalidParameters(f"--tile-points must be at least 1, got {args.tile_points}")
+    workers = getattr(args, "workers", None)
+    tile_points = getattr(args, "tile_points", None)
+    if workers is not None and workers < 1:
+        raise InvalidParameters(f"--workers must be at least 1, got {workers}")
+    if tile_points is not None and tile_points < 1:
+        raise InvalidParameters(f"--tile-points must be at least 1, got {tile_points}")
     return DenoiseJob(src=args.input, dst=args.output, params=params, orient=orient,
                       viewpoint=args.viewpoint, normals=normals,
-                      outlier_score=args.outlier_score, scheduler=args.scheduler,
-                      workers=args.workers, tile_points=args.tile_points, split=args.split,
-                      work_dir=args.work_dir)
+                      outlier_score=args.outlier_score,
+                      scheduler=getattr(args, "scheduler", None), workers=workers,
+                      tile_points=tile_points, split=getattr(args, "split", "auto"),
+                      work_dir=getattr(args, "work_dir", None))
 
 
 def run(args: argparse.Namespace) -> int:

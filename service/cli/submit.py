@@ -20,21 +20,6 @@ NAME = "submit"
 HELP = "submit a denoising job to a job server (mrpca serve)"
 
 
-def _denoise_options(p: argparse.ArgumentParser) -> None:
-    """The options of ``mrpca denoise`` (not its positionals, nor where it runs: the
-    server decides that), in the same groups."""
-    tmp = argparse.ArgumentParser(add_help=False)
-    denoise.add_arguments(tmp)
-    for group in tmp._action_groups:
-        actions = [a for a in group._group_actions if a.option_strings]
-        if group.title and group.title.startswith("execution"):
-            p.set_defaults(**{a.dest: a.default for a in actions})
-        elif actions:
-            g = p.add_argument_group(group.title, group.description)
-            for a in actions:
-                g._add_action(a)
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``mrpca submit``."""
     p.add_argument("input", type=Path, metavar="IN",
@@ -48,7 +33,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--on-server", action="store_true",
                    help="IN is a path under the server's data root, not a local file")
     add_server_arguments(p)
-    _denoise_options(p)
+    denoise.add_algorithm_arguments(p)
+    denoise.add_reporting_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
