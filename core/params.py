@@ -193,7 +193,7 @@ class Params:
     >>> Params(k=2)
     Traceback (most recent call last):
     ...
-    mrpca.core.errors.InvalidParameters: k (K) must be an integer >= 3, got 2
+    mrpca.core.errors.InvalidParameters: k (K) must be 'auto' or an integer >= 3, got 2
     """
 
     k: int = _SPECS["k"].default

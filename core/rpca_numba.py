@@ -148,26 +148,33 @@ def _spread_perp(yo, K, r0, r1, r2):
     return ea0 * va + eb0 * vb, ea1 * va + eb1 * vb, ea2 * va + eb2 * vb
 
 
-@nb.njit(**_opts)
-def _local_scale(Yb, K):
-    """1.4826 x median distance of the columns to their PCA plane (see rpca.py)."""
+@nb.njit(inline="always", **_opts)
+def _moments(A, K):
+    """Mean (3) and scatter sum (z z^T, 6 entries) of the first K rows of A."""
     m0 = m1 = m2 = 0.0
     for l in range(K):
-        m0 += Yb[l, 0]
-        m1 += Yb[l, 1]
-        m2 += Yb[l, 2]
+        m0 += A[l, 0]
+        m1 += A[l, 1]
+        m2 += A[l, 2]
     m0 /= K
     m1 /= K
     m2 /= K
     c00 = c01 = c02 = c11 = c12 = c22 = 0.0
     for l in range(K):
-        z0, z1, z2 = Yb[l, 0] - m0, Yb[l, 1] - m1, Yb[l, 2] - m2
+        z0, z1, z2 = A[l, 0] - m0, A[l, 1] - m1, A[l, 2] - m2
         c00 += z0 * z0
         c01 += z0 * z1
         c02 += z0 * z2
         c11 += z1 * z1
         c12 += z1 * z2
         c22 += z2 * z2
+    return m0, m1, m2, c00, c01, c02, c11, c12, c22
+
+
+@nb.njit(**_opts)
+def _local_scale(Yb, K):
+    """1.4826 x median distance of the columns to their PCA plane (see rpca.py)."""
+    m0, m1, m2, c00, c01, c02, c11, c12, c22 = _moments(Yb, K)
     n0, n1, n2, _, _, _ = _frame_sym3(c00, c01, c02, c11, c12, c22, False)
     d = np.empty(K)
     for l in range(K):
@@ -239,23 +246,7 @@ def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, ex
                 U[0, 0] = 1.0
                 U[1, 1] = 1.0
             else:
-                m0 = m1 = m2 = 0.0
-                for l in range(K):
-                    m0 += Y[l, 0]
-                    m1 += Y[l, 1]
-                    m2 += Y[l, 2]
-                m0 /= K
-                m1 /= K
-                m2 /= K
-                c00 = c01 = c02 = c11 = c12 = c22 = 0.0
-                for l in range(K):
-                    z0, z1, z2 = Y[l, 0] - m0, Y[l, 1] - m1, Y[l, 2] - m2
-                    c00 += z0 * z0
-                    c01 += z0 * z1
-                    c02 += z0 * z2
-                    c11 += z1 * z1
-                    c12 += z1 * z2
-                    c22 += z2 * z2
+                m0, m1, m2, c00, c01, c02, c11, c12, c22 = _moments(Y, K)
                 n0, n1, n2, u0, u1, u2 = _frame_sym3(c00, c01, c02, c11, c12, c22, True)
                 U[0, 0], U[1, 0], U[2, 0] = u0, u1, u2
                 U[0, 1] = n1 * u2 - n2 * u1
