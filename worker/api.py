@@ -113,7 +113,8 @@ def run_stages(run: RunDir, ing: Ingested, params: Params, runner, *, progress, 
     cloud = (*(np.asarray(ing.frame.lower) - origin), *(np.asarray(ing.frame.upper) - origin))
     return drive(run, n_tiles=ing.n_tiles, n_points=ing.n, params=params,
                  lam=ing.frame.lam, eps=ing.eps, cloud=cloud, runner=runner,
-                 progress=progress, cancel=cancel, halo_init=halo)
+                 progress=progress, cancel=cancel, halo_init=halo,
+                 axes=(0, 1) if ing.plan.split == "2d" else (0, 1, 2))
 
 
 def denoise_tiled(points, params: Params | None = None, client=None, *,

@@ -139,6 +139,7 @@ class _Driver:
     cancel: object | None
     halo_init: float | None
     cloud: tuple[float, ...]
+    axes: tuple[int, ...]
     nonce: str = field(default_factory=lambda: uuid.uuid4().hex[:8])
     done_count: int = 0
     reruns: int = 0
@@ -198,7 +199,7 @@ class _Driver:
                 found[t] = s
             else:
                 spec = PrepareSpec(root=str(self.run.root), tile=t, k=self.params.k,
-                                   eps=self.eps, cloud=self.cloud)
+                                   eps=self.eps, cloud=self.cloud, axes=self.axes)
                 inflight[self.runner.submit(prepare_tile, spec,
                                             f"mrpca-{self.nonce}-prep-t{t}")] = t
         while inflight:
@@ -413,7 +414,7 @@ class _Driver:
 
 def drive(run: RunDir, *, n_tiles: int, n_points: int, params, lam: float, eps: float,
           cloud: tuple[float, ...], runner, progress: ProgressFn | None = None, cancel=None,
-          halo_init: float | None = None) -> Outcome:
+          halo_init: float | None = None, axes: tuple[int, ...] = (0, 1, 2)) -> Outcome:
     """Run (or resume) every stage of the tiled job whose tiles are in ``run``.
 
     Parameters
@@ -426,6 +427,7 @@ def drive(run: RunDir, *, n_tiles: int, n_points: int, params, lam: float, eps: 
         the whole cloud's absolute lambda; the absolute tie margin of the checks.
     cloud : 6 floats
         the whole cloud's box in the local frame.
+    axes : the axes the tile plan split (sizes the first halo).
     runner : InlineRunner or DaskRunner
     progress : callable(done, total, info), optional
     cancel : threading.Event, optional
@@ -434,4 +436,4 @@ def drive(run: RunDir, *, n_tiles: int, n_points: int, params, lam: float, eps: 
     """
     return _Driver(run=run, n_tiles=n_tiles, n_points=n_points, params=params, lam=lam,
                    eps=eps, runner=runner, progress=progress, cancel=cancel,
-                   halo_init=halo_init, cloud=tuple(cloud)).drive()
+                   halo_init=halo_init, cloud=tuple(cloud), axes=tuple(axes)).drive()

@@ -58,6 +58,7 @@ class PrepareSpec:
     k: int
     eps: float
     cloud: tuple[float, ...]     # the whole cloud's box (6 floats, local frame)
+    axes: tuple[int, ...] = (0, 1, 2)  # the axes the plan split (2-D: x and y)
 
 
 #: points of a tile whose kNN radius sets the band near its faces that prepare_tile measures
@@ -67,19 +68,27 @@ _BAND = 3.0
 
 
 def _border_radius(xyz: np.ndarray, ids: np.ndarray, box: Bounds, cloud: Bounds, k: int,
-                   threads: int) -> np.ndarray:
-    """:func:`.halo.border_radius` measured on the points near the shared faces only: a
-    strided sample gives the typical radius, and only the band of _BAND times its largest
-    value along the faces is queried (a sparser point further in is missed at worst, and
-    then a stage's check widens the halo)."""
+                   axes: tuple[int, ...], threads: int) -> np.ndarray:
+    """:func:`.halo.border_radius` measured on the points near the shared faces of the
+    split ``axes`` only: a strided sample gives the typical radius, and only the band of
+    _BAND times its largest value along those faces is queried (a sparser point further
+    in is missed at worst, and then a stage's check widens the halo). The faces of the
+    other axes (z of a 2-D plan, where a flat tile lies wholly within the band) take the
+    largest radius measured."""
     index = KnnIndex(xyz, ids=ids, workers=threads)
     band = _BAND * float(index.query(k, np.arange(0, len(xyz), max(1, len(xyz) // _SAMPLE)))
                          .radius.max())
+    split = np.zeros(6, dtype=bool)
+    split[list(axes)] = True
+    split[[3 + a for a in axes]] = True
+    faces = halo.shared_faces(box, cloud) & split
     depth = np.hstack([xyz - box.lo_array, box.hi_array - xyz])
-    near = np.flatnonzero(((depth <= band) & halo.shared_faces(box, cloud)).any(axis=1))
+    near = np.flatnonzero(((depth <= band) & faces).any(axis=1))
     if not len(near):
         return np.zeros(6)
-    return halo.border_radius(box, cloud, xyz[near], index.query(k, near).radius)
+    r = halo.border_radius(box, cloud, xyz[near], index.query(k, near).radius)
+    r[~faces] = np.where(halo.shared_faces(box, cloud)[~faces], r.max(), 0.0)
+    return r
 
 
 def prepare_tile(spec: PrepareSpec) -> dict:
@@ -89,6 +98,7 @@ def prepare_tile(spec: PrepareSpec) -> dict:
     owned points), ``r_near`` (:func:`.halo.border_radius`: the largest K-th-neighbour
     distance near the faces shared with other tiles) and the strip's width ``rim_w``.
     """
+    started = time.time()
     run = RunDir(spec.root)
     threads = task_threads()
     recs = load_array(run.tile(spec.tile), mmap=False)
@@ -98,7 +108,8 @@ def prepare_tile(spec: PrepareSpec) -> dict:
     if box == cloud:  # a cloud of one tile needs no halo (nor the kNN to size it)
         r_near = np.zeros(6)
     else:
-        r_near = _border_radius(xyz, recs["id"], box, cloud, min(spec.k, len(xyz)), threads)
+        r_near = _border_radius(xyz, recs["id"], box, cloud, min(spec.k, len(xyz)),
+                                spec.axes, threads)
     rim_w = 2.0 * halo.INITIAL_FACTOR * float(np.max(r_near))
     keep = halo.rim_mask(box, rim_w, xyz)
     rim = np.zeros(int(keep.sum()), OUT_DTYPE)
@@ -107,7 +118,8 @@ def prepare_tile(spec: PrepareSpec) -> dict:
     save_array(rim_path, rim)
     summary = {"tile": spec.tile, "n": int(len(xyz)), "box": box.to_list(),
                "r_near": r_near.tolist(),
-               "rim_w": rim_w, "rim": run.rel(rim_path), "rim_n": int(len(rim))}
+               "rim_w": rim_w, "rim": run.rel(rim_path), "rim_n": int(len(rim)),
+               "started": started, "finished": time.time()}
     write_json(summary_path, summary)
     return summary
 
