@@ -139,9 +139,16 @@ class BaselineCache:
     def __init__(self, path: Path = CACHE_PATH):
         self.path = path
         self.entries: dict[str, dict] = {}
-        if path.exists():
-            self.entries = json.loads(path.read_text()).get("entries", {})
+        self._mtime = 0.0
+        self._reload()
         self.dirty = False
+
+    def _reload(self) -> None:
+        """Merge in what is on disk (another run may be filling the same cache)."""
+        if self.path.exists():
+            self._mtime = self.path.stat().st_mtime
+            on_disk = json.loads(self.path.read_text()).get("entries", {})
+            self.entries = {**on_disk, **self.entries}
 
     @staticmethod
     def key(truth: Truth, baseline: Baseline, setting: dict) -> str:
@@ -149,7 +156,11 @@ class BaselineCache:
                          json.dumps(setting, sort_keys=True), baseline.version])
 
     def get(self, truth: Truth, baseline: Baseline, setting: dict) -> dict | None:
-        return self.entries.get(self.key(truth, baseline, setting))
+        key = self.key(truth, baseline, setting)
+        if key not in self.entries and self.path.exists() and \
+                self.path.stat().st_mtime != self._mtime:
+            self._reload()
+        return self.entries.get(key)
 
     def put(self, truth: Truth, baseline: Baseline, setting: dict, row: dict) -> None:
         self.entries[self.key(truth, baseline, setting)] = row
@@ -159,13 +170,12 @@ class BaselineCache:
         if not self.dirty:
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        if self.path.exists():  # another run may have added entries meanwhile: keep them
-            on_disk = json.loads(self.path.read_text()).get("entries", {})
-            self.entries = {**on_disk, **self.entries}
+        self._reload()  # another run may have added entries meanwhile: keep them
         tmp = self.path.with_suffix(f".tmp{os.getpid()}")
         tmp.write_text(json.dumps({"format": 1, "entries": self.entries}, indent=0,
                                   sort_keys=True))
         os.replace(tmp, self.path)
+        self._mtime = self.path.stat().st_mtime
         self.dirty = False
 
 
