@@ -38,7 +38,8 @@ LADDER = [
     ("+ best-fit normals, sigma_theta=15, r=6", Params.faithful(
         init="pca", solver="exact", scale="local", lambda0=1.5, k=100, sigma_theta=15,
         iterations=6, normal_source="best")),
-    ("default (+ K from noise and features)", Params()),
+    ("+ K from noise and features", Params(solver="exact")),
+    ("default (+ irls solver)", Params()),
 ]
 
 CASES = [D.Case("planes150", sigma=0.01), D.Case("planes150", sigma=0.02),

@@ -80,9 +80,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "original position (P6)", minimum=0.0),
     ParamSpec("init", "U₀", str, "pca", "RPCA start: 'pca' (local PCA, rotation invariant) or "
               "'canonical' (the paper's [e1, e2])", choices=("pca", "canonical")),
-    ParamSpec("solver", "", str, "exact", "RPCA update: 'exact' (closed-form m, U, S for fixed "
-              "O) or 'procrustes' (the paper's single Procrustes step)",
-              choices=("exact", "procrustes")),
+    ParamSpec("solver", "", str, "irls", "RPCA update: 'irls' (reweighted least-squares "
+              "planes, the fastest), 'exact' (closed-form block updates of m, U, S and of O) or "
+              "'procrustes' (the paper's single Procrustes step); all three minimise (P5)",
+              choices=("irls", "exact", "procrustes")),
     ParamSpec("scale", "d", str, "local", "what λ0 multiplies: 'bbox' (the paper: λ = λ0·d_bb/√N, "
               "d_bb the axis-aligned box diagonal), 'rms' (λ = λ0·d/√N with d = √12 × the RMS "
               "radius, rotation invariant) or 'local' (λ = λ0 × each neighbourhood's robust "

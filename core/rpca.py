@@ -312,6 +312,15 @@ def _pca_frames(Yo: np.ndarray):
     return U, nrm
 
 
+#: irls weights never fall below this (a column with threshold 0 weighs nothing, but the
+#: weighted plane stays defined when every threshold is 0)
+_OMEGA_FLOOR = 1e-12
+#: an irls step needs this much total weight (effective columns) to define a plane; below
+#: it (a neighbourhood whose thresholds are nearly all ~0, e.g. around an isolated outlier)
+#: the reweighted plane would be set by one or two columns, and the step is the exact
+#: solver's instead, which stays put: both steps descend on the same objective
+_OMEGA_SUM_MIN = 3.0
+
 #: a fit whose smaller in-plane spread is below this fraction of the larger is a needle
 _NEEDLE = 1e-6
 
@@ -378,11 +387,25 @@ def solve_numpy(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
             Z = Y - Y.mean(axis=1, keepdims=True)
             U, _ = _pca_frames(Z)
 
+    if solver == "irls":
+        om = np.ones((B, K))
     for it in range(1, max_iter + 1):
         Z = Ya - O
         m = Z.mean(axis=1)
         Yo = Z - m[:, None, :]
-        if solver == "procrustes":
+        if solver == "irls":
+            # the weighted least-squares plane of the majoriser at the last distances, or
+            # where the weights are too thin for that, the exact block step
+            sw = om.sum(axis=1)
+            wm = (om[..., None] * Ya).sum(axis=1) / sw[:, None]
+            _, wn = _pca_frames((Ya - wm[:, None, :]) * np.sqrt(om)[..., None])
+            _, en = _pca_frames(Yo)
+            thin = (sw < _OMEGA_SUM_MIN)[:, None]
+            m = np.where(thin, m, wm)
+            nrm = np.where(thin, en, wn)
+            d = ((Ya - m[:, None, :]) * nrm[:, None, :]).sum(-1)
+            US = None
+        elif solver == "procrustes":
             S = np.empty(Yo.shape[:2] + (2,))
             for j in range(2):
                 S[..., j] = (Yo[..., 0] * U[:, None, 0, j] + Yo[..., 1] * U[:, None, 1, j]
@@ -400,6 +423,9 @@ def solve_numpy(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
         Lcur = Ya - d[..., None] * nrm[:, None, :] if US is None else US + m[:, None, :]
         R = Ya - Lcur
         O, out, f = _shrink(R, la)
+        if solver == "irls":
+            a = np.abs(d)
+            om = np.where(a <= la, 1.0, np.maximum(la / np.where(a > 0, a, 1.0), _OMEGA_FLOOR))
 
         done = np.zeros(len(act), dtype=bool) if it == 1 else (
             np.abs(f_prev[act] - f) <= tol * np.abs(f_prev[act]))
@@ -419,6 +445,8 @@ def solve_numpy(Y, lam, *, solver="exact", init="pca", max_iter=50, tol=1e-6,
             if not len(act):
                 break
             Ya, la, O = Ya[keep], la[keep], O[keep]
+            if solver == "irls":
+                om = om[keep]
             if solver == "procrustes":
                 U = U[keep]
     return RPCAResult(L=L, normal=normal, outlier=outlier, iters=iters, fit=fit, scale=scale)

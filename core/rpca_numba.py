@@ -18,6 +18,8 @@ from .rpca import (
     _DEGENERATE,
     _NEEDLE,
     _RANK_EPS,
+    _OMEGA_FLOOR,
+    _OMEGA_SUM_MIN,
     _SCALE_FLOOR,
     MAD_GAUSS,
     NeighbourhoodSolution,
@@ -26,6 +28,9 @@ from .rpca import (
 __all__ = ["solve_numba"]
 
 _opts = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+
+_PROCRUSTES, _EXACT, _IRLS = 0, 1, 2
+_MODES = {"procrustes": _PROCRUSTES, "exact": _EXACT, "irls": _IRLS}
 
 
 @nb.njit(inline="always", **_opts)
@@ -209,12 +214,14 @@ def _fit_quality(Yb, K, m0, m1, m2, n0, n1, n2, scratch):
 
 
 @nb.njit(parallel=True, **_opts)
-def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, exact, canonical,
+def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, mode, canonical,
             max_iter, tol, local_scale, mad_cutoff, L, normal, outlier, iters, fit, scale,
             w_out, flagged):
     B, K = idx.shape
+    exact = mode != _PROCRUSTES  # exact and irls share the projection and shrink steps
     for b in nb.prange(B):
         O = np.zeros((K, 3))
+        om = np.ones(K)  # irls weights
         yo = np.empty((K, 3))
         S = np.empty((K, 2))
         U = np.empty((3, 2))
@@ -266,7 +273,33 @@ def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, ex
                 yo[l, 0] = Y[l, 0] - O[l, 0] - m0
                 yo[l, 1] = Y[l, 1] - O[l, 1] - m1
                 yo[l, 2] = Y[l, 2] - O[l, 2] - m2
-            if exact:
+            sw = 0.0
+            if mode == _IRLS:
+                for l in range(K):
+                    sw += om[l]
+            if mode == _IRLS and sw >= _OMEGA_SUM_MIN:
+                # weighted least-squares plane of the majoriser at the last distances (too
+                # thin weights take the exact step below, see rpca._OMEGA_SUM_MIN)
+                m0 = m1 = m2 = 0.0
+                for l in range(K):
+                    m0 += om[l] * Y[l, 0]
+                    m1 += om[l] * Y[l, 1]
+                    m2 += om[l] * Y[l, 2]
+                m0 /= sw
+                m1 /= sw
+                m2 /= sw
+                c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+                for l in range(K):
+                    z0, z1, z2 = Y[l, 0] - m0, Y[l, 1] - m1, Y[l, 2] - m2
+                    wl = om[l]
+                    c00 += wl * z0 * z0
+                    c01 += wl * z0 * z1
+                    c02 += wl * z0 * z2
+                    c11 += wl * z1 * z1
+                    c12 += wl * z1 * z2
+                    c22 += wl * z2 * z2
+                n0, n1, n2, _, _, _ = _frame_sym3(c00, c01, c02, c11, c12, c22, False)
+            elif exact:
                 c00 = c01 = c02 = c11 = c12 = c22 = 0.0
                 for l in range(K):
                     z0, z1, z2 = yo[l, 0], yo[l, 1], yo[l, 2]
@@ -349,6 +382,9 @@ def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, ex
                 r2 = Y[l, 2] - q2
                 nr = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
                 lm = lam[l]
+                # next irls weight: Huber's psi(d)/d, floored so the weights stay defined
+                if mode == _IRLS:
+                    om[l] = 1.0 if nr <= lm else max(lm / nr, _OMEGA_FLOOR)
                 excess = nr - lm
                 if excess > 0.0:
                     sc = excess / nr
@@ -403,7 +439,7 @@ def solve_numba(points, c, idx, prev_normals, lam, *, sigma_theta, solver, init,
     if B:
         _kernel(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(c),
                 np.ascontiguousarray(idx), nrm, have, 1.0 / (sig * sig), float(lam),
-                solver == "exact", init == "canonical", int(max_iter), float(tol),
+                _MODES[solver], init == "canonical", int(max_iter), float(tol),
                 bool(local_scale), float(mad_cutoff or 0.0), L, normal, outlier, iters, fit,
                 scale, w, flagged)
     return NeighbourhoodSolution(L=L, normal=normal, outlier=outlier, iters=iters, fit=fit,

@@ -9,7 +9,7 @@ import pytest
 from mrpca.core import Params, denoise, synthetic
 from reference_mrpca import bbox_diagonal, sign_free_gap
 
-SOLVER_INITS = [("exact", "pca"), ("exact", "canonical"), ("procrustes", "pca"),
+SOLVER_INITS = [("irls", "pca"), ("exact", "pca"), ("exact", "canonical"), ("procrustes", "pca"),
                 ("procrustes", "canonical")]
 
 
@@ -50,7 +50,9 @@ def test_numba_and_numpy_engines_agree(solver, init):
     # (equally correct) rounding can resolve a near-tie differently from iteration 3 on.
     a, b = _both_engines(pts, k=20, iterations=2, solver=solver, init=init, scale="bbox")
     assert np.abs(a.positions - b.positions).max() <= 1e-9 * bbox_diagonal(pts)
-    assert sign_free_gap(a.normals, b.normals) <= 1e-9
+    # irls weighs columns by lambda/|d|: on one duplicate pair's best-fit neighbourhood this
+    # amplifies the engines' different rounding to 7e-9 in the normal (positions: 2e-15)
+    assert sign_free_gap(a.normals, b.normals) <= (1e-8 if solver == "irls" else 1e-9)
     np.testing.assert_array_equal(a.outlier_score, b.outlier_score)
     # the noise-free plane is found exactly, whatever the start
     for res in (a, b):
