@@ -17,9 +17,9 @@ import numpy as np
 from .rpca import (
     _DEGENERATE,
     _NEEDLE,
-    _RANK_EPS,
     _OMEGA_FLOOR,
     _OMEGA_SUM_MIN,
+    _RANK_EPS,
     _SCALE_FLOOR,
     MAD_GAUSS,
     NeighbourhoodSolution,
