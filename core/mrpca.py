@@ -43,8 +43,11 @@ __all__ = [
     "IterationResult",
     "IterationStats",
     "CloudFrame",
+    "check_point_count",
     "denoise",
     "iterate",
+    "keeps_first_score",
+    "min_points",
     "validate_points",
 ]
 
@@ -191,6 +194,30 @@ class CloudFrame:
                                 np.einsum("ij,ij->", local, local), params, sample=sample)
 
 
+def min_points(params: Params) -> int:
+    """The fewest points a cloud needs for ``params``: a point and its K neighbours
+    (K + 1), or 4 when K is chosen automatically."""
+    return 4 if params.k == "auto" else params.k + 1
+
+
+def check_point_count(n: int, params: Params, name: str | None = None) -> None:
+    """Raise InvalidInput when a cloud of ``n`` points is empty or too small for
+    ``params`` (:func:`min_points`); ``name``, when given, starts the message."""
+    head = f"{name}: " if name else ""
+    if n == 0:
+        raise InvalidInput(f"{head}the cloud is empty")
+    need = min_points(params)
+    if n < need:
+        raise InvalidInput(f"{head}the cloud has {n} point(s); K={params.k} needs at least "
+                           f"{need}")
+
+
+def keeps_first_score(params: Params) -> bool:
+    """Whether a run reports the first iteration's outlier score (``outlier_rule='mad'``:
+    measured on the input as given) rather than the last iteration's ('lambda')."""
+    return params.outlier_rule != "lambda"
+
+
 def validate_points(points, params: Params) -> np.ndarray:
     """Check a cloud can be denoised with ``params``; return it as (N, 3) float64."""
     try:
@@ -200,16 +227,12 @@ def validate_points(points, params: Params) -> np.ndarray:
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise InvalidInput(f"points must be an (N, 3) array, got shape {pts.shape}")
     n = len(pts)
-    if n == 0:
-        raise InvalidInput("the cloud is empty")
     bad = ~np.isfinite(pts).all(axis=1)
     if bad.any():
         first = int(np.flatnonzero(bad)[0])
         raise InvalidInput(f"{int(bad.sum())} point(s) have NaN or infinite coordinates "
                            f"(first at index {first})")
-    need = 4 if params.k == "auto" else params.k + 1
-    if n < need:
-        raise InvalidInput(f"the cloud has {n} point(s); K={params.k} needs at least {need}")
+    check_point_count(n, params)
     if (pts.max(axis=0) == pts.min(axis=0)).all():
         raise InvalidInput("all points are identical: there is no surface to fit")
     return pts
@@ -339,8 +362,8 @@ def denoise(points, params: Params | None = None, *,
         res = iterate(current, original, normals, frame.lam, params, workers=workers)
         disp = np.linalg.norm(res.positions - current, axis=1)
         current, normals = res.positions, res.normals
-        if score is None or params.outlier_rule == "lambda":
-            score = res.outlier_score  # 'mad': the first iteration's, on the input
+        if score is None or not keeps_first_score(params):
+            score = res.outlier_score
         st = IterationStats(
             iteration=it, mean_displacement=float(disp.mean()),
             max_displacement=float(disp.max()),
