@@ -36,7 +36,8 @@ def runner_for(client=None, scheduler: str | None = None, workers: int | None = 
     ``client`` is used as given; ``scheduler`` ("tcp://host:port") is connected to and
     disconnected after; otherwise a cloud of one tile runs in this process and a larger
     one on an embedded ``LocalCluster`` of ``workers`` processes (default: one per core),
-    one thread each, listening on 127.0.0.1 only.
+    one thread each, listening on 127.0.0.1 only. The clients this opens are not made
+    the process's default client (the caller's own Dask work is not redirected).
     """
     check_worker_count(workers)
     if client is not None and scheduler is not None:
@@ -54,7 +55,7 @@ def runner_for(client=None, scheduler: str | None = None, workers: int | None = 
                                 "'mrpca[worker]'") from None
     if scheduler is not None:
         try:
-            c = Client(scheduler, timeout=_CONNECT_TIMEOUT)
+            c = Client(scheduler, timeout=_CONNECT_TIMEOUT, set_as_default=False)
         except (OSError, TimeoutError) as exc:
             raise ClusterUnavailable(f"cannot reach the Dask scheduler at {scheduler}: "
                                      f"{exc}") from None
@@ -68,23 +69,23 @@ def runner_for(client=None, scheduler: str | None = None, workers: int | None = 
         finally:
             c.close()
         return
-    with local_client(workers) as c:
+    with local_client(workers, set_as_default=False) as c:
         yield DaskRunner(c)
 
 
 @contextlib.contextmanager
-def local_client(workers: int | None = None):
+def local_client(workers: int | None = None, *, set_as_default: bool = True):
     """A ``distributed.Client`` on a fresh ``LocalCluster`` of ``workers`` processes
     (default: one per core), one thread each, listening on 127.0.0.1 only; both are
-    closed on exit."""
+    closed on exit. The scheduler's HTTP endpoint (health, dashboard) takes a free port
+    of 127.0.0.1, never the fixed dashboard port 8787 (another cluster may hold it)."""
     check_worker_count(workers)
     from distributed import Client, LocalCluster
 
     n = workers or os.cpu_count() or 1
-    # the scheduler's HTTP endpoint (health, dashboard) on a free port of 127.0.0.1
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR) as cluster, \
-            Client(cluster) as c:
+            Client(cluster, set_as_default=set_as_default) as c:
         yield c
 
 

@@ -12,7 +12,11 @@ done and the next one submitted.
 Resume: finished attempts are found again in the work directory (:mod:`.storage`), so
 a rerun of the same job skips every tile-stage that completed and reports it with
 ``reused=True``. ``cancel`` (a :class:`threading.Event`) is polled while waiting; when
-set, the in-flight futures are cancelled and :class:`~.errors.Cancelled` is raised.
+set, the in-flight futures are cancelled and the driver waits (up to ``STOP_WAIT_S``) for
+the tasks already executing on the workers to end before it raises
+:class:`~.errors.Cancelled`, so that the caller may remove the work directory. A failed
+run stops its tasks the same way. Every future is released as soon as its summary is
+read: after a run the scheduler holds none of its tasks.
 
 Without a Dask client the same graph runs in the caller's process, one task at a time
 (:class:`InlineRunner`): a cloud of one tile needs no cluster.
@@ -20,6 +24,8 @@ Without a Dask client the same graph runs in the caller's process, one task at a
 
 from __future__ import annotations
 
+import logging
+import threading
 import time
 import uuid
 from collections.abc import Callable
@@ -27,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from mrpca.core import IterationStats
+from mrpca.core.mrpca import keeps_first_score
 
 from . import halo
 from .bounds import Bounds, grow, intersecting
@@ -40,12 +47,10 @@ __all__ = ["InlineRunner", "DaskRunner", "Outcome", "drive"]
 ProgressFn = Callable[[int, int, dict], None]
 
 _POLL = 0.1  # seconds between checks of the cancel event while waiting
+#: seconds a stopped run waits for its tasks that are still executing on the workers
+STOP_WAIT_S = 30.0
 
-
-def _first_score(params) -> bool:
-    """Whether :func:`mrpca.core.denoise` reports the first iteration's outlier score
-    (the 'mad' rule, measured on the input) rather than the last one's."""
-    return getattr(params, "outlier_rule", "lambda") != "lambda"
+log = logging.getLogger("mrpca.worker")
 
 
 class _InlineFuture:
@@ -75,7 +80,10 @@ class InlineRunner:
                 return [f]
         return [f for f in futures if f.done]
 
-    def cancel(self, futures) -> None:
+    def release(self, futures) -> None:
+        pass
+
+    def stop(self, futures, prefix: str) -> None:
         pass
 
     @staticmethod
@@ -83,26 +91,80 @@ class InlineRunner:
         return False
 
 
+def _busy_keys(prefix: str, dask_worker=None) -> list[str]:
+    """(On a worker) the keys starting with ``prefix`` the worker still holds in any
+    state: a task cancelled while executing stays until its function returns."""
+    return [k for k in list(dask_worker.state.tasks)
+            if isinstance(k, str) and k.startswith(prefix)]
+
+
 class DaskRunner:
-    """Submits tasks to a ``distributed.Client``."""
+    """Submits tasks to a ``distributed.Client``, and waits on that client only (never
+    on the process's default client)."""
 
     def __init__(self, client):
         self.client = client
+        self._changed = threading.Condition()
 
     def submit(self, fn, spec, key: str):
-        return self.client.submit(fn, spec, key=key, pure=False)
+        f = self.client.submit(fn, spec, key=key, pure=False)
+        f.add_done_callback(self._wake)
+        return f
+
+    def _wake(self, _future) -> None:
+        with self._changed:
+            self._changed.notify_all()
 
     def wait_any(self, futures, timeout: float):
-        from distributed import wait
+        """The finished (done, erred or cancelled) ones of ``futures``, waiting up to
+        ``timeout`` seconds for one when none is."""
+        with self._changed:
+            done = [f for f in futures if f.done()]
+            if not done:
+                self._changed.wait(timeout)
+                done = [f for f in futures if f.done()]
+        return done
 
+    def release(self, futures) -> None:
+        """Let the scheduler forget these futures' tasks now (not when they are
+        garbage-collected)."""
+        for f in futures:
+            f.release()
+
+    def _busy(self, prefix: str) -> list[str]:
         try:
-            return list(wait(futures, timeout=timeout, return_when="FIRST_COMPLETED").done)
-        except TimeoutError:
+            seen = self.client.run(_busy_keys, prefix, on_error="return")
+        except Exception:  # the client or the cluster is gone: nothing more to wait for
             return []
+        return [k for v in seen.values() if isinstance(v, list) for k in v]
 
-    def cancel(self, futures) -> None:
+    def stop(self, futures, prefix: str, wait_s: float | None = None) -> None:
+        """Cancel ``futures`` and wait (up to ``wait_s``, default STOP_WAIT_S) until no
+        worker holds a task whose key starts with ``prefix``: a task that was already
+        executing runs to its end (a thread cannot be stopped) and writes its files."""
+        futures = list(futures)
         if futures:
-            self.client.cancel(list(futures))
+            try:
+                self.client.cancel(futures)
+            finally:
+                self.release(futures)
+        wait_s = STOP_WAIT_S if wait_s is None else wait_s
+        busy = self._busy(prefix)
+        if not busy:
+            return
+        t0 = time.monotonic()
+        log.info("stopping: waiting up to %.0f s for %d task(s) still executing on the "
+                 "workers", wait_s, len(busy))
+        while busy and time.monotonic() - t0 < wait_s:
+            time.sleep(_POLL)
+            busy = self._busy(prefix)
+        if busy:
+            log.warning("stopping: %d task(s) still executing after %.0f s (%s); they "
+                        "end on their own and do not recreate a removed work directory",
+                        len(busy), wait_s, ", ".join(sorted(busy)[:3]))
+        else:
+            log.info("stopping: the workers' tasks ended after %.1f s",
+                     time.monotonic() - t0)
 
     @staticmethod
     def lost(exc: BaseException) -> bool:
@@ -145,39 +207,55 @@ class _Driver:
     reruns: int = 0
     reused: int = 0
     task_seconds: float = 0.0
+    inflight: dict = field(default_factory=dict)  # future -> tile
 
     @property
     def total(self) -> int:
         return self.n_tiles * self.params.iterations
 
-    # -- waiting and reporting --------------------------------------------------------
-    def _check_cancel(self, inflight: dict) -> None:
-        if self.cancel is not None and self.cancel.is_set():
-            self.runner.cancel(list(inflight))
-            inflight.clear()
+    # -- submitting, waiting and reporting -------------------------------------------------
+    @property
+    def prefix(self) -> str:
+        """The start of every task key of this run."""
+        return f"mrpca-{self.nonce}-"
+
+    def _submit(self, fn, spec, name: str, meta: int) -> None:
+        self.inflight[self.runner.submit(fn, spec, self.prefix + name)] = meta
+
+    def _halt(self) -> None:
+        """Cancel and release every in-flight task; return once the workers ended those
+        already executing (bounded: :data:`STOP_WAIT_S`)."""
+        futures = list(self.inflight)
+        self.inflight.clear()
+        self.runner.stop(futures, self.prefix)
+
+    def _check_cancel(self) -> None:
+        if self.cancel is not None and self.cancel.is_set():  # drive() halts the tasks
             raise Cancelled(f"cancelled after {self.done_count} of {self.total} tile-stages; "
                             f"rerun with the same work directory to resume")
 
-    def _wait(self, inflight: dict) -> list[tuple[object, dict]]:
+    def _collect(self, f) -> tuple[int, dict]:
+        """(meta, summary) of a finished future, which is released at once."""
+        meta = self.inflight.pop(f)
+        try:
+            return meta, f.result()
+        except BaseException as exc:
+            if self.runner.lost(exc):
+                raise WorkerLost(
+                    f"the task of tile {meta} killed its worker on every try (out of "
+                    f"memory? try a smaller tile_points); finished tile-stages are kept "
+                    f"for a rerun") from None
+            raise
+        finally:
+            self.runner.release([f])
+
+    def _wait(self) -> list[tuple[int, dict]]:
         """Wait for at least one in-flight task; return (meta, summary) of the finished."""
         while True:
-            self._check_cancel(inflight)
-            done = self.runner.wait_any(list(inflight), _POLL)
+            self._check_cancel()
+            done = self.runner.wait_any(list(self.inflight), _POLL)
             if done:
-                out = []
-                for f in done:
-                    meta = inflight.pop(f)
-                    try:
-                        out.append((meta, f.result()))
-                    except BaseException as exc:
-                        self.runner.cancel(list(inflight))
-                        if self.runner.lost(exc):
-                            raise WorkerLost(
-                                f"the task of tile {meta} killed its worker on every try "
-                                f"(out of memory? try a smaller tile_points); finished "
-                                f"tile-stages are kept for a rerun") from None
-                        raise
-                return out
+                return [self._collect(f) for f in done]
 
     def _report(self, tile: int, stage: int, reused: bool, first: bool, rerun: bool) -> None:
         if first:
@@ -191,7 +269,7 @@ class _Driver:
     # -- preparation --------------------------------------------------------------------
     def prepare(self) -> dict[int, dict]:
         found: dict[int, dict] = {}
-        inflight: dict = {}
+        self.run.stage_dir(0).mkdir(parents=True, exist_ok=True)
         for t in range(self.n_tiles):
             summary_path, rim_path = self.run.prepared(t)
             s = read_json(summary_path)
@@ -200,10 +278,9 @@ class _Driver:
             else:
                 spec = PrepareSpec(root=str(self.run.root), tile=t, k=self.params.k,
                                    eps=self.eps, cloud=self.cloud, axes=self.axes)
-                inflight[self.runner.submit(prepare_tile, spec,
-                                            f"mrpca-{self.nonce}-prep-t{t}")] = t
-        while inflight:
-            for t, s in self._wait(inflight):
+                self._submit(prepare_tile, spec, f"prep-t{t}", t)
+        while self.inflight:
+            for t, s in self._wait():
                 found[t] = s
         return found
 
@@ -285,7 +362,6 @@ class _Driver:
 
         found = self.run.summaries(k)
         attempts = {t: found.get(t, []) for t in range(self.n_tiles)}
-        inflight: dict = {}
         busy: set[int] = set()
 
         def submit(t: int, hh: np.ndarray) -> None:
@@ -296,10 +372,8 @@ class _Driver:
                              sources=self._sources(t, np.asarray(hh), prev, boxes, full),
                              boxes=self.run.rel(boxes_path), rim_w=rim_w[t], lam=self.lam,
                              params=self.params, eps=self.eps,
-                             keep_score=_first_score(self.params))
-            f = self.runner.submit(run_stage, spec,
-                                   f"mrpca-{self.nonce}-s{k}-t{t}-{halo_key(hh)}")
-            inflight[f] = t
+                             keep_score=keeps_first_score(self.params))
+            self._submit(run_stage, spec, f"s{k}-t{t}-{halo_key(hh)}", t)
             busy.add(t)
 
         def widened(h_used, need) -> np.ndarray:
@@ -316,8 +390,8 @@ class _Driver:
             else:
                 submit(t, h[t])
         while True:
-            while inflight:
-                for t, s in self._wait(inflight):
+            while self.inflight:
+                for t, s in self._wait():
                     busy.discard(t)
                     self.task_seconds += s["seconds"]
                     first = not attempts[t]
@@ -369,6 +443,15 @@ class _Driver:
         return 0, None
 
     def drive(self) -> Outcome:
+        try:
+            return self._drive()
+        except BaseException:
+            # cancelled, failed or interrupted: no task of the run is left executing (up
+            # to STOP_WAIT_S) when the error reaches the caller
+            self._halt()
+            raise
+
+    def _drive(self) -> Outcome:
         k0, rec = self.resume_point()
         stats: list[IterationStats] = []
         overhead: list[float] = []

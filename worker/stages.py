@@ -9,7 +9,9 @@ normals and outlier scores with the exactness figures of :mod:`.halo`.
 
 A task reads only files that no task rewrites (see :mod:`.storage`) and writes only
 files named by its inputs, so running it twice (a worker killed, a resumed run) gives
-the same files: the Dask graph may retry any task freely.
+the same files: the Dask graph may retry any task freely. A task creates no folder (the
+driver makes each stage's): one still running after its caller removed the work
+directory fails to write instead of leaving files there.
 """
 
 from __future__ import annotations
@@ -115,12 +117,12 @@ def prepare_tile(spec: PrepareSpec) -> dict:
     rim = np.zeros(int(keep.sum()), OUT_DTYPE)
     rim["id"], rim["xyz"], rim["normal"] = recs["id"][keep], xyz[keep], np.nan
     summary_path, rim_path = run.prepared(spec.tile)
-    save_array(rim_path, rim)
+    save_array(rim_path, rim, parents=False)
     summary = {"tile": spec.tile, "n": int(len(xyz)), "box": box.to_list(),
                "r_near": r_near.tolist(),
                "rim_w": rim_w, "rim": run.rel(rim_path), "rim_n": int(len(rim)),
                "started": started, "finished": time.time()}
-    write_json(summary_path, summary)
+    write_json(summary_path, summary, parents=False)
     return summary
 
 
@@ -227,8 +229,9 @@ def run_stage(spec: StageSpec) -> dict:
                                                           score)
     new_box = of_points(res.positions)
     summary_path, out_path, rim_path = run.output(spec.stage, spec.tile, spec.h)
-    save_array(out_path, out)
-    save_array(rim_path, out[halo.rim_mask(new_box, spec.rim_w, res.positions)])
+    save_array(out_path, out, parents=False)  # the driver made the stage's folder
+    save_array(rim_path, out[halo.rim_mask(new_box, spec.rim_w, res.positions)],
+               parents=False)
     disp = np.linalg.norm(res.positions - pos_o, axis=1)
     summary = {
         "tile": spec.tile, "stage": spec.stage, "h": list(spec.h), "n": int(len(ids_o)),
@@ -241,5 +244,5 @@ def run_stage(spec: StageSpec) -> dict:
         "score_sum": float(res.outlier_score.sum()),
         "seconds": time.perf_counter() - t0, "started": started, "finished": time.time(),
     }
-    write_json(summary_path, summary)
+    write_json(summary_path, summary, parents=False)
     return summary

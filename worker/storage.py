@@ -54,10 +54,18 @@ def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
 
 
-def save_array(path: str | os.PathLike, array: np.ndarray) -> None:
-    """Write ``array`` as a ``.npy`` file atomically (temporary name, then rename)."""
+def _folder(path: str | os.PathLike, parents: bool) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if parents:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def save_array(path: str | os.PathLike, array: np.ndarray, *, parents: bool = True) -> None:
+    """Write ``array`` as a ``.npy`` file atomically (temporary name, then rename).
+    With ``parents=False`` the folder must exist (a task never recreates a work
+    directory its caller removed: the write fails instead)."""
+    path = _folder(path, parents)
     tmp = _tmp_name(path)
     try:
         with open(tmp, "wb") as f:
@@ -69,8 +77,7 @@ def save_array(path: str | os.PathLike, array: np.ndarray) -> None:
 
 def save_raw(path: str | os.PathLike, records: np.ndarray) -> None:
     """Write records as a raw binary file atomically (a tile shard)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    path = _folder(path, True)
     tmp = _tmp_name(path)
     try:
         records.tofile(tmp)
@@ -127,10 +134,9 @@ class RowReader:
         return cuts
 
 
-def write_json(path: str | os.PathLike, obj) -> None:
-    """Write ``obj`` as JSON atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+def write_json(path: str | os.PathLike, obj, *, parents: bool = True) -> None:
+    """Write ``obj`` as JSON atomically (``parents`` as for :func:`save_array`)."""
+    path = _folder(path, parents)
     tmp = _tmp_name(path)
     try:
         tmp.write_text(json.dumps(obj, sort_keys=True, allow_nan=True))
@@ -142,8 +148,7 @@ def write_json(path: str | os.PathLike, obj) -> None:
 def write_pickle(path: str | os.PathLike, obj) -> None:
     """Pickle ``obj`` atomically (values of other layers the worker passes through, such
     as the CloudFrame, whose fields it does not depend on)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    path = _folder(path, True)
     tmp = _tmp_name(path)
     try:
         tmp.write_bytes(pickle.dumps(obj))
