@@ -7,7 +7,9 @@ the data root or absolute inside it. A path that resolves outside the root (``..
 absolute path elsewhere, a symlink out) is :class:`~.errors.Forbidden`. The file is
 opened (format and header) and, up to ``scan_points`` points, read whole to refuse
 NaN/Inf coordinates now rather than in the job. Messages name the file as the caller
-named it, never by the server's own paths.
+named it, never by the server's own paths. The checks are the worker's
+(:func:`mrpca.worker.check_input`, :func:`mrpca.core.mrpca.check_point_count`): a file
+accepted here passes the job's own.
 """
 
 from __future__ import annotations
@@ -17,10 +19,11 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from urllib.parse import unquote, urlsplit
 
-import numpy as np
 from mrpca.core import Params
-from mrpca.core.errors import InvalidInput, MRPCAError
-from mrpca.core.io import codec_for, open_reader
+from mrpca.core.errors import MRPCAError
+from mrpca.core.io import codec_for
+from mrpca.core.mrpca import check_point_count
+from mrpca.worker import check_input
 
 from .errors import BadRequest, Forbidden, UploadNotFound
 from .settings import Settings
@@ -40,7 +43,6 @@ MEDIA_TYPES = {
     "off": "application/x-off",
 }
 
-_CHUNK = 1 << 20
 _UPLOAD_PATH = re.compile(r"^/?uploads/([A-Za-z0-9_-]{1,64})/?$")
 
 
@@ -79,40 +81,27 @@ class CloudInfo:
 
 def _restate(exc: MRPCAError, path: Path, shown: str) -> MRPCAError:
     """The same error in the caller's terms (their name for the file, not our path)."""
-    text = str(exc).replace(str(path), shown).replace(path.name, PurePosixPath(shown).name)
+    text = str(exc).replace(str(path), shown)
+    if text.startswith(f"{path.name}: "):  # the worker's messages start with the name
+        text = shown + text[len(path.name):]
+    text = text.replace(path.name, PurePosixPath(shown).name)
     return type(exc)(text)
 
 
 def inspect_cloud(path: Path, shown: str, scan: bool) -> CloudInfo:
     """Open ``path`` (format, header, point count) and, if ``scan``, read every point
-    and refuse NaN/Inf coordinates. Raises UnsupportedFormat, CorruptInput or
-    InvalidInput naming the file as ``shown``."""
+    and refuse NaN/Inf coordinates (:func:`mrpca.worker.check_input`). Raises
+    UnsupportedFormat, CorruptInput or InvalidInput naming the file as ``shown``."""
     try:
-        with open_reader(path) as r:
-            fmt, count = r.format, r.count
-            if not scan:
-                return CloudInfo(fmt, count, False)
-            for start, xyz in r.iter_chunks(_CHUNK):
-                bad = ~np.isfinite(xyz).all(axis=1)
-                if bad.any():
-                    first = start + int(np.flatnonzero(bad)[0])
-                    raise InvalidInput(f"{shown}: {int(bad.sum())} point(s) of a chunk have "
-                                       f"NaN or infinite coordinates (first at index {first})")
+        info = check_input(path, scan=scan)
     except MRPCAError as exc:
         raise _restate(exc, path, shown) from None
-    except OSError as exc:
-        raise InvalidInput(f"{shown}: cannot be read ({exc.strerror or exc})") from None
-    return CloudInfo(fmt, count, True)
+    return CloudInfo(info.format, info.count, info.scanned)
 
 
 def check_count(points: int, params: Params, shown: str) -> None:
-    """Refuse a cloud too small for the neighbourhood size."""
-    if points == 0:
-        raise InvalidInput(f"{shown}: the cloud is empty")
-    need = 4 if params.k == "auto" else params.k + 1
-    if points < need:
-        raise InvalidInput(f"{shown}: the cloud has {points} point(s); K={params.k} needs at "
-                           f"least {need}")
+    """Refuse a cloud too small for the neighbourhood size (the core's rule)."""
+    check_point_count(points, params, shown)
 
 
 @dataclass(frozen=True)

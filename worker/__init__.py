@@ -4,6 +4,7 @@ Public names::
 
     denoise_file, FileResult          a file of any size, streamed in and out
     denoise_tiled, TiledResult        an in-memory cloud, tile by tile (equals mrpca.core.denoise)
+    check_input, InputSummary         a file's checks before a run (readable, count, finite)
     Bounds, Tile, TilePlan, plan_tiles   the tile planner and its box value type
     local_client                      a Client on a fresh local cluster (processes, 127.0.0.1)
     Cancelled, ClusterUnavailable,
@@ -18,6 +19,7 @@ from .api import DEFAULT_TILE_POINTS, FileResult, TiledResult, denoise_file, den
 from .bounds import Bounds
 from .cluster import local_client
 from .errors import Cancelled, ClusterUnavailable, WorkerLost
+from .ingest import InputSummary, check_input
 from .tiling import Tile, TilePlan, plan_tiles
 
 __all__ = [
@@ -26,10 +28,12 @@ __all__ = [
     "ClusterUnavailable",
     "DEFAULT_TILE_POINTS",
     "FileResult",
+    "InputSummary",
     "Tile",
     "TilePlan",
     "TiledResult",
     "WorkerLost",
+    "check_input",
     "denoise_file",
     "denoise_tiled",
     "local_client",

@@ -18,7 +18,14 @@ from mrpca.core.orient import orient_normals
 
 from .cluster import check_worker_count, check_workers, runner_for
 from .graph import Outcome, drive
-from .ingest import Ingested, chunk_points, ingest_array, ingest_file, load_ingested
+from .ingest import (
+    Ingested,
+    check_input,
+    chunk_points,
+    ingest_array,
+    ingest_file,
+    load_ingested,
+)
 from .merge import merge_arrays, merge_file
 from .storage import RunDir, array_identity, file_identity, run_key
 from .tiling import check_split, check_tile_points
@@ -258,14 +265,11 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     -------
     FileResult
     """
-    from mrpca.core.io import open_reader
-
     t0 = time.perf_counter()
     params = params or Params()
     check_options(tile_points, split, halo, workers)
     src, dst = Path(src), Path(dst)
-    with open_reader(src) as r:
-        count = r.count
+    count = check_input(src, params, scan=False).count
     n_tiles_planned = max(1, -(-count // int(tile_points)))
     _check_orient(orient, viewpoint, n_tiles_planned)
     if dst.exists() and dst.resolve() == src.resolve():

@@ -10,7 +10,9 @@ works on.
 passes and never holds more than a chunk and a planning sample: pass 1 reads bounds,
 count and a strided sample (the tile plan is made from the sample); pass 2 computes the
 moments for lambda (and the noise subsample an automatic K is chosen from) and appends
-each chunk's points to their tiles' shards.
+each chunk's points to their tiles' shards. :func:`check_input` is pass 1's checks alone
+(readable, count, finite coordinates, enough points), for a caller that refuses a bad
+file before it starts a job.
 """
 
 from __future__ import annotations
@@ -24,8 +26,10 @@ from pathlib import Path
 import numpy as np
 from mrpca.core import CloudFrame
 from mrpca.core.errors import CorruptInput, InvalidInput
+from mrpca.core.mrpca import check_point_count
 from mrpca.core.noise import sample_stride
 
+from .bounds import Bounds
 from .storage import (
     TILE_DTYPE,
     RunDir,
@@ -38,8 +42,8 @@ from .storage import (
 )
 from .tiling import TilePlan, plan_tiles
 
-__all__ = ["Ingested", "ingest_array", "ingest_file", "load_ingested", "bin_points",
-           "chunk_points"]
+__all__ = ["Ingested", "InputSummary", "check_input", "ingest_array", "ingest_file",
+           "load_ingested", "bin_points", "chunk_points"]
 
 # absolute tie margin of the exactness checks, relative to the cloud's size
 _EPS_REL = 1e-12
@@ -133,42 +137,83 @@ def chunk_points(tile_points: int) -> int:
     return max(1, min(int(tile_points), CHUNK_POINTS))
 
 
-def _check_count(name: str, n: int, params) -> None:
-    # the same rule as mrpca.core.mrpca.validate_points (an automatic K needs 4 points)
-    need = 4 if params.k == "auto" else params.k + 1
-    if n == 0:
-        raise InvalidInput(f"{name}: the cloud is empty")
-    if n < need:
-        raise InvalidInput(f"{name}: the cloud has {n} point(s); K={params.k} needs at least "
-                           f"{need}")
+@dataclasses.dataclass(frozen=True)
+class InputSummary:
+    """What :func:`check_input` found in a point-cloud file."""
+
+    count: int
+    format: str
+    bounds: Bounds | None  # tight box of the coordinates; None when not scanned
+    scanned: bool          # every point was read, and every coordinate is finite
 
 
-def _scan(src: Path, chunk: int, sample_target: int):
-    """Pass 1: count, bounds and a strided sample of the file's points."""
+def _pass1(src: Path, params, *, scan: bool, chunk: int,
+           tile_points: int | None = None) -> tuple[InputSummary, np.ndarray | None]:
+    """Pass 1: the header's count (checked against ``params``), then, if ``scan``, the
+    bounds, the finiteness of every coordinate (counted over the whole file) and, for
+    a run of ``tile_points`` per tile, a strided planning sample."""
     from mrpca.core.io import open_reader
 
-    with open_reader(src) as r:
-        n = r.count
-        stride = max(1, math.ceil(n / max(sample_target, 1)))
-        lo = np.full(3, np.inf)
-        hi = np.full(3, -np.inf)
-        samples = []
-        n_bad, first = 0, -1
-        for start, xyz in r.iter_chunks(chunk):
-            bad = ~np.isfinite(xyz).all(axis=1)
-            if bad.any():  # counted over the whole file, reported after the pass
-                if first < 0:
-                    first = start + int(np.flatnonzero(bad)[0])
-                n_bad += int(bad.sum())
-                continue
-            lo = np.minimum(lo, xyz.min(axis=0))
-            hi = np.maximum(hi, xyz.max(axis=0))
-            samples.append(xyz[(-start) % stride::stride])
+    try:
+        with open_reader(src) as r:
+            n, fmt = r.count, r.format
+            if params is not None:
+                check_point_count(n, params, src.name)
+            if not scan:
+                return InputSummary(n, fmt, None, False), None
+            target = max(SAMPLE_MIN, SAMPLE_PER_TILE * math.ceil(n / tile_points)) \
+                if tile_points else 0
+            stride = max(1, math.ceil(n / target)) if target else 0
+            lo = np.full(3, np.inf)
+            hi = np.full(3, -np.inf)
+            samples = []
+            n_bad, first = 0, -1
+            for start, xyz in r.iter_chunks(chunk):
+                bad = ~np.isfinite(xyz).all(axis=1)
+                if bad.any():  # counted over the whole file, reported after the pass
+                    if first < 0:
+                        first = start + int(np.flatnonzero(bad)[0])
+                    n_bad += int(bad.sum())
+                    continue
+                lo = np.minimum(lo, xyz.min(axis=0))
+                hi = np.maximum(hi, xyz.max(axis=0))
+                if stride:
+                    samples.append(xyz[(-start) % stride::stride])
+    except OSError as exc:
+        raise InvalidInput(f"{src.name}: cannot be read ({exc.strerror or exc})") from None
     if n_bad:
         raise InvalidInput(f"{src.name}: {n_bad} point(s) have NaN or infinite coordinates "
                            f"(first at index {first})")
-    sample = np.concatenate(samples) if samples else np.zeros((0, 3))
-    return n, lo, hi, sample
+    info = InputSummary(n, fmt, Bounds(tuple(lo.tolist()), tuple(hi.tolist())), True)
+    if not stride:
+        return info, None
+    return info, np.concatenate(samples) if samples else np.zeros((0, 3))
+
+
+def check_input(src: str | Path, params=None, *, scan: bool = True) -> InputSummary:
+    """Check a point-cloud file the way :func:`mrpca.worker.denoise_file` does before it
+    starts (its first pass), without denoising.
+
+    Parameters
+    ----------
+    src : path
+    params : mrpca.core.Params, optional
+        when given, the cloud must have enough points for them
+        (:func:`mrpca.core.mrpca.min_points`).
+    scan : bool
+        read every point: the bounds, and refuse NaN/Inf coordinates (counted over the
+        whole file). Without it only the header is read (format and count).
+
+    Returns
+    -------
+    InputSummary
+
+    Raises
+    ------
+    UnsupportedFormat, CorruptInput, InvalidInput
+        naming the file.
+    """
+    return _pass1(Path(src), params, scan=scan, chunk=CHUNK_POINTS)[0]
 
 
 def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
@@ -179,11 +224,8 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
 
     src = Path(src)
     chunk = chunk_points(tile_points)
-    with open_reader(src) as r:
-        n_expected = r.count
-    _check_count(src.name, n_expected, params)
-    n_tiles = max(1, math.ceil(n_expected / tile_points))
-    n, lo, hi, sample = _scan(src, chunk, max(SAMPLE_MIN, SAMPLE_PER_TILE * n_tiles))
+    info, sample = _pass1(src, params, scan=True, chunk=chunk, tile_points=tile_points)
+    n, lo, hi = info.count, info.bounds.lo_array, info.bounds.hi_array
     if (lo == hi).all():
         raise InvalidInput(f"{src.name}: all points are identical: there is no surface to fit")
     origin = 0.5 * (lo + hi)
