@@ -15,18 +15,17 @@ Resume: a job is restarted with the same work folder, where the worker finds eve
 tile-stage it had finished and reuses it. On start the runner requeues the jobs a stop
 left ``accepted`` or ``running``; a shutdown stops running jobs (their state stays
 unfinished) so that the next start resumes them. Dismiss sets the job's cancel event:
-the worker cancels its Dask tasks, and the job's folder is removed once its thread
-has stopped.
+the worker cancels its Dask tasks and returns once none is still executing (a task
+never recreates a removed work folder), and the job's folder is removed once its
+thread has stopped.
 """
 
 from __future__ import annotations
 
-import gc
 import logging
 import math
 import shutil
 import threading
-import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -40,11 +39,6 @@ from .store import JobRecord, JobStore
 __all__ = ["JobRunner"]
 
 log = logging.getLogger("mrpca.service")
-
-#: seconds between two sweeps of dismissed jobs' folders
-SWEEP_S = 1.0
-#: a dismissed job's folder is watched until it has stayed away this long
-SWEEP_FOR_S = 600.0
 
 
 class JobRunner:
@@ -66,10 +60,6 @@ class JobRunner:
         self._lock = threading.RLock()
         self._active: dict[str, threading.Event] = {}
         self._closing = False
-        self._sweep: dict[str, float] = {}  # dismissed job -> when its folder was last seen
-        self._stop = threading.Event()
-        self._sweeper = threading.Thread(target=self._sweep_loop, name="mrpca-sweeper",
-                                         daemon=True)
 
     # -- paths ----------------------------------------------------------------------------
     def job_dir(self, job_id: str) -> Path:
@@ -80,9 +70,7 @@ class JobRunner:
 
     # -- lifecycle ------------------------------------------------------------------------
     def resume(self) -> int:
-        """Queue every job a stop left unfinished, start the sweeper of dismissed jobs'
-        folders; return how many jobs were queued."""
-        self._sweeper.start()
+        """Queue every job a stop left unfinished; return how many were queued."""
         jobs = self.store.unfinished()
         for job in jobs:
             self.store.requeue(job.id, "resumed after a server restart" if job.runs else
@@ -104,9 +92,6 @@ class JobRunner:
             for ev in self._active.values():
                 ev.set()
         self._pool.shutdown(wait=True, cancel_futures=True)
-        self._stop.set()
-        if self._sweeper.is_alive():
-            self._sweeper.join()
 
     def dismiss(self, job_id: str) -> None:
         """Dismiss a job: cancel its run if it has one, remove its files."""
@@ -119,27 +104,8 @@ class JobRunner:
         self._remove(job_id)
 
     def _remove(self, job_id: str) -> None:
-        """Remove a dismissed job's folder, and keep removing it for a while: a task
-        that was already executing when the job was cancelled runs to its end on its
-        worker (a thread cannot be stopped) and writes its outputs again."""
+        """Remove a dismissed job's folder."""
         shutil.rmtree(self.job_dir(job_id), ignore_errors=True)
-        with self._lock:
-            self._sweep[job_id] = time.monotonic()
-
-    def _sweep_loop(self) -> None:
-        while not self._stop.wait(SWEEP_S):
-            with self._lock:
-                jobs = list(self._sweep.items())
-            now = time.monotonic()
-            for job_id, seen in jobs:
-                folder = self.job_dir(job_id)
-                if folder.exists():
-                    shutil.rmtree(folder, ignore_errors=True)
-                    with self._lock:
-                        self._sweep[job_id] = now
-                elif now - seen > SWEEP_FOR_S:
-                    with self._lock:
-                        self._sweep.pop(job_id, None)
 
     # -- one job --------------------------------------------------------------------------
     def _run(self, job_id: str) -> None:
@@ -151,9 +117,6 @@ class JobRunner:
         try:
             self._execute(job_id, cancel)
         finally:
-            # a cancelled run leaves Dask futures in reference cycles (frames of the
-            # Cancelled traceback): until collected, the scheduler keeps their tasks
-            gc.collect()
             with self._lock:
                 self._active.pop(job_id, None)
                 job = self.store.get_job(job_id)

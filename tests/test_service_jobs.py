@@ -16,7 +16,6 @@ from mrpca.core.errors import InvalidInput, InvalidParameters
 from mrpca.service.cli import main
 from mrpca.service.client import Client
 from mrpca.service.errors import AuthError, JobDismissed, JobFailed, JobNotFound
-from mrpca.service.runner import SWEEP_S
 from test_service_serve import DaskCluster, Server, execute, upload, wait_job
 
 KEY = "jobs-test-key"
@@ -243,7 +242,7 @@ def test_dismissing_a_running_job_stops_its_tasks_and_removes_its_files(server, 
     while (folder.exists() or busy()) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not busy(), "the dismissed job's Dask tasks go on"
-    time.sleep(3 * SWEEP_S)  # what a task cancelled while running wrote is swept too
+    time.sleep(3.0)  # a task cancelled while running writes nothing after the job stopped
     assert not folder.exists(), "the dismissed job's files are still there"
     stopped = http.get(f"/jobs/{job_id}").json()
     time.sleep(1.0)
