@@ -242,6 +242,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             lam: float, params: Params, *, ids: np.ndarray | None = None,
             targets: np.ndarray | None = None,
             centre_filter: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+            candidates: np.ndarray | None = None,
             chunk: int | None = None, workers: int = -1) -> IterationResult:
     """One outer MRPCA iteration over ``current`` (M points, local frame).
 
@@ -263,6 +264,10 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     centre_filter : callable(indices, radius) -> bool mask, optional
         which candidate neighbourhoods to solve, from their K-th-neighbour radius; the
         worker uses it to solve only neighbourhoods that reach its tile. Default: all.
+    candidates : (C,) intp, ascending, optional
+        the points that may be centres (default all): only these are queried for their
+        kNN (and passed to ``centre_filter``); the others are neighbours only, with a nan
+        radius. Must include every target.
     """
     current = np.ascontiguousarray(current, dtype=np.float64)
     m = len(current)
@@ -281,8 +286,11 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     iters = np.zeros(m, dtype=np.int32)
     radius = np.full(m, np.nan)
     solved = 0
-    for start in range(0, m, chunk):
-        cand = np.arange(start, min(start + chunk, m))
+    centres = np.arange(m) if candidates is None else np.asarray(candidates, dtype=np.intp)
+    if len(centres) > 1 and not (np.diff(centres) > 0).all():
+        raise ValueError("iterate(): candidates must be ascending indices")
+    for start in range(0, len(centres), chunk):
+        cand = centres[start:start + chunk]
         nbh = index.query(k, cand)
         radius[cand] = nbh.radius
         c, idx = cand, nbh.idx
@@ -298,7 +306,14 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             tol=params.tol, local_scale=params.scale == "local",
             mad_cutoff=None if params.outlier_rule == "lambda" else MAD_CUTOFF,
             engine=params.engine)
-        acc.add(idx, current[c], res.L, res.w * res.w, res.flagged, res.fit, gid[c],
+        import os
+        w2 = res.w * res.w
+        cc = float(os.environ.get("MRPCA_RANGE", "0"))
+        if cc > 0:
+            Y = current[idx] - current[c][:, None, :]
+            z = np.sqrt(((Y - res.L) ** 2).sum(-1)) / np.maximum(res.scale, 1e-300)[:, None]
+            w2 = w2 * np.exp(-(z / cc) ** 2)
+        acc.add(idx, current[c], res.L, w2, res.flagged, res.fit, gid[c],
                 res.normal)
         normals[c] = res.normal
         iters[c] = res.iters

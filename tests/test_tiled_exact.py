@@ -83,11 +83,21 @@ def gap_cloud() -> np.ndarray:
     return np.vstack([dense, sparse])
 
 
-def test_neighbour_balls_reaching_across_a_gap_widen_the_halo(client):
+@pytest.mark.parametrize("first_halo", [
+    # the dense tile's halo holds none of the sparse points
+    pytest.param(0.07, id="none-in-halo"),
+    # it holds the nearest sparse points (1.1 to 1.15), but only in the outer half of
+    # the halo, where no centre is queried (worker.halo.centre_candidates): their balls
+    # reach the dense box, and only the owner's check (a), which asks for twice the
+    # distance, can tell
+    pytest.param(0.15, id="beyond-half-the-halo"),
+])
+def test_neighbour_balls_reaching_across_a_gap_widen_the_halo(client, first_halo):
     pts = gap_cloud()
     params = Params(k=20, iterations=2)
     ref = denoise(pts, params)
-    got = denoise_tiled(pts, params, client, tile_points=len(pts) // 2, split="2d", halo=0.07)
+    got = denoise_tiled(pts, params, client, tile_points=len(pts) // 2, split="2d",
+                        halo=first_halo)
     assert got.tiles == 2 and got.reruns >= 1
     assert_same_result(got, ref, pts)
 

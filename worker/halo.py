@@ -13,6 +13,13 @@ result equals the untiled one when
     ball inside G (else its kNN may be truncated); the task reports the halo its own
     balls need (:func:`halo_needed_own`).
 
+Only the points within ``CENTRE_SHARE`` of the halo (:func:`centre_candidates`) are
+queried for their kNN; the rest of G is context. That loses nothing: a ball reaching
+``box`` from a distance ``d`` beyond a face pokes at least ``2 d`` past it, so where (b)
+holds every solved centre lies within half the halo. A point further out whose ball
+reaches ``box`` is caught by (a), which asks, for a point whose ball reaches a box,
+a halo of ``d / CENTRE_SHARE`` (twice its distance), not just ``d``.
+
 The halo has a width per face of the box (six numbers, ``[lo_x, lo_y, lo_z, hi_x,
 hi_y, hi_z]``): a sparse region on one side of a tile widens that side only. Both
 figures are per face, for the faces are independent (a point is outside ``G`` when it
@@ -28,8 +35,9 @@ import numpy as np
 
 from .bounds import Bounds, distance, grow, within
 
-__all__ = ["TIE", "GROWTH", "INITIAL_FACTOR", "reaches", "in_halo", "halo_needed_own",
-           "halo_needed_by", "border_radius", "shared_faces", "next_halo", "rim_mask"]
+__all__ = ["TIE", "GROWTH", "INITIAL_FACTOR", "CENTRE_SHARE", "reaches", "in_halo",
+           "centre_candidates", "halo_needed_own", "halo_needed_by", "border_radius",
+           "shared_faces", "next_halo", "rim_mask"]
 
 #: relative band on radii within which "reaches" / "inside" are decided conservatively
 TIE = 1e-9
@@ -41,6 +49,8 @@ NEXT_MAX = 3.0
 #: initial halo = INITIAL_FACTOR x the largest K-th-neighbour distance near tile borders
 #: (a ball reaching the tile reaches at most 2 r past its face)
 INITIAL_FACTOR = 2.2
+#: centres are sought within this share of each face's halo width (see the docstring)
+CENTRE_SHARE = 0.5
 
 
 def reaches(box: Bounds, points: np.ndarray, radius: np.ndarray, eps: float) -> np.ndarray:
@@ -52,6 +62,13 @@ def in_halo(box: Bounds, h, points: np.ndarray) -> np.ndarray:
     """Whether each point lies in the tile plus halo ``grow(box, h)`` (``h``: six face
     widths): (N,) bool."""
     return within(grow(box, h), points)
+
+
+def centre_candidates(box: Bounds, h, points: np.ndarray) -> np.ndarray:
+    """Indices (ascending) of the points that may be centres of a ball reaching ``box``
+    in a halo of face widths ``h``: those within ``CENTRE_SHARE * h`` of it."""
+    return np.flatnonzero(within(grow(box, CENTRE_SHARE * np.asarray(h, dtype=np.float64)),
+                                 points))
 
 
 def _ball_excess(box: Bounds, points: np.ndarray, radius: np.ndarray) -> np.ndarray:
@@ -110,13 +127,14 @@ def halo_needed_by(box: Bounds, points: np.ndarray, radius: np.ndarray,
                    eps: float) -> np.ndarray:
     """Check (a), seen from the owner of ``points``: per face, the halo width another
     tile of ``box`` needs so that every one of these points whose ball reaches its box
-    is in its halo, margin included: (6,), 0 when none reaches."""
+    is among its centre candidates (:func:`centre_candidates`), margin included: (6,),
+    0 when none reaches."""
     hit = reaches(box, points, radius, eps)
     if not hit.any():
         return np.zeros(6)
     p = points[hit]
     gap = np.hstack([box.lo_array - p, p - box.hi_array])
-    return np.where(gap > 0, gap + 2.0 * eps, 0.0).max(axis=0)
+    return np.where(gap > 0, (gap + 2.0 * eps) / CENTRE_SHARE, 0.0).max(axis=0)
 
 
 def next_halo(h_used, need) -> np.ndarray:

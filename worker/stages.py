@@ -212,8 +212,9 @@ def run_stage(spec: StageSpec) -> dict:
     def centre_filter(cand: np.ndarray, radius: np.ndarray) -> np.ndarray:
         return halo.reaches(box, pos[cand], radius, spec.eps)
 
+    cand = halo.centre_candidates(box, spec.h, pos)  # the rest of the halo is context
     res = iterate(pos, original, nrm, spec.lam, spec.params, ids=ids, targets=targets,
-                  centre_filter=centre_filter, workers=threads)
+                  centre_filter=centre_filter, candidates=cand, workers=threads)
     boxes = load_array(run.root / spec.boxes, mmap=False)
     cloud = union(Bounds.from_list(b) for b in boxes)
     solved = halo.reaches(box, pos, res.radius, spec.eps)
@@ -235,7 +236,8 @@ def run_stage(spec: StageSpec) -> dict:
     disp = np.linalg.norm(res.positions - pos_o, axis=1)
     summary = {
         "tile": spec.tile, "stage": spec.stage, "h": list(spec.h), "n": int(len(ids_o)),
-        "n_halo": int(len(ids) - len(ids_o)), "n_solved": int(res.n_solved),
+        "n_halo": int(len(ids) - len(ids_o)), "n_queried": int(len(cand)),
+        "n_solved": int(res.n_solved),
         "need_own": need_own.tolist(), "need_fit": need_fit.tolist(), "need_of": need_of,
         "box_next": new_box.to_list(),
         "rim_w": spec.rim_w, "out": run.rel(out_path), "rim": run.rel(rim_path),
