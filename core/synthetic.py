@@ -106,8 +106,9 @@ def from_mesh(surface: TriangleSurface, n: int, *, noise=0.01, noise_kind="norma
 
 def sharp_edges(surface: TriangleSurface, angle_deg: float = 30.0) -> np.ndarray:
     """Mesh edges whose two faces' normals differ by more than ``angle_deg``."""
-    f = surface.faces
-    v = surface.vertices
+    # faces meet where their vertices coincide, whether or not they share indices
+    v, inverse = np.unique(surface.vertices, axis=0, return_inverse=True)
+    f = inverse.reshape(-1)[surface.faces]
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
