@@ -213,6 +213,110 @@ def _fit_quality(Yb, K, m0, m1, m2, n0, n1, n2, scratch):
     return thick / math.sqrt(lo / K)
 
 
+@nb.njit(**_opts)
+def _procrustes(Y, yo, O, S, U, lam, K, max_iter, tol, Lb, outb, normb, iters, b):
+    """Algorithm 1 as the paper writes it, from the start in U (one neighbourhood)."""
+    f_prev = 0.0
+    for it in range(1, max_iter + 1):
+        m0 = m1 = m2 = 0.0
+        for l in range(K):
+            m0 += Y[l, 0] - O[l, 0]
+            m1 += Y[l, 1] - O[l, 1]
+            m2 += Y[l, 2] - O[l, 2]
+        m0 /= K
+        m1 /= K
+        m2 /= K
+        for l in range(K):
+            yo[l, 0] = Y[l, 0] - O[l, 0] - m0
+            yo[l, 1] = Y[l, 1] - O[l, 1] - m1
+            yo[l, 2] = Y[l, 2] - O[l, 2] - m2
+        M00 = M01 = M10 = M11 = M20 = M21 = 0.0
+        for l in range(K):
+            s0 = yo[l, 0] * U[0, 0] + yo[l, 1] * U[1, 0] + yo[l, 2] * U[2, 0]
+            s1 = yo[l, 0] * U[0, 1] + yo[l, 1] * U[1, 1] + yo[l, 2] * U[2, 1]
+            S[l, 0] = s0
+            S[l, 1] = s1
+            M00 += yo[l, 0] * s0
+            M10 += yo[l, 1] * s0
+            M20 += yo[l, 2] * s0
+            M01 += yo[l, 0] * s1
+            M11 += yo[l, 1] * s1
+            M21 += yo[l, 2] * s1
+        a = M00 * M00 + M10 * M10 + M20 * M20
+        bb = M00 * M01 + M10 * M11 + M20 * M21
+        c = M01 * M01 + M11 * M11 + M21 * M21
+        tr = a + c
+        s = math.sqrt(max(a * c - bb * bb, 0.0))
+        if s > _RANK_EPS * tr:
+            t = math.sqrt(a + c + 2.0 * s)
+            f = 1.0 / (s * t)
+            i00, i01, i11 = (c + s) * f, -bb * f, (a + s) * f
+            U[0, 0] = M00 * i00 + M01 * i01
+            U[1, 0] = M10 * i00 + M11 * i01
+            U[2, 0] = M20 * i00 + M21 * i01
+            U[0, 1] = M00 * i01 + M01 * i11
+            U[1, 1] = M10 * i01 + M11 * i11
+            U[2, 1] = M20 * i01 + M21 * i11
+        elif tr > 0.0:
+            if a >= c:
+                l0, l1 = a, bb
+            else:
+                l0, l1 = bb, c
+            nl = math.sqrt(l0 * l0 + l1 * l1)
+            l0, l1 = l0 / nl, l1 / nl
+            r0 = M00 * l0 + M01 * l1
+            r1 = M10 * l0 + M11 * l1
+            r2 = M20 * l0 + M21 * l1
+            nr = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+            r0, r1, r2 = r0 / nr, r1 / nr, r2 / nr
+            p0, p1, p2 = _spread_perp(yo, K, r0, r1, r2)
+            U[0, 0] = r0 * l0 - p0 * l1
+            U[1, 0] = r1 * l0 - p1 * l1
+            U[2, 0] = r2 * l0 - p2 * l1
+            U[0, 1] = r0 * l1 + p0 * l0
+            U[1, 1] = r1 * l1 + p1 * l0
+            U[2, 1] = r2 * l1 + p2 * l0
+        n0 = U[1, 0] * U[2, 1] - U[2, 0] * U[1, 1]
+        n1 = U[2, 0] * U[0, 1] - U[0, 0] * U[2, 1]
+        n2 = U[0, 0] * U[1, 1] - U[1, 0] * U[0, 1]
+        fsum = 0.0
+        for l in range(K):
+            # L = U S + m with the new U and this iteration's S (Algorithm 1's order)
+            q0 = S[l, 0] * U[0, 0] + S[l, 1] * U[0, 1] + m0
+            q1 = S[l, 0] * U[1, 0] + S[l, 1] * U[1, 1] + m1
+            q2 = S[l, 0] * U[2, 0] + S[l, 1] * U[2, 1] + m2
+            Lb[l, 0] = q0
+            Lb[l, 1] = q1
+            Lb[l, 2] = q2
+            r0 = Y[l, 0] - q0
+            r1 = Y[l, 1] - q1
+            r2 = Y[l, 2] - q2
+            nr = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+            lm = lam[l]
+            excess = nr - lm
+            if excess > 0.0:
+                sc = excess / nr
+                O[l, 0] = r0 * sc
+                O[l, 1] = r1 * sc
+                O[l, 2] = r2 * sc
+                outb[l] = True
+                fsum += 0.5 * lm * lm + lm * excess
+            else:
+                O[l, 0] = 0.0
+                O[l, 1] = 0.0
+                O[l, 2] = 0.0
+                outb[l] = False
+                fsum += 0.5 * nr * nr
+        iters[b] = it
+        nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        normb[0] = n0 / nn
+        normb[1] = n1 / nn
+        normb[2] = n2 / nn
+        if it > 1 and abs(f_prev - fsum) <= tol * abs(f_prev):
+            break
+        f_prev = fsum
+
+
 @nb.njit(parallel=True, **_opts)
 def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, mode, canonical,
             max_iter, tol, local_scale, mad_cutoff, L, normal, outlier, iters, fit, scale,
@@ -222,6 +326,8 @@ def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, mo
     for b in nb.prange(B):
         O = np.zeros((K, 3))
         om = np.ones(K)  # irls weights
+        oc = np.zeros(K)  # outlier components along the normal (exact, irls)
+        dd = np.empty(K)  # distances to the plane (residual norms for procrustes)
         yo = np.empty((K, 3))
         S = np.empty((K, 2))
         U = np.empty((3, 2))
@@ -260,7 +366,78 @@ def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, mo
                 U[1, 1] = n2 * u0 - n0 * u2
                 U[2, 1] = n0 * u1 - n1 * u0
         f_prev = 0.0
-        for it in range(1, max_iter + 1):
+        if exact:
+            # exact and irls: planes (m, n); the outlier components are o_l along the
+            # normal of the step that made them, kept as scalars (see rpca.py)
+            on0 = on1 = on2 = 0.0
+            m0 = m1 = m2 = 0.0
+            n0 = n1 = n2 = 0.0
+            for it in range(1, max_iter + 1):
+                sw = 0.0
+                if mode == _IRLS:
+                    for l in range(K):
+                        sw += om[l]
+                if mode == _IRLS and sw >= _OMEGA_SUM_MIN:
+                    # weighted least-squares plane of the majoriser at the last distances
+                    # (too thin weights take the exact step, see rpca._OMEGA_SUM_MIN)
+                    m0 = m1 = m2 = 0.0
+                    for l in range(K):
+                        m0 += om[l] * Y[l, 0]
+                        m1 += om[l] * Y[l, 1]
+                        m2 += om[l] * Y[l, 2]
+                    m0 /= sw
+                    m1 /= sw
+                    m2 /= sw
+                    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+                    for l in range(K):
+                        wl = om[l]
+                        z0, z1, z2 = Y[l, 0] - m0, Y[l, 1] - m1, Y[l, 2] - m2
+                        c00 += wl * z0 * z0
+                        c01 += wl * z0 * z1
+                        c02 += wl * z0 * z2
+                        c11 += wl * z1 * z1
+                        c12 += wl * z1 * z2
+                        c22 += wl * z2 * z2
+                else:
+                    # exact block step: the plane of Y - O
+                    for l in range(K):
+                        yo[l, 0] = Y[l, 0] - oc[l] * on0
+                        yo[l, 1] = Y[l, 1] - oc[l] * on1
+                        yo[l, 2] = Y[l, 2] - oc[l] * on2
+                    m0, m1, m2, c00, c01, c02, c11, c12, c22 = _moments(yo, K)
+                n0, n1, n2, _, _, _ = _frame_sym3(c00, c01, c02, c11, c12, c22, False)
+                fsum = 0.0
+                for l in range(K):
+                    d = (Y[l, 0] - m0) * n0 + (Y[l, 1] - m1) * n1 + (Y[l, 2] - m2) * n2
+                    dd[l] = d
+                    a = abs(d)
+                    lm = lam[l]
+                    if mode == _IRLS:
+                        # next weight: Huber's psi(d)/d, floored so the plane stays defined
+                        om[l] = 1.0 if a <= lm else max(lm / a, _OMEGA_FLOOR)
+                    if a > lm:
+                        oc[l] = d - lm if d > 0.0 else d + lm
+                        fsum += 0.5 * lm * lm + lm * (a - lm)
+                    else:
+                        oc[l] = 0.0
+                        fsum += 0.5 * d * d
+                on0, on1, on2 = n0, n1, n2
+                iters[b] = it
+                if it > 1 and abs(f_prev - fsum) <= tol * abs(f_prev):
+                    break
+                f_prev = fsum
+            nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            n0, n1, n2 = n0 / nn, n1 / nn, n2 / nn
+            normal[b, 0], normal[b, 1], normal[b, 2] = n0, n1, n2
+            for l in range(K):
+                d = dd[l]
+                L[b, l, 0] = Y[l, 0] - d * n0
+                L[b, l, 1] = Y[l, 1] - d * n1
+                L[b, l, 2] = Y[l, 2] - d * n2
+                outlier[b, l] = abs(d) > lam[l]
+        else:
+            _procrustes(Y, yo, O, S, U, lam, K, max_iter, tol, L[b], outlier[b], normal[b],
+                        iters, b)
             m0 = m1 = m2 = 0.0
             for l in range(K):
                 m0 += Y[l, 0] - O[l, 0]
@@ -270,150 +447,14 @@ def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, mo
             m1 /= K
             m2 /= K
             for l in range(K):
-                yo[l, 0] = Y[l, 0] - O[l, 0] - m0
-                yo[l, 1] = Y[l, 1] - O[l, 1] - m1
-                yo[l, 2] = Y[l, 2] - O[l, 2] - m2
-            sw = 0.0
-            if mode == _IRLS:
-                for l in range(K):
-                    sw += om[l]
-            if mode == _IRLS and sw >= _OMEGA_SUM_MIN:
-                # weighted least-squares plane of the majoriser at the last distances (too
-                # thin weights take the exact step below, see rpca._OMEGA_SUM_MIN)
-                m0 = m1 = m2 = 0.0
-                for l in range(K):
-                    m0 += om[l] * Y[l, 0]
-                    m1 += om[l] * Y[l, 1]
-                    m2 += om[l] * Y[l, 2]
-                m0 /= sw
-                m1 /= sw
-                m2 /= sw
-                c00 = c01 = c02 = c11 = c12 = c22 = 0.0
-                for l in range(K):
-                    z0, z1, z2 = Y[l, 0] - m0, Y[l, 1] - m1, Y[l, 2] - m2
-                    wl = om[l]
-                    c00 += wl * z0 * z0
-                    c01 += wl * z0 * z1
-                    c02 += wl * z0 * z2
-                    c11 += wl * z1 * z1
-                    c12 += wl * z1 * z2
-                    c22 += wl * z2 * z2
-                n0, n1, n2, _, _, _ = _frame_sym3(c00, c01, c02, c11, c12, c22, False)
-            elif exact:
-                c00 = c01 = c02 = c11 = c12 = c22 = 0.0
-                for l in range(K):
-                    z0, z1, z2 = yo[l, 0], yo[l, 1], yo[l, 2]
-                    c00 += z0 * z0
-                    c01 += z0 * z1
-                    c02 += z0 * z2
-                    c11 += z1 * z1
-                    c12 += z1 * z2
-                    c22 += z2 * z2
-                n0, n1, n2, _, _, _ = _frame_sym3(c00, c01, c02, c11, c12, c22, False)
-            else:
-                M00 = M01 = M10 = M11 = M20 = M21 = 0.0
-                for l in range(K):
-                    s0 = yo[l, 0] * U[0, 0] + yo[l, 1] * U[1, 0] + yo[l, 2] * U[2, 0]
-                    s1 = yo[l, 0] * U[0, 1] + yo[l, 1] * U[1, 1] + yo[l, 2] * U[2, 1]
-                    S[l, 0] = s0
-                    S[l, 1] = s1
-                    M00 += yo[l, 0] * s0
-                    M10 += yo[l, 1] * s0
-                    M20 += yo[l, 2] * s0
-                    M01 += yo[l, 0] * s1
-                    M11 += yo[l, 1] * s1
-                    M21 += yo[l, 2] * s1
-                a = M00 * M00 + M10 * M10 + M20 * M20
-                bb = M00 * M01 + M10 * M11 + M20 * M21
-                c = M01 * M01 + M11 * M11 + M21 * M21
-                tr = a + c
-                s = math.sqrt(max(a * c - bb * bb, 0.0))
-                if s > _RANK_EPS * tr:
-                    t = math.sqrt(a + c + 2.0 * s)
-                    f = 1.0 / (s * t)
-                    i00, i01, i11 = (c + s) * f, -bb * f, (a + s) * f
-                    U[0, 0] = M00 * i00 + M01 * i01
-                    U[1, 0] = M10 * i00 + M11 * i01
-                    U[2, 0] = M20 * i00 + M21 * i01
-                    U[0, 1] = M00 * i01 + M01 * i11
-                    U[1, 1] = M10 * i01 + M11 * i11
-                    U[2, 1] = M20 * i01 + M21 * i11
-                elif tr > 0.0:
-                    if a >= c:
-                        l0, l1 = a, bb
-                    else:
-                        l0, l1 = bb, c
-                    nl = math.sqrt(l0 * l0 + l1 * l1)
-                    l0, l1 = l0 / nl, l1 / nl
-                    r0 = M00 * l0 + M01 * l1
-                    r1 = M10 * l0 + M11 * l1
-                    r2 = M20 * l0 + M21 * l1
-                    nr = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
-                    r0, r1, r2 = r0 / nr, r1 / nr, r2 / nr
-                    p0, p1, p2 = _spread_perp(yo, K, r0, r1, r2)
-                    U[0, 0] = r0 * l0 - p0 * l1
-                    U[1, 0] = r1 * l0 - p1 * l1
-                    U[2, 0] = r2 * l0 - p2 * l1
-                    U[0, 1] = r0 * l1 + p0 * l0
-                    U[1, 1] = r1 * l1 + p1 * l0
-                    U[2, 1] = r2 * l1 + p2 * l0
-                n0 = U[1, 0] * U[2, 1] - U[2, 0] * U[1, 1]
-                n1 = U[2, 0] * U[0, 1] - U[0, 0] * U[2, 1]
-                n2 = U[0, 0] * U[1, 1] - U[1, 0] * U[0, 1]
-            fsum = 0.0
-            for l in range(K):
-                if exact:
-                    # the original column's distance to the new plane; with S optimised
-                    # jointly, the outlier component lies along the normal (see rpca.py)
-                    d = ((Y[l, 0] - m0) * n0 + (Y[l, 1] - m1) * n1
-                         + (Y[l, 2] - m2) * n2)
-                    q0 = Y[l, 0] - d * n0
-                    q1 = Y[l, 1] - d * n1
-                    q2 = Y[l, 2] - d * n2
-                else:
-                    q0 = S[l, 0] * U[0, 0] + S[l, 1] * U[0, 1] + m0
-                    q1 = S[l, 0] * U[1, 0] + S[l, 1] * U[1, 1] + m1
-                    q2 = S[l, 0] * U[2, 0] + S[l, 1] * U[2, 1] + m2
-                L[b, l, 0] = q0
-                L[b, l, 1] = q1
-                L[b, l, 2] = q2
-                r0 = Y[l, 0] - q0
-                r1 = Y[l, 1] - q1
-                r2 = Y[l, 2] - q2
-                nr = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
-                lm = lam[l]
-                # next irls weight: Huber's psi(d)/d, floored so the weights stay defined
-                if mode == _IRLS:
-                    om[l] = 1.0 if nr <= lm else max(lm / nr, _OMEGA_FLOOR)
-                excess = nr - lm
-                if excess > 0.0:
-                    sc = excess / nr
-                    O[l, 0] = r0 * sc
-                    O[l, 1] = r1 * sc
-                    O[l, 2] = r2 * sc
-                    outlier[b, l] = True
-                    fsum += 0.5 * lm * lm + lm * excess
-                else:
-                    O[l, 0] = 0.0
-                    O[l, 1] = 0.0
-                    O[l, 2] = 0.0
-                    outlier[b, l] = False
-                    fsum += 0.5 * nr * nr
-            iters[b] = it
-            nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-            normal[b, 0] = n0 / nn
-            normal[b, 1] = n1 / nn
-            normal[b, 2] = n2 / nn
-            if it > 1 and abs(f_prev - fsum) <= tol * abs(f_prev):
-                break
-            f_prev = fsum
-        if mad_cutoff > 0.0:
-            cut = mad_cutoff * scale[b]
-            for l in range(K):
                 r0 = Y[l, 0] - L[b, l, 0]
                 r1 = Y[l, 1] - L[b, l, 1]
                 r2 = Y[l, 2] - L[b, l, 2]
-                flagged[b, l] = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) > cut
+                dd[l] = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        if mad_cutoff > 0.0:
+            cut = mad_cutoff * scale[b]
+            for l in range(K):
+                flagged[b, l] = abs(dd[l]) > cut
         else:
             for l in range(K):
                 flagged[b, l] = outlier[b, l]
