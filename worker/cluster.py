@@ -84,7 +84,10 @@ def local_client(workers: int | None = None, *, set_as_default: bool = True):
 
     n = workers or os.cpu_count() or 1
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR) as cluster, \
+                      # CRITICAL: a worker's heartbeat racing the shutdown logs a
+                      # CommClosedError traceback at ERROR; task errors reach us anyway,
+                      # through the futures
+                      dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL) as cluster, \
             Client(cluster, set_as_default=set_as_default) as c:
         yield c
 
