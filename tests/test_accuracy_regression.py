@@ -54,3 +54,38 @@ def test_default_beats_iterated_pca_projection_on_planes_150_at_1_percent():
     assert mrpca <= 0.9 * pca, (
         f"default MRPCA RMSE {mrpca * 1e3:.2f}e-3 d_bb is not <= 0.9 x the best iterated "
         f"PCA projection {pca * 1e3:.2f}e-3 d_bb ({setting})")
+
+
+def _edge_rmse_dbb(cloud, points: np.ndarray) -> float:
+    from mrpca.core.synthetic import crease_distance
+
+    near = crease_distance(cloud.clean, cloud.creases) < 2 * cloud.sigma
+    return metrics.rmse(cloud.surface.distance(points[near])) / cloud.d_bb
+
+
+@pytest.mark.slow
+def test_default_keeps_the_crease_and_wins_at_2_percent_noise():
+    """The two rows where a faithful MRPCA lost (DESIGN): the crease at 1% (CGAL bilateral's
+    edge RMSE was 2.09e-3 d_bb in the issue, 1.39e-3 in our sweep) and 2% noise (WLOP
+    1.72e-3); the default measured 1.28e-3 and 1.42e-3."""
+    one = make_cloud(Case("planes150", n=20_000, noise_kind="normal", sigma=0.01))
+    edge = _edge_rmse_dbb(one, denoise(one.points, Params()).positions)
+    assert edge <= 1.5e-3, f"edge RMSE at 1% noise {edge * 1e3:.2f}e-3 d_bb > 1.5e-3"
+    two = make_cloud(Case("planes150", n=20_000, noise_kind="normal", sigma=0.02))
+    rmse = _rmse_dbb(two, denoise(two.points, Params()).positions)
+    assert rmse <= 1.6e-3, f"RMSE at 2% noise {rmse * 1e3:.2f}e-3 d_bb > 1.6e-3 (WLOP: 1.72)"
+
+
+@pytest.mark.slow
+def test_default_on_fandisk_beats_the_best_classical_filter():
+    """fandisk (a CAD part with creases and curved blends), 20K points, 1% noise along the
+    normals: the best baseline of the sweep (Open3D Taubin) leaves 3.15e-3 d_bb; the default
+    measured 2.85e-3."""
+    from benchmarks.datasets import DataUnavailable  # noqa: E402
+
+    try:
+        cloud = make_cloud(Case("fandisk", n=20_000, noise_kind="normal", sigma=0.01))
+    except DataUnavailable as exc:
+        pytest.skip(f"mesh data not available: {exc}")
+    rmse = _rmse_dbb(cloud, denoise(cloud.points, Params()).positions)
+    assert rmse <= 3.1e-3, f"fandisk RMSE {rmse * 1e3:.2f}e-3 d_bb > 3.1e-3 (Taubin: 3.15)"
