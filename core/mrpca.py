@@ -306,14 +306,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             tol=params.tol, local_scale=params.scale == "local",
             mad_cutoff=None if params.outlier_rule == "lambda" else MAD_CUTOFF,
             engine=params.engine)
-        import os
-        w2 = res.w * res.w
-        cc = float(os.environ.get("MRPCA_RANGE", "0"))
-        if cc > 0:
-            Y = current[idx] - current[c][:, None, :]
-            z = np.sqrt(((Y - res.L) ** 2).sum(-1)) / np.maximum(res.scale, 1e-300)[:, None]
-            w2 = w2 * np.exp(-(z / cc) ** 2)
-        acc.add(idx, current[c], res.L, w2, res.flagged, res.fit, gid[c],
+        acc.add(idx, current[c], res.L, res.w * res.w, res.flagged, res.fit, gid[c],
                 res.normal)
         normals[c] = res.normal
         iters[c] = res.iters
