@@ -487,6 +487,42 @@ def _verdict(rows: Sequence[dict], method: str) -> str:
     return "\n".join(lines) if lines else f"- {method} is ahead of every baseline in every row"
 
 
+def scorecard(rows: Sequence[dict], method: str = "mrpca") -> str:
+    """A Markdown table: per figure, in how many rows ``method`` is ahead of every baseline
+    present, the geometric mean and the worst of its figure over the best baseline's, and
+    in how many rows it is ahead of each baseline alone."""
+    by_case: dict[str, list[dict]] = {}
+    for r in rows:
+        if "error" not in r:
+            by_case.setdefault(r["label"], []).append(r)
+    names = [b for b in BASELINES if any(r["method"] == b for r in rows)]
+    head = ["figure", "ahead of all", "vs best: geo-mean", "vs best: worst",
+            *(f"ahead of {b}" for b in names)]
+    lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
+    for fig in ("rmse", "chamfer", "edge_rmse", "punet_cd", "punet_p2m"):
+        n = wins = 0
+        logs: list[float] = []
+        each = dict.fromkeys(names, 0)
+        seen = dict.fromkeys(names, 0)
+        for rs in by_case.values():
+            mine = next((r for r in rs if r["method"] == method), None)
+            base = {r["method"]: r[fig] for r in rs
+                    if r["method"] in BASELINES and r.get(fig) is not None}
+            if mine is None or mine.get(fig) is None or not base:
+                continue
+            n += 1
+            wins += mine[fig] < min(base.values())
+            logs.append(math.log(mine[fig] / min(base.values())))
+            for b, v in base.items():
+                seen[b] += 1
+                each[b] += mine[fig] < v
+        if n:
+            lines.append(f"| {fig} | {wins}/{n} | {math.exp(sum(logs) / n):.3f} | "
+                         f"{math.exp(max(logs)):.2f} | "
+                         + " | ".join(f"{each[b]}/{seen[b]}" for b in names) + " |")
+    return "\n".join(lines)
+
+
 # -- the command line ---------------------------------------------------------------------
 def run(cases: Sequence[D.Case], methods: Sequence[str], candidate: Params | None = None,
         log=print, cached_only: bool = False) -> list[dict]:
@@ -517,13 +553,14 @@ def run(cases: Sequence[D.Case], methods: Sequence[str], candidate: Params | Non
     return rows
 
 
-def write_reports(rows: Sequence[dict], stem: str, command: str) -> tuple[Path, Path]:
-    """docs/benchmarks/<stem>.json and .md."""
+def write_reports(rows: Sequence[dict], stem: str, command: str,
+                  meta: dict | None = None) -> tuple[Path, Path]:
+    """docs/benchmarks/<stem>.json and .md (``meta``: a re-rendered report's own)."""
     OUT_DIR.mkdir(parents=True, exist_ok=True)
-    meta = dict(command=command, units="distances in 1e-3 * d_bb; normal error in degrees; "
-                "time in seconds", python=platform.python_version(),
-                machine=platform.machine(), cpus=os.cpu_count(),
-                generated=time.strftime("%Y-%m-%d"))
+    meta = meta or dict(command=command, units="distances in 1e-3 * d_bb; normal error in "
+                        "degrees; time in seconds", python=platform.python_version(),
+                        machine=platform.machine(), cpus=os.cpu_count(),
+                        generated=time.strftime("%Y-%m-%d"))
     jpath, mpath = OUT_DIR / f"{stem}.json", OUT_DIR / f"{stem}.md"
     jpath.write_text(json.dumps({"meta": meta, "rows": list(rows)}, indent=1, default=float))
     titles = dict(rmse="RMSE to the true surface", chamfer="Chamfer distance",
@@ -542,7 +579,12 @@ def write_reports(rows: Sequence[dict], stem: str, command: str) -> tuple[Path, 
                   markdown_table(pu, "punet_cd"), "",
                   "## PU-Net protocol: P2M (squared, x1e4)", "", markdown_table(pu, "punet_p2m"),
                   ""]
-    parts += ["## Where mrpca (default) is not ahead", "", _verdict(rows, "mrpca"), ""]
+    parts += ["## Scorecard of mrpca (default)", "",
+              "Rows counted where the figure exists; a ratio below 1 is ahead of the best "
+              "baseline of the row (each baseline at its best setting for that row or its "
+              "transferred setting, mrpca at its one default).", "",
+              scorecard(rows, "mrpca"), "",
+              "## Where mrpca (default) is not ahead", "", _verdict(rows, "mrpca"), ""]
     if any(r["method"] == "mrpca_candidate" for r in rows):
         parts += ["## Where the candidate is not ahead", "",
                   _verdict(rows, "mrpca_candidate"), ""]
@@ -567,7 +609,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--no-write", action="store_true", help="print only")
     ap.add_argument("--cached-only", action="store_true",
                     help="leave out baseline rows that are not cached instead of running them")
+    ap.add_argument("--render", action="store_true",
+                    help="rewrite the report's Markdown from its JSON (no method runs)")
     args = ap.parse_args(argv)
+    if args.render:
+        stem = args.out or ("accuracy" if args.full else "accuracy-punet" if args.punet
+                            else "accuracy-quick")
+        src = OUT_DIR / f"{stem}.json"
+        if not src.is_file():
+            ap.error(f"no report to render: {src.relative_to(REPO)} does not exist")
+        report = json.loads(src.read_text())
+        for p in write_reports(report["rows"], stem, report["meta"]["command"],
+                               report["meta"]):
+            print(f"wrote {p.relative_to(REPO)}", file=sys.stderr)
+        return 0
 
     cases = full_cases() if args.full or args.only else (
         punet_cases() if args.punet else quick_cases())

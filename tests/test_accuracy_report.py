@@ -1,0 +1,61 @@
+"""The accuracy report's scorecard and its re-rendering from JSON.
+
+The scorecard is how a reader sees, in one table, how often the default MRPCA is ahead of
+the classical filters; a miscount there would misreport the benchmark.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+import pytest
+from conftest import REPO
+
+sys.path.insert(0, str(REPO))  # the benchmarks folder is not an installed package
+
+from benchmarks import accuracy as A  # noqa: E402
+
+
+def _row(label, method, rmse, edge=None):
+    return dict(label=label, case=label, method=method, setting={}, rmse=rmse, chamfer=rmse,
+                edge_rmse=edge, seconds=0.0, normal_deg=1.0)
+
+
+ROWS = [
+    _row("a", "input", 10.0, 9.0), _row("a", "mrpca", 1.0, 2.0),
+    _row("a", "cgal_jet", 2.0, 1.0), _row("a", "o3d_taubin", 4.0, 4.0),
+    _row("b", "input", 10.0), _row("b", "mrpca", 3.0),
+    _row("b", "cgal_jet", 1.5), _row("b", "o3d_taubin", 6.0),
+]
+
+
+def _cells(table: str, figure: str) -> list[str]:
+    line = next(ln for ln in table.splitlines() if ln.startswith(f"| {figure} |"))
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
+def test_scorecard_counts_rows_ahead_and_ratios_to_the_best_baseline():
+    table = A.scorecard(ROWS)
+    head = [c.strip() for c in table.splitlines()[0].strip("|").split("|")]
+    assert head[-2:] == ["ahead of cgal_jet", "ahead of o3d_taubin"]
+    fig, ahead, geo, worst, jet, taubin = _cells(table, "rmse")
+    assert ahead == "1/2"                                   # a: 1 < 2; b: 3 > 1.5
+    assert float(geo) == pytest.approx(math.sqrt(0.5 * 2.0), abs=1e-3)
+    assert float(worst) == pytest.approx(2.0)
+    assert (jet, taubin) == ("1/2", "2/2")
+    # edge RMSE exists in one row only, and there mrpca (2.0) is behind cgal_jet (1.0)
+    assert _cells(table, "edge_rmse")[1:3] == ["0/1", "2.000"]
+
+
+def test_render_rewrites_the_markdown_and_keeps_the_json(tmp_path, monkeypatch):
+    monkeypatch.setattr(A, "OUT_DIR", tmp_path)
+    meta = dict(command="python -m benchmarks.accuracy --quick", generated="2000-01-01")
+    (tmp_path / "accuracy-quick.json").write_text(json.dumps({"meta": meta, "rows": ROWS}))
+    A.write_reports(ROWS, "accuracy-quick", meta["command"], meta)
+    saved = json.loads((tmp_path / "accuracy-quick.json").read_text())
+    assert saved["meta"] == meta
+    md = (tmp_path / "accuracy-quick.md").read_text()
+    assert "## Scorecard of mrpca (default)" in md
+    assert "- b: behind on rmse (2.00x the best baseline)" in md
