@@ -52,6 +52,11 @@ __all__ = [
 ]
 
 
+#: output normals (normal_source="best"): a point keeps its own neighbourhood's normal
+#: unless the best-fitting neighbourhood containing it is this many times thinner
+OWN_FIT_FACTOR = 4.0
+
+
 @dataclass
 class IterationStats:
     """Figures of one outer iteration."""
@@ -77,8 +82,14 @@ class DenoiseResult:
     positions : (N, 3) float64
         denoised points, in the input's frame and order.
     normals : (N, 3) float64
-        unit normals of the last iteration's local planes (unoriented unless
-        :func:`mrpca.core.orient_normals` is applied).
+        unit normals of each point's own neighbourhood plane in the last iteration
+        (unoriented unless :func:`mrpca.core.orient_normals` is applied). With
+        ``normal_source='best'`` the best-fitting neighbourhood's normal steers the
+        weights of eq. (2) between iterations but is the output only where it fits more
+        than ``OWN_FIT_FACTOR`` (4) times better than the point's own (next to a crease,
+        an outlier): on curved surfaces it is off by the angle between that
+        neighbourhood's centre and the point (mean normal error, sphere at 2% noise:
+        9.98 deg as the output, 4.58 with this rule; docs/algorithm.md).
     outlier_score : (N,) float64
         fraction of the neighbourhoods containing the point that flag it as an outlier
         (0 = never, 1 = always), by ``params.outlier_rule``: 'mad', the first iteration's
@@ -107,7 +118,9 @@ class IterationResult:
     """Output of one outer iteration for the requested target points."""
 
     positions: np.ndarray      # (T, 3) new positions of the targets
-    normals: np.ndarray        # (T, 3) normals of the targets' own neighbourhoods
+    normals: np.ndarray        # (T, 3) normals for the next iteration's weights (eq. 2):
+    #                            the best-fitting neighbourhood's for normal_source="best"
+    own_normals: np.ndarray    # (T, 3) normals of the targets' own neighbourhoods
     outlier_score: np.ndarray  # (T,)
     rpca_iters: np.ndarray     # (T,) RPCA iterations of the targets' own neighbourhoods
     radius: np.ndarray         # (M,) K-th-neighbour distance of every candidate (nan if none)
@@ -285,6 +298,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     normals = np.full((m, 3), np.nan)
     iters = np.zeros(m, dtype=np.int32)
     radius = np.full(m, np.nan)
+    own_fit = np.full(m, np.inf)
     solved = 0
     centres = np.arange(m) if candidates is None else np.asarray(candidates, dtype=np.intp)
     if len(centres) > 1 and not (np.diff(centres) > 0).all():
@@ -309,6 +323,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         acc.add(idx, current[c], res.L, res.w * res.w, res.flagged, res.fit, gid[c],
                 res.normal)
         normals[c] = res.normal
+        own_fit[c] = res.fit
         iters[c] = res.iters
 
     t = np.asarray(targets)
@@ -318,9 +333,15 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         raise RuntimeError("internal error: a target's own neighbourhood was not solved")
     score = np.divide(acc.n_out[t], acc.n_mem[t], out=np.zeros(len(t)),
                       where=acc.n_mem[t] > 0)
+    own = normals[t]
     if acc.best:
+        # a point's own plane, unless a neighbourhood containing it fits far better (a
+        # crease, an outlier's blob of a neighbourhood): see DenoiseResult.normals
+        better = acc.best_fit[t] * OWN_FIT_FACTOR < own_fit[t]
+        own = np.where(better[:, None], acc.best_normal[t], own)
         normals = acc.best_normal
-    return IterationResult(positions=pos, normals=normals[t], outlier_score=score,
+    return IterationResult(positions=pos, normals=normals[t], own_normals=own,
+                           outlier_score=score,
                            rpca_iters=iters[t], radius=radius, n_solved=solved)
 
 
@@ -383,6 +404,6 @@ def denoise(points, params: Params | None = None, *,
         if progress is not None:
             progress(it, params.iterations, st)
     assert res is not None
-    return DenoiseResult(positions=current + origin, normals=normals,
+    return DenoiseResult(positions=current + origin, normals=res.own_normals,
                          outlier_score=score, stats=stats, lam=frame.lam,
                          params=params, frame=frame)

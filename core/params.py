@@ -89,10 +89,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "radius, rotation invariant) or 'local' (λ = λ0 × each neighbourhood's robust "
               "residual scale, 1.4826 × median distance to its PCA plane)",
               choices=("rms", "bbox", "local")),
-    ParamSpec("normal_source", "n̂", str, "best", "which neighbourhood gives a point its normal "
-              "(used in eq. (2) and output): 'centre' (the paper: the one centred at the point) "
-              "or 'best' (the best-fitting neighbourhood that contains the point, which keeps "
-              "normals sharp next to creases)", choices=("centre", "best")),
+    ParamSpec("normal_source", "n̂", str, "best", "which neighbourhood gives a point the normal "
+              "eq. (2) weighs with: 'centre' (the paper: the one centred at the point) or "
+              "'best' (the best-fitting neighbourhood that contains the point, which keeps "
+              "normals sharp next to creases; output normals are then the point's own "
+              "neighbourhood's unless the best fits 4x better)", choices=("centre", "best")),
     ParamSpec("outlier_rule", "", str, "mad", "what the outlier score counts, per point, over "
               "the neighbourhoods containing it: 'mad' (first iteration, on the input: residual "
               "above 3.5 robust residual scales of the neighbourhood) or 'lambda' (the paper: "

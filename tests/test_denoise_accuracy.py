@@ -18,3 +18,28 @@ def test_default_denoising_cuts_the_error_of_two_planes_fivefold(angle):
     # denoising must not buy its RMSE by collapsing or tearing the sampling
     sample, _ = cloud.surface.sample(20000, np.random.default_rng(1))
     assert metrics.chamfer(result.positions, sample) <= metrics.chamfer(cloud.points, sample)
+
+
+def _normal_error_deg(normals: np.ndarray, truth: np.ndarray) -> float:
+    cos = np.abs((normals * truth).sum(1)) / np.linalg.norm(normals, axis=1)
+    return float(np.degrees(np.arccos(np.minimum(cos, 1.0))).mean())
+
+
+def test_output_normals_follow_a_curved_surface():
+    """The output normal is the point's own plane's, not the best-fitting neighbourhood's
+    (which can be centred K points away: 6.7 deg mean error on this sphere)."""
+    cloud = synthetic.sphere(20000, noise=0.01, seed=0)
+    result = denoise(cloud.points, Params())
+    err = _normal_error_deg(result.normals, cloud.normals)
+    assert err <= 3.0, f"mean normal error {err:.2f} deg"
+
+
+def test_output_normals_stay_sharp_at_a_crease():
+    """Within 0.02 of the crease the faces' normals are 30 deg apart, so a blend of both is
+    15 deg off. Measured: 8.5 deg with the output rule, 11.0 with the best-fitting
+    neighbourhood's normal everywhere, 12.4 with the paper's (the centre's)."""
+    cloud = synthetic.two_planes(20000, 150.0, noise=0.01, seed=0)
+    result = denoise(cloud.points, Params())
+    near = synthetic.crease_distance(cloud.clean, cloud.creases) <= 0.02
+    err = _normal_error_deg(result.normals[near], cloud.normals[near])
+    assert err <= 10.0, f"mean normal error next to the crease {err:.2f} deg"

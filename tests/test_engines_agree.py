@@ -83,6 +83,7 @@ def test_engines_agree_on_a_duplicate_cluster_larger_than_k(solver, init):
     # across it: the normal of such a needle is ill-conditioned and the two engines'
     # rounding moves it by up to ~6e-6 (measured), harmlessly for the positions. The
     # slab's other points (1..499; point 0 is the one copied) agree far better, though one
-    # whose neighbourhood holds most of the cluster inherits some of it (1.4e-8 measured).
-    assert sign_free_gap(a.normals[1:500], b.normals[1:500]) <= 1e-7
+    # whose own neighbourhood holds 19 of the 20 points in the cluster (point 51: its output
+    # normal is that near-needle's) inherits some of it (5e-7 measured).
+    assert sign_free_gap(a.normals[1:500], b.normals[1:500]) <= 1e-6
     assert sign_free_gap(a.normals, b.normals) <= 1e-4

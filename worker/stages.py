@@ -226,8 +226,11 @@ def run_stage(spec: StageSpec) -> dict:
 
     out = np.zeros(len(ids_o), OUT_DTYPE)
     score = score_o if spec.keep_score and score_o is not None else res.outlier_score
-    out["id"], out["xyz"], out["normal"], out["score"] = (ids_o, res.positions, res.normals,
-                                                          score)
+    # the last stage's normals are the output's: each point's own neighbourhood's (the
+    # best-fitting ones steer the weights of a next stage only; see DenoiseResult)
+    last = spec.stage == spec.params.iterations
+    out["id"], out["xyz"], out["score"] = ids_o, res.positions, score
+    out["normal"] = res.own_normals if last else res.normals
     new_box = of_points(res.positions)
     summary_path, out_path, rim_path = run.output(spec.stage, spec.tile, spec.h)
     save_array(out_path, out, parents=False)  # the driver made the stage's folder
