@@ -27,8 +27,13 @@ from scipy.spatial import cKDTree
 
 __all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "auto_k", "MAX_SAMPLE"]
 
-#: at most this many points are used for the estimate
-MAX_SAMPLE = 60_000
+#: at most this many points are used for the estimate. The subsample must stay dense:
+#: its smallest scale (16 sample points) covers 16 x stride points of the cloud, and once
+#: that patch is wide enough to see the terrain's relief the "noise" is the relief. On the
+#: synthetic aerial terrain of benchmarks/scale.py a stride of 334 (2e7 points, 60K
+#: sampled) measured sigma = 1.8 (true 0.05) and chose K = 303; strides up to 34 measure
+#: it within 10%. 1M points (24 MB) keeps the stride at 20 for 2e7 points.
+MAX_SAMPLE = 1_000_000
 #: at most this many of them serve as neighbourhood centres
 MAX_CENTRES = 6_000
 #: neighbourhood scales tried, smallest first
