@@ -595,6 +595,15 @@ def write_reports(rows: Sequence[dict], stem: str, command: str,
     return jpath, mpath
 
 
+def _report_stem(args: argparse.Namespace) -> str:
+    """The report a run with these options writes (and ``--render`` rewrites)."""
+    if args.out:
+        return args.out
+    stem = ("accuracy" if args.full else "accuracy-punet" if args.punet
+            else "accuracy-only" if args.only else "accuracy-quick")
+    return stem + "-candidate" if args.mrpca_params else stem
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.accuracy", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -613,8 +622,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="rewrite the report's Markdown from its JSON (no method runs)")
     args = ap.parse_args(argv)
     if args.render:
-        stem = args.out or ("accuracy" if args.full else "accuracy-punet" if args.punet
-                            else "accuracy-quick")
+        stem = _report_stem(args)
         src = OUT_DIR / f"{stem}.json"
         if not src.is_file():
             ap.error(f"no report to render: {src.relative_to(REPO)} does not exist")
@@ -646,10 +654,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(text_table(rows, fig), end="\n\n")
     print(f"{len(rows)} rows in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     if not args.no_write:
-        stem = args.out or ("accuracy" if args.full else "accuracy-punet" if args.punet
-                            else "accuracy-only" if args.only else "accuracy-quick")
-        if candidate is not None and not args.out:
-            stem += "-candidate"
+        stem = _report_stem(args)
         cmd = "python -m benchmarks.accuracy " + " ".join(
             sys.argv[1:] if argv is None else argv)
         for p in write_reports(rows, stem, cmd.strip()):
