@@ -213,19 +213,23 @@ def _fit_quality(Yb, K, m0, m1, m2, n0, n1, n2, scratch):
     return thick / math.sqrt(lo / K)
 
 
+@nb.njit(inline="always", **_opts)
+def _mean_difference(Y, O, K):
+    """The mean of the columns of Y - O (the plane's centre m in Algorithm 1)."""
+    m0 = m1 = m2 = 0.0
+    for l in range(K):
+        m0 += Y[l, 0] - O[l, 0]
+        m1 += Y[l, 1] - O[l, 1]
+        m2 += Y[l, 2] - O[l, 2]
+    return m0 / K, m1 / K, m2 / K
+
+
 @nb.njit(**_opts)
 def _procrustes(Y, yo, O, S, U, lam, K, max_iter, tol, Lb, outb, normb, iters, b):
     """Algorithm 1 as the paper writes it, from the start in U (one neighbourhood)."""
     f_prev = 0.0
     for it in range(1, max_iter + 1):
-        m0 = m1 = m2 = 0.0
-        for l in range(K):
-            m0 += Y[l, 0] - O[l, 0]
-            m1 += Y[l, 1] - O[l, 1]
-            m2 += Y[l, 2] - O[l, 2]
-        m0 /= K
-        m1 /= K
-        m2 /= K
+        m0, m1, m2 = _mean_difference(Y, O, K)
         for l in range(K):
             yo[l, 0] = Y[l, 0] - O[l, 0] - m0
             yo[l, 1] = Y[l, 1] - O[l, 1] - m1
@@ -438,14 +442,7 @@ def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, mo
         else:
             _procrustes(Y, yo, O, S, U, lam, K, max_iter, tol, L[b], outlier[b], normal[b],
                         iters, b)
-            m0 = m1 = m2 = 0.0
-            for l in range(K):
-                m0 += Y[l, 0] - O[l, 0]
-                m1 += Y[l, 1] - O[l, 1]
-                m2 += Y[l, 2] - O[l, 2]
-            m0 /= K
-            m1 /= K
-            m2 /= K
+            m0, m1, m2 = _mean_difference(Y, O, K)
             for l in range(K):
                 r0 = Y[l, 0] - L[b, l, 0]
                 r1 = Y[l, 1] - L[b, l, 1]
