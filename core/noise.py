@@ -15,6 +15,18 @@ the file once to collect those points, measure exactly the same thing:
   plane, sqrt(lambda_3 / K), at the smallest scale where the neighbourhood is flat (its
   radius at least :data:`FLATNESS` times that thickness). Curvature and creases inflate
   the thickness of some neighbourhoods; the median ignores them.
+
+Where a cloud is sparse for its noise (thin parts only a few spacings across, noise near
+the spacing), its neighbourhoods never look flat before they span whole parts and the
+rule above reads the parts' thickness as noise. A second measurement holds the sample
+against a flat noisy plane instead (:func:`flat_profile`, tabulated below): the ratio
+sigma/h is read off the smallest scale whose thickness-to-radius ratio still depends on it,
+and the **crossing** scale is where the cloud's median thickness first exceeds the flat
+plane's by :data:`CROSSING_EXCESS`: past it, the surface's shape, not the noise, makes the
+neighbourhoods thick. The automatic K stays below :data:`CROSSING_FRACTION` of it. On the
+PU-Net protocol's chair (10K points, 1% noise) this is K = 20 instead of 128 (RMSE 7.06 ->
+2.89 in 1e-3 d_bb), on fandisk at 1% K = 43 instead of 64 (2.85 -> 2.57; docs/algorithm.md,
+step 7).
 """
 
 from __future__ import annotations
@@ -25,7 +37,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "auto_k", "MAX_SAMPLE"]
+__all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "auto_k", "flat_profile",
+           "MAX_SAMPLE"]
 
 #: at most this many points are used for the estimate. The subsample must stay dense:
 #: its smallest scale (16 sample points) covers 16 x stride points of the cloud, and once
@@ -42,6 +55,89 @@ SCALES = (16, 32, 64, 128, 256, 512)
 FLATNESS = 4.0
 #: K = K_REF * (sigma / h) ** K_EXPONENT, clipped to [K_MIN, K_MAX] (docs/algorithm.md)
 K_REF, K_EXPONENT, K_MIN, K_MAX = 100.0, 0.85, 20, 400
+#: the scales of the flat-plane comparison (those of the table below)
+MODEL_SCALES = (8, 16, 32, 64, 128, 256, 512)
+#: sigma/h is read at the first scale where d log(t/R) / d log(sigma/h) is at least this
+#: (at smaller scales a noisy neighbourhood is a ball whatever the noise: t/R saturates)
+MIN_SENSITIVITY = 0.3
+#: the crossing: the cloud's median thickness this many times the flat plane's
+CROSSING_EXCESS = 1.25
+#: the automatic K is at most this fraction of the crossing scale (full-cloud points)
+CROSSING_FRACTION = 0.2
+
+# The flat noisy plane, h = 1: points uniform on a plane (200K, density 1), Gaussian noise
+# of the ratio's sigma along the normal; medians over 8000 centres away from the border of
+# the RMS thickness sqrt(lambda_3) and of the distance to the K-th neighbour, for K in
+# MODEL_SCALES. Made by flat_profile(ratio) (tests/test_noise_estimate.py checks it).
+_FLAT_RATIOS = (
+    0, 0.025, 0.0315, 0.0397, 0.05, 0.0629, 0.0793, 0.0998, 0.1257, 0.1584, 0.1995, 0.2513,
+    0.3165, 0.3986, 0.5021, 0.6325, 0.7966, 1.0034, 1.2638, 1.5919, 2.0051, 2.5255, 3.1811,
+    4.0068, 5.0468, 6.3568, 8.0068, 10.0851, 12.7028, 16,
+)
+_FLAT_THICKNESS = (  # median RMS thickness / h, one row per ratio, one column per scale
+    (0, 0, 0, 0, 0, 0, 0),
+    (0.01934, 0.02213, 0.02352, 0.02426, 0.02461, 0.02479, 0.02488),
+    (0.0242, 0.02786, 0.02962, 0.03063, 0.03107, 0.03131, 0.03142),
+    (0.03044, 0.03513, 0.03745, 0.03849, 0.03911, 0.03935, 0.03951),
+    (0.03813, 0.04414, 0.04703, 0.04856, 0.04924, 0.04968, 0.04984),
+    (0.04855, 0.05576, 0.05948, 0.06119, 0.06205, 0.0625, 0.06274),
+    (0.06148, 0.07047, 0.07498, 0.07731, 0.07849, 0.07911, 0.07924),
+    (0.07655, 0.08789, 0.09412, 0.09713, 0.09844, 0.0991, 0.09954),
+    (0.09605, 0.111, 0.1187, 0.1221, 0.1241, 0.125, 0.1254),
+    (0.1197, 0.1392, 0.1486, 0.1531, 0.1556, 0.1568, 0.1575),
+    (0.1494, 0.1743, 0.1866, 0.1926, 0.1957, 0.1973, 0.1979),
+    (0.185, 0.2194, 0.2356, 0.2445, 0.2484, 0.2503, 0.2511),
+    (0.226, 0.2732, 0.296, 0.3063, 0.312, 0.3146, 0.3162),
+    (0.2742, 0.3397, 0.3695, 0.3843, 0.3916, 0.3952, 0.3968),
+    (0.3175, 0.415, 0.4609, 0.4821, 0.4926, 0.4979, 0.501),
+    (0.3654, 0.499, 0.5681, 0.6013, 0.6165, 0.6247, 0.6284),
+    (0.4076, 0.5875, 0.6926, 0.7467, 0.7742, 0.7855, 0.7911),
+    (0.4491, 0.675, 0.8346, 0.9215, 0.9657, 0.9871, 0.9969),
+    (0.4913, 0.7559, 0.9698, 1.11, 1.193, 1.23, 1.248),
+    (0.5336, 0.8373, 1.111, 1.324, 1.462, 1.533, 1.565),
+    (0.5783, 0.9127, 1.242, 1.522, 1.736, 1.871, 1.941),
+    (0.6372, 1.007, 1.388, 1.751, 2.051, 2.284, 2.418),
+    (0.6773, 1.084, 1.518, 1.96, 2.359, 2.7, 2.936),
+    (0.7396, 1.187, 1.67, 2.186, 2.686, 3.152, 3.539),
+    (0.7986, 1.292, 1.817, 2.413, 3.022, 3.609, 4.16),
+    (0.8599, 1.392, 1.976, 2.632, 3.357, 4.081, 4.793),
+    (0.9232, 1.51, 2.143, 2.871, 3.702, 4.579, 5.469),
+    (1.015, 1.629, 2.319, 3.102, 4.028, 5.07, 6.147),
+    (1.093, 1.759, 2.512, 3.362, 4.379, 5.567, 6.869),
+    (1.169, 1.903, 2.7, 3.635, 4.739, 6.063, 7.575),
+)
+_FLAT_RADIUS = (  # median K-th neighbour distance / h
+    (1.557, 2.232, 3.17, 4.503, 6.37, 9.017, 12.75),
+    (1.565, 2.232, 3.175, 4.5, 6.364, 9.015, 12.76),
+    (1.566, 2.238, 3.178, 4.505, 6.371, 9.018, 12.77),
+    (1.564, 2.235, 3.179, 4.503, 6.367, 9.014, 12.75),
+    (1.571, 2.234, 3.175, 4.498, 6.368, 9.016, 12.76),
+    (1.563, 2.24, 3.179, 4.503, 6.378, 9.024, 12.76),
+    (1.574, 2.246, 3.187, 4.516, 6.386, 9.039, 12.78),
+    (1.565, 2.231, 3.172, 4.5, 6.369, 9.014, 12.75),
+    (1.571, 2.237, 3.173, 4.499, 6.378, 9.023, 12.76),
+    (1.585, 2.246, 3.185, 4.509, 6.381, 9.017, 12.76),
+    (1.585, 2.25, 3.185, 4.501, 6.375, 9.021, 12.75),
+    (1.606, 2.264, 3.191, 4.507, 6.382, 9.026, 12.76),
+    (1.626, 2.28, 3.205, 4.524, 6.389, 9.036, 12.77),
+    (1.66, 2.304, 3.222, 4.543, 6.397, 9.042, 12.78),
+    (1.719, 2.348, 3.261, 4.571, 6.431, 9.055, 12.78),
+    (1.783, 2.404, 3.298, 4.589, 6.44, 9.061, 12.79),
+    (1.875, 2.484, 3.363, 4.639, 6.475, 9.092, 12.81),
+    (1.988, 2.6, 3.467, 4.721, 6.537, 9.149, 12.86),
+    (2.111, 2.73, 3.592, 4.821, 6.616, 9.198, 12.89),
+    (2.247, 2.885, 3.751, 4.969, 6.733, 9.291, 12.96),
+    (2.38, 3.049, 3.94, 5.159, 6.886, 9.402, 13.04),
+    (2.587, 3.285, 4.198, 5.424, 7.139, 9.61, 13.2),
+    (2.75, 3.487, 4.446, 5.705, 7.429, 9.877, 13.42),
+    (2.971, 3.769, 4.772, 6.083, 7.828, 10.25, 13.71),
+    (3.208, 4.051, 5.124, 6.5, 8.319, 10.76, 14.2),
+    (3.452, 4.357, 5.487, 6.943, 8.828, 11.35, 14.79),
+    (3.715, 4.684, 5.91, 7.464, 9.455, 12.07, 15.58),
+    (4.02, 5.058, 6.343, 7.991, 10.11, 12.86, 16.48),
+    (4.341, 5.461, 6.857, 8.627, 10.88, 13.79, 17.57),
+    (4.663, 5.87, 7.37, 9.256, 11.67, 14.76, 18.75),
+)
 
 
 @dataclass(frozen=True)
@@ -54,6 +150,9 @@ class NoiseEstimate:
     sample: int       # points in the subsample
     stride: int       # every stride-th point (by global id) was sampled
     feature_k: int = 0  # full-cloud K beyond which features dominate (0: none seen)
+    model_sigma: float = 0.0    # sigma read against the flat noisy plane (module docstring)
+    model_spacing: float = 0.0  # h read the same way (full cloud)
+    crossing_k: int = 0  # full-cloud K where the cloud stops looking flat (0: not seen)
 
     @property
     def ratio(self) -> float:
@@ -70,10 +169,14 @@ def sample_stride(n: int) -> int:
 
 def auto_k(est: NoiseEstimate, n: int) -> int:
     """The neighbourhood size for a measured noise-to-spacing ratio, no larger than the
-    scale at which the cloud's features start to show (``feature_k``)."""
+    scale at which the cloud's features start to show (``feature_k``) nor than
+    :data:`CROSSING_FRACTION` of the scale where it stops looking like a flat noisy plane
+    (``crossing_k``)."""
     k = K_REF * est.ratio ** K_EXPONENT
     if est.feature_k:
         k = min(k, est.feature_k)
+    if est.crossing_k:
+        k = min(k, CROSSING_FRACTION * est.crossing_k)
     return int(min(max(round(k), K_MIN), K_MAX, n - 1))
 
 
@@ -91,20 +194,14 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     s = len(sample)
     stride = sample_stride(n_total)
     scales = [k for k in SCALES if k < s] or [s - 1]
+    model_scales = [k for k in MODEL_SCALES if k < s]
     step = max(1, -(-s // MAX_CENTRES))
     centres = sample[::step]
     tree = cKDTree(sample)
-    _, idx = tree.query(centres, k=scales[-1] + 1, workers=-1)
+    _, idx = tree.query(centres, k=max(scales[-1], *model_scales, 1) + 1, workers=-1)
     nbr = sample[idx]                      # (C, Kmax+1, 3), self first
-    rows = []
-    for k in scales:
-        Y = nbr[:, : k + 1]
-        Yo = Y - Y.mean(axis=1, keepdims=True)
-        C = np.einsum("cki,ckj->cij", Yo, Yo) / (k + 1)
-        t = np.sqrt(np.maximum(np.linalg.eigvalsh(C)[:, 0], 0.0))
-        p50, p90 = np.percentile(t, [50, 90])
-        radius = float(np.median(np.linalg.norm(Y[:, -1] - Y[:, 0], axis=1)))
-        rows.append((k, float(p50), radius, float(p90 / p50) if p50 > 0 else math.inf))
+    stats = {k: _thickness(nbr, k) for k in sorted({*scales, *model_scales})}
+    rows = [(k, *stats[k]) for k in scales]
     # noise: the first scale at which the neighbourhoods are flat
     k, thick, radius, _ = next((r for r in rows if r[2] >= FLATNESS * r[1]), rows[-1])
     # features: the spread of the thickness across neighbourhoods narrows with scale as
@@ -116,5 +213,80 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     feature_k = 0 if best == len(rows) - 1 else rows[best][0] * stride
     rho_sample = (k + 1) / (math.pi * radius * radius) if radius > 0 else math.inf
     spacing = 1.0 / math.sqrt(rho_sample * n_total / s) if radius > 0 else 0.0
+    model = [(k, stats[k][0], stats[k][1]) for k in model_scales]
+    ratio, h, crossing = _against_flat_plane(model)
     return NoiseEstimate(sigma=thick, spacing=spacing, scale_k=k, sample=s, stride=stride,
-                         feature_k=int(feature_k))
+                         feature_k=int(feature_k), model_sigma=ratio * h,
+                         model_spacing=h / math.sqrt(n_total / s),
+                         crossing_k=int(round(crossing * stride)))
+
+
+def _thickness(nbr: np.ndarray, k: int) -> tuple[float, float, float]:
+    """(median RMS thickness, median K-th neighbour distance, p90/p50 of the thickness)
+    of the neighbourhoods of k points (plus the centre) in ``nbr`` (C, >k, 3)."""
+    Y = nbr[:, : k + 1]
+    Yo = Y - Y.mean(axis=1, keepdims=True)
+    C = np.einsum("cki,ckj->cij", Yo, Yo) / (k + 1)
+    t = np.sqrt(np.maximum(np.linalg.eigvalsh(C)[:, 0], 0.0))
+    p50, p90 = np.percentile(t, [50, 90])
+    radius = float(np.median(np.linalg.norm(Y[:, -1] - Y[:, 0], axis=1)))
+    return float(p50), radius, float(p90 / p50) if p50 > 0 else math.inf
+
+
+def _flat_column(table: tuple, k: int, ratio: float) -> float:
+    """The flat plane's figure at scale k and a ratio sigma/h, interpolated in log ratio."""
+    col = np.array([row[MODEL_SCALES.index(k)] for row in table])
+    if ratio <= 0:
+        return float(col[0])
+    return float(np.interp(math.log(ratio), np.log(_FLAT_RATIOS[1:]), col[1:]))
+
+
+def _against_flat_plane(model: list[tuple[int, float, float]]) -> tuple[float, float, float]:
+    """(sigma/h, h, crossing scale) of the sample, from (k, thickness, radius) per scale;
+    the crossing is in sample points, 0 when the cloud looks flat at every scale."""
+    if not model or model[0][2] <= 0:
+        return 0.0, 0.0, 0.0
+    log_r = np.log(_FLAT_RATIOS[1:])
+    for j, (k, t, radius) in enumerate(model):  # noqa: B007 (j: the scale read)
+        c = MODEL_SCALES.index(k)  # t/R of the plane against the ratio (rows past ratio 0)
+        curve = np.maximum.accumulate([a[c] / b[c] for a, b in
+                                       zip(_FLAT_THICKNESS[1:], _FLAT_RADIUS[1:], strict=True)])
+        log_c = np.log(curve)
+        obs = t / radius
+        if obs <= 0:
+            ratio, sensitivity = 0.0, math.inf
+        elif math.log(obs) <= log_c[0]:  # below the table: t/R is linear in the ratio
+            ratio, sensitivity = _FLAT_RATIOS[1] * obs / curve[0], 1.0
+        elif math.log(obs) >= log_c[-1]:
+            ratio, sensitivity = _FLAT_RATIOS[-1], 0.0
+        else:
+            i = int(np.searchsorted(log_c, math.log(obs)))
+            f = (math.log(obs) - log_c[i - 1]) / max(log_c[i] - log_c[i - 1], 1e-12)
+            ratio = math.exp(log_r[i - 1] + f * (log_r[i] - log_r[i - 1]))
+            sensitivity = (log_c[i] - log_c[i - 1]) / (log_r[i] - log_r[i - 1])
+        if sensitivity >= MIN_SENSITIVITY:
+            break
+    h = radius / _flat_column(_FLAT_RADIUS, k, ratio)
+    if ratio <= 0:
+        return 0.0, h, 0.0
+    excess = [t / (_flat_column(_FLAT_THICKNESS, kk, ratio) * h) for kk, t, _ in model]
+    for i in range(j + 1, len(model)):
+        if excess[i] > CROSSING_EXCESS:
+            a, b = math.log(excess[i - 1]), math.log(excess[i])
+            f = min(max((math.log(CROSSING_EXCESS) - a) / (b - a), 0.0), 1.0) if b > a else 1.0
+            k0, k1 = model[i - 1][0], model[i][0]
+            return ratio, h, math.exp(math.log(k0) + f * math.log(k1 / k0))
+    return ratio, h, 0.0
+
+
+def flat_profile(ratio: float, n: int = 200_000, centres: int = 8000,
+                 seed: int = 1) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(thickness, radius) per :data:`MODEL_SCALES` of a flat noisy plane with spacing 1
+    and noise sigma = ``ratio`` along its normal: the figures tabulated in this module."""
+    rng = np.random.default_rng(seed)
+    side = math.sqrt(n)
+    pts = np.column_stack([rng.uniform(0.0, side, (n, 2)), rng.normal(0.0, ratio, n)])
+    inner = pts[(np.abs(pts[:, :2] - side / 2) < side / 2 - 40.0).all(axis=1)][:centres]
+    _, idx = cKDTree(pts).query(inner, k=MODEL_SCALES[-1] + 1, workers=-1)
+    stats = [_thickness(pts[idx], k) for k in MODEL_SCALES]
+    return tuple(t for t, _, _ in stats), tuple(r for _, r, _ in stats)

@@ -1,9 +1,13 @@
-"""The noise estimate behind K='auto' holds for huge clouds, not only for small ones.
+"""The noise estimate behind K='auto' holds for huge clouds and for sparse ones.
 
 The estimate runs on every s-th point (s = ``sample_stride(N)``), and its smallest scale
 covers 16 x s points of the cloud: when s is so large that this patch sees the terrain's
 relief, the relief is taken for noise and K is wildly too large (measured on this terrain
 at 2e7 points with a 60K sample: sigma 1.8 instead of 0.05, K = 303 instead of 20).
+
+On a sparse cloud with thin parts the neighbourhoods never look flat before they span the
+parts, and K came out 128 where 20 is right (the PU-Net chair at 10K points): the
+comparison with a flat noisy plane (``mrpca.core.noise.flat_profile``) caps it.
 """
 
 from __future__ import annotations
@@ -12,11 +16,15 @@ import sys
 
 import laspy
 import numpy as np
+import pytest
 from conftest import REPO
+from mrpca.core import Params, denoise, metrics
+from mrpca.core import noise as N
 from mrpca.core.noise import auto_k, estimate_noise, sample_stride
 
 sys.path.insert(0, str(REPO))  # the benchmarks folder is not an installed package
 
+from benchmarks import datasets as D  # noqa: E402
 from benchmarks.scale import NOISE, synthetic_aerial  # noqa: E402
 
 
@@ -33,3 +41,42 @@ def test_the_sample_of_a_2e7_point_cloud_is_dense_enough_to_measure_its_noise(tm
     assert abs(est.sigma - NOISE) <= 0.25 * NOISE, f"sigma {est.sigma:.4f} vs {NOISE}"
     dense = estimate_noise(pts[:200_000], 200_000)
     assert auto_k(est, len(pts)) == auto_k(dense, 200_000)
+
+
+@pytest.mark.parametrize("ratio", [0.3, 2.0])
+def test_the_tabulated_flat_plane_is_what_the_simulation_gives(ratio):
+    i = min(range(len(N._FLAT_RATIOS)), key=lambda j: abs(N._FLAT_RATIOS[j] - ratio))
+    thickness, radius = N.flat_profile(N._FLAT_RATIOS[i], n=60_000, centres=3000, seed=7)
+    np.testing.assert_allclose(thickness, N._FLAT_THICKNESS[i], rtol=0.04)
+    np.testing.assert_allclose(radius, N._FLAT_RADIUS[i], rtol=0.03)
+
+
+@pytest.mark.parametrize("ratio", [0.15, 0.6, 1.5, 4.0])
+def test_a_flat_noisy_plane_gives_its_sigma_and_no_crossing(ratio):
+    # a fresh plane (other seed, other size, spacing 0.01) read against the table
+    rng = np.random.default_rng(3)
+    n, h = 80_000, 0.01
+    side = h * np.sqrt(n)
+    pts = np.column_stack([rng.uniform(0, side, (n, 2)), rng.normal(0, ratio * h, n)])
+    est = estimate_noise(pts - pts.mean(axis=0), n)
+    assert est.model_sigma == pytest.approx(ratio * h, rel=0.08)
+    assert est.model_spacing == pytest.approx(h, rel=0.05)
+    assert est.crossing_k == 0
+
+
+def test_a_sparse_cloud_with_thin_parts_gets_a_small_k_and_is_cleaned():
+    # PU-Net protocol chair, 10K points, isotropic noise of 1% of the unit sphere's radius:
+    # the old rule chose K = 128 and left the cloud worse than the input (RMSE 7.06 vs
+    # 3.95 in 1e-3 d_bb); the best K of 20..200 is 20 (2.89)
+    if reason := D.mesh_available("punet_chair"):
+        pytest.skip(reason)
+    cloud = D.make_cloud(D.Case("punet_chair", n=10_000, noise_kind="isotropic", sigma=0.01,
+                                protocol="punet"))
+    est = estimate_noise(cloud.points - cloud.points.mean(axis=0), len(cloud.points))
+    assert est.model_sigma == pytest.approx(cloud.sigma, rel=0.5)
+    assert 0 < est.crossing_k < 100
+    res = denoise(cloud.points, Params())
+    assert res.params.k <= 30
+    before = metrics.rmse(cloud.surface.distance(cloud.points))
+    after = metrics.rmse(cloud.surface.distance(res.positions))
+    assert after < 0.8 * before, f"RMSE {after:.4g} vs input {before:.4g}"
