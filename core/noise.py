@@ -198,7 +198,7 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     step = max(1, -(-s // MAX_CENTRES))
     centres = sample[::step]
     tree = cKDTree(sample)
-    _, idx = tree.query(centres, k=max(scales[-1], *model_scales, 1) + 1, workers=-1)
+    _, idx = tree.query(centres, k=max([*scales, *model_scales]) + 1, workers=-1)
     nbr = sample[idx]                      # (C, Kmax+1, 3), self first
     stats = {k: _thickness(nbr, k) for k in sorted({*scales, *model_scales})}
     rows = [(k, *stats[k]) for k in scales]
@@ -233,12 +233,18 @@ def _thickness(nbr: np.ndarray, k: int) -> tuple[float, float, float]:
     return float(p50), radius, float(p90 / p50) if p50 > 0 else math.inf
 
 
-def _flat_column(table: tuple, k: int, ratio: float) -> float:
-    """The flat plane's figure at scale k and a ratio sigma/h, interpolated in log ratio."""
-    col = np.array([row[MODEL_SCALES.index(k)] for row in table])
-    if ratio <= 0:
-        return float(col[0])
-    return float(np.interp(math.log(ratio), np.log(_FLAT_RATIOS[1:]), col[1:]))
+# the table as arrays, past its ratio-0 row (t/R and log interpolation need ratio > 0)
+_LOG_RATIOS = np.log(_FLAT_RATIOS[1:])
+_THICK = np.array(_FLAT_THICKNESS)[1:]
+_RADIUS = np.array(_FLAT_RADIUS)[1:]
+#: per scale, the plane's t/R against the ratio, made non-decreasing so it can be inverted
+_T_OVER_R = np.maximum.accumulate(_THICK / _RADIUS, axis=0)
+
+
+def _flat_column(table: np.ndarray, k: int, ratio: float) -> float:
+    """The flat plane's figure (``_THICK`` or ``_RADIUS``) at scale k and a ratio
+    sigma/h > 0, interpolated in log ratio."""
+    return float(np.interp(math.log(ratio), _LOG_RATIOS, table[:, MODEL_SCALES.index(k)]))
 
 
 def _against_flat_plane(model: list[tuple[int, float, float]]) -> tuple[float, float, float]:
@@ -246,11 +252,8 @@ def _against_flat_plane(model: list[tuple[int, float, float]]) -> tuple[float, f
     the crossing is in sample points, 0 when the cloud looks flat at every scale."""
     if not model or model[0][2] <= 0:
         return 0.0, 0.0, 0.0
-    log_r = np.log(_FLAT_RATIOS[1:])
     for j, (k, t, radius) in enumerate(model):  # noqa: B007 (j: the scale read)
-        c = MODEL_SCALES.index(k)  # t/R of the plane against the ratio (rows past ratio 0)
-        curve = np.maximum.accumulate([a[c] / b[c] for a, b in
-                                       zip(_FLAT_THICKNESS[1:], _FLAT_RADIUS[1:], strict=True)])
+        curve = _T_OVER_R[:, MODEL_SCALES.index(k)]
         log_c = np.log(curve)
         obs = t / radius
         if obs <= 0:
@@ -262,14 +265,14 @@ def _against_flat_plane(model: list[tuple[int, float, float]]) -> tuple[float, f
         else:
             i = int(np.searchsorted(log_c, math.log(obs)))
             f = (math.log(obs) - log_c[i - 1]) / max(log_c[i] - log_c[i - 1], 1e-12)
-            ratio = math.exp(log_r[i - 1] + f * (log_r[i] - log_r[i - 1]))
-            sensitivity = (log_c[i] - log_c[i - 1]) / (log_r[i] - log_r[i - 1])
+            ratio = math.exp(_LOG_RATIOS[i - 1] + f * (_LOG_RATIOS[i] - _LOG_RATIOS[i - 1]))
+            sensitivity = (log_c[i] - log_c[i - 1]) / (_LOG_RATIOS[i] - _LOG_RATIOS[i - 1])
         if sensitivity >= MIN_SENSITIVITY:
             break
-    h = radius / _flat_column(_FLAT_RADIUS, k, ratio)
-    if ratio <= 0:
-        return 0.0, h, 0.0
-    excess = [t / (_flat_column(_FLAT_THICKNESS, kk, ratio) * h) for kk, t, _ in model]
+    if ratio <= 0:  # noise-free: the plane's radius at ratio 0, no crossing
+        return 0.0, radius / _FLAT_RADIUS[0][MODEL_SCALES.index(k)], 0.0
+    h = radius / _flat_column(_RADIUS, k, ratio)
+    excess = [t / (_flat_column(_THICK, kk, ratio) * h) for kk, t, _ in model]
     for i in range(j + 1, len(model)):
         if excess[i] > CROSSING_EXCESS:
             a, b = math.log(excess[i - 1]), math.log(excess[i])
