@@ -52,6 +52,9 @@ __all__ = [
 ]
 
 
+#: the open-boundary step (:mod:`.boundary`) runs in this many first outer iterations
+BOUNDARY_ITERATIONS = 2
+
 #: output normals (normal_source="best"): a point keeps its own neighbourhood's normal
 #: unless the best-fitting neighbourhood containing it is this many times thinner
 OWN_FIT_FACTOR = 4.0
@@ -134,7 +137,9 @@ class CloudFrame:
     ``origin`` is subtracted from all coordinates before any arithmetic (LAS offsets of
     1e5-1e6 m would otherwise cost float precision); ``lam`` is the absolute lambda (for
     ``scale="local"``, the multiplier of each neighbourhood's residual scale); ``k`` the
-    neighbourhood size, resolved from the measured noise when ``Params.k == "auto"``.
+    neighbourhood size, resolved from the measured noise when ``Params.k == "auto"``;
+    ``boundary_blur`` the in-plane noise of the open-boundary step (:mod:`.boundary`), the
+    measured noise when ``Params.boundary_blur == "auto"``.
     Use :meth:`resolve` to get the concrete parameters every tile runs with.
     """
 
@@ -146,6 +151,7 @@ class CloudFrame:
     lam: float
     k: int
     noise: NoiseEstimate | None = None
+    boundary_blur: float = 0.0
 
     @property
     def bbox_diagonal(self) -> float:
@@ -153,12 +159,17 @@ class CloudFrame:
 
     def resolve(self, params: Params) -> Params:
         """``params`` with every automatic choice replaced by this cloud's value."""
-        return params.replace(k=self.k) if params.k != self.k else params
+        changes = {}
+        if params.k != self.k:
+            changes["k"] = self.k
+        if params.boundary_blur == "auto":
+            changes["boundary_blur"] = self.boundary_blur
+        return params.replace(**changes) if changes else params
 
     @staticmethod
     def needs_sample(params: Params) -> bool:
         """Whether building the frame needs the noise subsample (see :mod:`.noise`)."""
-        return params.k == "auto"
+        return params.k == "auto" or params.boundary_blur == "auto"
 
     @classmethod
     def from_moments(cls, n, lower, upper, sum_, sumsq, params: Params,
@@ -188,14 +199,19 @@ class CloudFrame:
             lam = params.lambda0 * d / math.sqrt(n)
         noise = None
         k = params.k
+        blur = params.boundary_blur
         if cls.needs_sample(params):
             if sample is None:
-                raise ValueError("k='auto' needs the noise subsample (see mrpca.core.noise)")
+                raise ValueError("k='auto' and boundary_blur='auto' need the noise subsample "
+                                 "(see mrpca.core.noise)")
             noise = estimate_noise(sample, int(n))
-            k = auto_k(noise, int(n))
+            if k == "auto":
+                k = auto_k(noise, int(n))
+            if blur == "auto":
+                blur = noise.model_sigma or noise.sigma
         return cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
                    upper=tuple(upper.tolist()), rms_radius=rms, lam=lam, k=int(k),
-                   noise=noise)
+                   noise=noise, boundary_blur=float(blur))
 
     @classmethod
     def of(cls, points: np.ndarray, params: Params) -> CloudFrame:
@@ -256,7 +272,8 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             targets: np.ndarray | None = None,
             centre_filter: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
             candidates: np.ndarray | None = None,
-            chunk: int | None = None, workers: int = -1) -> IterationResult:
+            chunk: int | None = None, workers: int = -1,
+            iteration: int | None = None) -> IterationResult:
     """One outer MRPCA iteration over ``current`` (M points, local frame).
 
     Parameters
@@ -281,6 +298,10 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         the points that may be centres (default all): only these are queried for their
         kNN (and passed to ``centre_filter``); the others are neighbours only, with a nan
         radius. Must include every target.
+    iteration : int, optional
+        which outer iteration this is (1-based; decides whether the open-boundary step
+        runs, see :data:`BOUNDARY_ITERATIONS`); default: 1 without ``prev_normals``,
+        else 2.
     """
     current = np.ascontiguousarray(current, dtype=np.float64)
     m = len(current)
@@ -291,6 +312,13 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     if targets is None:
         targets = np.arange(m)
     chunk = chunk or max(256, 1_500_000 // k)
+    # the open-boundary step reads the input's noise, so it runs in the first
+    # BOUNDARY_ITERATIONS only: on points it has already moved it would read a sharper
+    # boundary as a blurred one further in, and erode it iteration by iteration
+    # (docs/algorithm.md)
+    if iteration is None:
+        iteration = 1 if prev_normals is None else 2
+    boundary = params.boundary_blur if iteration <= BOUNDARY_ITERATIONS else 0.0
     index = KnnIndex(current, ids=ids, workers=workers)
 
     acc = Accumulator(m, best=params.normal_source == "best", engine=params.engine)
@@ -299,6 +327,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     iters = np.zeros(m, dtype=np.int32)
     radius = np.full(m, np.nan)
     own_fit = np.full(m, np.inf)
+    shift = np.zeros((m, 3)) if boundary > 0 else None
     solved = 0
     centres = np.arange(m) if candidates is None else np.asarray(candidates, dtype=np.intp)
     if len(centres) > 1 and not (np.diff(centres) > 0).all():
@@ -319,16 +348,20 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             solver=params.solver, init=params.init, max_iter=params.rpca_iters,
             tol=params.tol, local_scale=params.scale == "local",
             mad_cutoff=None if params.outlier_rule == "lambda" else MAD_CUTOFF,
-            engine=params.engine)
+            boundary_sigma=boundary, engine=params.engine)
         acc.add(idx, current[c], res.L, res.w * res.w, res.flagged, res.fit, gid[c],
                 res.normal)
         normals[c] = res.normal
+        if res.shift is not None:
+            shift[c] = res.shift
         own_fit[c] = res.fit
         iters[c] = res.iters
 
     t = np.asarray(targets)
     tau = params.tau
     pos = (acc.num[t] + tau * np.asarray(original, dtype=np.float64)) / (acc.den[t] + tau)[:, None]
+    if shift is not None:
+        pos += shift[t]
     if np.isnan(normals[t]).any():
         raise RuntimeError("internal error: a target's own neighbourhood was not solved")
     score = np.divide(acc.n_out[t], acc.n_mem[t], out=np.zeros(len(t)),
@@ -388,7 +421,8 @@ def denoise(points, params: Params | None = None, *,
     score = None
     for it in range(1, params.iterations + 1):
         t0 = time.perf_counter()
-        res = iterate(current, original, normals, frame.lam, params, workers=workers)
+        res = iterate(current, original, normals, frame.lam, params, workers=workers,
+                      iteration=it)
         disp = np.linalg.norm(res.positions - current, axis=1)
         current, normals = res.positions, res.normals
         if score is None or not keeps_first_score(params):

@@ -9,17 +9,17 @@ Presets
 ``Params()``
     the project's default: rotation- and translation-invariant, adapted to the cloud: K
     from the measured noise-to-spacing ratio, lambda in units of each neighbourhood's
-    robust residual scale, exact block updates, best-fit normals (docs/algorithm.md has
-    the measurements behind each choice).
+    robust residual scale, exact block updates, best-fit normals, open boundaries put
+    back (docs/algorithm.md has the measurements behind each choice).
 ``Params.paper()``
     the paper's recommended values (K=30, r=5, t=50, tol=1e-6, lambda0=1, sigma_theta=15 deg,
     tau=1e-6) and its lambda rule lambda0 * d / sqrt(N), with the invariant choices of the
     default (local-PCA start, exact block updates, d = sqrt(12) x RMS radius instead of the
-    axis-aligned diagonal, best-fit normals).
+    axis-aligned diagonal, best-fit normals, the open-boundary step).
 ``Params.faithful()``
     Algorithm 1 and 2 exactly as written in the paper: U initialised to [e1, e2], one
     Procrustes step per RPCA iteration, lambda = lambda0 * d_bb / sqrt(N) with the axis-aligned
-    bounding-box diagonal, the paper's recommended values.
+    bounding-box diagonal, no open-boundary step, the paper's recommended values.
 ``Params.table1(model)``
     one row of the paper's Table 1 (faithful algorithm, that row's values).
 """
@@ -98,6 +98,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "the neighbourhoods containing it: 'mad' (first iteration, on the input: residual "
               "above 3.5 robust residual scales of the neighbourhood) or 'lambda' (the paper: "
               "last iteration, outlier column o_l non-zero)", choices=("mad", "lambda")),
+    ParamSpec("boundary_blur", "σb", float, "auto", "in-plane noise at open boundaries, in the "
+              "cloud's units: columns beyond the boundary a neighbourhood's points show are "
+              "moved back onto it (a departure from the paper); 'auto' uses the measured noise "
+              "(isotropic noise assumed), 0 turns the step off", minimum=0.0, auto=True),
     ParamSpec("engine", "", str, "auto", "RPCA kernel: 'numba' (compiled), 'numpy' (batched "
               "arrays) or 'auto' (numba when installed)", choices=("auto", "numba", "numpy")),
 )
@@ -107,7 +111,7 @@ _SPECS = {p.name: p for p in PARAMETERS}
 _PAPER = dict(k=30, iterations=5, rpca_iters=50, tol=1e-6, lambda0=1.0, sigma_theta=15.0,
               tau=1e-6, scale="rms")
 _FAITHFUL_ALGO = dict(init="canonical", solver="procrustes", scale="bbox",
-                      normal_source="centre", outlier_rule="lambda")
+                      normal_source="centre", outlier_rule="lambda", boundary_blur=0.0)
 
 #: The paper's Table 1: K, lambda0, r, t, tol, sigma_theta, tau per model.
 TABLE1: dict[str, dict[str, float]] = {
@@ -210,6 +214,7 @@ class Params:
     scale: str = _SPECS["scale"].default
     normal_source: str = _SPECS["normal_source"].default
     outlier_rule: str = _SPECS["outlier_rule"].default
+    boundary_blur: float = _SPECS["boundary_blur"].default
     engine: str = field(default=_SPECS["engine"].default, compare=False)
 
     def __post_init__(self) -> None:

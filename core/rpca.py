@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .boundary import boundary_shift
 from .weights import normal_weights
 
 __all__ = ["RPCAResult", "NeighbourhoodSolution", "solve_neighbourhoods", "solve_numpy",
@@ -99,15 +100,19 @@ class NeighbourhoodSolution(RPCAResult):
         eq. (2) weights of the columns (1 in the first iteration; 1 for the centre).
     flagged : (B, K) bool
         columns counted by the outlier score (``mad_cutoff`` rule, or ``outlier``).
+    shift : (B, 3) float64 or None
+        the open-boundary step's move of each centre (:func:`.boundary.boundary_shift`);
+        None when the step is off.
     """
 
     w: np.ndarray = None
     flagged: np.ndarray = None
+    shift: np.ndarray | None = None
 
 
 def solve_neighbourhoods(points, c, idx, prev_normals, lam, *, sigma_theta=15.0,
                          solver="exact", init="pca", max_iter=50, tol=1e-6,
-                         local_scale=False, mad_cutoff=None,
+                         local_scale=False, mad_cutoff=None, boundary_sigma=0.0,
                          engine="auto") -> NeighbourhoodSolution:
     """Weigh (eq. 2) and solve (Algorithm 1) the neighbourhoods of a batch of centres.
 
@@ -127,6 +132,10 @@ def solve_neighbourhoods(points, c, idx, prev_normals, lam, *, sigma_theta=15.0,
     mad_cutoff : float or None
         flag columns whose residual exceeds this many residual scales (the 'mad' outlier
         rule); None flags the columns with a non-zero outlier component (the paper's).
+    boundary_sigma : float
+        in-plane noise for the open-boundary step (:mod:`.boundary`), run after either
+        engine: ``shift`` says how far each centre is past its neighbourhood's open
+        boundary; 0 skips it (``shift`` None).
     engine : {'auto', 'numba', 'numpy'}
 
     Returns
@@ -141,8 +150,19 @@ def solve_neighbourhoods(points, c, idx, prev_normals, lam, *, sigma_theta=15.0,
     if engine == "numba":
         from .rpca_numba import solve_numba
 
-        return solve_numba(points, c, idx, prev_normals, lam, **kw)
-    return _solve_neighbourhoods_numpy(points, c, idx, prev_normals, lam, **kw)
+        res = solve_numba(points, c, idx, prev_normals, lam, **kw)
+    else:
+        res = _solve_neighbourhoods_numpy(points, c, idx, prev_normals, lam, **kw)
+    if boundary_sigma > 0:
+        if engine == "numba":
+            from .boundary_numba import shift_numba
+
+            res.shift = shift_numba(points, c, idx, res.L, res.normal, boundary_sigma,
+                                    res.fit)
+        else:
+            res.shift = boundary_shift(points[idx] - points[c][:, None, :], res.L,
+                                       res.normal, boundary_sigma, res.fit)
+    return res
 
 
 def _solve_neighbourhoods_numpy(points, c, idx, prev_normals, lam, *, sigma_theta, solver,

@@ -48,7 +48,11 @@ def test_numba_and_numpy_engines_agree(solver, init):
     # Two outer iterations: the second uses the eq. (2) weights. Later iterations are not
     # compared here: the duplicate pairs sit at exact kNN ties, and the engines' different
     # (equally correct) rounding can resolve a near-tie differently from iteration 3 on.
-    a, b = _both_engines(pts, k=20, iterations=2, solver=solver, init=init, scale="bbox")
+    # The open-boundary step is off: its yes/no decisions (a centroid offset, a column on
+    # the plane or not) turn the engines' 1e-10 from those ties into a move of a few
+    # 1e-3 on two points here; test_boundary.py compares the engines with it on.
+    a, b = _both_engines(pts, k=20, iterations=2, solver=solver, init=init, scale="bbox",
+                         boundary_blur=0)
     assert np.abs(a.positions - b.positions).max() <= 1e-9 * bbox_diagonal(pts)
     # irls weighs columns by lambda/|d|: on one duplicate pair's best-fit neighbourhood this
     # amplifies the engines' different rounding to 7e-9 in the normal (positions: 2e-15)
@@ -75,7 +79,9 @@ def test_engines_agree_on_a_duplicate_cluster_larger_than_k(solver, init):
     """A neighbourhood of K identical points has no plane; whatever normal it gets feeds
     eq. (2) in the next iteration, so both engines must give it the same one."""
     pts = _duplicate_cluster_cloud()
-    a, b = _both_engines(pts, k=20, iterations=3, solver=solver, init=init)
+    # boundary step off: on this slab's open edges its grid search turns the engines'
+    # 1e-9 (below) into 3e-6 where two grid positions are within rounding of each other
+    a, b = _both_engines(pts, k=20, iterations=3, solver=solver, init=init, boundary_blur=0)
     # The copies' neighbourhoods are needles whose Procrustes iterations never meet the
     # tolerance (t = 50 every time) and amplify rounding: 3e-9 of d_bb measured.
     assert np.abs(a.positions - b.positions).max() <= 1e-8 * bbox_diagonal(pts)

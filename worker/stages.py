@@ -214,7 +214,8 @@ def run_stage(spec: StageSpec) -> dict:
 
     cand = halo.centre_candidates(box, spec.h, pos)  # the rest of the halo is context
     res = iterate(pos, original, nrm, spec.lam, spec.params, ids=ids, targets=targets,
-                  centre_filter=centre_filter, candidates=cand, workers=threads)
+                  centre_filter=centre_filter, candidates=cand, workers=threads,
+                  iteration=spec.stage)
     boxes = load_array(run.root / spec.boxes, mmap=False)
     cloud = union(Bounds.from_list(b) for b in boxes)
     solved = halo.reaches(box, pos, res.radius, spec.eps)
