@@ -67,6 +67,10 @@ FINE = 1000
 STEPS = (100, 20, 4)
 
 _E = np.linspace(-1.0, 1.0, FINE + 1)
+#: a first-stage best at or past this grid index leaves the line at e > 0 whatever the
+#: finer stages find (they reach at most STEPS[0] + STEPS[1] indices back, the parabola
+#: one last step more; one more step of margin)
+_INSIDE = FINE // 2 + sum(STEPS) + STEPS[-1]
 #: sigma / R at which log Z is tabulated (log-spaced); outside it the ends are used
 _SIG = np.geomspace(1e-3, 4.0, 72)
 _LOG_SIG = np.log(_SIG)
@@ -121,8 +125,18 @@ def _edge(s: np.ndarray, on: np.ndarray, sig: np.ndarray) -> np.ndarray:
     its columns ``on``."""
     rows = np.arange(len(s))
     cols = np.broadcast_to(np.arange(0, FINE + 1, STEPS[0]), (len(s), FINE // STEPS[0] + 1))
-    for prev, step in zip(STEPS[:-1], STEPS[1:], strict=True):
+    out = np.empty(len(s))
+    for stage, (prev, step) in enumerate(zip(STEPS[:-1], STEPS[1:], strict=True)):
         best = cols[rows, _log_likelihood(s, on, sig, cols).argmax(axis=1)]
+        if stage == 0:
+            # no later stage can bring the line to the centre's side: it stays inside
+            # (e >= 0, no move), and the finer stages are not needed
+            inside = best >= _INSIDE
+            out[inside] = _E[best[inside]]
+            keep = np.flatnonzero(~inside)
+            if not len(keep):
+                return out
+            s, on, sig, best, rows = s[keep], on[keep], sig[keep], best[keep], rows[:len(keep)]
         cols = np.clip(best[:, None] + np.arange(-prev, prev + 1, step), 0, FINE)
     ll = _log_likelihood(s, on, sig, cols)
     j = ll.argmax(axis=1)
@@ -135,7 +149,8 @@ def _edge(s: np.ndarray, on: np.ndarray, sig: np.ndarray) -> np.ndarray:
     # at the ends of the range (no boundary in the disk, or beyond its far side) no
     # parabola: the end itself
     end = (at == 0) | (at == FINE)
-    return np.where(end, _E[at], e)
+    out[keep] = np.where(end, _E[at], e)
+    return out
 
 
 def boundary_shift(Y: np.ndarray, L: np.ndarray, normal: np.ndarray, sigma: float,

@@ -11,6 +11,7 @@ import numpy as np
 
 from .boundary import (
     _E,
+    _INSIDE,
     _LOG_PHI_FLOOR,
     _LOG_SIG,
     _LOG_SIG_STEP,
@@ -48,7 +49,7 @@ def _ll(s, on, K, count, e, inv_sig, lz):
 
 @nb.njit(parallel=True, **_opts)
 def _kernel(points, centres, idx, L, normal, fit, sigma, E, log_z, log_sig0, log_sig_step,
-            n_sig, min_offset, on_plane, fold, reach, fine_n, steps, S, ON, shift):
+            n_sig, min_offset, on_plane, fold, reach, fine_n, steps, inside, shift):
     B, K = idx.shape
     for b in nb.prange(B):
         if not math.isfinite(fit[b]):
@@ -60,7 +61,31 @@ def _kernel(points, centres, idx, L, normal, fit, sigma, E, log_z, log_sig0, log
         gy = 0.0
         r2 = 0.0
         count = 0
-        on = ON[b]
+        # first pass, every neighbourhood: the centroid of the columns on the plane
+        for l in range(K):
+            j = idx[b, l]
+            y0 = points[j, 0] - points[ci, 0]
+            y1 = points[j, 1] - points[ci, 1]
+            y2 = points[j, 2] - points[ci, 2]
+            d = ((y0 - L[b, l, 0]) * n0 + (y1 - L[b, l, 1]) * n1 + (y2 - L[b, l, 2]) * n2)
+            if not abs(d) <= on_plane:
+                continue
+            x = y0 * a0 + y1 * a1 + y2 * a2
+            y = y0 * b0 + y1 * b1 + y2 * b2
+            count += 1
+            gx += x
+            gy += y
+            r2 = max(r2, x * x + y * y)
+        R = math.sqrt(r2)
+        g = math.hypot(gx, gy)
+        if not (g > min_offset * R * count and R > 0):
+            continue
+        # second pass, boundary candidates only: every column's outward coordinate
+        dx, dy = -gx / g, -gy / g
+        on = np.empty(K, dtype=np.bool_)
+        proj = np.empty(K)
+        s = np.empty(K)
+        inner = np.inf
         for l in range(K):
             j = idx[b, l]
             y0 = points[j, 0] - points[ci, 0]
@@ -70,23 +95,8 @@ def _kernel(points, centres, idx, L, normal, fit, sigma, E, log_z, log_sig0, log
             on[l] = abs(d) <= on_plane
             x = y0 * a0 + y1 * a1 + y2 * a2
             y = y0 * b0 + y1 * b1 + y2 * b2
-            S[b, l, 0] = x
-            S[b, l, 1] = y
-            if not on[l]:
-                continue
-            count += 1
-            gx += x
-            gy += y
-            r2 = max(r2, x * x + y * y)
-        R = math.sqrt(r2)
-        g = math.hypot(gx, gy)
-        if not (g > min_offset * R * count and R > 0):
-            continue
-        dx, dy = -gx / g, -gy / g
-        s = S[b, :, 2]
-        inner = np.inf
-        for l in range(K):
-            s[l] = (S[b, l, 0] * dx + S[b, l, 1] * dy) / R
+            proj[l] = x * dx + y * dy
+            s[l] = proj[l] / R
             if on[l]:
                 inner = min(inner, s[l])
         if not inner < -reach:
@@ -102,6 +112,7 @@ def _kernel(points, centres, idx, L, normal, fit, sigma, E, log_z, log_sig0, log
         cols = np.empty(n_stage, dtype=np.int64)
         for q in range(n_stage):
             cols[q] = q * steps[0]
+        early = False
         for st in range(len(steps)):
             jbest = 0
             for q in range(n_stage):
@@ -110,11 +121,16 @@ def _kernel(points, centres, idx, L, normal, fit, sigma, E, log_z, log_sig0, log
                              log_z[jf, i] * (1.0 - f) + log_z[jf, i + 1] * f)
                 if lls[q] > lls[jbest]:
                     jbest = q
+            if st == 0 and cols[jbest] >= inside:
+                early = True  # the line stays on the inside of the centre: no move
+                break
             if st + 1 < len(steps):
                 best = cols[jbest]
                 prev, step = steps[st], steps[st + 1]
                 for q in range(n_stage):
                     cols[q] = min(max(best - prev + q * step, 0), fine_n)
+        if early:
+            continue
         at = cols[jbest]
         if at == 0 or at == fine_n:
             e = E[at]
@@ -126,7 +142,7 @@ def _kernel(points, centres, idx, L, normal, fit, sigma, E, log_z, log_sig0, log
             e = E[cols[jj]] + min(max(nudge, -1.0), 1.0) * (E[steps[-1]] - E[0])
         beyond = 0
         for l in range(K):
-            if not on[l] and S[b, l, 0] * dx + S[b, l, 1] * dy > e * R:
+            if not on[l] and proj[l] > e * R:
                 beyond += 1
         if beyond > fold * K:
             continue
@@ -143,12 +159,10 @@ def shift_numba(points, c, idx, L, normal, sigma, fit):
     shift = np.zeros((B, 3))
     if sigma <= 0 or not B:
         return shift
-    S = np.empty((B, K, 3))
-    on = np.empty((B, K), dtype=np.bool_)
     _kernel(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(c),
             np.ascontiguousarray(idx), L, np.ascontiguousarray(normal),
             np.ascontiguousarray(fit, dtype=np.float64), float(sigma), _E,
             _LOG_Z, float(_LOG_SIG[0]), float(_LOG_SIG_STEP), len(_LOG_SIG), MIN_OFFSET,
             ON_PLANE * float(sigma), FOLD_FRACTION, INNER_REACH, FINE,
-            np.asarray(STEPS, dtype=np.int64), S, on, shift)
+            np.asarray(STEPS, dtype=np.int64), _INSIDE, shift)
     return shift
