@@ -1,4 +1,4 @@
-"""Open boundaries: where a surface ends, put the estimates back inside it.
+"""Open boundaries: where a surface ends, put the points that noise carried past it back.
 
 MRPCA moves a point only across its neighbourhoods' fitted planes. Where the surface has
 an open boundary (the rim of a scanned patch, a roof edge without its wall) noise with an
@@ -8,8 +8,9 @@ noise of 1% of the box diagonal that strip (19% of the points) had an RMSE of 3.
 against 0.63e-3 inside (docs/benchmarks/README.md).
 
 This step (a departure from the paper; ``Params.boundary_blur = 0`` turns it off) finds
-the boundary in each neighbourhood that has one and moves the estimates of the columns
-beyond it onto it, in the fitted plane:
+the boundary in each neighbourhood that has one and, when the neighbourhood's centre lies
+beyond it, the in-plane move that puts the centre back on it (the outer iteration adds
+that move to the centre's updated position, in its first iterations only):
 
 1. (neighbourhoods with a plane: the solver's fit quality is finite) the columns on
    the plane the solver fitted (within ``ON_PLANE`` sigmas of it) and
@@ -29,8 +30,8 @@ beyond it onto it, in the fitted plane:
 4. unless more than ``FOLD_FRACTION`` of the columns lie past the line off the plane (a
    crease or the side of a thin part: the surface goes on there) or the columns on the
    plane reach less than ``INNER_REACH`` x R inward (a strip narrower than the disk, not
-   a half disk: a thin part seen flat), every column on the plane with s > e gets its
-   estimate moved by s - e inward, onto the line.
+   a half disk: a thin part seen flat), a centre past the line (e < 0; the centre is at
+   s = 0) is moved by -e inward, onto it.
 
 Each neighbourhood is handled on its own, from its own columns and the one cloud-wide
 sigma, so a tile that holds the same neighbourhoods gets the same bits as the whole cloud.
@@ -136,7 +137,8 @@ def _edge(s: np.ndarray, on: np.ndarray, sig: np.ndarray) -> np.ndarray:
             keep = np.flatnonzero(~inside)
             if not len(keep):
                 return out
-            s, on, sig, best, rows = s[keep], on[keep], sig[keep], best[keep], rows[:len(keep)]
+            s, on, sig, best = s[keep], on[keep], sig[keep], best[keep]
+            rows = np.arange(len(keep))
         cols = np.clip(best[:, None] + np.arange(-prev, prev + 1, step), 0, FINE)
     ll = _log_likelihood(s, on, sig, cols)
     j = ll.argmax(axis=1)

@@ -47,6 +47,18 @@ def _ll(s, on, K, count, e, inv_sig, lz):
     return acc - count * lz
 
 
+@nb.njit(inline="always", **_opts)
+def _column(points, idx, L, b, l, ci, n0, n1, n2, a0, a1, a2, b0, b1, b2):
+    """Column l of neighbourhood b, relative to its centre ci: its distance to the fitted
+    plane (from its estimate L) and its in-plane coordinates on the basis (a, b)."""
+    j = idx[b, l]
+    y0 = points[j, 0] - points[ci, 0]
+    y1 = points[j, 1] - points[ci, 1]
+    y2 = points[j, 2] - points[ci, 2]
+    d = ((y0 - L[b, l, 0]) * n0 + (y1 - L[b, l, 1]) * n1 + (y2 - L[b, l, 2]) * n2)
+    return d, y0 * a0 + y1 * a1 + y2 * a2, y0 * b0 + y1 * b1 + y2 * b2
+
+
 @nb.njit(parallel=True, **_opts)
 def _kernel(points, centres, idx, L, normal, fit, sigma, E, log_z, log_sig0, log_sig_step,
             n_sig, min_offset, on_plane, fold, reach, fine_n, steps, inside, shift):
@@ -63,15 +75,9 @@ def _kernel(points, centres, idx, L, normal, fit, sigma, E, log_z, log_sig0, log
         count = 0
         # first pass, every neighbourhood: the centroid of the columns on the plane
         for l in range(K):
-            j = idx[b, l]
-            y0 = points[j, 0] - points[ci, 0]
-            y1 = points[j, 1] - points[ci, 1]
-            y2 = points[j, 2] - points[ci, 2]
-            d = ((y0 - L[b, l, 0]) * n0 + (y1 - L[b, l, 1]) * n1 + (y2 - L[b, l, 2]) * n2)
+            d, x, y = _column(points, idx, L, b, l, ci, n0, n1, n2, a0, a1, a2, b0, b1, b2)
             if not abs(d) <= on_plane:
                 continue
-            x = y0 * a0 + y1 * a1 + y2 * a2
-            y = y0 * b0 + y1 * b1 + y2 * b2
             count += 1
             gx += x
             gy += y
@@ -87,14 +93,8 @@ def _kernel(points, centres, idx, L, normal, fit, sigma, E, log_z, log_sig0, log
         s = np.empty(K)
         inner = np.inf
         for l in range(K):
-            j = idx[b, l]
-            y0 = points[j, 0] - points[ci, 0]
-            y1 = points[j, 1] - points[ci, 1]
-            y2 = points[j, 2] - points[ci, 2]
-            d = ((y0 - L[b, l, 0]) * n0 + (y1 - L[b, l, 1]) * n1 + (y2 - L[b, l, 2]) * n2)
+            d, x, y = _column(points, idx, L, b, l, ci, n0, n1, n2, a0, a1, a2, b0, b1, b2)
             on[l] = abs(d) <= on_plane
-            x = y0 * a0 + y1 * a1 + y2 * a2
-            y = y0 * b0 + y1 * b1 + y2 * b2
             proj[l] = x * dx + y * dy
             s[l] = proj[l] / R
             if on[l]:

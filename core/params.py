@@ -99,9 +99,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "above 3.5 robust residual scales of the neighbourhood) or 'lambda' (the paper: "
               "last iteration, outlier column o_l non-zero)", choices=("mad", "lambda")),
     ParamSpec("boundary_blur", "σb", float, "auto", "in-plane noise at open boundaries, in the "
-              "cloud's units: columns beyond the boundary a neighbourhood's points show are "
-              "moved back onto it (a departure from the paper); 'auto' uses the measured noise "
-              "(isotropic noise assumed), 0 turns the step off", minimum=0.0, auto=True),
+              "cloud's units: a point that its neighbourhood shows past the edge of an open "
+              "surface is moved back onto it, in the first two iterations (a departure from "
+              "the paper); 'auto' uses the measured noise (isotropic noise assumed), 0 turns "
+              "the step off", minimum=0.0, auto=True),
     ParamSpec("engine", "", str, "auto", "RPCA kernel: 'numba' (compiled), 'numpy' (batched "
               "arrays) or 'auto' (numba when installed)", choices=("auto", "numba", "numpy")),
 )
