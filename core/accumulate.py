@@ -32,6 +32,25 @@ class Accumulator:
             self.best_gid = np.full(m, np.iinfo(np.int64).max, dtype=np.int64)
             self.best_normal = np.full((m, 3), np.nan)
         self.compiled = engine == "numba" or (engine == "auto" and numba_available())
+        self.curv_sum = self.curv_n = None
+
+    def add_curvature(self, idx, hn):
+        """Add each neighbourhood's curvature vector (``hn`` (B, 3), nan rows: no fit) to
+        the sums of its members (``idx`` (B, K)), in (neighbourhood, slot) order like
+        everything else here (``np.add.at`` is sequential), so tiles get the same bits."""
+        if self.curv_sum is None:
+            self.curv_sum = np.zeros((len(self.den), 3))
+            self.curv_n = np.zeros(len(self.den))
+        if self.compiled:
+            from .accumulate_numba import add_vectors
+
+            add_vectors(idx, hn, self.curv_sum, self.curv_n)
+            return
+        ok = np.isfinite(hn).all(axis=1)
+        idx, hn = idx[ok], hn[ok]
+        k = idx.shape[1]
+        np.add.at(self.curv_sum, idx.ravel(), np.repeat(hn, k, axis=0))
+        np.add.at(self.curv_n, idx.ravel(), 1.0)
 
     def add(self, idx, centre, L, w2, flagged, fit=None, centre_gid=None, normal=None):
         """Add one batch of neighbourhoods.

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 
 _opts = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
@@ -38,3 +40,20 @@ def keep_best(idx, fit, centre_gid, normal, best_fit, best_gid, best_normal):
                 best_normal[j, 0] = normal[b, 0]
                 best_normal[j, 1] = normal[b, 1]
                 best_normal[j, 2] = normal[b, 2]
+
+
+@nb.njit(**_opts)
+def add_vectors(idx, hn, total, count):
+    """Sequential, in (neighbourhood, slot) order: the sums of the numpy path's
+    ``np.add.at``, to the bit. Rows of ``hn`` with a nan are skipped."""
+    B, K = idx.shape
+    for b in range(B):
+        if not (math.isfinite(hn[b, 0]) and math.isfinite(hn[b, 1])
+                and math.isfinite(hn[b, 2])):
+            continue
+        for k in range(K):
+            j = idx[b, k]
+            total[j, 0] += hn[b, 0]
+            total[j, 1] += hn[b, 1]
+            total[j, 2] += hn[b, 2]
+            count[j] += 1.0

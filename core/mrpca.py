@@ -28,11 +28,13 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .accumulate import Accumulator
+from .curvature import curvature_shift, curvature_vectors
 from .errors import InvalidInput
 from .knn import KnnIndex
 from .noise import NoiseEstimate, auto_k, estimate_noise, sample_stride
 from .params import Params
 from .rpca import solve_neighbourhoods
+from .weights import fit_weights
 
 #: the 'mad' outlier rule flags residuals beyond this many robust scales (Iglewicz and
 #: Hoaglin's 3.5 modified-z-score cut-off)
@@ -124,6 +126,9 @@ class IterationResult:
     normals: np.ndarray        # (T, 3) normals for the next iteration's weights (eq. 2):
     #                            the best-fitting neighbourhood's for normal_source="best"
     own_normals: np.ndarray    # (T, 3) normals of the targets' own neighbourhoods
+    best_fit: np.ndarray | None  # (T,) thinnest fit among the neighbourhoods containing
+    #                            each target (the next iteration's fit_ratio reference;
+    #                            None when neither fit_ratio nor normal_source='best' asks)
     outlier_score: np.ndarray  # (T,)
     rpca_iters: np.ndarray     # (T,) RPCA iterations of the targets' own neighbourhoods
     radius: np.ndarray         # (M,) K-th-neighbour distance of every candidate (nan if none)
@@ -138,8 +143,9 @@ class CloudFrame:
     1e5-1e6 m would otherwise cost float precision); ``lam`` is the absolute lambda (for
     ``scale="local"``, the multiplier of each neighbourhood's residual scale); ``k`` the
     neighbourhood size, resolved from the measured noise when ``Params.k == "auto"``;
-    ``boundary_blur`` the in-plane noise of the open-boundary step (:mod:`.boundary`), the
-    measured noise when ``Params.boundary_blur == "auto"``.
+    ``boundary_blur`` the in-plane noise of the open-boundary step (:mod:`.boundary`) and
+    ``curvature_sigma`` the noise of the curvature-bias correction (:mod:`.curvature`),
+    each the measured noise when its parameter is ``"auto"``.
     Use :meth:`resolve` to get the concrete parameters every tile runs with.
     """
 
@@ -152,6 +158,7 @@ class CloudFrame:
     k: int
     noise: NoiseEstimate | None = None
     boundary_blur: float = 0.0
+    curvature_sigma: float = 0.0
 
     @property
     def bbox_diagonal(self) -> float:
@@ -164,12 +171,14 @@ class CloudFrame:
             changes["k"] = self.k
         if params.boundary_blur == "auto":
             changes["boundary_blur"] = self.boundary_blur
+        if params.curvature_sigma == "auto":
+            changes["curvature_sigma"] = self.curvature_sigma
         return params.replace(**changes) if changes else params
 
     @staticmethod
     def needs_sample(params: Params) -> bool:
         """Whether building the frame needs the noise subsample (see :mod:`.noise`)."""
-        return params.k == "auto" or params.boundary_blur == "auto"
+        return "auto" in (params.k, params.boundary_blur, params.curvature_sigma)
 
     @classmethod
     def from_moments(cls, n, lower, upper, sum_, sumsq, params: Params,
@@ -199,19 +208,26 @@ class CloudFrame:
             lam = params.lambda0 * d / math.sqrt(n)
         noise = None
         k = params.k
-        blur = params.boundary_blur
+        blur, curv = params.boundary_blur, params.curvature_sigma
         if cls.needs_sample(params):
             if sample is None:
-                raise ValueError("k='auto' and boundary_blur='auto' need the noise subsample "
-                                 "(see mrpca.core.noise)")
+                raise ValueError("k='auto', boundary_blur='auto' and curvature_sigma='auto' "
+                                 "need the noise subsample (see mrpca.core.noise)")
             noise = estimate_noise(sample, int(n))
+            measured = noise.model_sigma or noise.sigma
             if k == "auto":
                 k = auto_k(noise, int(n))
             if blur == "auto":
-                blur = noise.model_sigma or noise.sigma
+                blur = measured
+            if curv == "auto":
+                # the normal part of the noise beyond the in-plane part (boundary_blur):
+                # in-plane noise on a curved surface moves points out by as much as the
+                # kNN balls move the planes in (docs/algorithm.md, step 11), so isotropic
+                # noise needs no correction
+                curv = math.sqrt(max(measured * measured - float(blur) ** 2, 0.0))
         return cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
                    upper=tuple(upper.tolist()), rms_radius=rms, lam=lam, k=int(k),
-                   noise=noise, boundary_blur=float(blur))
+                   noise=noise, boundary_blur=float(blur), curvature_sigma=float(curv))
 
     @classmethod
     def of(cls, points: np.ndarray, params: Params) -> CloudFrame:
@@ -273,7 +289,8 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             centre_filter: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
             candidates: np.ndarray | None = None,
             chunk: int | None = None, workers: int = -1,
-            iteration: int | None = None) -> IterationResult:
+            iteration: int | None = None,
+            prev_fit: np.ndarray | None = None) -> IterationResult:
     """One outer MRPCA iteration over ``current`` (M points, local frame).
 
     Parameters
@@ -300,8 +317,12 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         radius. Must include every target.
     iteration : int, optional
         which outer iteration this is (1-based; decides whether the open-boundary step
-        runs, see :data:`BOUNDARY_ITERATIONS`); default: 1 without ``prev_normals``,
-        else 2.
+        runs, see :data:`BOUNDARY_ITERATIONS`, and whether it is the last, the one that
+        makes the curvature-bias correction); default: 1 without ``prev_normals``, else 2.
+    prev_fit : (M,) float64, optional
+        the previous iteration's ``best_fit`` of every available point: the reference of
+        the ``fit_ratio`` weights (:func:`mrpca.core.weights.fit_weights`); without it, or
+        without ``prev_normals``, no neighbourhood is down-weighted for its fit.
     """
     current = np.ascontiguousarray(current, dtype=np.float64)
     m = len(current)
@@ -319,9 +340,16 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     if iteration is None:
         iteration = 1 if prev_normals is None else 2
     boundary = params.boundary_blur if iteration <= BOUNDARY_ITERATIONS else 0.0
+    # the curvature-bias correction is made once, on the last iteration's neighbourhoods
+    # (the smoothest surface, whose quadrics see curvature rather than noise)
+    curvature = params.curvature_sigma if iteration == params.iterations else 0.0
     index = KnnIndex(current, ids=ids, workers=workers)
 
-    acc = Accumulator(m, best=params.normal_source == "best", engine=params.engine)
+    best_normals = params.normal_source == "best"
+    fit_ref = None
+    if params.fit_ratio > 0 and prev_fit is not None and prev_normals is not None:
+        fit_ref = np.asarray(prev_fit, dtype=np.float64)
+    acc = Accumulator(m, best=best_normals or params.fit_ratio > 0, engine=params.engine)
     gid = np.arange(m, dtype=np.int64) if ids is None else np.asarray(ids, np.int64)
     normals = np.full((m, 3), np.nan)
     iters = np.zeros(m, dtype=np.int32)
@@ -349,8 +377,14 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             tol=params.tol, local_scale=params.scale == "local",
             mad_cutoff=None if params.outlier_rule == "lambda" else MAD_CUTOFF,
             boundary_sigma=boundary, engine=params.engine)
-        acc.add(idx, current[c], res.L, res.w * res.w, res.flagged, res.fit, gid[c],
+        w2 = res.w * res.w
+        if fit_ref is not None:
+            w2 *= fit_weights(res.fit, fit_ref[idx], params.fit_ratio)
+        acc.add(idx, current[c], res.L, w2, res.flagged, res.fit, gid[c],
                 res.normal)
+        if curvature > 0:
+            acc.add_curvature(idx, curvature_vectors(current[idx], res.normal, ~res.flagged,
+                                                     compiled=acc.compiled))
         normals[c] = res.normal
         if res.shift is not None:
             shift[c] = res.shift
@@ -362,18 +396,21 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     pos = (acc.num[t] + tau * np.asarray(original, dtype=np.float64)) / (acc.den[t] + tau)[:, None]
     if shift is not None:
         pos += shift[t]
+    if curvature > 0 and acc.curv_sum is not None:
+        pos += curvature_shift(acc.curv_sum[t], acc.curv_n[t], curvature)
     if np.isnan(normals[t]).any():
         raise RuntimeError("internal error: a target's own neighbourhood was not solved")
     score = np.divide(acc.n_out[t], acc.n_mem[t], out=np.zeros(len(t)),
                       where=acc.n_mem[t] > 0)
     own = normals[t]
-    if acc.best:
+    if best_normals:
         # a point's own plane, unless a neighbourhood containing it fits far better (a
         # crease, an outlier's blob of a neighbourhood): see DenoiseResult.normals
         better = acc.best_fit[t] * OWN_FIT_FACTOR < own_fit[t]
         own = np.where(better[:, None], acc.best_normal[t], own)
         normals = acc.best_normal
     return IterationResult(positions=pos, normals=normals[t], own_normals=own,
+                           best_fit=acc.best_fit[t] if acc.best else None,
                            outlier_score=score,
                            rpca_iters=iters[t], radius=radius, n_solved=solved)
 
@@ -415,16 +452,16 @@ def denoise(points, params: Params | None = None, *,
     origin = np.asarray(frame.origin)
     original = pts - origin
     current = original.copy()
-    normals = None
+    normals = fit = None
     stats: list[IterationStats] = []
     res = None
     score = None
     for it in range(1, params.iterations + 1):
         t0 = time.perf_counter()
         res = iterate(current, original, normals, frame.lam, params, workers=workers,
-                      iteration=it)
+                      iteration=it, prev_fit=fit)
         disp = np.linalg.norm(res.positions - current, axis=1)
-        current, normals = res.positions, res.normals
+        current, normals, fit = res.positions, res.normals, res.best_fit
         if score is None or not keeps_first_score(params):
             score = res.outlier_score
         st = IterationStats(

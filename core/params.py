@@ -9,17 +9,21 @@ Presets
 ``Params()``
     the project's default: rotation- and translation-invariant, adapted to the cloud: K
     from the measured noise-to-spacing ratio, lambda in units of each neighbourhood's
-    robust residual scale, exact block updates, best-fit normals, open boundaries put
-    back (docs/algorithm.md has the measurements behind each choice).
+    robust residual scale, exact block updates, best-fit normals, planes that fit far
+    worse than a point's best down-weighted, open boundaries put back, the bias of kNN
+    balls on curved surfaces taken back (docs/algorithm.md has the measurements behind
+    each choice).
 ``Params.paper()``
     the paper's recommended values (K=30, r=5, t=50, tol=1e-6, lambda0=1, sigma_theta=15 deg,
     tau=1e-6) and its lambda rule lambda0 * d / sqrt(N), with the invariant choices of the
     default (local-PCA start, exact block updates, d = sqrt(12) x RMS radius instead of the
-    axis-aligned diagonal, best-fit normals, the open-boundary step).
+    axis-aligned diagonal, best-fit normals, the fit tolerance of the weights, the
+    open-boundary step, the curvature-bias correction).
 ``Params.faithful()``
     Algorithm 1 and 2 exactly as written in the paper: U initialised to [e1, e2], one
     Procrustes step per RPCA iteration, lambda = lambda0 * d_bb / sqrt(N) with the axis-aligned
-    bounding-box diagonal, no open-boundary step, the paper's recommended values.
+    bounding-box diagonal, none of the project's additions (fit tolerance, open-boundary
+    step, curvature-bias correction), the paper's recommended values.
 ``Params.table1(model)``
     one row of the paper's Table 1 (faithful algorithm, that row's values).
 """
@@ -94,15 +98,31 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "'best' (the best-fitting neighbourhood that contains the point, which keeps "
               "normals sharp next to creases; output normals are then the point's own "
               "neighbourhood's unless the best fits 4x better)", choices=("centre", "best")),
+    ParamSpec("fit_ratio", "c_fit", float, 2.5, "fit tolerance of the weights (a departure "
+              "from the paper): a neighbourhood whose plane is more than this many times "
+              "thicker than the thinnest plane that contained a point in the previous "
+              "iteration adds its estimate of that point with its weight times (c_fit x "
+              "thinnest / its thickness)^2, so planes straddling a crease stop rounding it; "
+              "0 turns it off", minimum=0.0),
     ParamSpec("outlier_rule", "", str, "mad", "what the outlier score counts, per point, over "
               "the neighbourhoods containing it: 'mad' (first iteration, on the input: residual "
               "above 3.5 robust residual scales of the neighbourhood) or 'lambda' (the paper: "
               "last iteration, outlier column o_l non-zero)", choices=("mad", "lambda")),
-    ParamSpec("boundary_blur", "σb", float, "auto", "in-plane noise at open boundaries, in the "
-              "cloud's units: a point that its neighbourhood shows past the edge of an open "
-              "surface is moved back onto it, in the first two iterations (a departure from "
-              "the paper); 'auto' uses the measured noise (isotropic noise assumed), 0 turns "
-              "the step off", minimum=0.0, auto=True),
+    ParamSpec("boundary_blur", "σb", float, "auto", "the in-plane part of the noise, in the "
+              "cloud's units: at open boundaries a point that its neighbourhood shows past "
+              "the edge of the surface is moved back onto it, in the first two iterations (a "
+              "departure from the paper); 'auto' uses the measured noise (isotropic noise "
+              "assumed), 0 says the noise is along the normals only (range noise), which "
+              "turns the step off and the curvature correction fully on",
+              minimum=0.0, auto=True),
+    ParamSpec("curvature_sigma", "σc", float, "auto", "curvature-bias correction (a "
+              "departure from the paper): a kNN ball around a noisy point holds more of the "
+              "points that noise moved to the surface's concave side, so the planes sit "
+              "σc² × H that way (H the mean curvature), and the last iteration moves each "
+              "point back by it; in-plane noise moves points the other way by as much, so "
+              "'auto' is the part of the measured noise beyond boundary_blur, √(σ² − σb²): "
+              "0 for isotropic noise (the default), σ with boundary_blur=0; 0 turns it off",
+              minimum=0.0, auto=True),
     ParamSpec("engine", "", str, "auto", "RPCA kernel: 'numba' (compiled), 'numpy' (batched "
               "arrays) or 'auto' (numba when installed)", choices=("auto", "numba", "numpy")),
 )
@@ -112,7 +132,8 @@ _SPECS = {p.name: p for p in PARAMETERS}
 _PAPER = dict(k=30, iterations=5, rpca_iters=50, tol=1e-6, lambda0=1.0, sigma_theta=15.0,
               tau=1e-6, scale="rms")
 _FAITHFUL_ALGO = dict(init="canonical", solver="procrustes", scale="bbox",
-                      normal_source="centre", outlier_rule="lambda", boundary_blur=0.0)
+                      normal_source="centre", outlier_rule="lambda", boundary_blur=0.0,
+                      fit_ratio=0.0, curvature_sigma=0.0)
 
 #: The paper's Table 1: K, lambda0, r, t, tol, sigma_theta, tau per model.
 TABLE1: dict[str, dict[str, float]] = {
@@ -214,8 +235,10 @@ class Params:
     solver: str = _SPECS["solver"].default
     scale: str = _SPECS["scale"].default
     normal_source: str = _SPECS["normal_source"].default
+    fit_ratio: float = _SPECS["fit_ratio"].default
     outlier_rule: str = _SPECS["outlier_rule"].default
     boundary_blur: float = _SPECS["boundary_blur"].default
+    curvature_sigma: float = _SPECS["curvature_sigma"].default
     engine: str = field(default=_SPECS["engine"].default, compare=False)
 
     def __post_init__(self) -> None:

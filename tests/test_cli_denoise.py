@@ -45,8 +45,12 @@ def test_las_and_laz_round_trip_through_mrpca_denoise(rel, tmp_path, results, ca
     dst = tmp_path / ("out" + src.suffix)
     assert main(["denoise", str(src), str(dst), *FAST]) == 0
     (res,) = results
-    assert res.params.boundary_blur > 0  # resolved from the measured noise
-    assert res.params.replace(boundary_blur="auto") == Params(k=6, iterations=1, rpca_iters=5)
+    # both noise figures resolved from the measured noise: isotropic assumed, so all of
+    # it is in-plane and no curvature correction is left to make
+    assert res.params.boundary_blur > 0
+    assert res.params.curvature_sigma == 0.0
+    assert res.params.replace(boundary_blur="auto", curvature_sigma="auto") == \
+        Params(k=6, iterations=1, rpca_iters=5)
     assert_las_round_trip(src, dst, res.positions)
     assert "denoised" in capsys.readouterr().out
 

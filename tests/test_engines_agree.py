@@ -48,11 +48,14 @@ def test_numba_and_numpy_engines_agree(solver, init):
     # Two outer iterations: the second uses the eq. (2) weights. Later iterations are not
     # compared here: the duplicate pairs sit at exact kNN ties, and the engines' different
     # (equally correct) rounding can resolve a near-tie differently from iteration 3 on.
-    # The open-boundary step is off: its yes/no decisions (a centroid offset, a column on
-    # the plane or not) turn the engines' 1e-10 from those ties into a move of a few
-    # 1e-3 on two points here; test_boundary.py compares the engines with it on.
+    # The project's later steps are off, each for what its decisions do with the engines'
+    # 1e-10 from those ties: the open-boundary step (a centroid offset, a column on the
+    # plane or not) and the curvature correction (a column flagged as an outlier or not
+    # changes a K = 20 quadric) turn it into moves of a few 1e-3 on two or three points,
+    # the fit tolerance into 1e-8. test_default_steps_agree below, test_boundary.py and
+    # test_fit_weights.py compare the engines with them on.
     a, b = _both_engines(pts, k=20, iterations=2, solver=solver, init=init, scale="bbox",
-                         boundary_blur=0)
+                         boundary_blur=0, fit_ratio=0, curvature_sigma=0)
     assert np.abs(a.positions - b.positions).max() <= 1e-9 * bbox_diagonal(pts)
     # irls weighs columns by lambda/|d|: on one duplicate pair's best-fit neighbourhood this
     # amplifies the engines' different rounding to 7e-9 in the normal (positions: 2e-15)
@@ -62,6 +65,23 @@ def test_numba_and_numpy_engines_agree(solver, init):
     for res in (a, b):
         assert np.abs(res.positions[-1200:, 0] - 1.5).max() <= 1e-12
         assert np.abs(np.abs(res.normals[-1200:, 0]) - 1.0).max() <= 1e-12
+
+
+@pytest.mark.parametrize("shape", ["cube", "sphere", "roof with outliers"])
+def test_default_steps_agree(shape):
+    """Every step of the default (K from the noise, the fit tolerance, the open-boundary
+    step, six iterations), and the curvature correction (boundary_blur=0), on clouds
+    without exact ties: the engines' rounding stays rounding (1.6e-15 of d_bb measured)."""
+    pts = {"cube": lambda: synthetic.cube(3000, noise=0.01, seed=2),
+           "sphere": lambda: synthetic.sphere(3000, noise=0.01, seed=2),
+           "roof with outliers": lambda: synthetic.two_planes(3000, 150.0, noise=0.01,
+                                                              outliers=0.02, seed=5),
+           }[shape]().points
+    for extra in ({}, {"boundary_blur": 0}):   # the default; range noise (curvature on)
+        a, b = _both_engines(pts, **extra)
+        assert a.params.fit_ratio > 0
+        assert (a.params.curvature_sigma > 0) == bool(extra)
+        assert np.abs(a.positions - b.positions).max() <= 1e-12 * bbox_diagonal(pts)
 
 
 @pytest.mark.parametrize("engine", ["numpy", "numba"])
@@ -79,9 +99,12 @@ def test_engines_agree_on_a_duplicate_cluster_larger_than_k(solver, init):
     """A neighbourhood of K identical points has no plane; whatever normal it gets feeds
     eq. (2) in the next iteration, so both engines must give it the same one."""
     pts = _duplicate_cluster_cloud()
-    # boundary step off: on this slab's open edges its grid search turns the engines'
-    # 1e-9 (below) into 3e-6 where two grid positions are within rounding of each other
-    a, b = _both_engines(pts, k=20, iterations=3, solver=solver, init=init, boundary_blur=0)
+    # the project's later steps off: on this slab's open edges the boundary step's grid
+    # search turns the engines' 1e-9 (below) into 3e-6 where two grid positions are within
+    # rounding of each other; with the fit tolerance and the curvature correction as well,
+    # the copies' needles (no plane: fit inf, no quadric) take it to 1e-4 (procrustes)
+    a, b = _both_engines(pts, k=20, iterations=3, solver=solver, init=init, boundary_blur=0,
+                         fit_ratio=0, curvature_sigma=0)
     # The copies' neighbourhoods are needles whose Procrustes iterations never meet the
     # tolerance (t = 50 every time) and amplify rounding: 3e-9 of d_bb measured.
     assert np.abs(a.positions - b.positions).max() <= 1e-8 * bbox_diagonal(pts)

@@ -11,7 +11,9 @@ import pytest
 from mrpca.core import Params, denoise, synthetic
 from mrpca.worker import denoise_tiled, local_client
 
-PARAMS = Params(k=20, iterations=3)
+# every step of the default, and the curvature correction (off by default: isotropic noise
+# is assumed) given a noise figure, so that its last-stage quadrics cross tiles too
+PARAMS = Params(k=20, iterations=3, curvature_sigma=0.015)
 
 
 @pytest.fixture(scope="module")

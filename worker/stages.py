@@ -116,6 +116,7 @@ def prepare_tile(spec: PrepareSpec) -> dict:
     keep = halo.rim_mask(box, rim_w, xyz)
     rim = np.zeros(int(keep.sum()), OUT_DTYPE)
     rim["id"], rim["xyz"], rim["normal"] = recs["id"][keep], xyz[keep], np.nan
+    rim["fit"] = np.inf
     summary_path, rim_path = run.prepared(spec.tile)
     save_array(rim_path, rim, parents=False)
     summary = {"tile": spec.tile, "n": int(len(xyz)), "box": box.to_list(),
@@ -152,21 +153,23 @@ def _gather(spec: StageSpec, run: RunDir, box: Bounds):
     original = np.ascontiguousarray(recs["xyz"])
     score_o = None
     if spec.own is None:
-        pos_o, nrm_o = original, None
+        pos_o, nrm_o, fit_o = original, None, None
     else:
         own = load_array(run.root / spec.own, mmap=False)
         if not np.array_equal(own["id"], ids_o):
             raise RuntimeError(f"internal error: stage output {spec.own} does not match "
                                f"tile {spec.tile}")
         pos_o, nrm_o = np.ascontiguousarray(own["xyz"]), np.ascontiguousarray(own["normal"])
+        fit_o = np.ascontiguousarray(own["fit"])
         score_o = own["score"]
-    parts = [(ids_o, pos_o, nrm_o)]
+    parts = [(ids_o, pos_o, nrm_o, fit_o)]
     for src in spec.sources:
         a = load_array(run.root / src)
         sel = np.flatnonzero(halo.in_halo(box, spec.h, a["xyz"]))
         if len(sel):
             a = a[sel]
-            parts.append((a["id"], a["xyz"], None if nrm_o is None else a["normal"]))
+            parts.append((a["id"], a["xyz"], None if nrm_o is None else a["normal"],
+                          None if nrm_o is None else a["fit"]))
     ids = np.concatenate([p[0] for p in parts])
     order = np.argsort(ids, kind="stable")
     ids = ids[order]
@@ -174,8 +177,9 @@ def _gather(spec: StageSpec, run: RunDir, box: Bounds):
         raise RuntimeError(f"internal error: a point of tile {spec.tile}'s halo is owned twice")
     pos = np.concatenate([p[1] for p in parts])[order]
     nrm = None if nrm_o is None else np.concatenate([p[2] for p in parts])[order]
+    fit = None if nrm_o is None else np.concatenate([p[3] for p in parts])[order]
     targets = np.flatnonzero(order < len(ids_o))  # owned, in ascending id order
-    return ids_o, original, pos_o, score_o, ids, pos, nrm, targets
+    return ids_o, original, pos_o, score_o, ids, pos, nrm, fit, targets
 
 
 def _needs_of_others(spec: StageSpec, boxes: np.ndarray, me: Bounds, pos_o: np.ndarray,
@@ -207,7 +211,7 @@ def run_stage(spec: StageSpec) -> dict:
     threads = task_threads()
     _limit_threads(threads)
     box = Bounds.from_list(spec.box)
-    ids_o, original, pos_o, score_o, ids, pos, nrm, targets = _gather(spec, run, box)
+    ids_o, original, pos_o, score_o, ids, pos, nrm, fit, targets = _gather(spec, run, box)
 
     def centre_filter(cand: np.ndarray, radius: np.ndarray) -> np.ndarray:
         return halo.reaches(box, pos[cand], radius, spec.eps)
@@ -215,7 +219,7 @@ def run_stage(spec: StageSpec) -> dict:
     cand = halo.centre_candidates(box, spec.h, pos)  # the rest of the halo is context
     res = iterate(pos, original, nrm, spec.lam, spec.params, ids=ids, targets=targets,
                   centre_filter=centre_filter, candidates=cand, workers=threads,
-                  iteration=spec.stage)
+                  iteration=spec.stage, prev_fit=fit)
     boxes = load_array(run.root / spec.boxes, mmap=False)
     cloud = union(Bounds.from_list(b) for b in boxes)
     solved = halo.reaches(box, pos, res.radius, spec.eps)
@@ -232,6 +236,7 @@ def run_stage(spec: StageSpec) -> dict:
     last = spec.stage == spec.params.iterations
     out["id"], out["xyz"], out["score"] = ids_o, res.positions, score
     out["normal"] = res.own_normals if last else res.normals
+    out["fit"] = np.inf if res.best_fit is None else res.best_fit
     new_box = of_points(res.positions)
     summary_path, out_path, rim_path = run.output(spec.stage, spec.tile, spec.h)
     save_array(out_path, out, parents=False)  # the driver made the stage's folder

@@ -42,12 +42,14 @@ __all__ = ["TILE_DTYPE", "OUT_DTYPE", "RunDir", "RowReader", "run_key", "file_id
 
 #: a tile shard: global id (index in the input) and original position in the local frame
 TILE_DTYPE = np.dtype([("id", "<i8"), ("xyz", "<f8", (3,))])
-#: a stage output (and its rim): id, new position, normal, outlier score
+#: a stage output (and its rim): id, new position, normal, outlier score, and the
+#: thinnest fit among the neighbourhoods containing the point (the next stage's
+#: fit_ratio reference, inf where none)
 OUT_DTYPE = np.dtype([("id", "<i8"), ("xyz", "<f8", (3,)), ("normal", "<f8", (3,)),
-                      ("score", "<f8")])
+                      ("score", "<f8"), ("fit", "<f8")])
 
 #: bump when the layout or the meaning of a file changes (old work dirs are then ignored)
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2
 
 
 def _tmp_name(path: Path) -> Path:
