@@ -143,9 +143,10 @@ class CloudFrame:
     1e5-1e6 m would otherwise cost float precision); ``lam`` is the absolute lambda (for
     ``scale="local"``, the multiplier of each neighbourhood's residual scale); ``k`` the
     neighbourhood size, resolved from the measured noise when ``Params.k == "auto"``;
-    ``boundary_blur`` the in-plane noise of the open-boundary step (:mod:`.boundary`) and
-    ``curvature_sigma`` the noise of the curvature-bias correction (:mod:`.curvature`),
-    each the measured noise when its parameter is ``"auto"``.
+    ``boundary_blur`` the in-plane noise of the open-boundary step (:mod:`.boundary`), the
+    measured noise when its parameter is ``"auto"``; ``curvature_sigma`` the noise of the
+    curvature-bias correction (:mod:`.curvature`), for ``"auto"`` the part of the measured
+    noise beyond ``boundary_blur`` (0 when that is ``"auto"`` too).
     Use :meth:`resolve` to get the concrete parameters every tile runs with.
     """
 
@@ -172,7 +173,10 @@ class CloudFrame:
         if params.boundary_blur == "auto":
             changes["boundary_blur"] = self.boundary_blur
         if params.curvature_sigma == "auto":
-            changes["curvature_sigma"] = self.curvature_sigma
+            # from these params' in-plane noise, not the one the frame was built with
+            blur = changes.get("boundary_blur", params.boundary_blur)
+            changes["curvature_sigma"] = self.curvature_sigma if self.noise is None else \
+                _normal_excess(self.noise, float(blur))
         return params.replace(**changes) if changes else params
 
     @staticmethod
@@ -214,17 +218,12 @@ class CloudFrame:
                 raise ValueError("k='auto', boundary_blur='auto' and curvature_sigma='auto' "
                                  "need the noise subsample (see mrpca.core.noise)")
             noise = estimate_noise(sample, int(n))
-            measured = noise.model_sigma or noise.sigma
             if k == "auto":
                 k = auto_k(noise, int(n))
             if blur == "auto":
-                blur = measured
+                blur = noise.model_sigma or noise.sigma
             if curv == "auto":
-                # the normal part of the noise beyond the in-plane part (boundary_blur):
-                # in-plane noise on a curved surface moves points out by as much as the
-                # kNN balls move the planes in (docs/algorithm.md, step 11), so isotropic
-                # noise needs no correction
-                curv = math.sqrt(max(measured * measured - float(blur) ** 2, 0.0))
+                curv = _normal_excess(noise, float(blur))
         return cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
                    upper=tuple(upper.tolist()), rms_radius=rms, lam=lam, k=int(k),
                    noise=noise, boundary_blur=float(blur), curvature_sigma=float(curv))
@@ -237,6 +236,15 @@ class CloudFrame:
         sample = local[::sample_stride(len(points))] if cls.needs_sample(params) else None
         return cls.from_moments(len(points), lower, upper, local.sum(axis=0),
                                 np.einsum("ij,ij->", local, local), params, sample=sample)
+
+
+def _normal_excess(noise: NoiseEstimate, blur: float) -> float:
+    """``curvature_sigma='auto'``: the part of the measured noise beyond the in-plane part
+    ``blur``. In-plane noise on a curved surface moves points out by as much as the kNN
+    balls move the planes in (docs/algorithm.md, step 11), so isotropic noise needs no
+    correction."""
+    measured = noise.model_sigma or noise.sigma
+    return math.sqrt(max(measured * measured - blur * blur, 0.0))
 
 
 def min_points(params: Params) -> int:

@@ -10,15 +10,16 @@ Presets
     the project's default: rotation- and translation-invariant, adapted to the cloud: K
     from the measured noise-to-spacing ratio, lambda in units of each neighbourhood's
     robust residual scale, exact block updates, best-fit normals, planes that fit far
-    worse than a point's best down-weighted, open boundaries put back, the bias of kNN
-    balls on curved surfaces taken back (docs/algorithm.md has the measurements behind
+    worse than a point's best down-weighted, open boundaries put back (isotropic noise
+    assumed; with ``boundary_blur=0``, noise along the normals, the bias of kNN balls on
+    curved surfaces is taken back instead; docs/algorithm.md has the measurements behind
     each choice).
 ``Params.paper()``
     the paper's recommended values (K=30, r=5, t=50, tol=1e-6, lambda0=1, sigma_theta=15 deg,
     tau=1e-6) and its lambda rule lambda0 * d / sqrt(N), with the invariant choices of the
     default (local-PCA start, exact block updates, d = sqrt(12) x RMS radius instead of the
     axis-aligned diagonal, best-fit normals, the fit tolerance of the weights, the
-    open-boundary step, the curvature-bias correction).
+    open-boundary step and the curvature-bias correction as the default has them).
 ``Params.faithful()``
     Algorithm 1 and 2 exactly as written in the paper: U initialised to [e1, e2], one
     Procrustes step per RPCA iteration, lambda = lambda0 * d_bb / sqrt(N) with the axis-aligned

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mrpca.core import Params, denoise, synthetic
+from mrpca.core import CloudFrame, Params, denoise, synthetic
 from mrpca.core.curvature import WAVINESS, curvature_shift, curvature_vectors, mean_curvature
 from mrpca.core.synthetic import crease_distance
 
@@ -132,6 +132,10 @@ def test_auto_is_the_normal_part_of_the_noise_beyond_the_in_plane_part():
     b = 0.6 * measured
     assert resolve(boundary_blur=b) == pytest.approx(np.sqrt(measured ** 2 - b * b))
     assert resolve(boundary_blur=0, curvature_sigma=0.5) == 0.5    # given: as given
+    # a frame built for other parameters resolves it from the parameters it is used with
+    frame = CloudFrame.of(cloud.points, Params())
+    assert frame.resolve(Params(boundary_blur=0)).curvature_sigma == pytest.approx(measured)
+    assert frame.resolve(Params()).curvature_sigma == 0.0
 
 
 def test_isotropic_noise_needs_no_correction():

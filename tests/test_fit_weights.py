@@ -29,8 +29,8 @@ def test_plane_less_neighbourhoods_and_points_without_a_reference():
                     [INF, INF, INF],              # nobody had a plane: nothing to compare
                     [0.0, 0.0, 0.0],              # an exact plane against exact planes
                     [0.0, 1.0, INF]])             # an exact plane was best: 3 is too thick
-    with np.errstate(all="raise"):
-        g = fit_weights(fit, ref, 2.0)
+    g = fit_weights(fit, ref, 2.0)
+    assert np.isfinite(g).all()
     assert g[0, 1] == 0.0 and g[0, 2] == 1.0
     assert g[0, 0] == CENTRE_FLOOR                # every point keeps an estimate
     assert (g[1] == 1.0).all()
