@@ -8,25 +8,7 @@ import math
 import numba as nb
 import numpy as np
 
-_opts = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
-
-
-@nb.njit(**_opts)
-def _perp(r):
-    """The two in-plane axes of :func:`mrpca.core.rpca._perp_basis`, for one normal."""
-    ax = 0
-    if abs(r[1]) < abs(r[ax]):
-        ax = 1
-    if abs(r[2]) < abs(r[ax]):
-        ax = 2
-    e = np.zeros(3)
-    e[ax] = 1.0
-    a = np.array([r[1] * e[2] - r[2] * e[1], r[2] * e[0] - r[0] * e[2],
-                  r[0] * e[1] - r[1] * e[0]])
-    a /= math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
-    b = np.array([r[1] * a[2] - r[2] * a[1], r[2] * a[0] - r[0] * a[2],
-                  r[0] * a[1] - r[1] * a[0]])
-    return a, b
+from .rpca_numba import _opts, _perp_pair
 
 
 @nb.njit(parallel=True, **_opts)
@@ -36,7 +18,7 @@ def mean_curvature(Y, normal, use):
     out = np.empty(B)
     for bb in nb.prange(B):
         n = normal[bb]
-        ea, eb = _perp(n)
+        a0, a1, a2, b0, b1, b2 = _perp_pair(n[0], n[1], n[2])
         cnt = 0.0
         ss = 0.0
         for k in range(K):
@@ -44,8 +26,8 @@ def mean_curvature(Y, normal, use):
                 dx = Y[bb, k, 0] - Y[bb, 0, 0]
                 dy = Y[bb, k, 1] - Y[bb, 0, 1]
                 dz = Y[bb, k, 2] - Y[bb, 0, 2]
-                u = dx * ea[0] + dy * ea[1] + dz * ea[2]
-                v = dx * eb[0] + dy * eb[1] + dz * eb[2]
+                u = dx * a0 + dy * a1 + dz * a2
+                v = dx * b0 + dy * b1 + dz * b2
                 cnt += 1.0
                 ss += u * u + v * v
         s = math.sqrt(ss / max(cnt, 1.0))
@@ -60,8 +42,8 @@ def mean_curvature(Y, normal, use):
                 dx = Y[bb, k, 0] - Y[bb, 0, 0]
                 dy = Y[bb, k, 1] - Y[bb, 0, 1]
                 dz = Y[bb, k, 2] - Y[bb, 0, 2]
-                u = (dx * ea[0] + dy * ea[1] + dz * ea[2]) / s
-                v = (dx * eb[0] + dy * eb[1] + dz * eb[2]) / s
+                u = (dx * a0 + dy * a1 + dz * a2) / s
+                v = (dx * b0 + dy * b1 + dz * b2) / s
                 h = dx * n[0] + dy * n[1] + dz * n[2]
                 a[0], a[1], a[2], a[3], a[4], a[5] = 1.0, u, v, u * u, v * v, u * v
                 for i in range(6):
