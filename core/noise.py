@@ -64,6 +64,9 @@ MIN_SENSITIVITY = 0.3
 CROSSING_EXCESS = 1.25
 #: the automatic K is at most this fraction of the crossing scale (full-cloud points)
 CROSSING_FRACTION = 0.2
+#: ... and at most this fraction of the feature scale, where the spread of the
+#: neighbourhoods' thickness is narrowest (docs/algorithm.md, step 7)
+FEATURE_FRACTION = 0.75
 
 # The flat noisy plane, h = 1: points uniform on a plane (200K, density 1), Gaussian noise
 # of the ratio's sigma along the normal; medians over 8000 centres away from the border of
@@ -149,7 +152,8 @@ class NoiseEstimate:
     scale_k: int      # subsample neighbourhood size at which the surface looked flat
     sample: int       # points in the subsample
     stride: int       # every stride-th point (by global id) was sampled
-    feature_k: int = 0  # full-cloud K beyond which features dominate (0: none seen)
+    feature_k: int = 0  # full-cloud K where the thickness spread is narrowest: beyond
+    #                     it features, not noise, thicken neighbourhoods (0: none seen)
     model_sigma: float = 0.0    # sigma read against the flat noisy plane (module docstring)
     model_spacing: float = 0.0  # h read the same way (full cloud)
     crossing_k: int = 0  # full-cloud K where the cloud stops looking flat (0: not seen)
@@ -168,13 +172,13 @@ def sample_stride(n: int) -> int:
 
 
 def auto_k(est: NoiseEstimate, n: int) -> int:
-    """The neighbourhood size for a measured noise-to-spacing ratio, no larger than the
-    scale at which the cloud's features start to show (``feature_k``) nor than
-    :data:`CROSSING_FRACTION` of the scale where it stops looking like a flat noisy plane
-    (``crossing_k``)."""
+    """The neighbourhood size for a measured noise-to-spacing ratio, no larger than
+    :data:`FEATURE_FRACTION` of the scale at which the cloud's features start to show
+    (``feature_k``) nor than :data:`CROSSING_FRACTION` of the scale where it stops
+    looking like a flat noisy plane (``crossing_k``)."""
     k = K_REF * est.ratio ** K_EXPONENT
     if est.feature_k:
-        k = min(k, est.feature_k)
+        k = min(k, FEATURE_FRACTION * est.feature_k)
     if est.crossing_k:
         k = min(k, CROSSING_FRACTION * est.crossing_k)
     return int(min(max(round(k), K_MIN), K_MAX, n - 1))
@@ -207,18 +211,30 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     # features: the spread of the thickness across neighbourhoods narrows with scale as
     # long as the surface is flat at that scale (less sampling noise), and widens again
     # once curvature and creases reach into the neighbourhoods; where it is narrowest,
-    # larger neighbourhoods stop helping
+    # larger neighbourhoods stop helping. The scales double, so the minimum is placed
+    # between them by the parabola through the log spreads around it (auto_k keeps K at
+    # FEATURE_FRACTION of it: at the minimum itself the features already bend the planes)
     spread = [r[3] for r in rows]
     best = int(np.argmin(spread))
-    feature_k = 0 if best == len(rows) - 1 else rows[best][0] * stride
+    feature_k = 0.0 if best == len(rows) - 1 else rows[best][0] * stride
+    if 0 < best < len(rows) - 1:
+        feature_k *= 2.0 ** _vertex_offset(*np.log(spread[best - 1:best + 2]))
     rho_sample = (k + 1) / (math.pi * radius * radius) if radius > 0 else math.inf
     spacing = 1.0 / math.sqrt(rho_sample * n_total / s) if radius > 0 else 0.0
     model = [(k, stats[k][0], stats[k][1]) for k in model_scales]
     ratio, h, crossing = _against_flat_plane(model)
     return NoiseEstimate(sigma=thick, spacing=spacing, scale_k=k, sample=s, stride=stride,
-                         feature_k=int(feature_k), model_sigma=ratio * h,
+                         feature_k=int(round(feature_k)), model_sigma=ratio * h,
                          model_spacing=h / math.sqrt(n_total / s),
                          crossing_k=int(round(crossing * stride)))
+
+
+def _vertex_offset(y0: float, y1: float, y2: float) -> float:
+    """Where the parabola through (-1, y0), (0, y1), (1, y2) is lowest, for y1 the least
+    of the three: an offset in [-0.5, 0.5] (the scales double, so this refines the
+    minimum of the spread between the scales measured)."""
+    curv = y0 - 2.0 * y1 + y2
+    return 0.5 * (y0 - y2) / curv if curv > 0 else 0.0
 
 
 def _thickness(nbr: np.ndarray, k: int) -> tuple[float, float, float]:

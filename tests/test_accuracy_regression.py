@@ -89,3 +89,21 @@ def test_default_on_fandisk_beats_the_best_classical_filter():
         pytest.skip(f"mesh data not available: {exc}")
     rmse = _rmse_dbb(cloud, denoise(cloud.points, Params()).positions)
     assert rmse <= 3.1e-3, f"fandisk RMSE {rmse * 1e3:.2f}e-3 d_bb > 3.1e-3 (Taubin: 3.15)"
+
+
+@pytest.mark.slow
+def test_default_on_a_smooth_organic_mesh_at_2_percent_beats_the_best_classical_filter():
+    """The Stanford bunny, 20K points, 2% noise along the normals: the best baseline of the
+    sweep (CGAL bilateral) leaves 7.76e-3 d_bb. With K at the feature scale itself (256)
+    the default left 8.77e-3: the bunny's ears and face, not noise, thicken neighbourhoods
+    that wide. K at most 0.75 of it (docs/algorithm.md, step 7) measured 7.25e-3."""
+    from benchmarks.datasets import DataUnavailable  # noqa: E402
+
+    try:
+        cloud = make_cloud(Case("stanford-bunny", n=20_000, noise_kind="normal", sigma=0.02))
+    except DataUnavailable as exc:
+        pytest.skip(f"mesh data not available: {exc}")
+    res = denoise(cloud.points, Params())
+    assert res.params.k < 0.8 * res.frame.noise.feature_k  # below the feature scale
+    rmse = _rmse_dbb(cloud, res.positions)
+    assert rmse <= 7.6e-3, f"bunny 2% RMSE {rmse * 1e3:.2f}e-3 d_bb > 7.6e-3 (bilateral: 7.76)"

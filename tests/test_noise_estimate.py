@@ -80,3 +80,15 @@ def test_a_sparse_cloud_with_thin_parts_gets_a_small_k_and_is_cleaned():
     before = metrics.rmse(cloud.surface.distance(cloud.points))
     after = metrics.rmse(cloud.surface.distance(res.positions))
     assert after < 0.8 * before, f"RMSE {after:.4g} vs input {before:.4g}"
+
+
+def test_the_feature_scale_is_read_between_the_scales_measured():
+    # the spread of the thickness is measured at doubling scales; its minimum is placed by
+    # the parabola through the three around it (in log scale), which for a parabola is exact
+    for vertex in (-0.4, 0.0, 0.3):
+        y = [(x - vertex) ** 2 + 1.0 for x in (-1.0, 0.0, 1.0)]
+        assert N._vertex_offset(*y) == pytest.approx(vertex)
+    assert N._vertex_offset(1.0, 1.0, 1.0) == 0.0  # flat: no refinement
+    est = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
+                          feature_k=200)
+    assert auto_k(est, 10_000) == round(N.FEATURE_FRACTION * 200)
