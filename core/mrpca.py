@@ -335,9 +335,11 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     current = np.ascontiguousarray(current, dtype=np.float64)
     m = len(current)
     k = params.k
-    if not isinstance(k, int):
-        raise ValueError("iterate() needs a concrete k: resolve the parameters with "
-                         "CloudFrame.resolve first")
+    unresolved = [name for name in ("k", "boundary_blur", "curvature_sigma")
+                  if getattr(params, name) == "auto"]
+    if unresolved:
+        raise ValueError(f"iterate() needs concrete {', '.join(unresolved)} (got 'auto'): "
+                         "resolve the parameters with CloudFrame.resolve first")
     if targets is None:
         targets = np.arange(m)
     chunk = chunk or max(256, 1_500_000 // k)

@@ -58,7 +58,7 @@ def describe(action: argparse.Action, prog: str) -> dict[str, str]:
         elif action.default not in (None, False, argparse.SUPPRESS):
             default = str(action.default)
     if symbol:
-        text += f" (paper: {symbol})"
+        text += f" (symbol: {symbol})"
     invocation = (fmt._format_action_invocation(action) if action.option_strings
                   else action.metavar or action.dest)
     return {"option": invocation, "env": env, "default": default or "—", "effect": text}

@@ -183,3 +183,17 @@ def test_every_parameter_documents_its_paper_symbol_range_and_meaning():
         assert spec.help and spec.range_text()
     symbols = {spec.name: spec.symbol for spec in PARAMETERS}
     assert (symbols["k"], symbols["iterations"], symbols["rpca_iters"]) == ("K", "r", "t")
+
+
+def test_one_iteration_asks_for_resolved_parameters_by_name():
+    # iterate() is the per-tile entry point: a choice left at 'auto' must be named, not
+    # fail later as a comparison of a string with a number
+    from mrpca.core.mrpca import CloudFrame, iterate
+
+    pts = synthetic.two_planes(600, angle=150, noise=0.01, seed=0).points
+    local = pts - pts.mean(axis=0)
+    with pytest.raises(ValueError, match="boundary_blur, curvature_sigma .*CloudFrame.resolve"):
+        iterate(local, local, None, 1.0, Params(k=20))
+    frame = CloudFrame.of(pts, Params(k=20))
+    res = iterate(local, local, None, frame.lam, frame.resolve(Params(k=20)))
+    assert res.positions.shape == local.shape and np.isfinite(res.positions).all()
