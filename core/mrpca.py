@@ -221,7 +221,7 @@ class CloudFrame:
             if k == "auto":
                 k = auto_k(noise, int(n))
             if blur == "auto":
-                blur = noise.model_sigma or noise.sigma
+                blur = noise.measured_sigma
             if curv == "auto":
                 curv = _normal_excess(noise, float(blur))
         return cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
@@ -243,7 +243,7 @@ def _normal_excess(noise: NoiseEstimate, blur: float) -> float:
     ``blur``. In-plane noise on a curved surface moves points out by as much as the kNN
     balls move the planes in (docs/algorithm.md, step 11), so isotropic noise needs no
     correction."""
-    measured = noise.model_sigma or noise.sigma
+    measured = noise.measured_sigma
     return math.sqrt(max(measured * measured - blur * blur, 0.0))
 
 

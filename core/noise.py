@@ -162,6 +162,12 @@ class NoiseEstimate:
     def ratio(self) -> float:
         return self.sigma / self.spacing if self.spacing > 0 else 0.0
 
+    @property
+    def measured_sigma(self) -> float:
+        """The noise the automatic boundary_blur and curvature_sigma use: the flat-plane
+        reading where there is one, else the first rule's."""
+        return self.model_sigma or self.sigma
+
     def to_dict(self) -> dict:
         return asdict(self)
 
