@@ -27,6 +27,13 @@ neighbourhoods thick. The automatic K stays below :data:`CROSSING_FRACTION` of i
 PU-Net protocol's chair (10K points, 1% noise) this is K = 20 instead of 128 (RMSE 7.06 ->
 2.89 in 1e-3 d_bb), on fandisk at 1% K = 43 instead of 64 (2.85 -> 2.57; docs/algorithm.md,
 step 7).
+
+Where the noise is as wide as the thin parts, the cloud looks like a flat noisy plane at
+every scale and neither cap acts; but a neighbourhood wider than a leg or a slat is a
+*needle* (its middle principal variance under :data:`NEEDLE_RATIO` of its largest), which
+a surface patch never is. K stays below :data:`NEEDLE_FRACTION` of the scale at which
+:data:`NEEDLE_SHARE` of the neighbourhoods are needles: the PU-Net chair at 10K points and
+2% noise K = 20 instead of 70 (RMSE 6.41 -> 3.98).
 """
 
 from __future__ import annotations
@@ -67,6 +74,14 @@ CROSSING_FRACTION = 0.2
 #: ... and at most this fraction of the feature scale, where the spread of the
 #: neighbourhoods' thickness is narrowest (docs/algorithm.md, step 7)
 FEATURE_FRACTION = 0.75
+#: a neighbourhood is a needle (a strip, a leg, a rod: no plane to fit) when its middle
+#: principal variance is below this fraction of its largest
+NEEDLE_RATIO = 0.3
+#: the needle scale: where this share of the neighbourhoods are needles (at scales past
+#: the smallest, whose 16 points are too few to tell)
+NEEDLE_SHARE = 0.05
+#: ... and the automatic K is at most this fraction of it (docs/algorithm.md, step 7)
+NEEDLE_FRACTION = 0.4
 
 # The flat noisy plane, h = 1: points uniform on a plane (200K, density 1), Gaussian noise
 # of the ratio's sigma along the normal; medians over 8000 centres away from the border of
@@ -157,6 +172,8 @@ class NoiseEstimate:
     model_sigma: float = 0.0    # sigma read against the flat noisy plane (module docstring)
     model_spacing: float = 0.0  # h read the same way (full cloud)
     crossing_k: int = 0  # full-cloud K where the cloud stops looking flat (0: not seen)
+    needle_k: int = 0    # full-cloud K where NEEDLE_SHARE of the neighbourhoods are
+    #                      needles: thin parts narrower than the disk (0: not seen)
 
     @property
     def ratio(self) -> float:
@@ -180,13 +197,16 @@ def sample_stride(n: int) -> int:
 def auto_k(est: NoiseEstimate, n: int) -> int:
     """The neighbourhood size for a measured noise-to-spacing ratio, no larger than
     :data:`FEATURE_FRACTION` of the scale at which the cloud's features start to show
-    (``feature_k``) nor than :data:`CROSSING_FRACTION` of the scale where it stops
-    looking like a flat noisy plane (``crossing_k``)."""
+    (``feature_k``), :data:`CROSSING_FRACTION` of the scale where it stops looking like
+    a flat noisy plane (``crossing_k``) and :data:`NEEDLE_FRACTION` of the scale where
+    its thin parts make needles of the neighbourhoods (``needle_k``)."""
     k = K_REF * est.ratio ** K_EXPONENT
     if est.feature_k:
         k = min(k, FEATURE_FRACTION * est.feature_k)
     if est.crossing_k:
         k = min(k, CROSSING_FRACTION * est.crossing_k)
+    if est.needle_k:
+        k = min(k, NEEDLE_FRACTION * est.needle_k)
     return int(min(max(round(k), K_MIN), K_MAX, n - 1))
 
 
@@ -213,7 +233,7 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     stats = {k: _thickness(nbr, k) for k in sorted({*scales, *model_scales})}
     rows = [(k, *stats[k]) for k in scales]
     # noise: the first scale at which the neighbourhoods are flat
-    k, thick, radius, _ = next((r for r in rows if r[2] >= FLATNESS * r[1]), rows[-1])
+    k, thick, radius, _, _ = next((r for r in rows if r[2] >= FLATNESS * r[1]), rows[-1])
     # features: the spread of the thickness across neighbourhoods narrows with scale as
     # long as the surface is flat at that scale (less sampling noise), and widens again
     # once curvature and creases reach into the neighbourhoods; where it is narrowest,
@@ -225,6 +245,7 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     feature_k = 0.0 if best == len(rows) - 1 else rows[best][0] * stride
     if 0 < best < len(rows) - 1:
         feature_k *= 2.0 ** _vertex_offset(*np.log(spread[best - 1:best + 2]))
+    needle_k = _needle_scale([r[0] for r in rows], [r[4] for r in rows]) * stride
     rho_sample = (k + 1) / (math.pi * radius * radius) if radius > 0 else math.inf
     spacing = 1.0 / math.sqrt(rho_sample * n_total / s) if radius > 0 else 0.0
     model = [(k, stats[k][0], stats[k][1]) for k in model_scales]
@@ -232,7 +253,8 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     return NoiseEstimate(sigma=thick, spacing=spacing, scale_k=k, sample=s, stride=stride,
                          feature_k=int(round(feature_k)), model_sigma=ratio * h,
                          model_spacing=h / math.sqrt(n_total / s),
-                         crossing_k=int(round(crossing * stride)))
+                         crossing_k=int(round(crossing * stride)),
+                         needle_k=int(round(needle_k)))
 
 
 def _vertex_offset(y0: float, y1: float, y2: float) -> float:
@@ -243,16 +265,31 @@ def _vertex_offset(y0: float, y1: float, y2: float) -> float:
     return 0.5 * (y0 - y2) / curv if curv > 0 else 0.0
 
 
-def _thickness(nbr: np.ndarray, k: int) -> tuple[float, float, float]:
-    """(median RMS thickness, median K-th neighbour distance, p90/p50 of the thickness)
-    of the neighbourhoods of k points (plus the centre) in ``nbr`` (C, >k, 3)."""
+def _needle_scale(scales: list[int], share: list[float]) -> float:
+    """The scale (sample points) at which the share of needle neighbourhoods first
+    reaches :data:`NEEDLE_SHARE`, past the smallest scale and placed between the two
+    scales around it in log scale; 0 when it is never reached."""
+    for i in range(1, len(scales)):
+        if share[i] >= NEEDLE_SHARE:
+            a, b = share[i - 1], share[i]
+            f = min(max((NEEDLE_SHARE - a) / (b - a), 0.0), 1.0) if b > a else 1.0
+            return scales[i - 1] * (scales[i] / scales[i - 1]) ** f
+    return 0.0
+
+
+def _thickness(nbr: np.ndarray, k: int) -> tuple[float, float, float, float]:
+    """(median RMS thickness, median K-th neighbour distance, p90/p50 of the thickness,
+    share of needles) of the neighbourhoods of k points (plus the centre) in ``nbr``
+    (C, >k, 3)."""
     Y = nbr[:, : k + 1]
     Yo = Y - Y.mean(axis=1, keepdims=True)
     C = np.einsum("cki,ckj->cij", Yo, Yo) / (k + 1)
-    t = np.sqrt(np.maximum(np.linalg.eigvalsh(C)[:, 0], 0.0))
+    ev = np.linalg.eigvalsh(C)
+    t = np.sqrt(np.maximum(ev[:, 0], 0.0))
     p50, p90 = np.percentile(t, [50, 90])
     radius = float(np.median(np.linalg.norm(Y[:, -1] - Y[:, 0], axis=1)))
-    return float(p50), radius, float(p90 / p50) if p50 > 0 else math.inf
+    needles = float(np.mean(ev[:, 1] < NEEDLE_RATIO * ev[:, 2]))
+    return float(p50), radius, float(p90 / p50) if p50 > 0 else math.inf, needles
 
 
 # the table as arrays, past its ratio-0 row (t/R and log interpolation need ratio > 0)
@@ -314,4 +351,4 @@ def flat_profile(ratio: float, n: int = 200_000, centres: int = 8000,
     inner = pts[(np.abs(pts[:, :2] - side / 2) < side / 2 - 40.0).all(axis=1)][:centres]
     _, idx = cKDTree(pts).query(inner, k=MODEL_SCALES[-1] + 1, workers=-1)
     stats = [_thickness(pts[idx], k) for k in MODEL_SCALES]
-    return tuple(t for t, _, _ in stats), tuple(r for _, r, _ in stats)
+    return tuple(s[0] for s in stats), tuple(s[1] for s in stats)

@@ -82,6 +82,45 @@ def test_a_sparse_cloud_with_thin_parts_gets_a_small_k_and_is_cleaned():
     assert after < 0.8 * before, f"RMSE {after:.4g} vs input {before:.4g}"
 
 
+def test_thin_parts_are_seen_as_needles_and_cap_k():
+    # a noisy square plate: no neighbourhood is a needle at any scale, so no cap
+    rng = np.random.default_rng(5)
+    plate = np.column_stack([rng.uniform(0, 1, (20_000, 2)), rng.normal(0, 0.004, 20_000)])
+    assert estimate_noise(plate - plate.mean(axis=0), len(plate)).needle_k == 0
+    # the same plate on four legs (rods 0.02 across, 0.6 long, a fifth of the points):
+    # past the legs' width their neighbourhoods are needles, and K stays below that scale
+    t = rng.uniform(0, 0.6, 5_000)
+    a = rng.uniform(0, 2 * np.pi, 5_000)
+    legs = np.column_stack([0.01 * np.cos(a), 0.01 * np.sin(a), -t])
+    legs[:, :2] += np.array([[0.1, 0.1], [0.9, 0.1], [0.1, 0.9], [0.9, 0.9]])[
+        np.arange(5_000) % 4]
+    chair = np.concatenate([plate[:16_000], legs + rng.normal(0, 0.004, legs.shape)])
+    assert 16 < estimate_noise(chair - chair.mean(axis=0), len(chair)).needle_k < 512
+    # (here the feature scale caps K first; on the PU-Net chair below the needles do)
+    est = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
+                          needle_k=100)
+    assert auto_k(est, 10_000) == round(N.NEEDLE_FRACTION * 100)
+    # between the scales measured, the share is interpolated in log scale
+    assert N._needle_scale([16, 32, 64], [0.0, 0.03, 0.07]) == pytest.approx(32 * 2 ** 0.5)
+    assert N._needle_scale([16, 32, 64], [0.2, 0.01, 0.01]) == 0.0  # the smallest is noise
+
+
+def test_a_sparse_cloud_whose_noise_is_as_wide_as_its_parts_is_cleaned():
+    # PU-Net chair, 10K points, isotropic noise of 2% of the radius: the slats look like a
+    # flat noisy plane at every scale measured, so neither the feature nor the flat-plane
+    # cap acted and K was 70 (RMSE 6.41 vs input 7.45 in 1e-3 d_bb, PU-Net Chamfer worse
+    # than the input's); the needle scale (51) caps it at 20: 3.98 (Laplacian's best: 3.79)
+    if reason := D.mesh_available("punet_chair"):
+        pytest.skip(reason)
+    cloud = D.make_cloud(D.Case("punet_chair", n=10_000, noise_kind="isotropic", sigma=0.02,
+                                protocol="punet"))
+    res = denoise(cloud.points, Params())
+    assert res.params.k <= 30
+    before = metrics.rmse(cloud.surface.distance(cloud.points))
+    after = metrics.rmse(cloud.surface.distance(res.positions))
+    assert after < 0.6 * before, f"RMSE {after:.4g} vs input {before:.4g}"
+
+
 def test_the_feature_scale_is_read_between_the_scales_measured():
     # the spread of the thickness is measured at doubling scales; its minimum is placed by
     # the parabola through the three around it (in log scale), which for a parabola is exact
