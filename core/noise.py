@@ -31,8 +31,8 @@ step 7).
 Where the noise is as wide as the thin parts, the cloud looks like a flat noisy plane at
 every scale and neither cap acts; but a neighbourhood wider than a leg or a slat is a
 *needle* (its middle principal variance under :data:`NEEDLE_RATIO` of its largest), which
-a surface patch never is. K stays below :data:`NEEDLE_FRACTION` of the scale at which
-:data:`NEEDLE_SHARE` of the neighbourhoods are needles: the PU-Net chair at 10K points and
+a surface patch never is. K stays below :data:`NEEDLE_FRACTION` of the scale from which
+on :data:`NEEDLE_SHARE` of the neighbourhoods are needles: the PU-Net chair at 10K points and
 2% noise K = 20 instead of 70 (RMSE 6.41 -> 3.98).
 """
 
@@ -266,11 +266,13 @@ def _vertex_offset(y0: float, y1: float, y2: float) -> float:
 
 
 def _needle_scale(scales: list[int], share: list[float]) -> float:
-    """The scale (sample points) at which the share of needle neighbourhoods first
-    reaches :data:`NEEDLE_SHARE`, past the smallest scale and placed between the two
-    scales around it in log scale; 0 when it is never reached."""
+    """The scale (sample points) from which on the share of needle neighbourhoods is at
+    least :data:`NEEDLE_SHARE` at every larger scale measured (thin parts: needles only
+    get commoner with scale; a scan pattern's elongated small neighbourhoods turn into
+    disks), past the smallest scale and placed between the two scales around it in log
+    scale; 0 when there is none."""
     for i in range(1, len(scales)):
-        if share[i] >= NEEDLE_SHARE:
+        if min(share[i:]) >= NEEDLE_SHARE:
             a, b = share[i - 1], share[i]
             f = min(max((NEEDLE_SHARE - a) / (b - a), 0.0), 1.0) if b > a else 1.0
             return scales[i - 1] * (scales[i] / scales[i - 1]) ** f
