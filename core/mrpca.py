@@ -166,9 +166,16 @@ class CloudFrame:
         return float(np.linalg.norm(np.subtract(self.upper, self.lower)))
 
     def resolve(self, params: Params) -> Params:
-        """``params`` with every automatic choice replaced by this cloud's value."""
+        """``params`` with every automatic choice replaced by this cloud's value (a value
+        given explicitly is kept)."""
+        auto = [name for name in ("k", "boundary_blur", "curvature_sigma")
+                if getattr(params, name) == "auto"]
+        if auto and self.noise is None:
+            raise ValueError(f"{', '.join(auto)}='auto' needs the noise estimate, and this "
+                             "frame was built without it: build the frame with these "
+                             "parameters (CloudFrame.of or from_moments with the sample)")
         changes = {}
-        if params.k != self.k:
+        if params.k == "auto":
             changes["k"] = self.k
         if params.boundary_blur == "auto":
             changes["boundary_blur"] = self.boundary_blur

@@ -25,8 +25,8 @@ and the **crossing** scale is where the cloud's median thickness first exceeds t
 plane's by :data:`CROSSING_EXCESS`: past it, the surface's shape, not the noise, makes the
 neighbourhoods thick. The automatic K stays below :data:`CROSSING_FRACTION` of it. On the
 PU-Net protocol's chair (10K points, 1% noise) this is K = 20 instead of 128 (RMSE 7.06 ->
-2.89 in 1e-3 d_bb), on fandisk at 1% K = 43 instead of 64 (2.85 -> 2.57; docs/algorithm.md,
-step 7).
+2.90 in 1e-3 d_bb), on fandisk at 1% K = 43 instead of 64 (2.85 -> 2.57 when it came in;
+docs/algorithm.md, step 7).
 
 Where the noise is as wide as the thin parts, the cloud looks like a flat noisy plane at
 every scale and neither cap acts; but a neighbourhood wider than a leg or a slat is a
@@ -262,15 +262,18 @@ def _vertex_offset(y0: float, y1: float, y2: float) -> float:
     of the three: an offset in [-0.5, 0.5] (the scales double, so this refines the
     minimum of the spread between the scales measured)."""
     curv = y0 - 2.0 * y1 + y2
-    return 0.5 * (y0 - y2) / curv if curv > 0 else 0.0
+    if not (math.isfinite(curv) and curv > 0):  # flat, or a neighbour scale with no spread
+        return 0.0
+    return 0.5 * (y0 - y2) / curv
 
 
 def _needle_scale(scales: list[int], share: list[float]) -> float:
     """The scale (sample points) from which on the share of needle neighbourhoods is at
     least :data:`NEEDLE_SHARE` at every larger scale measured (thin parts: needles only
     get commoner with scale; a scan pattern's elongated small neighbourhoods turn into
-    disks), past the smallest scale and placed between the two scales around it in log
-    scale; 0 when there is none."""
+    disks); 0 when there is none. The share is tested from the second scale on (16
+    points are too few to tell) and the scale is placed between the first that passes
+    and the one below it, in log scale (at the one below where its share passes too)."""
     for i in range(1, len(scales)):
         if min(share[i:]) >= NEEDLE_SHARE:
             a, b = share[i - 1], share[i]

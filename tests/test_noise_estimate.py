@@ -131,6 +131,7 @@ def test_the_feature_scale_is_read_between_the_scales_measured():
         y = [(x - vertex) ** 2 + 1.0 for x in (-1.0, 0.0, 1.0)]
         assert N._vertex_offset(*y) == pytest.approx(vertex)
     assert N._vertex_offset(1.0, 1.0, 1.0) == 0.0  # flat: no refinement
+    assert N._vertex_offset(float("inf"), 1.0, 2.0) == 0.0  # a scale of zero thickness
     est = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
                           feature_k=200)
     assert auto_k(est, 10_000) == round(N.FEATURE_FRACTION * 200)

@@ -197,3 +197,18 @@ def test_one_iteration_asks_for_resolved_parameters_by_name():
     frame = CloudFrame.of(pts, Params(k=20))
     res = iterate(local, local, None, frame.lam, frame.resolve(Params(k=20)))
     assert res.positions.shape == local.shape and np.isfinite(res.positions).all()
+
+
+def test_a_frame_keeps_an_explicit_k_and_refuses_an_auto_it_cannot_resolve():
+    # a frame is the whole cloud's figures; resolving parameters with it fills in the
+    # automatic choices only, and says so where it has nothing to fill them in from
+    from mrpca.core.mrpca import CloudFrame
+
+    pts = synthetic.two_planes(2000, angle=150, noise=0.01, seed=0).points
+    frame = CloudFrame.of(pts, Params())
+    assert frame.resolve(Params()).k == frame.k
+    assert frame.resolve(Params(k=frame.k + 3)).k == frame.k + 3
+    bare = CloudFrame.of(pts, Params(k=20, boundary_blur=0, curvature_sigma=0))
+    assert bare.noise is None
+    with pytest.raises(ValueError, match="k, boundary_blur, curvature_sigma='auto' needs"):
+        bare.resolve(Params())
