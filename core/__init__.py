@@ -2,7 +2,8 @@
 
 Public names::
 
-    denoise, iterate, Params, DenoiseResult, CloudFrame      the algorithm
+    denoise, denoise_steps, iterate, Params, DenoiseResult,
+    CloudFrame                                               the algorithm
     orient_normals                                           normal orientation
     io                                                       point-cloud files
     MRPCAError, InvalidParameters, InvalidInput,
@@ -12,7 +13,7 @@ Public names::
 
 from . import io, metrics, synthetic
 from .errors import CorruptInput, InvalidInput, InvalidParameters, MRPCAError, UnsupportedFormat
-from .mrpca import CloudFrame, DenoiseResult, IterationStats, denoise, iterate
+from .mrpca import CloudFrame, DenoiseResult, IterationStats, denoise, denoise_steps, iterate
 from .orient import orient_normals
 from .params import PARAMETERS, Params
 
@@ -28,6 +29,7 @@ __all__ = [
     "Params",
     "UnsupportedFormat",
     "denoise",
+    "denoise_steps",
     "io",
     "iterate",
     "metrics",

@@ -15,14 +15,15 @@ The sums of step 4 are accumulated sequentially in the order of the points' glob
 so that a tile that holds the same neighbourhoods as the whole cloud produces the same
 bits (the worker relies on this).
 
-:func:`denoise` runs the full loop on a whole cloud.
+:func:`denoise` runs the full loop on a whole cloud (:func:`denoise_steps`, one iteration
+at a time).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -47,6 +48,7 @@ __all__ = [
     "CloudFrame",
     "check_point_count",
     "denoise",
+    "denoise_steps",
     "iterate",
     "keeps_first_score",
     "min_points",
@@ -462,6 +464,26 @@ def denoise(points, params: Params | None = None, *,
     >>> result.positions.shape
     (2000, 3)
     """
+    res = None
+    for res in denoise_steps(points, params, frame=frame, workers=workers):
+        if progress is not None:
+            progress(len(res.stats), res.params.iterations, res.stats[-1])
+    assert res is not None
+    return res
+
+
+def denoise_steps(points, params: Params | None = None, *, frame: CloudFrame | None = None,
+                  workers: int = -1) -> Iterator[DenoiseResult]:
+    """:func:`denoise` one outer iteration at a time: yields the result after each (its
+    ``stats`` so far; the last is what :func:`denoise` returns).
+
+    Examples
+    --------
+    >>> from mrpca.core import Params, synthetic
+    >>> cloud = synthetic.two_planes(2000, angle=150, noise=0.01, seed=0)
+    >>> [len(r.stats) for r in denoise_steps(cloud.points, Params(k=30, iterations=3))]
+    [1, 2, 3]
+    """
     params = params or Params()
     pts = validate_points(points, params)
     frame = frame or CloudFrame.of(pts, params)
@@ -471,7 +493,6 @@ def denoise(points, params: Params | None = None, *,
     current = original.copy()
     normals = fit = None
     stats: list[IterationStats] = []
-    res = None
     score = None
     for it in range(1, params.iterations + 1):
         t0 = time.perf_counter()
@@ -481,17 +502,13 @@ def denoise(points, params: Params | None = None, *,
         current, normals, fit = res.positions, res.normals, res.best_fit
         if score is None or not keeps_first_score(params):
             score = res.outlier_score
-        st = IterationStats(
+        stats.append(IterationStats(
             iteration=it, mean_displacement=float(disp.mean()),
             max_displacement=float(disp.max()),
             rpca_iters_mean=float(res.rpca_iters.mean()),
             rpca_iters_max=int(res.rpca_iters.max()),
             outlier_fraction=float(res.outlier_score.mean()),
-            seconds=time.perf_counter() - t0)
-        stats.append(st)
-        if progress is not None:
-            progress(it, params.iterations, st)
-    assert res is not None
-    return DenoiseResult(positions=current + origin, normals=res.own_normals,
-                         outlier_score=score, stats=stats, lam=frame.lam,
-                         params=params, frame=frame)
+            seconds=time.perf_counter() - t0))
+        yield DenoiseResult(positions=current + origin, normals=res.own_normals,
+                            outlier_score=score, stats=list(stats), lam=frame.lam,
+                            params=params, frame=frame)

@@ -43,3 +43,22 @@ def test_output_normals_stay_sharp_at_a_crease():
     near = synthetic.crease_distance(cloud.clean, cloud.creases) <= 0.02
     err = _normal_error_deg(result.normals[near], cloud.normals[near])
     assert err <= 10.0, f"mean normal error next to the crease {err:.2f} deg"
+
+
+def test_the_iterations_one_at_a_time_are_the_run_itself():
+    # denoise_steps yields the cloud after each outer iteration (to watch a long run, or
+    # to score each iteration: benchmarks/iterations.py); its last is denoise's result,
+    # and with the curvature step off (the default) its k-th is a k-iteration run's
+    from mrpca.core import denoise_steps
+
+    cloud = synthetic.two_planes(3000, 150.0, noise=0.01, seed=2)
+    steps = list(denoise_steps(cloud.points, Params(iterations=4)))
+    assert [len(s.stats) for s in steps] == [1, 2, 3, 4]
+    whole = denoise(cloud.points, Params(iterations=4))
+    np.testing.assert_array_equal(steps[-1].positions, whole.positions)
+    np.testing.assert_array_equal(steps[-1].normals, whole.normals)
+    assert steps[-1].params == whole.params
+    two = denoise(cloud.points, Params(iterations=2))
+    np.testing.assert_array_equal(steps[1].positions, two.positions)
+    # each step is the cloud of its own iteration, not a view of one that moves on
+    assert not np.array_equal(steps[0].positions, steps[-1].positions)

@@ -1,0 +1,94 @@
+"""The figures after every outer iteration: how many iterations each kind of surface wants.
+
+    python -m benchmarks.iterations                       # the cases below, 8 iterations
+    python -m benchmarks.iterations --cases "cube nrm 1.0%,stanford-bunny nrm 2.0%"
+    python -m benchmarks.iterations --iterations 10 --mrpca-params '{"sigma_theta": 20}'
+
+Cases are named by their label in the accuracy reports (``docs/benchmarks/accuracy.md``).
+Each case runs once, through :func:`mrpca.core.denoise_steps`, and the cloud after each
+iteration is scored like a report row (RMSE, Chamfer, edge RMSE in 1e-3 x d_bb); "move"
+is the RMS distance the iteration moved the points, over the measured noise sigma. With
+the curvature step off (the default) the figures after iteration k are those of a run
+with ``iterations=k``. docs/benchmarks/README.md quotes this table: smooth organic shapes
+are best after 2-3 iterations, flat faces and creases keep gaining to 8.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from mrpca.core import Params, denoise_steps  # noqa: E402
+
+from benchmarks.accuracy import full_cases, punet_cases  # noqa: E402
+from benchmarks.scoring import Output, prepare, score  # noqa: E402
+
+CASES = ("punet_camel nrm 2.0%", "stanford-bunny nrm 2.0%", "sphere nrm 1.0%",
+         "armadillo nrm 1.0%", "spot nrm 1.0%", "cube nrm 1.0%", "octahedron nrm 0.5%",
+         "planes150 nrm 1.0%", "fandisk nrm 1.0%")
+
+
+def _cases() -> dict:
+    return {c.label: c for c in full_cases() + punet_cases()}
+
+
+def per_iteration(label: str, params: Params) -> list[dict]:
+    """One row per outer iteration of a run with ``params`` on the case ``label``."""
+    truth = prepare(_cases()[label])
+    rows, before = [], truth.cloud.points
+    for res in denoise_steps(truth.cloud.points, params):
+        s = score(truth, Output(res.positions, res.normals, np.arange(len(res.positions))),
+                  res.stats[-1].seconds)
+        move = np.sqrt(np.mean(np.sum((res.positions - before) ** 2, axis=1)))
+        before = res.positions
+        rows.append(dict(case=label, iteration=len(res.stats), k=res.params.k,
+                         rmse=s["rmse"], chamfer=s["chamfer"], edge_rmse=s["edge_rmse"],
+                         move=float(move / res.frame.noise.measured_sigma)
+                         if res.frame.noise else None))
+    return rows
+
+
+def _fmt(v, spec=".3f") -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", default=",".join(CASES),
+                    help="comma-separated case labels [default: nine of the table]")
+    ap.add_argument("--iterations", type=int, default=8)
+    ap.add_argument("--mrpca-params", default="{}", help="JSON of Params fields")
+    ap.add_argument("--json", type=Path, help="also write the rows here")
+    args = ap.parse_args(argv)
+    params = Params(**{**json.loads(args.mrpca_params), "iterations": args.iterations})
+    labels = [c.strip() for c in args.cases.split(",") if c.strip()]
+    known = _cases()
+    if unknown := [c for c in labels if c not in known]:
+        ap.error(f"unknown case(s) {', '.join(map(repr, unknown))}: the labels are those "
+                 "of docs/benchmarks/accuracy.md, e.g. 'cube nrm 1.0%'")
+    out = []
+    print(f"{'case':26s} {'K':>4s} {'it':>3s} {'RMSE':>7s} {'Chamfer':>8s} {'edge':>7s}"
+          f" {'move/sigma':>10s}")
+    for label in labels:
+        rows = per_iteration(label, params)
+        best = min(rows, key=lambda r: r["rmse"])["iteration"]
+        for r in rows:
+            mark = "  <- best RMSE" if r["iteration"] == best else ""
+            print(f"{label:26s} {r['k']:4d} {r['iteration']:3d} {_fmt(r['rmse']):>7s} "
+                  f"{_fmt(r['chamfer']):>8s} {_fmt(r['edge_rmse']):>7s} "
+                  f"{_fmt(r['move']):>10s}{mark}", flush=True)
+        out += rows
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
