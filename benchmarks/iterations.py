@@ -39,19 +39,20 @@ def _cases() -> dict:
     return {c.label: c for c in full_cases() + punet_cases()}
 
 
-def per_iteration(label: str, params: Params) -> list[dict]:
-    """One row per outer iteration of a run with ``params`` on the case ``label``."""
-    truth = prepare(_cases()[label])
+def per_iteration(case, params: Params) -> list[dict]:
+    """One row per outer iteration of a run with ``params`` on ``case`` (a Case)."""
+    truth = prepare(case)
+    label = case.label
     rows, before = [], truth.cloud.points
     for res in denoise_steps(truth.cloud.points, params):
         s = score(truth, Output(res.positions, res.normals, np.arange(len(res.positions))),
                   res.stats[-1].seconds)
         move = np.sqrt(np.mean(np.sum((res.positions - before) ** 2, axis=1)))
         before = res.positions
+        sigma = res.frame.noise.measured_sigma if res.frame.noise else 0.0
         rows.append(dict(case=label, iteration=len(res.stats), k=res.params.k,
                          rmse=s["rmse"], chamfer=s["chamfer"], edge_rmse=s["edge_rmse"],
-                         move=float(move / res.frame.noise.measured_sigma)
-                         if res.frame.noise else None))
+                         move=float(move / sigma) if sigma > 0 else None))
     return rows
 
 
@@ -67,7 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mrpca-params", default="{}", help="JSON of Params fields")
     ap.add_argument("--json", type=Path, help="also write the rows here")
     args = ap.parse_args(argv)
-    params = Params(**{**json.loads(args.mrpca_params), "iterations": args.iterations})
+    extra = json.loads(args.mrpca_params)
+    if "iterations" in extra:
+        ap.error("give the iteration count with --iterations, not in --mrpca-params")
+    params = Params(**extra, iterations=args.iterations)
     labels = [c.strip() for c in args.cases.split(",") if c.strip()]
     known = _cases()
     if unknown := [c for c in labels if c not in known]:
@@ -77,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'case':26s} {'K':>4s} {'it':>3s} {'RMSE':>7s} {'Chamfer':>8s} {'edge':>7s}"
           f" {'move/sigma':>10s}")
     for label in labels:
-        rows = per_iteration(label, params)
+        rows = per_iteration(known[label], params)
         best = min(rows, key=lambda r: r["rmse"])["iteration"]
         for r in rows:
             mark = "  <- best RMSE" if r["iteration"] == best else ""

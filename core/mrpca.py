@@ -176,16 +176,17 @@ class CloudFrame:
             raise ValueError(f"{', '.join(auto)}='auto' needs the noise estimate, and this "
                              "frame was built without it: build the frame with these "
                              "parameters (CloudFrame.of or from_moments with the sample)")
+        # from the noise estimate, not from the values the frame was built with (a frame
+        # built for an explicit K or blur holds those)
         changes = {}
         if params.k == "auto":
-            changes["k"] = self.k
+            changes["k"] = auto_k(self.noise, self.n)
         if params.boundary_blur == "auto":
-            changes["boundary_blur"] = self.boundary_blur
+            changes["boundary_blur"] = self.noise.measured_sigma
         if params.curvature_sigma == "auto":
             # from these params' in-plane noise, not the one the frame was built with
             blur = changes.get("boundary_blur", params.boundary_blur)
-            changes["curvature_sigma"] = self.curvature_sigma if self.noise is None else \
-                _normal_excess(self.noise, float(blur))
+            changes["curvature_sigma"] = _normal_excess(self.noise, float(blur))
         return params.replace(**changes) if changes else params
 
     @staticmethod
@@ -464,18 +465,21 @@ def denoise(points, params: Params | None = None, *,
     >>> result.positions.shape
     (2000, 3)
     """
-    res = None
-    for res in denoise_steps(points, params, frame=frame, workers=workers):
+    params, frame, pts = _prepare(points, params, frame)
+    last = None
+    for last in _outer_loop(pts, params, frame, workers):
+        stats = last[2]
         if progress is not None:
-            progress(len(res.stats), res.params.iterations, res.stats[-1])
-    assert res is not None
-    return res
+            progress(len(stats), params.iterations, stats[-1])
+    assert last is not None
+    return _result(last, params, frame)
 
 
 def denoise_steps(points, params: Params | None = None, *, frame: CloudFrame | None = None,
                   workers: int = -1) -> Iterator[DenoiseResult]:
     """:func:`denoise` one outer iteration at a time: yields the result after each (its
-    ``stats`` so far; the last is what :func:`denoise` returns).
+    ``stats`` so far; the last is what :func:`denoise` returns). The input is checked,
+    and the frame computed, before the first iteration is asked for.
 
     Examples
     --------
@@ -484,12 +488,23 @@ def denoise_steps(points, params: Params | None = None, *, frame: CloudFrame | N
     >>> [len(r.stats) for r in denoise_steps(cloud.points, Params(k=30, iterations=3))]
     [1, 2, 3]
     """
+    params, frame, pts = _prepare(points, params, frame)
+    return (_result(step, params, frame, copy=True)
+            for step in _outer_loop(pts, params, frame, workers))
+
+
+def _prepare(points, params: Params | None, frame: CloudFrame | None
+             ) -> tuple[Params, CloudFrame, np.ndarray]:
     params = params or Params()
     pts = validate_points(points, params)
     frame = frame or CloudFrame.of(pts, params)
-    params = frame.resolve(params)
-    origin = np.asarray(frame.origin)
-    original = pts - origin
+    return frame.resolve(params), frame, pts
+
+
+def _outer_loop(pts: np.ndarray, params: Params, frame: CloudFrame, workers: int):
+    """Algorithm 2's loop: yields (positions in the local frame, the iteration's
+    IterationResult, the stats so far, the outlier score) after each outer iteration."""
+    original = pts - np.asarray(frame.origin)
     current = original.copy()
     normals = fit = None
     stats: list[IterationStats] = []
@@ -509,6 +524,11 @@ def denoise_steps(points, params: Params | None = None, *, frame: CloudFrame | N
             rpca_iters_max=int(res.rpca_iters.max()),
             outlier_fraction=float(res.outlier_score.mean()),
             seconds=time.perf_counter() - t0))
-        yield DenoiseResult(positions=current + origin, normals=res.own_normals,
-                            outlier_score=score, stats=list(stats), lam=frame.lam,
-                            params=params, frame=frame)
+        yield current, res, stats, score
+
+
+def _result(step, params: Params, frame: CloudFrame, copy: bool = False) -> DenoiseResult:
+    current, res, stats, score = step
+    return DenoiseResult(positions=current + np.asarray(frame.origin), normals=res.own_normals,
+                         outlier_score=score.copy() if copy else score,
+                         stats=list(stats), lam=frame.lam, params=params, frame=frame)

@@ -277,7 +277,10 @@ def _needle_scale(scales: list[int], share: list[float]) -> float:
     for i in range(1, len(scales)):
         if min(share[i:]) >= NEEDLE_SHARE:
             a, b = share[i - 1], share[i]
-            f = min(max((NEEDLE_SHARE - a) / (b - a), 0.0), 1.0) if b > a else 1.0
+            if a >= NEEDLE_SHARE:
+                f = 0.0
+            else:
+                f = min((NEEDLE_SHARE - a) / (b - a), 1.0) if b > a else 1.0
             return scales[i - 1] * (scales[i] / scales[i - 1]) ** f
     return 0.0
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mrpca.core import Params, denoise, metrics, synthetic
+from mrpca.core import InvalidInput, Params, denoise, metrics, synthetic
 
 
 @pytest.mark.parametrize("angle", [140.0, 150.0, 160.0])
@@ -61,4 +61,15 @@ def test_the_iterations_one_at_a_time_are_the_run_itself():
     two = denoise(cloud.points, Params(iterations=2))
     np.testing.assert_array_equal(steps[1].positions, two.positions)
     # each step is the cloud of its own iteration, not a view of one that moves on
+    assert not np.shares_memory(steps[0].positions, steps[-1].positions)
+    assert not np.shares_memory(steps[0].outlier_score, steps[-1].outlier_score)
     assert not np.array_equal(steps[0].positions, steps[-1].positions)
+    # the progress callback sees every iteration's figures, in order
+    seen = []
+    denoise(cloud.points, Params(iterations=4), progress=lambda *a: seen.append(a))
+    assert [(it, total) for it, total, _ in seen] == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    assert [st.mean_displacement for _, _, st in seen] == \
+        [st.mean_displacement for st in whole.stats]
+    # bad input is refused when the steps are asked for, not at the first iteration
+    with pytest.raises(InvalidInput):
+        denoise_steps(np.zeros((2, 3)))

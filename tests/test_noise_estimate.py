@@ -103,6 +103,9 @@ def test_thin_parts_are_seen_as_needles_and_cap_k():
     # between the scales measured, the share is interpolated in log scale
     assert N._needle_scale([16, 32, 64], [0.0, 0.03, 0.07]) == pytest.approx(32 * 2 ** 0.5)
     assert N._needle_scale([16, 32, 64], [0.2, 0.01, 0.01]) == 0.0  # the smallest is noise
+    # where the smallest scale passes too, the scale is the smallest, however they compare
+    assert N._needle_scale([16, 32, 64], [0.06, 0.07, 0.07]) == 16.0
+    assert N._needle_scale([16, 32, 64], [0.07, 0.06, 0.07]) == 16.0
     # elongated small neighbourhoods that turn into disks further out (a scan pattern:
     # plane.laz has 65% needles at 16 points, 6% at 32, 1% beyond) are not thin parts
     assert N._needle_scale([16, 32, 64, 128], [0.65, 0.06, 0.01, 0.01]) == 0.0
