@@ -80,3 +80,26 @@ def test_cancelled_run_resumes_from_its_work_directory(client, tmp_path):
         (t, k) for t in range(got.tiles) for k in (1, 2, 3)}
     assert_same(got, ref)
     assert list(tmp_path.iterdir()) == [], "a finished run leaves its work files behind"
+
+
+def test_a_work_directory_of_other_code_is_not_resumed(client, tmp_path, monkeypatch):
+    # a run cancelled under one version of mrpca and started again under another would
+    # otherwise pick up the first version's frame (its K) and stage files
+    from mrpca.worker import storage
+
+    pts, ref = planes()
+    cancel = threading.Event()
+
+    def stop_after_six(done, total, info):
+        if done >= 6:
+            cancel.set()
+
+    with pytest.raises(Cancelled, match="resume"):
+        denoise_tiled(pts, PARAMS, client, tile_points=TILE, work_dir=tmp_path,
+                      progress=stop_after_six, cancel=cancel)
+    monkeypatch.setattr(storage, "code_version", lambda: "another version")
+    seen = []
+    got = denoise_tiled(pts, PARAMS, client, tile_points=TILE, work_dir=tmp_path,
+                        progress=lambda done, total, info: seen.append(info))
+    assert not any(i["reused"] for i in seen), "files of another code version were reused"
+    assert_same(got, ref)

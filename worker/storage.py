@@ -1,9 +1,10 @@
 """The work directory: tile shards and stage outputs on disk, written atomically.
 
 Big arrays never pass through the Dask scheduler: tasks read and write files here and
-exchange paths and small summaries. Layout of one run (``<key>`` is a hash of the input
-and of every setting that changes the result, so a rerun with the same inputs finds its
-own files again and a different run never does)::
+exchange paths and small summaries. Layout of one run (``<key>`` is a hash of the input,
+of every setting that changes the result and of the code that computes it, so a rerun
+with the same inputs finds its own files again and a different run, or one by another
+version of mrpca, never does)::
 
     <work_dir>/<key>/
         manifest.json                   the plan and tile counts: ingest complete
@@ -26,6 +27,7 @@ resumed run, can only ever find complete results of the same computation.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -36,8 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["TILE_DTYPE", "OUT_DTYPE", "RunDir", "RowReader", "run_key", "file_identity",
-           "array_identity", "halo_key", "save_array", "save_raw", "append_raw",
+__all__ = ["TILE_DTYPE", "OUT_DTYPE", "RunDir", "RowReader", "code_version", "run_key",
+           "file_identity", "array_identity", "halo_key", "save_array", "save_raw", "append_raw",
            "load_array", "write_json", "read_json", "write_pickle", "read_pickle"]
 
 #: a tile shard: global id (index in the input) and original position in the local frame
@@ -196,9 +198,26 @@ def array_identity(points: np.ndarray) -> dict:
                                                                digest_size=16).hexdigest()}
 
 
+@functools.lru_cache(maxsize=1)
+def code_version() -> str:
+    """A hash of the source of mrpca.core and mrpca.worker: what computes a run's files.
+    A work directory left by other code (another automatic K, another stage) is then
+    never resumed, where its frame and stage files would mix two versions' results."""
+    import mrpca.core
+
+    h = hashlib.sha256()
+    for pkg in (Path(mrpca.core.__file__).parent, Path(__file__).parent):
+        for p in sorted(pkg.rglob("*.py")):
+            h.update(f"{pkg.name}/{p.relative_to(pkg).as_posix()}\0".encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def run_key(**parts) -> str:
-    """A short stable hash of the JSON-serialisable ``parts``."""
-    blob = json.dumps({"layout": LAYOUT_VERSION, **parts}, sort_keys=True, default=str)
+    """A short stable hash of the JSON-serialisable ``parts``, the layout version and
+    the code version (:func:`code_version`)."""
+    blob = json.dumps({"layout": LAYOUT_VERSION, "code": code_version(), **parts},
+                      sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
