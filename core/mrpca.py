@@ -46,6 +46,7 @@ __all__ = [
     "IterationResult",
     "IterationStats",
     "CloudFrame",
+    "automatic",
     "check_point_count",
     "denoise",
     "denoise_steps",
@@ -170,8 +171,7 @@ class CloudFrame:
     def resolve(self, params: Params) -> Params:
         """``params`` with every automatic choice replaced by this cloud's value (a value
         given explicitly is kept)."""
-        auto = [name for name in ("k", "boundary_blur", "curvature_sigma")
-                if getattr(params, name) == "auto"]
+        auto = automatic(params)
         if auto and self.noise is None:
             raise ValueError(f"{', '.join(auto)}='auto' needs the noise estimate, and this "
                              "frame was built without it: build the frame with these "
@@ -192,7 +192,7 @@ class CloudFrame:
     @staticmethod
     def needs_sample(params: Params) -> bool:
         """Whether building the frame needs the noise subsample (see :mod:`.noise`)."""
-        return "auto" in (params.k, params.boundary_blur, params.curvature_sigma)
+        return bool(automatic(params))
 
     @classmethod
     def from_moments(cls, n, lower, upper, sum_, sumsq, params: Params,
@@ -246,6 +246,13 @@ class CloudFrame:
         sample = local[::sample_stride(len(points))] if cls.needs_sample(params) else None
         return cls.from_moments(len(points), lower, upper, local.sum(axis=0),
                                 np.einsum("ij,ij->", local, local), params, sample=sample)
+
+
+def automatic(params: Params) -> list[str]:
+    """The names of the parameters left at 'auto', which the cloud's noise estimate
+    decides (:meth:`CloudFrame.resolve`)."""
+    return [name for name in ("k", "boundary_blur", "curvature_sigma")
+            if getattr(params, name) == "auto"]
 
 
 def _normal_excess(noise: NoiseEstimate, blur: float) -> float:
@@ -345,8 +352,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     current = np.ascontiguousarray(current, dtype=np.float64)
     m = len(current)
     k = params.k
-    unresolved = [name for name in ("k", "boundary_blur", "curvature_sigma")
-                  if getattr(params, name) == "auto"]
+    unresolved = automatic(params)
     if unresolved:
         raise ValueError(f"iterate() needs concrete {', '.join(unresolved)} (got 'auto'): "
                          "resolve the parameters with CloudFrame.resolve first")

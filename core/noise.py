@@ -239,7 +239,7 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     # once curvature and creases reach into the neighbourhoods; where it is narrowest,
     # larger neighbourhoods stop helping. The scales double, so the minimum is placed
     # between them by the parabola through the log spreads around it (auto_k keeps K at
-    # FEATURE_FRACTION of it: at the minimum itself the features already bend the planes)
+    # most FEATURE_FRACTION of it: at the minimum itself the features already bend the planes)
     spread = [r[3] for r in rows]
     best = int(np.argmin(spread))
     feature_k = 0.0 if best == len(rows) - 1 else rows[best][0] * stride
@@ -276,11 +276,9 @@ def _needle_scale(scales: list[int], share: list[float]) -> float:
     and the one below it, in log scale (at the one below where its share passes too)."""
     for i in range(1, len(scales)):
         if min(share[i:]) >= NEEDLE_SHARE:
+            # share[i] passes, so where share[i - 1] does not, a < NEEDLE_SHARE <= b
             a, b = share[i - 1], share[i]
-            if a >= NEEDLE_SHARE:
-                f = 0.0
-            else:
-                f = min((NEEDLE_SHARE - a) / (b - a), 1.0) if b > a else 1.0
+            f = 0.0 if a >= NEEDLE_SHARE else (NEEDLE_SHARE - a) / (b - a)
             return scales[i - 1] * (scales[i] / scales[i - 1]) ** f
     return 0.0
 

@@ -64,21 +64,28 @@ def test_a_flat_noisy_plane_gives_its_sigma_and_no_crossing(ratio):
     assert est.crossing_k == 0
 
 
+def _punet_chair(sigma: float):
+    """The PU-Net protocol's chair at 10K points and isotropic noise of ``sigma`` (of the
+    unit sphere's radius), its default denoising and the RMSE before and after."""
+    if reason := D.mesh_available("punet_chair"):
+        pytest.skip(reason)
+    cloud = D.make_cloud(D.Case("punet_chair", n=10_000, noise_kind="isotropic",
+                                sigma=sigma, protocol="punet"))
+    res = denoise(cloud.points, Params())
+    before = metrics.rmse(cloud.surface.distance(cloud.points))
+    after = metrics.rmse(cloud.surface.distance(res.positions))
+    return cloud, res, before, after
+
+
 def test_a_sparse_cloud_with_thin_parts_gets_a_small_k_and_is_cleaned():
     # PU-Net protocol chair, 10K points, isotropic noise of 1% of the unit sphere's radius:
     # the old rule chose K = 128 and left the cloud worse than the input (RMSE 7.06 vs
     # 3.95 in 1e-3 d_bb); the best K of 20..200 is 20 (2.89)
-    if reason := D.mesh_available("punet_chair"):
-        pytest.skip(reason)
-    cloud = D.make_cloud(D.Case("punet_chair", n=10_000, noise_kind="isotropic", sigma=0.01,
-                                protocol="punet"))
-    est = estimate_noise(cloud.points - cloud.points.mean(axis=0), len(cloud.points))
+    cloud, res, before, after = _punet_chair(0.01)
+    est = res.frame.noise
     assert est.model_sigma == pytest.approx(cloud.sigma, rel=0.5)
     assert 0 < est.crossing_k < 100
-    res = denoise(cloud.points, Params())
     assert res.params.k <= 30
-    before = metrics.rmse(cloud.surface.distance(cloud.points))
-    after = metrics.rmse(cloud.surface.distance(res.positions))
     assert after < 0.8 * before, f"RMSE {after:.4g} vs input {before:.4g}"
 
 
@@ -116,14 +123,8 @@ def test_a_sparse_cloud_whose_noise_is_as_wide_as_its_parts_is_cleaned():
     # flat noisy plane at every scale measured, so neither the feature nor the flat-plane
     # cap acted and K was 70 (RMSE 6.41 vs input 7.45 in 1e-3 d_bb, PU-Net Chamfer worse
     # than the input's); the needle scale (51) caps it at 20: 3.98 (Laplacian's best: 3.79)
-    if reason := D.mesh_available("punet_chair"):
-        pytest.skip(reason)
-    cloud = D.make_cloud(D.Case("punet_chair", n=10_000, noise_kind="isotropic", sigma=0.02,
-                                protocol="punet"))
-    res = denoise(cloud.points, Params())
+    _, res, before, after = _punet_chair(0.02)
     assert res.params.k <= 30
-    before = metrics.rmse(cloud.surface.distance(cloud.points))
-    after = metrics.rmse(cloud.surface.distance(res.positions))
     assert after < 0.6 * before, f"RMSE {after:.4g} vs input {before:.4g}"
 
 
