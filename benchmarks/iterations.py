@@ -6,8 +6,11 @@
 
 Cases are named by their label in the accuracy reports (``docs/benchmarks/accuracy.md``).
 Each case runs once, through :func:`mrpca.core.denoise_steps`, and the cloud after each
-iteration is scored like a report row (RMSE, Chamfer, edge RMSE in 1e-3 x d_bb); "move"
-is the RMS distance the iteration moved the points, over the measured noise sigma. With
+iteration is scored like a report row (RMSE, Chamfer, edge RMSE in 1e-3 x d_bb; Chamfer
+split into its halves: "to-surf", the mean distance from an output point to the nearest
+reference sample of the true surface, and "cover", from a reference sample to the nearest
+output point, which grows where parts of the surface are left without points); "move" is
+the RMS distance the iteration moved the points, over the measured noise sigma. With
 the curvature step off (the default) the figures after iteration k are those of a run
 with ``iterations=k``. docs/benchmarks/README.md quotes this table: smooth organic shapes
 are best after 2-3 iterations, flat faces and creases keep gaining to 8.
@@ -26,9 +29,10 @@ if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mrpca.core import Params, denoise_steps  # noqa: E402
+from mrpca.core.metrics import chamfer_halves  # noqa: E402
 
 from benchmarks.accuracy import full_cases, punet_cases  # noqa: E402
-from benchmarks.scoring import Output, prepare, score  # noqa: E402
+from benchmarks.scoring import UNIT, Output, prepare, score  # noqa: E402
 
 CASES = ("punet_camel nrm 2.0%", "stanford-bunny nrm 2.0%", "sphere nrm 1.0%",
          "armadillo nrm 1.0%", "spot nrm 1.0%", "cube nrm 1.0%", "octahedron nrm 0.5%",
@@ -48,10 +52,13 @@ def per_iteration(case, params: Params) -> list[dict]:
         s = score(truth, Output(res.positions, res.normals, np.arange(len(res.positions))),
                   res.stats[-1].seconds)
         move = np.sqrt(np.mean(np.sum((res.positions - before) ** 2, axis=1)))
+        to_surf, cover = chamfer_halves(res.positions[truth.inliers], truth.reference)
+        unit = UNIT * truth.d_bb
         before = res.positions
         sigma = res.frame.noise.measured_sigma if res.frame.noise else 0.0
         rows.append(dict(case=label, iteration=len(res.stats), k=res.params.k,
-                         rmse=s["rmse"], chamfer=s["chamfer"], edge_rmse=s["edge_rmse"],
+                         rmse=s["rmse"], chamfer=s["chamfer"], to_surface=to_surf / unit,
+                         cover=cover / unit, edge_rmse=s["edge_rmse"],
                          move=float(move / sigma) if sigma > 0 else None))
     return rows
 
@@ -78,15 +85,16 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"unknown case(s) {', '.join(map(repr, unknown))}: the labels are those "
                  "of docs/benchmarks/accuracy.md, e.g. 'cube nrm 1.0%'")
     out = []
-    print(f"{'case':26s} {'K':>4s} {'it':>3s} {'RMSE':>7s} {'Chamfer':>8s} {'edge':>7s}"
-          f" {'move/sigma':>10s}")
+    print(f"{'case':26s} {'K':>4s} {'it':>3s} {'RMSE':>7s} {'Chamfer':>8s} {'to-surf':>8s}"
+          f" {'cover':>7s} {'edge':>7s} {'move/sigma':>10s}")
     for label in labels:
         rows = per_iteration(known[label], params)
         best = min(rows, key=lambda r: r["rmse"])["iteration"]
         for r in rows:
             mark = "  <- best RMSE" if r["iteration"] == best else ""
             print(f"{label:26s} {r['k']:4d} {r['iteration']:3d} {_fmt(r['rmse']):>7s} "
-                  f"{_fmt(r['chamfer']):>8s} {_fmt(r['edge_rmse']):>7s} "
+                  f"{_fmt(r['chamfer']):>8s} {_fmt(r['to_surface']):>8s} "
+                  f"{_fmt(r['cover']):>7s} {_fmt(r['edge_rmse']):>7s} "
                   f"{_fmt(r['move']):>10s}{mark}", flush=True)
         out += rows
     if args.json:

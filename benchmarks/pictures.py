@@ -6,6 +6,10 @@
 * ``histograms.png``: the paper's Figure 11 view -- histograms of each point's distance to
   the true surface, per method, on planes 150 deg and fandisk at 1%.
 * ``fandisk.png``: fandisk at 1% before and after, coloured by distance to the mesh.
+* ``thin.png``: where mrpca is behind on Chamfer -- a slab across the PU-Net camel's body
+  and neck at 1% and 2% noise along the normals: the input, mrpca after 1, 2 and 6 (the default)
+  outer iterations, and CGAL bilateral; each panel names the cloud's "cover" half of the
+  Chamfer distance (surface to nearest output point).
 * ``autzen.png``: a real aerial LAS tile (no ground truth) before and after, coloured by
   how far MRPCA moved each point, with a profile across a roof.
 
@@ -29,14 +33,15 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-from mrpca.core import Params, denoise  # noqa: E402
+from mrpca.core import Params, denoise, denoise_steps  # noqa: E402
+from mrpca.core.metrics import chamfer_halves  # noqa: E402
 
 from benchmarks import datasets as D  # noqa: E402
 from benchmarks.accuracy import MRPCA_PRESETS, OUT_DIR, BaselineCache, _available, _Context  # noqa: E402
 from benchmarks.baselines import BASELINES, Output  # noqa: E402
 from benchmarks.scoring import UNIT  # noqa: E402
 
-__all__ = ["method_outputs", "transect", "histograms", "fandisk", "autzen", "main"]
+__all__ = ["method_outputs", "transect", "histograms", "fandisk", "thin", "autzen", "main"]
 
 DPI = 72
 PICTURE_METHODS = ("mrpca", "mrpca_paper")
@@ -162,6 +167,48 @@ def fandisk(path: Path, case: D.Case | None = None) -> Path:
     return path
 
 
+def thin(path: Path, sigmas: Sequence[float] = (0.01, 0.02), steps: Sequence[int] = (1, 2, 6),
+         level: float = 0.745, half_width: float = 0.011) -> Path:
+    """The PU-Net camel's body and neck cut across (the slab of the vertical axis at ``level`` of
+    its extent, +- ``half_width`` of it), over the reference samples of the true surface:
+    the input, mrpca after each of ``steps`` outer iterations, and CGAL bilateral at its
+    table setting when the cgal package is installed."""
+    ctx = _Context(BaselineCache())
+    bilateral = next((b for b in _available(BASELINES) if b.name == "cgal_bilateral"), None)
+    cols = 2 + len(steps) + (bilateral is not None)
+    fig, axes = plt.subplots(len(sigmas), cols, figsize=(2.0 * cols, 2.9 * len(sigmas)),
+                             squeeze=False)
+    for row, sigma in zip(axes, sigmas, strict=True):
+        case = D.Case("punet_camel", sigma=sigma)
+        truth = ctx.truth(case)
+        pts, ref, unit = truth.cloud.points, truth.reference, UNIT * truth.d_bb
+        centre, span = ref[:, 1].min() + level * np.ptp(ref[:, 1]), np.ptp(ref[:, 1])
+        panels = [(f"{sigma:.0%} along normals\ntrue surface", ref), ("input", pts)]
+        for res in denoise_steps(pts, Params(iterations=max(steps))):
+            if len(res.stats) in steps:
+                panels.append((f"mrpca, {len(res.stats)} it.", res.positions))
+        if bilateral is not None:
+            best = ctx.best(case, bilateral)
+            if best is not None and "error" not in best:
+                panels.append(("cgal_bilateral", bilateral.fn(pts, **best["setting"]).points))
+        for ax, (name, q) in zip(row, panels, strict=False):
+            m = np.abs(ref[:, 1] - centre) < half_width * span
+            ax.scatter(ref[m, 0], ref[m, 2], s=0.4, color="0.75", rasterized=True)
+            if q is not ref:
+                m = np.abs(q[:, 1] - centre) < half_width * span
+                ax.scatter(q[m, 0], q[m, 2], s=1.2, color="C3", rasterized=True)
+                cover = chamfer_halves(q[truth.inliers], ref)[1] / unit
+                name = f"{name}\ncover {cover:.2f}"
+            ax.set_title(name, fontsize=7)
+            ax.set_aspect("equal")
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.tight_layout(w_pad=0.3)
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
 def autzen(path: Path, las: Path | None = None, params: Params | None = None) -> Path:
     """A real LAS tile (no ground truth): top views coloured by height and by how far
     MRPCA moved each point, and a profile across the scene before and after."""
@@ -204,7 +251,7 @@ def autzen(path: Path, las: Path | None = None, params: Params | None = None) ->
 
 
 PICTURES = {"transect": transect, "histograms": histograms, "fandisk": fandisk,
-            "autzen": autzen}
+            "thin": thin, "autzen": autzen}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

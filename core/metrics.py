@@ -18,6 +18,7 @@ __all__ = [
     "point_triangle_distance",
     "rmse",
     "chamfer",
+    "chamfer_halves",
     "normal_error_deg",
     "Report",
     "evaluate",
@@ -139,9 +140,16 @@ def rmse(d: np.ndarray) -> float:
 
 def chamfer(a: np.ndarray, b: np.ndarray) -> float:
     """Symmetric Chamfer distance: mean nearest-neighbour distance a->b plus b->a."""
+    return sum(chamfer_halves(a, b))
+
+
+def chamfer_halves(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """The two halves of :func:`chamfer`: mean distance from a point of ``a`` to its
+    nearest in ``b`` (for a denoised ``a`` and a reference ``b``: how far the points are
+    from the surface), and from ``b`` to ``a`` (how well they cover it)."""
     da, _ = cKDTree(b).query(a, workers=-1)
     db, _ = cKDTree(a).query(b, workers=-1)
-    return float(da.mean() + db.mean())
+    return float(da.mean()), float(db.mean())
 
 
 def normal_error_deg(n_est: np.ndarray, n_true: np.ndarray) -> np.ndarray:

@@ -1,0 +1,33 @@
+"""The Chamfer distance and its two halves, as the benchmarks report them.
+
+benchmarks/iterations.py splits the Chamfer distance into "to-surf" (how far the output
+points are from the surface) and "cover" (how far the surface is from the output): the
+notes explain the rows where mrpca is behind on Chamfer by the second, so the split must
+say which of the two grew.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mrpca.core.metrics import chamfer, chamfer_halves
+
+
+def _grid(n: int) -> np.ndarray:
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    return np.column_stack([u.ravel(), v.ravel(), np.zeros(n * n)])
+
+
+def test_the_halves_sum_to_the_chamfer_distance_and_tell_gaps_from_offsets():
+    ref = _grid(101)                       # the true surface, sampled every 0.01
+    rng = np.random.default_rng(0)
+    pts = ref[rng.choice(len(ref), 4000, replace=False)]
+    lifted = pts + [0.0, 0.0, 0.02]        # all points 0.02 off the surface
+    half = pts[pts[:, 0] < 0.5]            # on the surface, half of it left without points
+    to_surf, cover = chamfer_halves(lifted, ref)
+    assert to_surf == pytest.approx(0.02, abs=1e-12)
+    assert cover == pytest.approx(0.02, rel=0.25)   # + the gaps between the 4000 points
+    assert chamfer(lifted, ref) == to_surf + cover
+    to_surf, cover = chamfer_halves(half, ref)
+    assert to_surf == 0.0
+    assert cover > 0.1                     # the empty half is up to 0.5 from a point
