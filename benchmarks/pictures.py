@@ -183,6 +183,7 @@ def thin(path: Path, sigmas: Sequence[float] = (0.01, 0.02), steps: Sequence[int
         truth = ctx.truth(case)
         pts, ref, unit = truth.cloud.points, truth.reference, UNIT * truth.d_bb
         centre, span = ref[:, 1].min() + level * np.ptp(ref[:, 1]), np.ptp(ref[:, 1])
+        ref_slab = ref[np.abs(ref[:, 1] - centre) < half_width * span]
         panels = [(f"{sigma:.0%} along normals\ntrue surface", ref), ("input", pts)]
         for res in denoise_steps(pts, Params(iterations=max(steps))):
             if len(res.stats) in steps:
@@ -192,8 +193,7 @@ def thin(path: Path, sigmas: Sequence[float] = (0.01, 0.02), steps: Sequence[int
             if best is not None and "error" not in best:
                 panels.append(("cgal_bilateral", bilateral.fn(pts, **best["setting"]).points))
         for ax, (name, q) in zip(row, panels, strict=False):
-            m = np.abs(ref[:, 1] - centre) < half_width * span
-            ax.scatter(ref[m, 0], ref[m, 2], s=0.4, color="0.75", rasterized=True)
+            ax.scatter(ref_slab[:, 0], ref_slab[:, 2], s=0.4, color="0.75", rasterized=True)
             if q is not ref:
                 m = np.abs(q[:, 1] - centre) < half_width * span
                 ax.scatter(q[m, 0], q[m, 2], s=1.2, color="C3", rasterized=True)

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -221,22 +221,17 @@ class CloudFrame:
                 math.sqrt(12.0) * rms
             lam = params.lambda0 * d / math.sqrt(n)
         noise = None
-        k = params.k
-        blur, curv = params.boundary_blur, params.curvature_sigma
         if cls.needs_sample(params):
             if sample is None:
                 raise ValueError("k='auto', boundary_blur='auto' and curvature_sigma='auto' "
                                  "need the noise subsample (see mrpca.core.noise)")
             noise = estimate_noise(sample, int(n))
-            if k == "auto":
-                k = auto_k(noise, int(n))
-            if blur == "auto":
-                blur = noise.measured_sigma
-            if curv == "auto":
-                curv = _normal_excess(noise, float(blur))
-        return cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
-                   upper=tuple(upper.tolist()), rms_radius=rms, lam=lam, k=int(k),
-                   noise=noise, boundary_blur=float(blur), curvature_sigma=float(curv))
+        frame = cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
+                    upper=tuple(upper.tolist()), rms_radius=rms, lam=lam, k=0, noise=noise)
+        # the values these params resolve to, by the one rule resolve() applies
+        got = frame.resolve(params)
+        return replace(frame, k=int(got.k), boundary_blur=float(got.boundary_blur),
+                       curvature_sigma=float(got.curvature_sigma))
 
     @classmethod
     def of(cls, points: np.ndarray, params: Params) -> CloudFrame:
