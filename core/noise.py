@@ -62,6 +62,10 @@ SCALES = (16, 32, 64, 128, 256, 512)
 FLATNESS = 4.0
 #: K = K_REF * (sigma / h) ** K_EXPONENT, clipped to [K_MIN, K_MAX] (docs/algorithm.md)
 K_REF, K_EXPONENT, K_MIN, K_MAX = 100.0, 0.85, 20, 400
+#: ... but where the flat-plane crossing comes so early that its cap asks for at most half
+#: of K_MIN (sparse clouds with thin parts), K may go down to the smallest scale the
+#: estimate measures (docs/algorithm.md, step 7)
+THIN_K_MIN = SCALES[0]
 #: the scales of the flat-plane comparison (those of the table below)
 MODEL_SCALES = (8, 16, 32, 64, 128, 256, 512)
 #: sigma/h is read at the first scale where d log(t/R) / d log(sigma/h) is at least this
@@ -207,7 +211,10 @@ def auto_k(est: NoiseEstimate, n: int) -> int:
         k = min(k, CROSSING_FRACTION * est.crossing_k)
     if est.needle_k:
         k = min(k, NEEDLE_FRACTION * est.needle_k)
-    return int(min(max(round(k), K_MIN), K_MAX, n - 1))
+    floor = K_MIN
+    if est.crossing_k and CROSSING_FRACTION * est.crossing_k <= K_MIN / 2:
+        floor = THIN_K_MIN
+    return int(min(max(round(k), floor), K_MAX, n - 1))
 
 
 def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:

@@ -80,13 +80,14 @@ def _punet_chair(sigma: float):
 def test_a_sparse_cloud_with_thin_parts_gets_a_small_k_and_is_cleaned():
     # PU-Net protocol chair, 10K points, isotropic noise of 1% of the unit sphere's radius:
     # the old rule chose K = 128 and left the cloud worse than the input (RMSE 7.06 vs
-    # 3.95 in 1e-3 d_bb); the best K of 20..200 is 20 (2.89)
+    # 3.95 in 1e-3 d_bb); the flat-plane crossing (45) gives 20, the floor (2.90), and as
+    # it asks for under half of it, K goes under the floor to 16 (2.63; Laplacian 2.72)
     cloud, res, before, after = _punet_chair(0.01)
     est = res.frame.noise
     assert est.model_sigma == pytest.approx(cloud.sigma, rel=0.5)
     assert 0 < est.crossing_k < 100
-    assert res.params.k <= 30
-    assert after < 0.8 * before, f"RMSE {after:.4g} vs input {before:.4g}"
+    assert res.params.k == N.THIN_K_MIN
+    assert after < 0.7 * before, f"RMSE {after:.4g} vs input {before:.4g}"
 
 
 def test_thin_parts_are_seen_as_needles_and_cap_k():
@@ -126,6 +127,25 @@ def test_a_sparse_cloud_whose_noise_is_as_wide_as_its_parts_is_cleaned():
     _, res, before, after = _punet_chair(0.02)
     assert res.params.k <= 30
     assert after < 0.6 * before, f"RMSE {after:.4g} vs input {before:.4g}"
+
+
+def test_k_goes_under_its_floor_only_where_the_flat_plane_crossing_comes_that_early():
+    # a cap that asks for less than K_MIN gives K_MIN (the planes' estimates need the
+    # points: the cube at 0.5% loses at K 16, RMSE 1.16 -> 1.34, fandisk at 18, 1.41 ->
+    # 1.50) ...
+    feature = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
+                              feature_k=16)
+    assert auto_k(feature, 10_000) == N.K_MIN
+    late = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
+                           crossing_k=60)
+    assert auto_k(late, 10_000) == N.K_MIN  # the crossing cap asks for 12: still the floor
+    # ... unless the cloud stops looking like a flat noisy plane within 2 K_MIN / 0.2
+    # points (the PU-Net chair and camel at 10K points and 1%: crossing 45): there the
+    # floor itself straddles thin parts, and K goes down to the smallest scale measured
+    early = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
+                            crossing_k=45)
+    assert auto_k(early, 10_000) == N.THIN_K_MIN == N.SCALES[0]
+    assert N.CROSSING_FRACTION * 45 <= N.K_MIN / 2 < N.CROSSING_FRACTION * 60
 
 
 def test_the_feature_scale_is_read_between_the_scales_measured():
