@@ -139,7 +139,7 @@ def test_k_goes_under_its_floor_only_where_the_flat_plane_crossing_comes_that_ea
     late = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
                            crossing_k=60)
     assert auto_k(late, 10_000) == N.K_MIN  # the crossing cap asks for 12: still the floor
-    # ... unless the cloud stops looking like a flat noisy plane within 2 K_MIN / 0.2
+    # ... unless the cloud stops looking like a flat noisy plane within K_MIN / 2 / 0.2 = 50
     # points (the PU-Net chair and camel at 10K points and 1%: crossing 45): there the
     # floor itself straddles thin parts, and K goes down to the smallest scale measured
     early = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
