@@ -48,12 +48,12 @@ def per_iteration(case, params: Params) -> list[dict]:
     truth = prepare(case)
     label = case.label
     rows, before = [], truth.cloud.points
+    unit = UNIT * truth.d_bb
     for res in denoise_steps(truth.cloud.points, params):
         s = score(truth, Output(res.positions, res.normals, np.arange(len(res.positions))),
                   res.stats[-1].seconds)
         move = np.sqrt(np.mean(np.sum((res.positions - before) ** 2, axis=1)))
         to_surf, cover = chamfer_halves(res.positions[truth.inliers], truth.reference)
-        unit = UNIT * truth.d_bb
         before = res.positions
         sigma = res.frame.noise.measured_sigma if res.frame.noise else 0.0
         rows.append(dict(case=label, iteration=len(res.stats), k=res.params.k,

@@ -39,7 +39,7 @@ from mrpca.core.metrics import chamfer_halves  # noqa: E402
 from benchmarks import datasets as D  # noqa: E402
 from benchmarks.accuracy import MRPCA_PRESETS, OUT_DIR, BaselineCache, _available, _Context  # noqa: E402
 from benchmarks.baselines import BASELINES, Output  # noqa: E402
-from benchmarks.scoring import UNIT  # noqa: E402
+from benchmarks.scoring import UNIT, _inlier_rows  # noqa: E402
 
 __all__ = ["method_outputs", "transect", "histograms", "fandisk", "thin", "autzen", "main"]
 
@@ -184,20 +184,26 @@ def thin(path: Path, sigmas: Sequence[float] = (0.01, 0.02), steps: Sequence[int
         pts, ref, unit = truth.cloud.points, truth.reference, UNIT * truth.d_bb
         centre, span = ref[:, 1].min() + level * np.ptp(ref[:, 1]), np.ptp(ref[:, 1])
         ref_slab = ref[np.abs(ref[:, 1] - centre) < half_width * span]
-        panels = [(f"{sigma:.0%} along normals\ntrue surface", ref), ("input", pts)]
+        every = np.arange(len(pts))
+        panels = [(f"{sigma:.0%} along normals\ntrue surface", None),
+                  ("input", Output(pts, None, every))]
         for res in denoise_steps(pts, Params(iterations=max(steps))):
             if len(res.stats) in steps:
-                panels.append((f"mrpca, {len(res.stats)} it.", res.positions))
+                panels.append((f"mrpca, {len(res.stats)} it.", Output(res.positions, None, every)))
         if bilateral is not None:
             best = ctx.best(case, bilateral)
             if best is not None and "error" not in best:
-                panels.append(("cgal_bilateral", bilateral.fn(pts, **best["setting"]).points))
-        for ax, (name, q) in zip(row, panels, strict=False):
+                panels.append(("cgal_bilateral", bilateral.fn(pts, **best["setting"])))
+        for ax, (name, out) in zip(row, panels, strict=False):
             ax.scatter(ref_slab[:, 0], ref_slab[:, 2], s=0.4, color="0.75", rasterized=True)
-            if q is not ref:
+            if out is not None:
+                q = out.points
                 m = np.abs(q[:, 1] - centre) < half_width * span
                 ax.scatter(q[m, 0], q[m, 2], s=1.2, color="C3", rasterized=True)
-                cover = chamfer_halves(q[truth.inliers], ref)[1] / unit
+                # the inliers' outputs, found as the scorer finds them (CGAL may drop or
+                # reorder points)
+                used = q[np.unique(_inlier_rows(truth, out)[1])]
+                cover = chamfer_halves(used, ref)[1] / unit
                 name = f"{name}\ncover {cover:.2f}"
             ax.set_title(name, fontsize=7)
             ax.set_aspect("equal")
