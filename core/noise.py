@@ -39,13 +39,13 @@ on :data:`NEEDLE_SHARE` of the neighbourhoods are needles: the PU-Net chair at 1
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "auto_k", "flat_profile",
-           "MAX_SAMPLE"]
+__all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "auto_k", "facet_gain",
+           "facet_density", "flat_profile", "MAX_SAMPLE"]
 
 #: at most this many points are used for the estimate. The subsample must stay dense:
 #: its smallest scale (16 sample points) covers 16 x stride points of the cloud, and once
@@ -86,6 +86,19 @@ NEEDLE_RATIO = 0.3
 NEEDLE_SHARE = 0.05
 #: ... and the automatic K is at most this fraction of it (docs/algorithm.md, step 7)
 NEEDLE_FRACTION = 0.4
+#: the facet statistic: how many more of the centres' PCA normals (at the automatic K)
+#: lie within this angle of a centre's normal, either sign, than a uniform spread of
+#: normals would put there (the median over centres)
+FACET_CAP_DEG = 3.0
+#: at or below this density the cloud is read as curved (organic meshes, the sphere,
+#: the CAD parts: 1.0-2.2 on the benchmark table) and K is left as the caps give it ...
+FACET_LOW = 2.5
+#: ... from this density on (flat faces make up the cloud: the planes, 28-108) K is
+#: FACET_GAIN times more, and between the two the gain grows with log density (the
+#: polyhedra, 2.5-10): flat faces want wider fits than the noise law and the feature
+#: cap, set as compromises with curved surfaces, give them (docs/algorithm.md, step 7)
+FACET_HIGH = 25.0
+FACET_GAIN = 1.5
 
 # The flat noisy plane, h = 1: points uniform on a plane (200K, density 1), Gaussian noise
 # of the ratio's sigma along the normal; medians over 8000 centres away from the border of
@@ -178,6 +191,7 @@ class NoiseEstimate:
     crossing_k: int = 0  # full-cloud K where the cloud stops looking flat (0: not seen)
     needle_k: int = 0    # full-cloud K where NEEDLE_SHARE of the neighbourhoods are
     #                      needles: thin parts narrower than the disk (0: not seen)
+    facet_density: float = 0.0  # the facet statistic (FACET_CAP_DEG; 0: not measured)
 
     @property
     def ratio(self) -> float:
@@ -214,7 +228,41 @@ def auto_k(est: NoiseEstimate, n: int) -> int:
     floor = K_MIN
     if est.crossing_k and CROSSING_FRACTION * est.crossing_k <= K_MIN / 2:
         floor = THIN_K_MIN
-    return int(min(max(round(k), floor), K_MAX, n - 1))
+    k = max(round(k), floor)
+    gain = facet_gain(est.facet_density)
+    if gain > 1.0:
+        k = round(k * gain)
+    return int(min(k, K_MAX, n - 1))
+
+
+def facet_gain(density: float) -> float:
+    """The factor on K for a facet statistic ``density``: 1 up to :data:`FACET_LOW`,
+    :data:`FACET_GAIN` from :data:`FACET_HIGH`, linear in log density between."""
+    if not density > FACET_LOW:
+        return 1.0
+    t = min(math.log(density / FACET_LOW) / math.log(FACET_HIGH / FACET_LOW), 1.0)
+    return 1.0 + (FACET_GAIN - 1.0) * t
+
+
+def facet_density(nbr: np.ndarray, k: int) -> float:
+    """The facet statistic of the neighbourhoods ``nbr`` (C, >=k, 3), each centre first:
+    the median over centres of the share of the others' PCA normals (of the first k
+    points) within :data:`FACET_CAP_DEG` of its own, either sign, over the share a
+    uniform spread of normals puts there. About 1 on smooth curved surfaces, the share of
+    its face over the cap's share on a polyhedron (docs/algorithm.md, step 7)."""
+    k = min(max(int(k), 3), nbr.shape[1])
+    Y = nbr[:, :k]
+    Yo = Y - Y.mean(axis=1, keepdims=True)
+    _, vec = np.linalg.eigh(np.einsum("cki,ckj->cij", Yo, Yo))
+    normal = vec[:, :, 0]
+    normal = normal[np.isfinite(normal).all(axis=1)]
+    if len(normal) < 2:
+        return 0.0
+    chord = 2.0 * math.sin(math.radians(FACET_CAP_DEG) / 2.0)
+    count = cKDTree(np.vstack([normal, -normal])).query_ball_point(
+        normal, chord, return_length=True)
+    share = float(np.median(count - 1)) / (len(normal) - 1)
+    return share / (1.0 - math.cos(math.radians(FACET_CAP_DEG)))
 
 
 def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
@@ -257,11 +305,14 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     spacing = 1.0 / math.sqrt(rho_sample * n_total / s) if radius > 0 else 0.0
     model = [(k, stats[k][0], stats[k][1]) for k in model_scales]
     ratio, h, crossing = _against_flat_plane(model)
-    return NoiseEstimate(sigma=thick, spacing=spacing, scale_k=k, sample=s, stride=stride,
-                         feature_k=int(round(feature_k)), model_sigma=ratio * h,
-                         model_spacing=h / math.sqrt(n_total / s),
-                         crossing_k=int(round(crossing * stride)),
-                         needle_k=int(round(needle_k)))
+    est = NoiseEstimate(sigma=thick, spacing=spacing, scale_k=k, sample=s, stride=stride,
+                        feature_k=int(round(feature_k)), model_sigma=ratio * h,
+                        model_spacing=h / math.sqrt(n_total / s),
+                        crossing_k=int(round(crossing * stride)),
+                        needle_k=int(round(needle_k)))
+    # the facet statistic at the K the caps give (on a strided sample, the same number
+    # of sample points: neighbourhoods stride times wider, normals no noisier)
+    return replace(est, facet_density=facet_density(nbr, auto_k(est, n_total)))
 
 
 def _vertex_offset(y0: float, y1: float, y2: float) -> float:

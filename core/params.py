@@ -71,8 +71,9 @@ class ParamSpec:
 PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("k", "K", int, "auto", "neighbourhood size: points in each local RPCA fit, the "
               "point itself included; 'auto' picks it from the measured noise-to-spacing ratio, "
-              "kept below the scales where features, curvature or thin parts show (20-400; down "
-              "to 16 on sparse clouds with thin parts)",
+              "kept below the scales where features, curvature or thin parts show and up to 1.5x "
+              "wider where the normals say the cloud is made of flat faces (20-400; down to "
+              "16 on sparse clouds with thin parts)",
               minimum=3, auto=True),
     ParamSpec("iterations", "r", int, 6, "outer MRPCA iterations (Algorithm 2)", minimum=1),
     ParamSpec("rpca_iters", "t", int, 50, "maximum RPCA iterations per neighbourhood "

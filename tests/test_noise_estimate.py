@@ -159,3 +159,34 @@ def test_the_feature_scale_is_read_between_the_scales_measured():
     est = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
                           feature_k=200)
     assert auto_k(est, 10_000) == round(N.FEATURE_FRACTION * 200)
+
+
+@pytest.mark.parametrize("shape, low, high", [
+    ("two_planes", N.FACET_HIGH, None),   # two faces: all but the crease's normals agree
+    ("cube", N.FACET_LOW, N.FACET_HIGH),  # six faces
+    ("sphere", None, 1.5),                # no two normals alike: a uniform spread
+])
+def test_the_facet_statistic_tells_flat_faces_from_curved_surfaces(shape, low, high):
+    from mrpca.core import synthetic
+    pts = getattr(synthetic, shape)(20_000, noise=0.02, seed=5).points
+    density = estimate_noise(pts - pts.mean(axis=0), len(pts)).facet_density
+    assert low is None or density > low, f"{shape}: {density:.2f}"
+    assert high is None or density < high, f"{shape}: {density:.2f}"
+
+
+def test_flat_faces_get_wider_neighbourhoods_by_the_facet_gain():
+    # K from the caps (here the feature cap, 150), then the gain: none on curved surfaces
+    # (the sphere along the normals at 2% loses at 1.3x, RMSE 2.80 -> 2.96), up to 1.5x on
+    # flat faces (planes150 1%: 0.69 -> 0.59), growing with log density between (the cube at
+    # 0.5%, density 9.9: 1.16 -> 1.05 at 1.3x)
+    def k(density, feature_k=200, sigma=3.0):
+        return auto_k(N.NoiseEstimate(sigma=sigma, spacing=1.0, scale_k=16, sample=1000,
+                                      stride=1, feature_k=feature_k,
+                                      facet_density=density), 100_000)
+    assert k(0.0) == k(1.0) == k(N.FACET_LOW) == 150
+    assert k(np.sqrt(N.FACET_LOW * N.FACET_HIGH)) == round(150 * (1 + N.FACET_GAIN) / 2)
+    assert k(N.FACET_HIGH) == k(1000.0) == round(150 * N.FACET_GAIN)
+    assert k(N.FACET_HIGH, feature_k=16) == round(N.K_MIN * N.FACET_GAIN)  # on the floor
+    assert k(N.FACET_HIGH, feature_k=0, sigma=4.0) == N.K_MAX  # noise law 325: capped
+    gains = [N.facet_gain(d) for d in np.geomspace(1.0, 100.0, 30)]
+    assert gains == sorted(gains)
