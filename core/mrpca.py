@@ -32,7 +32,7 @@ from .accumulate import Accumulator
 from .curvature import curvature_shift, curvature_vectors
 from .errors import InvalidInput
 from .knn import KnnIndex
-from .noise import NoiseEstimate, auto_k, estimate_noise, sample_stride
+from .noise import NoiseEstimate, auto_iterations, auto_k, estimate_noise, sample_stride
 from .params import Params
 from .rpca import solve_neighbourhoods
 from .weights import fit_weights
@@ -181,6 +181,8 @@ class CloudFrame:
         changes = {}
         if params.k == "auto":
             changes["k"] = auto_k(self.noise, self.n)
+        if params.iterations == "auto":
+            changes["iterations"] = auto_iterations(self.noise)
         if params.boundary_blur == "auto":
             changes["boundary_blur"] = self.noise.measured_sigma
         if params.curvature_sigma == "auto":
@@ -223,8 +225,8 @@ class CloudFrame:
         noise = None
         if cls.needs_sample(params):
             if sample is None:
-                raise ValueError("k='auto', boundary_blur='auto' and curvature_sigma='auto' "
-                                 "need the noise subsample (see mrpca.core.noise)")
+                raise ValueError(f"{', '.join(automatic(params))}='auto' need the noise "
+                                 "subsample (see mrpca.core.noise)")
             noise = estimate_noise(sample, int(n))
         frame = cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
                     upper=tuple(upper.tolist()), rms_radius=rms, lam=lam, k=0, noise=noise)
@@ -246,7 +248,7 @@ class CloudFrame:
 def automatic(params: Params) -> list[str]:
     """The names of the parameters left at 'auto', which the cloud's noise estimate
     decides (:meth:`CloudFrame.resolve`)."""
-    return [name for name in ("k", "boundary_blur", "curvature_sigma")
+    return [name for name in ("k", "iterations", "boundary_blur", "curvature_sigma")
             if getattr(params, name) == "auto"]
 
 

@@ -44,7 +44,8 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "auto_k", "facet_gain",
+__all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "auto_k", "auto_iterations",
+           "facet_gain",
            "facet_density", "flat_profile", "MAX_SAMPLE"]
 
 #: at most this many points are used for the estimate. The subsample must stay dense:
@@ -99,6 +100,10 @@ FACET_LOW = 2.5
 #: cap, set as compromises with curved surfaces, give them (docs/algorithm.md, step 7)
 FACET_HIGH = 25.0
 FACET_GAIN = 1.5
+#: outer iterations for iterations='auto': ITERATIONS, and FACET_ITERATIONS where the
+#: facet gain applies (flat faces and creases keep gaining from further iterations where
+#: curved surfaces lose shape to them; docs/algorithm.md, step 7)
+ITERATIONS, FACET_ITERATIONS = 6, 8
 
 # The flat noisy plane, h = 1: points uniform on a plane (200K, density 1), Gaussian noise
 # of the ratio's sigma along the normal; medians over 8000 centres away from the border of
@@ -233,6 +238,12 @@ def auto_k(est: NoiseEstimate, n: int) -> int:
     if gain > 1.0:
         k = round(k * gain)
     return int(min(k, K_MAX, n - 1))
+
+
+def auto_iterations(est: NoiseEstimate) -> int:
+    """The outer iteration count: :data:`FACET_ITERATIONS` where :func:`facet_gain`
+    widens K, else :data:`ITERATIONS`."""
+    return FACET_ITERATIONS if facet_gain(est.facet_density) > 1.0 else ITERATIONS
 
 
 def facet_gain(density: float) -> float:

@@ -8,7 +8,8 @@ Presets
 -------
 ``Params()``
     the project's default: rotation- and translation-invariant, adapted to the cloud: K
-    from the measured noise-to-spacing ratio, lambda in units of each neighbourhood's
+    from the measured noise-to-spacing ratio (wider, and 8 outer iterations instead of 6,
+    where the normals say the cloud is made of flat faces), lambda in units of each neighbourhood's
     robust residual scale, exact block updates, best-fit normals, planes that fit far
     worse than a point's best down-weighted, open boundaries put back (isotropic noise
     assumed; with ``boundary_blur=0``, noise along the normals, the bias of kNN balls on
@@ -75,7 +76,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "wider where the normals say the cloud is made of flat faces (20-400; down to "
               "16 on sparse clouds with thin parts)",
               minimum=3, auto=True),
-    ParamSpec("iterations", "r", int, 6, "outer MRPCA iterations (Algorithm 2)", minimum=1),
+    ParamSpec("iterations", "r", int, "auto", "outer MRPCA iterations (Algorithm 2); 'auto' "
+              "is 6, or 8 where the normals say the cloud is made of flat faces (as for K)",
+              minimum=1, auto=True),
     ParamSpec("rpca_iters", "t", int, 50, "maximum RPCA iterations per neighbourhood "
               "(Algorithm 1)", minimum=1),
     ParamSpec("tol", "tol", float, 1e-6, "RPCA stop: relative change of the objective (P5) "

@@ -190,3 +190,21 @@ def test_flat_faces_get_wider_neighbourhoods_by_the_facet_gain():
     assert k(N.FACET_HIGH, feature_k=0, sigma=4.0) == N.K_MAX  # noise law 325: capped
     gains = [N.facet_gain(d) for d in np.geomspace(1.0, 100.0, 30)]
     assert gains == sorted(gains)
+
+
+def test_flat_faces_get_more_outer_iterations_and_curved_surfaces_keep_six():
+    # flat faces and creases keep gaining from further iterations where curved surfaces
+    # lose shape (cube 1% RMSE 1.78 -> 1.64 from 6 to 8, planes140 1% edge RMSE 1.39 ->
+    # 1.17; the PU-Net camel at 2% 8.24 after three, 8.79 after six)
+    from mrpca.core.mrpca import CloudFrame
+
+    def est(density):
+        return N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
+                               facet_density=density)
+    assert N.auto_iterations(est(1.2)) == N.auto_iterations(est(N.FACET_LOW)) == 6
+    assert N.auto_iterations(est(1.01 * N.FACET_LOW)) == N.auto_iterations(est(80.0)) == 8
+    from mrpca.core import synthetic
+    for cloud, want in ((synthetic.two_planes(20_000, noise=0.01, seed=2), 8),
+                        (synthetic.sphere(20_000, noise=0.01, seed=2), 6)):
+        got = CloudFrame.of(cloud.points, Params()).resolve(Params())
+        assert got.iterations == want and Params(iterations=3).iterations == 3
