@@ -132,7 +132,6 @@ class JobRunner:
                                     f"before the job could finish")
             return
         opts = job.options
-        iterations = int(job.params["iterations"])
 
         def progress(done: int, total: int, info: dict) -> None:
             if info.get("rerun"):
@@ -141,7 +140,8 @@ class JobRunner:
             self.store.record_stage(
                 job_id, stage=stage, tile=int(info["tile"]), reused=bool(info["reused"]),
                 done=done, total=total,
-                message=f"iteration {stage} of {iterations}: {done}/{total} tile-stages")
+                message=f"iteration {stage} of {info['iterations']}: {done}/{total} "
+                        "tile-stages")
 
         dst = self.result_path(job)
         try:

@@ -276,12 +276,15 @@ def test_twenty_jobs_submitted_at_once_by_concurrent_clients_all_finish(server,
     assert len({r.id for r in results.values()}) == 20
 
 
-def test_a_job_with_the_default_parameters_reports_the_k_it_chose(server):
+def test_a_job_with_the_default_parameters_reports_the_k_and_iterations_it_chose(server):
+    # the job record holds the parameters as submitted ('auto'); the run resolves them
+    # (a job whose progress message read the iteration count from the record never ended)
     with Client(server.url, api_key=KEY) as c:
-        job = c.submit(shared_file("las/simple.laz"), iterations=1)
-        assert job.wait(poll=0.1).status == "successful"
-        k = job.report()["params"]["k"]
-    assert isinstance(k, int) and k >= 3, k
+        job = c.submit(shared_file("las/simple.laz"))
+        assert job.wait(poll=0.1, timeout=300).status == "successful"
+        params = job.report()["params"]
+    assert isinstance(params["k"], int) and params["k"] >= 3, params
+    assert params["iterations"] in (6, 8), params
 
 
 def test_submitting_a_missing_local_file_says_so(server, tmp_path, capsys):

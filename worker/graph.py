@@ -43,7 +43,8 @@ from .storage import RunDir, halo_key, read_json, save_array, write_json
 
 __all__ = ["InlineRunner", "DaskRunner", "Outcome", "drive"]
 
-#: progress(done, total, info): info has ``tile``, ``stage``, ``reused``, ``rerun``
+#: progress(done, total, info): info has ``tile``, ``stage``, ``reused``, ``rerun`` and
+#: ``iterations`` (the run's outer iteration count, resolved: the job's may be 'auto')
 ProgressFn = Callable[[int, int, dict], None]
 
 _POLL = 0.1  # seconds between checks of the cancel event while waiting
@@ -264,7 +265,8 @@ class _Driver:
             self.reused += 1
         if self.progress is not None:
             self.progress(self.done_count, self.total,
-                          {"tile": tile, "stage": stage, "reused": reused, "rerun": rerun})
+                          {"tile": tile, "stage": stage, "reused": reused, "rerun": rerun,
+                           "iterations": int(self.params.iterations)})
 
     # -- preparation --------------------------------------------------------------------
     def prepare(self) -> dict[int, dict]:
