@@ -100,6 +100,10 @@ FACET_LOW = 2.5
 #: cap, set as compromises with curved surfaces, give them (docs/algorithm.md, step 7)
 FACET_HIGH = 25.0
 FACET_GAIN = 1.5
+#: the statistic needs this many centres (below it, one shared normal already reads as a
+#: face: the median share moves in steps of 1 / centres) and neighbourhoods of at most
+#: half the sample (else every centre's holds nearly the same points); else it is 0
+FACET_MIN_CENTRES = 300
 #: outer iterations for iterations='auto': ITERATIONS, and FACET_ITERATIONS where the
 #: facet gain applies (flat faces and creases keep gaining from further iterations where
 #: curved surfaces lose shape to them; docs/algorithm.md, step 7)
@@ -222,7 +226,9 @@ def auto_k(est: NoiseEstimate, n: int) -> int:
     :data:`FEATURE_FRACTION` of the scale at which the cloud's features start to show
     (``feature_k``), :data:`CROSSING_FRACTION` of the scale where it stops looking like
     a flat noisy plane (``crossing_k``) and :data:`NEEDLE_FRACTION` of the scale where
-    its thin parts make needles of the neighbourhoods (``needle_k``)."""
+    its thin parts make needles of the neighbourhoods (``needle_k``); then at least
+    K_MIN (THIN_K_MIN where the crossing comes that early), times :func:`facet_gain`
+    where the normals say the cloud is made of flat faces, at most K_MAX and n - 1."""
     k = K_REF * est.ratio ** K_EXPONENT
     if est.feature_k:
         k = min(k, FEATURE_FRACTION * est.feature_k)
@@ -262,12 +268,14 @@ def facet_density(nbr: np.ndarray, k: int) -> float:
     uniform spread of normals puts there. About 1 on smooth curved surfaces, the share of
     its face over the cap's share on a polyhedron (docs/algorithm.md, step 7)."""
     k = min(max(int(k), 3), nbr.shape[1])
+    if len(nbr) < FACET_MIN_CENTRES or k > len(nbr) / 2:
+        return 0.0
     Y = nbr[:, :k]
     Yo = Y - Y.mean(axis=1, keepdims=True)
-    _, vec = np.linalg.eigh(np.einsum("cki,ckj->cij", Yo, Yo))
-    normal = vec[:, :, 0]
-    normal = normal[np.isfinite(normal).all(axis=1)]
-    if len(normal) < 2:
+    ev, vec = np.linalg.eigh(np.einsum("cki,ckj->cij", Yo, Yo))
+    # no plane, no normal: point clusters and needles (duplicates, wires) are left out
+    normal = vec[ev[:, 1] > 1e-9 * ev[:, 2], :, 0]
+    if len(normal) < FACET_MIN_CENTRES:
         return 0.0
     chord = 2.0 * math.sin(math.radians(FACET_CAP_DEG) / 2.0)
     count = cKDTree(np.vstack([normal, -normal])).query_ball_point(

@@ -70,7 +70,7 @@ def test_numba_and_numpy_engines_agree(solver, init):
 @pytest.mark.parametrize("shape", ["cube", "sphere", "roof with outliers"])
 def test_default_steps_agree(shape):
     """Every step of the default (K from the noise, the fit tolerance, the open-boundary
-    step, six iterations), and the curvature correction (boundary_blur=0), on clouds
+    step, six or eight iterations), and the curvature correction (boundary_blur=0), on clouds
     without exact ties: the engines' rounding stays rounding (1.6e-15 of d_bb measured)."""
     pts = {"cube": lambda: synthetic.cube(3000, noise=0.01, seed=2),
            "sphere": lambda: synthetic.sphere(3000, noise=0.01, seed=2),

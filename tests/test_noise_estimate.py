@@ -206,5 +206,21 @@ def test_flat_faces_get_more_outer_iterations_and_curved_surfaces_keep_six():
     from mrpca.core import synthetic
     for cloud, want in ((synthetic.two_planes(20_000, noise=0.01, seed=2), 8),
                         (synthetic.sphere(20_000, noise=0.01, seed=2), 6)):
-        got = CloudFrame.of(cloud.points, Params()).resolve(Params())
-        assert got.iterations == want and Params(iterations=3).iterations == 3
+        frame = CloudFrame.of(cloud.points, Params())
+        assert frame.resolve(Params()).iterations == want
+        assert frame.resolve(Params(iterations=3)).iterations == 3  # explicit: kept
+
+
+def test_the_facet_statistic_reads_nothing_into_tiny_or_degenerate_clouds():
+    # with few centres one shared normal is already a "face", and a cluster or a line has
+    # no plane: no statistic, so no gain and 6 iterations
+    rng = np.random.default_rng(0)
+    blob = rng.normal(size=(200, 3))
+    line = np.column_stack([np.linspace(0, 1, 5000), np.zeros(5000), np.zeros(5000)])
+    line += rng.normal(scale=1e-9, size=line.shape)
+    clusters = np.repeat(rng.normal(size=(5, 3)), 1000, axis=0)
+    clusters += rng.normal(scale=1e-12, size=clusters.shape)
+    for pts in (blob, line, clusters):
+        est = estimate_noise(pts - pts.mean(axis=0), len(pts))
+        assert est.facet_density < N.FACET_LOW, est
+        assert N.auto_iterations(est) == N.ITERATIONS
