@@ -21,16 +21,21 @@ __all__ = ["Accumulator"]
 class Accumulator:
     """Per-point sums over all neighbourhoods of one outer iteration (M points)."""
 
-    def __init__(self, m: int, best: bool, engine: str = "auto"):
+    def __init__(self, m: int, best: bool, engine: str = "auto", inner: float = 0.0):
+        """``inner`` > 0 also keeps, per point, the best-fitting neighbourhood among those
+        holding it in their first ``ceil(inner * K)`` slots (the nearest members: the
+        point in the inner part of the disk, not at its rim): ``inner_fit``,
+        ``inner_normal``."""
         self.num = np.zeros((m, 3))
         self.den = np.zeros(m)
         self.n_out = np.zeros(m)
         self.n_mem = np.zeros(m)
         self.best = best
+        self.inner = inner if best else 0.0
         if best:
-            self.best_fit = np.full(m, np.inf)
-            self.best_gid = np.full(m, np.iinfo(np.int64).max, dtype=np.int64)
-            self.best_normal = np.full((m, 3), np.nan)
+            self.best_fit, self.best_gid, self.best_normal = _best_arrays(m)
+        if self.inner > 0:
+            self.inner_fit, self.inner_gid, self.inner_normal = _best_arrays(m)
         self.compiled = engine == "numba" or (engine == "auto" and numba_available())
         self.curv_sum = self.curv_n = None
 
@@ -66,6 +71,10 @@ class Accumulator:
             if self.best:
                 keep_best(idx, fit, centre_gid, normal, self.best_fit, self.best_gid,
                           self.best_normal)
+            if self.inner > 0:
+                keep_best(np.ascontiguousarray(idx[:, :self._inner_slots(idx)]), fit,
+                          centre_gid, normal, self.inner_fit, self.inner_gid,
+                          self.inner_normal)
             return
         contrib = (L + centre[:, None, :]) * w2[..., None]
         flat = idx.ravel()
@@ -78,6 +87,19 @@ class Accumulator:
             _keep_best_numpy(flat, np.repeat(fit, k), np.repeat(centre_gid, k),
                              np.repeat(normal, k, axis=0), self.best_fit, self.best_gid,
                              self.best_normal)
+        if self.inner > 0:
+            k = self._inner_slots(idx)
+            _keep_best_numpy(idx[:, :k].ravel(), np.repeat(fit, k), np.repeat(centre_gid, k),
+                             np.repeat(normal, k, axis=0), self.inner_fit, self.inner_gid,
+                             self.inner_normal)
+
+    def _inner_slots(self, idx) -> int:
+        return max(1, int(np.ceil(self.inner * idx.shape[1])))
+
+
+def _best_arrays(m: int):
+    return (np.full(m, np.inf), np.full(m, np.iinfo(np.int64).max, dtype=np.int64),
+            np.full((m, 3), np.nan))
 
 
 def _keep_best_numpy(member, fit, centre_gid, normal, best_fit, best_gid, best_normal):

@@ -61,8 +61,12 @@ __all__ = [
 BOUNDARY_ITERATIONS = 2
 
 #: output normals (normal_source="best"): a point keeps its own neighbourhood's normal
-#: unless the best-fitting neighbourhood containing it is this many times thinner
+#: unless the best-fitting neighbourhood containing it is this many times thinner ...
 OWN_FIT_FACTOR = 4.0
+#: ... among the neighbourhoods that hold it in this inner fraction of their members (by
+#: distance from the centre): one whose rim reaches over a crease is no witness for the
+#: points there (docs/algorithm.md, step 6)
+OWN_FIT_INNER = 0.5
 
 
 @dataclass
@@ -95,9 +99,10 @@ class DenoiseResult:
         ``normal_source='best'`` the best-fitting neighbourhood's normal steers the
         weights of eq. (2) between iterations but is the output only where it fits more
         than ``OWN_FIT_FACTOR`` (4) times better than the point's own (next to a crease,
-        an outlier): on curved surfaces it is off by the angle between that
+        an outlier) and holds the point in its nearest ``OWN_FIT_INNER`` (half): on
+        curved surfaces it is off by the angle between that
         neighbourhood's centre and the point (mean normal error, sphere at 2% noise:
-        9.98 deg as the output, 4.58 with this rule; docs/algorithm.md).
+        9.98 deg as the output, 4.60 with this rule; docs/algorithm.md).
     outlier_score : (N,) float64
         fraction of the neighbourhoods containing the point that flag it as an outlier
         (0 = never, 1 = always), by ``params.outlier_rule``: 'mad', the first iteration's
@@ -372,7 +377,8 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     fit_ref = None
     if params.fit_ratio > 0 and prev_fit is not None and prev_normals is not None:
         fit_ref = np.asarray(prev_fit, dtype=np.float64)
-    acc = Accumulator(m, best=best_normals or params.fit_ratio > 0, engine=params.engine)
+    acc = Accumulator(m, best=best_normals or params.fit_ratio > 0, engine=params.engine,
+                      inner=OWN_FIT_INNER if best_normals else 0.0)
     gid = np.arange(m, dtype=np.int64) if ids is None else np.asarray(ids, np.int64)
     normals = np.full((m, 3), np.nan)
     iters = np.zeros(m, dtype=np.int32)
@@ -429,8 +435,8 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     if best_normals:
         # a point's own plane, unless a neighbourhood containing it fits far better (a
         # crease, an outlier's blob of a neighbourhood): see DenoiseResult.normals
-        better = acc.best_fit[t] * OWN_FIT_FACTOR < own_fit[t]
-        own = np.where(better[:, None], acc.best_normal[t], own)
+        better = acc.inner_fit[t] * OWN_FIT_FACTOR < own_fit[t]
+        own = np.where(better[:, None], acc.inner_normal[t], own)
         normals = acc.best_normal
     return IterationResult(positions=pos, normals=normals[t], own_normals=own,
                            best_fit=acc.best_fit[t] if acc.best else None,

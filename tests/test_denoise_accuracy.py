@@ -37,7 +37,10 @@ def test_output_normals_follow_a_curved_surface():
 def test_output_normals_stay_sharp_at_a_crease():
     """Within 0.02 of the crease the faces' normals are 30 deg apart, so a blend of both is
     15 deg off. Measured: 8.5 deg with the output rule, 11.0 with the best-fitting
-    neighbourhood's normal everywhere, 12.4 with the paper's (the centre's)."""
+    neighbourhood's normal everywhere, 12.4 with the paper's (the centre's). At the K
+    (262) and the 8 iterations the facet gain gives these planes: 8.8 deg, 12.1 where the
+    better-fitting neighbourhood may hold the point anywhere, not only in its nearest half
+    (its rim reaches over the crease and gives the far face's normal)."""
     cloud = synthetic.two_planes(20000, 150.0, noise=0.01, seed=0)
     result = denoise(cloud.points, Params())
     near = synthetic.crease_distance(cloud.clean, cloud.creases) <= 0.02
