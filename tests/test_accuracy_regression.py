@@ -51,6 +51,8 @@ def test_default_beats_iterated_pca_projection_on_planes_150_at_1_percent():
 
     assert pca < 0.0015, f"the PCA projection sweep itself regressed: {pca:.2e} at {setting}"
     assert mrpca <= 1.0e-3, f"default MRPCA RMSE {mrpca * 1e3:.2f}e-3 d_bb > 1.0e-3 d_bb"
+    # the facet gain (wider K, 8 iterations on flat faces) took it 0.69 -> 0.57
+    assert mrpca <= 0.65e-3, f"default MRPCA RMSE {mrpca * 1e3:.2f}e-3 d_bb > 0.65e-3 d_bb"
     assert mrpca <= 0.9 * pca, (
         f"default MRPCA RMSE {mrpca * 1e3:.2f}e-3 d_bb is not <= 0.9 x the best iterated "
         f"PCA projection {pca * 1e3:.2f}e-3 d_bb ({setting})")
@@ -67,13 +69,14 @@ def _edge_rmse_dbb(cloud, points: np.ndarray) -> float:
 def test_default_keeps_the_crease_and_wins_at_2_percent_noise():
     """The two rows where a faithful MRPCA lost (DESIGN): the crease at 1% (CGAL bilateral's
     edge RMSE was 2.09e-3 d_bb in the issue, 1.39e-3 in our sweep) and 2% noise (WLOP
-    1.72e-3); the default measured 1.28e-3 and 1.42e-3."""
+    1.72e-3); the default measured 1.28e-3 and 1.42e-3, and 1.12e-3 and 1.04e-3 with the
+    facet gain (docs/algorithm.md step 7; Taubin, the best classical filter at 2%: 1.41e-3)."""
     one = make_cloud(Case("planes150", n=20_000, noise_kind="normal", sigma=0.01))
     edge = _edge_rmse_dbb(one, denoise(one.points, Params()).positions)
-    assert edge <= 1.5e-3, f"edge RMSE at 1% noise {edge * 1e3:.2f}e-3 d_bb > 1.5e-3"
+    assert edge <= 1.3e-3, f"edge RMSE at 1% noise {edge * 1e3:.2f}e-3 d_bb > 1.3e-3"
     two = make_cloud(Case("planes150", n=20_000, noise_kind="normal", sigma=0.02))
     rmse = _rmse_dbb(two, denoise(two.points, Params()).positions)
-    assert rmse <= 1.6e-3, f"RMSE at 2% noise {rmse * 1e3:.2f}e-3 d_bb > 1.6e-3 (WLOP: 1.72)"
+    assert rmse <= 1.25e-3, f"RMSE at 2% noise {rmse * 1e3:.2f}e-3 d_bb > 1.25e-3 (Taubin: 1.41)"
 
 
 @pytest.mark.slow
