@@ -99,12 +99,14 @@ def run(args: argparse.Namespace) -> int:
     before, after = _rmse(cloud, cloud.points), _rmse(cloud, out)
     d_bb = cloud.d_bb
     figures = dict(shape=args.shape, points=res.count, tiles=res.tiles, k=res.params.k,
-                   seconds=res.seconds, rmse_before=before / d_bb, rmse_after=after / d_bb,
+                   iterations=res.params.iterations, seconds=res.seconds,
+                   rmse_before=before / d_bb, rmse_after=after / d_bb,
                    improvement=before / after if after > 0 else float("inf"))
     if args.json:
         print(json.dumps(figures, indent=2))
     else:
         print(f"{args.shape}: {res.count} points, {res.tiles} tiles, K={res.params.k}, "
-              f"{res.seconds:.1f} s | RMSE to the true surface {before / d_bb:.2e} -> "
+              f"{res.params.iterations} iterations, {res.seconds:.1f} s | RMSE to the true "
+              f"surface {before / d_bb:.2e} -> "
               f"{after / d_bb:.2e} x d_bb ({figures['improvement']:.1f}x lower)")
     return 0
