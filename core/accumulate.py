@@ -65,36 +65,34 @@ class Accumulator:
         fit, centre_gid, normal (B,), (B,), (B, 3): for the best-fit normals.
         """
         if self.compiled:
-            from .accumulate_numba import add_batch, keep_best
+            from .accumulate_numba import add_batch
 
             add_batch(idx, centre, L, w2, flagged, self.num, self.den, self.n_out, self.n_mem)
-            if self.best:
-                keep_best(idx, fit, centre_gid, normal, self.best_fit, self.best_gid,
-                          self.best_normal)
-            if self.inner > 0:
-                keep_best(np.ascontiguousarray(idx[:, :self._inner_slots(idx)]), fit,
-                          centre_gid, normal, self.inner_fit, self.inner_gid,
-                          self.inner_normal)
-            return
-        contrib = (L + centre[:, None, :]) * w2[..., None]
-        flat = idx.ravel()
-        np.add.at(self.num, flat, contrib.reshape(-1, 3))
-        np.add.at(self.den, flat, w2.ravel())
-        np.add.at(self.n_out, flat, flagged.ravel().astype(np.float64))
-        np.add.at(self.n_mem, flat, 1.0)
+        else:
+            contrib = (L + centre[:, None, :]) * w2[..., None]
+            flat = idx.ravel()
+            np.add.at(self.num, flat, contrib.reshape(-1, 3))
+            np.add.at(self.den, flat, w2.ravel())
+            np.add.at(self.n_out, flat, flagged.ravel().astype(np.float64))
+            np.add.at(self.n_mem, flat, 1.0)
         if self.best:
-            k = idx.shape[1]
-            _keep_best_numpy(flat, np.repeat(fit, k), np.repeat(centre_gid, k),
-                             np.repeat(normal, k, axis=0), self.best_fit, self.best_gid,
-                             self.best_normal)
+            self._keep_best(idx, fit, centre_gid, normal,
+                            self.best_fit, self.best_gid, self.best_normal)
         if self.inner > 0:
-            k = self._inner_slots(idx)
-            _keep_best_numpy(idx[:, :k].ravel(), np.repeat(fit, k), np.repeat(centre_gid, k),
-                             np.repeat(normal, k, axis=0), self.inner_fit, self.inner_gid,
-                             self.inner_normal)
+            slots = max(1, int(np.ceil(self.inner * idx.shape[1])))
+            self._keep_best(np.ascontiguousarray(idx[:, :slots]), fit, centre_gid, normal,
+                            self.inner_fit, self.inner_gid, self.inner_normal)
 
-    def _inner_slots(self, idx) -> int:
-        return max(1, int(np.ceil(self.inner * idx.shape[1])))
+    def _keep_best(self, idx, fit, centre_gid, normal, best_fit, best_gid, best_normal):
+        """Each member of ``idx`` (B, K) keeps the best of its (fit, centre id) so far."""
+        if self.compiled:
+            from .accumulate_numba import keep_best
+
+            keep_best(idx, fit, centre_gid, normal, best_fit, best_gid, best_normal)
+            return
+        k = idx.shape[1]
+        _keep_best_numpy(idx.ravel(), np.repeat(fit, k), np.repeat(centre_gid, k),
+                         np.repeat(normal, k, axis=0), best_fit, best_gid, best_normal)
 
 
 def _best_arrays(m: int):

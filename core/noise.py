@@ -45,8 +45,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 __all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "auto_k", "auto_iterations",
-           "facet_gain",
-           "facet_density", "flat_profile", "MAX_SAMPLE"]
+           "facet_gain", "facet_density", "flat_profile", "MAX_SAMPLE"]
 
 #: at most this many points are used for the estimate. The subsample must stay dense:
 #: its smallest scale (16 sample points) covers 16 x stride points of the cloud, and once

@@ -9,12 +9,12 @@ Presets
 ``Params()``
     the project's default: rotation- and translation-invariant, adapted to the cloud: K
     from the measured noise-to-spacing ratio (wider, and 8 outer iterations instead of 6,
-    where the normals say the cloud is made of flat faces), lambda in units of each neighbourhood's
-    robust residual scale, exact block updates, best-fit normals, planes that fit far
-    worse than a point's best down-weighted, open boundaries put back (isotropic noise
-    assumed; with ``boundary_blur=0``, noise along the normals, the bias of kNN balls on
-    curved surfaces is taken back instead; docs/algorithm.md has the measurements behind
-    each choice).
+    where the normals say the cloud is made of flat faces), lambda in units of each
+    neighbourhood's robust residual scale, exact block updates, best-fit normals, planes
+    that fit far worse than a point's best down-weighted, open boundaries put back
+    (isotropic noise assumed; with ``boundary_blur=0``, noise along the normals, the bias
+    of kNN balls on curved surfaces is taken back instead; docs/algorithm.md has the
+    measurements behind each choice).
 ``Params.paper()``
     the paper's recommended values (K=30, r=5, t=50, tol=1e-6, lambda0=1, sigma_theta=15 deg,
     tau=1e-6) and its lambda rule lambda0 * d / sqrt(N), with the invariant choices of the
