@@ -28,6 +28,12 @@ from benchmarks import datasets as D  # noqa: E402
 from benchmarks.scale import NOISE, synthetic_aerial  # noqa: E402
 
 
+def _estimate(sigma: float = 3.0, **measured) -> N.NoiseEstimate:
+    """A noise estimate with sigma / h = ``sigma`` and the given scales (auto_k's input)."""
+    return N.NoiseEstimate(sigma=sigma, spacing=1.0, scale_k=16, sample=1000, stride=1,
+                           **measured)
+
+
 def test_the_sample_of_a_2e7_point_cloud_is_dense_enough_to_measure_its_noise(tmp_path):
     # The terrain has a fixed density, so every s-th point of 2e6 of it is as dense as
     # every s-th point of 2e7: the sample the default takes of a 2e7-point cloud.
@@ -105,8 +111,7 @@ def test_thin_parts_are_seen_as_needles_and_cap_k():
     chair = np.concatenate([plate[:16_000], legs + rng.normal(0, 0.004, legs.shape)])
     assert 16 < estimate_noise(chair - chair.mean(axis=0), len(chair)).needle_k < 512
     # (here the feature scale caps K first; on the PU-Net chair below the needles do)
-    est = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
-                          needle_k=100)
+    est = _estimate(needle_k=100)
     assert auto_k(est, 10_000) == round(N.NEEDLE_FRACTION * 100)
     # between the scales measured, the share is interpolated in log scale
     assert N._needle_scale([16, 32, 64], [0.0, 0.03, 0.07]) == pytest.approx(32 * 2 ** 0.5)
@@ -133,17 +138,14 @@ def test_k_goes_under_its_floor_only_where_the_flat_plane_crossing_comes_that_ea
     # a cap that asks for less than K_MIN gives K_MIN (the planes' estimates need the
     # points: the cube at 0.5% loses at K 16, RMSE 1.16 -> 1.34, fandisk at 18, 1.41 ->
     # 1.50) ...
-    feature = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
-                              feature_k=16)
+    feature = _estimate(feature_k=16)
     assert auto_k(feature, 10_000) == N.K_MIN
-    late = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
-                           crossing_k=60)
+    late = _estimate(crossing_k=60)
     assert auto_k(late, 10_000) == N.K_MIN  # the crossing cap asks for 12: still the floor
     # ... unless the cloud stops looking like a flat noisy plane within K_MIN / 2 / 0.2 = 50
     # points (the PU-Net chair and camel at 10K points and 1%: crossing 45): there the
     # floor itself straddles thin parts, and K goes down to the smallest scale measured
-    early = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
-                            crossing_k=45)
+    early = _estimate(crossing_k=45)
     assert auto_k(early, 10_000) == N.THIN_K_MIN == N.SCALES[0]
     assert N.CROSSING_FRACTION * 45 <= N.K_MIN / 2 < N.CROSSING_FRACTION * 60
 
@@ -156,8 +158,7 @@ def test_the_feature_scale_is_read_between_the_scales_measured():
         assert N._vertex_offset(*y) == pytest.approx(vertex)
     assert N._vertex_offset(1.0, 1.0, 1.0) == 0.0  # flat: no refinement
     assert N._vertex_offset(float("inf"), 1.0, 2.0) == 0.0  # a scale of zero thickness
-    est = N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
-                          feature_k=200)
+    est = _estimate(feature_k=200)
     assert auto_k(est, 10_000) == round(N.FEATURE_FRACTION * 200)
 
 
@@ -180,9 +181,7 @@ def test_flat_faces_get_wider_neighbourhoods_by_the_facet_gain():
     # flat faces (planes150 1%: 0.69 -> 0.59), growing with log density between (the cube at
     # 0.5%, density 9.9: 1.16 -> 1.05 at 1.3x)
     def k(density, feature_k=200, sigma=3.0):
-        return auto_k(N.NoiseEstimate(sigma=sigma, spacing=1.0, scale_k=16, sample=1000,
-                                      stride=1, feature_k=feature_k,
-                                      facet_density=density), 100_000)
+        return auto_k(_estimate(sigma, feature_k=feature_k, facet_density=density), 100_000)
     assert k(0.0) == k(1.0) == k(N.FACET_LOW) == 150
     assert k(np.sqrt(N.FACET_LOW * N.FACET_HIGH)) == round(150 * (1 + N.FACET_GAIN) / 2)
     assert k(N.FACET_HIGH) == k(1000.0) == round(150 * N.FACET_GAIN)
@@ -199,8 +198,7 @@ def test_flat_faces_get_more_outer_iterations_and_curved_surfaces_keep_six():
     from mrpca.core.mrpca import CloudFrame
 
     def est(density):
-        return N.NoiseEstimate(sigma=3.0, spacing=1.0, scale_k=16, sample=1000, stride=1,
-                               facet_density=density)
+        return _estimate(facet_density=density)
     assert N.auto_iterations(est(1.2)) == N.auto_iterations(est(N.FACET_LOW)) == 6
     assert N.auto_iterations(est(1.01 * N.FACET_LOW)) == N.auto_iterations(est(80.0)) == 8
     from mrpca.core import synthetic
