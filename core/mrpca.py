@@ -32,7 +32,14 @@ from .accumulate import Accumulator
 from .curvature import curvature_shift, curvature_vectors
 from .errors import InvalidInput
 from .knn import KnnIndex
-from .noise import NoiseEstimate, auto_iterations, auto_k, estimate_noise, sample_stride
+from .noise import (
+    NoiseEstimate,
+    auto_iterations,
+    auto_k,
+    curved_surface,
+    estimate_noise,
+    sample_stride,
+)
 from .params import Params
 from .rpca import solve_neighbourhoods
 from .weights import fit_weights
@@ -67,6 +74,9 @@ OWN_FIT_FACTOR = 4.0
 #: distance from the centre): one whose rim reaches over a crease is no witness for the
 #: points there (docs/algorithm.md, step 6)
 OWN_FIT_INNER = 0.5
+#: normal_source="own": the weights of eq. (2) use a point's own neighbourhood's normal
+#: unless the best-fitting neighbourhood containing it is this many times thinner
+WEIGHT_FIT_FACTOR = 3.0
 
 
 @dataclass
@@ -97,10 +107,11 @@ class DenoiseResult:
         unit normals of each point's own neighbourhood plane in the last iteration
         (unoriented unless :func:`mrpca.core.orient_normals` is applied). With
         ``normal_source='best'`` the best-fitting neighbourhood's normal steers the
-        weights of eq. (2) between iterations but is the output only where it fits more
-        than ``OWN_FIT_FACTOR`` (4) times better than the point's own (next to a crease,
-        an outlier) and holds the point in its nearest ``OWN_FIT_INNER`` (half): on
-        curved surfaces it is off by the angle between that
+        weights of eq. (2) between iterations (with 'own', only where it fits 3 times
+        better than the point's own), but with either it is the output only where it
+        fits more than ``OWN_FIT_FACTOR`` (4) times better than the point's own (next to
+        a crease, an outlier) and holds the point in its nearest ``OWN_FIT_INNER``
+        (half): on curved surfaces it is off by the angle between that
         neighbourhood's centre and the point (mean normal error, sphere at 2% noise:
         9.98 deg as the output, 4.60 with this rule; docs/algorithm.md).
     outlier_score : (N,) float64
@@ -133,6 +144,7 @@ class IterationResult:
     positions: np.ndarray      # (T, 3) new positions of the targets
     normals: np.ndarray        # (T, 3) normals for the next iteration's weights (eq. 2):
     #                            the best-fitting neighbourhood's for normal_source="best"
+    #                            (for "own" where it fits WEIGHT_FIT_FACTOR times better)
     own_normals: np.ndarray    # (T, 3) normals of the targets' own neighbourhoods
     best_fit: np.ndarray | None  # (T,) thinnest fit among the neighbourhoods containing
     #                            each target (the next iteration's fit_ratio reference;
@@ -188,6 +200,10 @@ class CloudFrame:
             changes["k"] = auto_k(self.noise, self.n)
         if params.iterations == "auto":
             changes["iterations"] = auto_iterations(self.noise)
+        if params.similarity == "auto":
+            changes["similarity"] = "curved" if curved_surface(self.noise) else "angle"
+        if params.normal_source == "auto":
+            changes["normal_source"] = "own" if curved_surface(self.noise) else "best"
         if params.boundary_blur == "auto":
             changes["boundary_blur"] = self.noise.measured_sigma
         if params.curvature_sigma == "auto":
@@ -253,7 +269,8 @@ class CloudFrame:
 def automatic(params: Params) -> list[str]:
     """The names of the parameters left at 'auto', which the cloud's noise estimate
     decides (:meth:`CloudFrame.resolve`)."""
-    return [name for name in ("k", "iterations", "boundary_blur", "curvature_sigma")
+    return [name for name in ("k", "iterations", "similarity", "normal_source",
+                              "boundary_blur", "curvature_sigma")
             if getattr(params, name) == "auto"]
 
 
@@ -373,7 +390,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     curvature = params.curvature_sigma if iteration == params.iterations else 0.0
     index = KnnIndex(current, ids=ids, workers=workers)
 
-    best_normals = params.normal_source == "best"
+    best_normals = params.normal_source in ("best", "own")
     fit_ref = None
     if params.fit_ratio > 0 and prev_fit is not None and prev_normals is not None:
         fit_ref = np.asarray(prev_fit, dtype=np.float64)
@@ -402,6 +419,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         solved += len(c)
         res = solve_neighbourhoods(
             current, c, idx, prev_normals, lam, sigma_theta=params.sigma_theta,
+            similarity=params.similarity,
             solver=params.solver, init=params.init, max_iter=params.rpca_iters,
             tol=params.tol, local_scale=params.scale == "local",
             mad_cutoff=None if params.outlier_rule == "lambda" else MAD_CUTOFF,
@@ -437,7 +455,13 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         # crease, an outlier's blob of a neighbourhood): see DenoiseResult.normals
         better = acc.inner_fit[t] * OWN_FIT_FACTOR < own_fit[t]
         own = np.where(better[:, None], acc.inner_normal[t], own)
-        normals = acc.best_normal
+        if params.normal_source == "own":
+            # the weights' normal: the point's own plane unless a neighbourhood holding
+            # it fits WEIGHT_FIT_FACTOR times better (docs/algorithm.md, step 12)
+            swap = acc.best_fit * WEIGHT_FIT_FACTOR < own_fit
+            normals = np.where(swap[:, None], acc.best_normal, normals)
+        else:
+            normals = acc.best_normal
     return IterationResult(positions=pos, normals=normals[t], own_normals=own,
                            best_fit=acc.best_fit[t] if acc.best else None,
                            outlier_score=score,

@@ -45,7 +45,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 __all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "auto_k", "auto_iterations",
-           "facet_gain", "facet_density", "flat_profile", "MAX_SAMPLE"]
+           "facet_gain", "facet_density", "curved_surface", "flat_profile", "MAX_SAMPLE"]
 
 #: at most this many points are used for the estimate. The subsample must stay dense:
 #: its smallest scale (16 sample points) covers 16 x stride points of the cloud, and once
@@ -99,6 +99,11 @@ FACET_LOW = 2.5
 #: cap, set as compromises with curved surfaces, give them (docs/algorithm.md, step 7)
 FACET_HIGH = 25.0
 FACET_GAIN = 1.5
+#: at or below this density the curved similarity and the own normals are used
+#: (similarity / normal_source 'auto'): below FACET_LOW, for the polyhedron nearest to
+#: it, the PU-Net icosahedron at 2% noise, measures 2.48 and its creases lose to the own
+#: normals (RMSE 3.33 -> 5.54), while the CAD parts reach 2.04 (fandisk, 10K points)
+CURVED_MAX = 2.3
 #: the statistic needs this many centres (below it, one shared normal already reads as a
 #: face: the median share moves in steps of 1 / centres) and neighbourhoods of at most
 #: half the sample (else every centre's holds nearly the same points); else it is 0
@@ -249,6 +254,14 @@ def auto_iterations(est: NoiseEstimate) -> int:
     """The outer iteration count: :data:`FACET_ITERATIONS` where :func:`facet_gain`
     widens K, else :data:`ITERATIONS`."""
     return FACET_ITERATIONS if facet_gain(est.facet_density) > 1.0 else ITERATIONS
+
+
+def curved_surface(est: NoiseEstimate) -> bool:
+    """Whether the facet statistic says the cloud is curved surfaces rather than flat
+    faces (at most :data:`CURVED_MAX`, or no statistic): such clouds get the curved
+    similarity and their own normals, the others eq. (2) as written and best-fit normals
+    (docs/algorithm.md, step 12)."""
+    return not est.facet_density > CURVED_MAX
 
 
 def facet_gain(density: float) -> float:

@@ -10,8 +10,10 @@ Presets
     the project's default: rotation- and translation-invariant, adapted to the cloud: K
     from the measured noise-to-spacing ratio (wider, and 8 outer iterations instead of 6,
     where the normals say the cloud is made of flat faces), lambda in units of each
-    neighbourhood's robust residual scale, exact block updates, best-fit normals, planes
-    that fit far worse than a point's best down-weighted, open boundaries put back
+    neighbourhood's robust residual scale, exact block updates, best-fit normals on flat
+    faces and eq. (2) measured against a fitted normal field with the points' own normals
+    on curved surfaces, planes that fit far worse than a point's best down-weighted, open
+    boundaries put back
     (isotropic noise assumed; with ``boundary_blur=0``, noise along the normals, the bias
     of kNN balls on curved surfaces is taken back instead; docs/algorithm.md has the
     measurements behind each choice).
@@ -19,13 +21,13 @@ Presets
     the paper's recommended values (K=30, r=5, t=50, tol=1e-6, lambda0=1, sigma_theta=15 deg,
     tau=1e-6) and its lambda rule lambda0 * d / sqrt(N), with the invariant choices of the
     default (local-PCA start, exact block updates, d = sqrt(12) x RMS radius instead of the
-    axis-aligned diagonal, best-fit normals, the fit tolerance of the weights, the
+    axis-aligned diagonal, the weights' normals and similarity, the fit tolerance, the
     open-boundary step and the curvature-bias correction as the default has them).
 ``Params.faithful()``
     Algorithm 1 and 2 exactly as written in the paper: U initialised to [e1, e2], one
     Procrustes step per RPCA iteration, lambda = lambda0 * d_bb / sqrt(N) with the axis-aligned
     bounding-box diagonal, none of the project's additions (fit tolerance, open-boundary
-    step, curvature-bias correction), the paper's recommended values.
+    step, curvature-bias correction, curved similarity), the paper's recommended values.
 ``Params.table1(model)``
     one row of the paper's Table 1 (faithful algorithm, that row's values).
 """
@@ -87,6 +89,13 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "or λ0 × the local residual scale", minimum=0.0),
     ParamSpec("sigma_theta", "σθ", float, 15.0, "normal-similarity bandwidth of eq. (2), "
               "degrees", minimum=0.0, exclusive_minimum=True),
+    ParamSpec("similarity", "", str, "auto", "what eq. (2)'s angle is measured against: "
+              "'angle' (the paper: the centre's normal), 'curved' (a departure: the normal "
+              "that the centre's linear normal field, fitted to its columns' normals with "
+              "eq. (2)'s weights, predicts at the column, so that curvature alone does not "
+              "down-weight a curved neighbourhood's far columns) or 'auto' ('angle' where "
+              "the normals say the cloud is made of flat faces, as for K, else 'curved')",
+              choices=("auto", "curved", "angle")),
     ParamSpec("tau", "τ", float, 1e-6, "data-fidelity weight pulling each point toward its "
               "original position (P6)", minimum=0.0),
     ParamSpec("init", "U₀", str, "pca", "RPCA start: 'pca' (local PCA, rotation invariant) or "
@@ -100,11 +109,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "radius, rotation invariant) or 'local' (λ = λ0 × each neighbourhood's robust "
               "residual scale, 1.4826 × median distance to its PCA plane)",
               choices=("rms", "bbox", "local")),
-    ParamSpec("normal_source", "n̂", str, "best", "which neighbourhood gives a point the normal "
-              "eq. (2) weighs with: 'centre' (the paper: the one centred at the point) or "
+    ParamSpec("normal_source", "n̂", str, "auto", "which neighbourhood gives a point the normal "
+              "eq. (2) weighs with: 'centre' (the paper: the one centred at the point), "
               "'best' (the best-fitting neighbourhood that contains the point, which keeps "
-              "normals sharp next to creases; output normals are then the point's own "
-              "neighbourhood's unless the best fits 4x better)", choices=("centre", "best")),
+              "normals sharp next to creases), 'own' (the point's own unless one containing "
+              "it fits 3x better: no facets on curved surfaces) or 'auto' ('best' where the "
+              "normals say the cloud is made of flat faces, as for K, else 'own'); with "
+              "'best' and 'own' the output normals are the point's own neighbourhood's "
+              "unless the best fits 4x better", choices=("auto", "centre", "best", "own")),
     ParamSpec("fit_ratio", "c_fit", float, 2.5, "fit tolerance of the weights (a departure "
               "from the paper): a neighbourhood whose plane is more than this many times "
               "thicker than the thinnest plane that contained a point in the previous "
@@ -140,7 +152,7 @@ _PAPER = dict(k=30, iterations=5, rpca_iters=50, tol=1e-6, lambda0=1.0, sigma_th
               tau=1e-6, scale="rms")
 _FAITHFUL_ALGO = dict(init="canonical", solver="procrustes", scale="bbox",
                       normal_source="centre", outlier_rule="lambda", boundary_blur=0.0,
-                      fit_ratio=0.0, curvature_sigma=0.0)
+                      fit_ratio=0.0, curvature_sigma=0.0, similarity="angle")
 
 #: The paper's Table 1: K, lambda0, r, t, tol, sigma_theta, tau per model.
 TABLE1: dict[str, dict[str, float]] = {
@@ -237,6 +249,7 @@ class Params:
     tol: float = _SPECS["tol"].default
     lambda0: float = _SPECS["lambda0"].default
     sigma_theta: float = _SPECS["sigma_theta"].default
+    similarity: str = _SPECS["similarity"].default
     tau: float = _SPECS["tau"].default
     init: str = _SPECS["init"].default
     solver: str = _SPECS["solver"].default

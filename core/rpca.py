@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .boundary import boundary_shift
-from .weights import normal_weights
+from .weights import curved_weights, normal_weights
 
 __all__ = ["RPCAResult", "NeighbourhoodSolution", "solve_neighbourhoods", "solve_numpy",
            "numba_available"]
@@ -111,7 +111,7 @@ class NeighbourhoodSolution(RPCAResult):
 
 
 def solve_neighbourhoods(points, c, idx, prev_normals, lam, *, sigma_theta=15.0,
-                         solver="exact", init="pca", max_iter=50, tol=1e-6,
+                         similarity="angle", solver="exact", init="pca", max_iter=50, tol=1e-6,
                          local_scale=False, mad_cutoff=None, boundary_sigma=0.0,
                          engine="auto") -> NeighbourhoodSolution:
     """Weigh (eq. 2) and solve (Algorithm 1) the neighbourhoods of a batch of centres.
@@ -126,6 +126,9 @@ def solve_neighbourhoods(points, c, idx, prev_normals, lam, *, sigma_theta=15.0,
         members of each neighbourhood (indices into ``points``).
     prev_normals : (M, 3) float64 or None
         the previous iteration's normals (None: all weights 1).
+    similarity : {'angle', 'curved'}
+        eq. (2) as written, or with the curvature taken out
+        (:func:`mrpca.core.weights.curved_weights`).
     lam : float
         threshold multiplier: column l of neighbourhood i gets lam * w_il (times the
         neighbourhood's robust residual scale when ``local_scale``).
@@ -145,7 +148,8 @@ def solve_neighbourhoods(points, c, idx, prev_normals, lam, *, sigma_theta=15.0,
     """
     if engine == "auto":
         engine = "numba" if numba_available() else "numpy"
-    kw = dict(sigma_theta=sigma_theta, solver=solver, init=init, max_iter=max_iter, tol=tol,
+    kw = dict(sigma_theta=sigma_theta, curved=similarity == "curved", solver=solver,
+              init=init, max_iter=max_iter, tol=tol,
               local_scale=local_scale, mad_cutoff=mad_cutoff)
     if engine == "numba":
         from .rpca_numba import solve_numba
@@ -165,11 +169,13 @@ def solve_neighbourhoods(points, c, idx, prev_normals, lam, *, sigma_theta=15.0,
     return res
 
 
-def _solve_neighbourhoods_numpy(points, c, idx, prev_normals, lam, *, sigma_theta, solver,
-                                init, max_iter, tol, local_scale, mad_cutoff):
+def _solve_neighbourhoods_numpy(points, c, idx, prev_normals, lam, *, sigma_theta, curved,
+                                solver, init, max_iter, tol, local_scale, mad_cutoff):
     Y = points[idx] - points[c][:, None, :]
     if prev_normals is None:
         w = np.ones(idx.shape)
+    elif curved:
+        w = curved_weights(Y, prev_normals[c], prev_normals[idx], sigma_theta)
     else:
         w = normal_weights(prev_normals[c], prev_normals[idx], sigma_theta)
     res = solve_numpy(Y, lam * w, solver=solver, init=init, max_iter=max_iter, tol=tol,

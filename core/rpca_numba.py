@@ -24,8 +24,11 @@ from .rpca import (
     MAD_GAUSS,
     NeighbourhoodSolution,
 )
+from .weights import SPAN_FLOOR
 
 __all__ = ["solve_numba"]
+
+_SPAN_FLOOR = SPAN_FLOOR
 
 _opts = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 
@@ -321,10 +324,67 @@ def _procrustes(Y, yo, O, S, U, lam, K, max_iter, tol, Lb, outb, normb, iters, b
         f_prev = fsum
 
 
+@nb.njit(**_opts)
+def _curved_weights(Y, prev_normals, row, K, inv_sig2, w):
+    """:func:`mrpca.core.weights.curved_weights` for one neighbourhood: ``w`` holds eq.
+    (2)'s weights on entry (the least-squares weights of the normal field) and the
+    weights against the predicted normals on exit; the same expressions as numpy's."""
+    ci = row[0]
+    c0, c1, c2 = prev_normals[ci, 0], prev_normals[ci, 1], prev_normals[ci, 2]
+    a0, a1, a2, b0, b1, b2 = _perp_pair(c0, c1, c2)
+    ss = 0.0
+    for l in range(K):
+        u = Y[l, 0] * a0 + Y[l, 1] * a1 + Y[l, 2] * a2
+        v = Y[l, 0] * b0 + Y[l, 1] * b1 + Y[l, 2] * b2
+        ss += u * u + v * v
+    s = math.sqrt(ss / K)
+    if not s > 0.0:
+        s = 1.0
+    a11 = a12 = a22 = r1 = r2 = r3 = 0.0
+    for l in range(K):
+        j = row[l]
+        u = (Y[l, 0] * a0 + Y[l, 1] * a1 + Y[l, 2] * a2) / s
+        v = (Y[l, 0] * b0 + Y[l, 1] * b1 + Y[l, 2] * b2) / s
+        n0, n1, n2 = prev_normals[j, 0], prev_normals[j, 1], prev_normals[j, 2]
+        if n0 * c0 + n1 * c1 + n2 * c2 < 0.0:
+            n0, n1, n2 = -n0, -n1, -n2
+        ga = n0 * a0 + n1 * a1 + n2 * a2
+        gb = n0 * b0 + n1 * b1 + n2 * b2
+        wl = w[l]
+        a11 += wl * u * u
+        a12 += wl * u * v
+        a22 += wl * v * v
+        r1 += wl * ga * u
+        r2 += wl * (ga * v + gb * u)
+        r3 += wl * gb * v
+    t = a11 + a22
+    d2 = a11 * a22 - a12 * a12
+    p = q = r = 0.0
+    if t > 0.0 and d2 > _SPAN_FLOOR * t * t:
+        det = t * d2
+        p = (r1 * (t * a22 - a12 * a12) - a12 * (r2 * a22 - a12 * r3)) / det
+        q = (a11 * (r2 * a22 - a12 * r3) - r1 * a12 * a22) / det
+        r = (a11 * (t * r3 - a12 * r2) - a12 * (a12 * r3) + a12 * a12 * r1) / det
+    for l in range(1, K):
+        j = row[l]
+        u = (Y[l, 0] * a0 + Y[l, 1] * a1 + Y[l, 2] * a2) / s
+        v = (Y[l, 0] * b0 + Y[l, 1] * b1 + Y[l, 2] * b2) / s
+        pa = p * u + q * v
+        pb = q * u + r * v
+        m0 = c0 + pa * a0 + pb * b0
+        m1 = c1 + pa * a1 + pb * b1
+        m2 = c2 + pa * a2 + pb * b2
+        nm = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        dot = abs(prev_normals[j, 0] * m0 + prev_normals[j, 1] * m1
+                  + prev_normals[j, 2] * m2) / nm
+        theta = math.acos(min(dot, 1.0))
+        w[l] = math.exp(-(theta * theta) * inv_sig2)
+
+
 @nb.njit(parallel=True, **_opts)
-def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, mode, canonical,
-            max_iter, tol, local_scale, mad_cutoff, L, normal, outlier, iters, fit, scale,
-            w_out, flagged):
+def _kernel(points, centres, idx, prev_normals, have_normals, curved, inv_sig2, lam0, mode,
+            canonical, max_iter, tol, local_scale, mad_cutoff, L, normal, outlier, iters, fit,
+            scale, w_out, flagged):
     B, K = idx.shape
     exact = mode != _PROCRUSTES  # exact and irls share the projection and shrink steps
     for b in nb.prange(B):
@@ -352,6 +412,8 @@ def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, mo
                 w_out[b, l] = math.exp(-(theta * theta) * inv_sig2)
             else:
                 w_out[b, l] = 1.0
+        if have_normals and curved:
+            _curved_weights(Y, prev_normals, idx[b], K, inv_sig2, w_out[b])
         scale[b] = _local_scale(Y, K)
         for l in range(K):
             lam[l] = lam0 * w_out[b, l]
@@ -459,8 +521,8 @@ def _kernel(points, centres, idx, prev_normals, have_normals, inv_sig2, lam0, mo
                               S[:, 0])
 
 
-def solve_numba(points, c, idx, prev_normals, lam, *, sigma_theta, solver, init, max_iter,
-                tol, local_scale, mad_cutoff):
+def solve_numba(points, c, idx, prev_normals, lam, *, sigma_theta, curved, solver, init,
+                max_iter, tol, local_scale, mad_cutoff):
     """Compiled neighbourhood solve (see :func:`mrpca.core.rpca.solve_neighbourhoods`)."""
     B, K = idx.shape
     L = np.empty((B, K, 3))
@@ -476,7 +538,8 @@ def solve_numba(points, c, idx, prev_normals, lam, *, sigma_theta, solver, init,
     sig = math.radians(sigma_theta)
     if B:
         _kernel(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(c),
-                np.ascontiguousarray(idx), nrm, have, 1.0 / (sig * sig), float(lam),
+                np.ascontiguousarray(idx), nrm, have, bool(curved), 1.0 / (sig * sig),
+                float(lam),
                 _MODES[solver], init == "canonical", int(max_iter), float(tol),
                 bool(local_scale), float(mad_cutoff or 0.0), L, normal, outlier, iters, fit,
                 scale, w, flagged)
