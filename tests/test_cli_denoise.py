@@ -49,7 +49,12 @@ def test_las_and_laz_round_trip_through_mrpca_denoise(rel, tmp_path, results, ca
     # it is in-plane and no curvature correction is left to make
     assert res.params.boundary_blur > 0
     assert res.params.curvature_sigma == 0.0
-    assert res.params.replace(boundary_blur="auto", curvature_sigma="auto") == \
+    # the weights' similarity and normals by the facet statistic (step 12 of
+    # docs/algorithm.md): one of its two pairs, whichever this file reads as
+    assert (res.params.similarity, res.params.normal_source) in (("curved", "own"),
+                                                                 ("angle", "best"))
+    assert res.params.replace(boundary_blur="auto", curvature_sigma="auto",
+                              similarity="auto", normal_source="auto") == \
         Params(k=6, iterations=1, rpca_iters=5)
     assert_las_round_trip(src, dst, res.positions)
     assert "denoised" in capsys.readouterr().out

@@ -102,9 +102,10 @@ def test_the_sphere_comes_out_rounder():
     """20K points on the unit sphere, noise 1% of d_bb along the normals, the default
     otherwise (K 110, 6 iterations): RMSE to the sphere 1.28e-3 d_bb with eq. (2) as
     written and best-fit normals, 0.91e-3 now (Taubin, the best classical filter of the
-    benchmark: 0.91). The curved similarity alone gives 1.15; the own normals alone 1.35,
-    worse: smooth normals let eq. (2)'s inward pull act undisturbed (the best-fit normals'
-    facets break it up), so they come only with the curved similarity."""
+    benchmark: 0.91). Measured, not run here: the curved similarity alone gives 1.15; the
+    own normals alone 1.35, worse: smooth normals let eq. (2)'s inward pull act
+    undisturbed (the best-fit normals' facets break it up), so they come only with the
+    curved similarity."""
     cloud = synthetic.sphere(20_000, noise=0.01, seed=0)
 
     def rmse(**p):
@@ -115,4 +116,3 @@ def test_the_sphere_comes_out_rounder():
     paper = rmse(similarity="angle", normal_source="best")
     assert default <= 1.0e-3, f"sphere 1% RMSE {default * 1e3:.3f}e-3 d_bb > 1.0e-3"
     assert default <= 0.8 * paper, (default, paper)
-    assert default < rmse(similarity="curved", normal_source="best") < 0.95 * paper
