@@ -111,3 +111,17 @@ def test_automatic_k_is_chosen_once_for_the_whole_cloud(client):
     got = denoise_tiled(pts, params, client, tile_points=2_500)
     assert got.tiles >= 8 and got.params.k == ref.params.k != "auto"
     assert_same_result(got, ref, pts)
+
+
+def test_curved_surfaces_get_the_same_weights_in_tiles(client):
+    """On a curved surface the weights use the fitted normal field and the points' own
+    normals (docs/algorithm.md step 12): chosen once for the whole cloud, and a point's own
+    fit against its best one is read from the tile and its halo as from the whole cloud."""
+    pts = synthetic.sphere(30_000, noise=0.01, seed=5).points
+    params = Params(k=30, iterations=3)
+    ref = denoise(pts, params)
+    got = denoise_tiled(pts, params, client, tile_points=4_000, split="3d")
+    assert (ref.params.similarity, ref.params.normal_source) == ("curved", "own")
+    assert got.params == ref.params
+    assert got.tiles >= 6
+    assert_same_result(got, ref, pts)
