@@ -77,6 +77,9 @@ OWN_FIT_INNER = 0.5
 #: normal_source="own": the weights of eq. (2) use a point's own neighbourhood's normal
 #: unless the best-fitting neighbourhood containing it is this many times thinner
 WEIGHT_FIT_FACTOR = 3.0
+#: sigma_theta="auto": the paper's bandwidth of eq. (2) on flat faces, a wider one on
+#: curved surfaces (docs/algorithm.md, step 12)
+SIGMA_THETA, CURVED_SIGMA_THETA = 15.0, 20.0
 
 
 @dataclass
@@ -200,6 +203,9 @@ class CloudFrame:
             changes["k"] = auto_k(self.noise, self.n)
         if params.iterations == "auto":
             changes["iterations"] = auto_iterations(self.noise)
+        if params.sigma_theta == "auto":
+            changes["sigma_theta"] = CURVED_SIGMA_THETA if curved_surface(self.noise) \
+                else SIGMA_THETA
         if params.similarity == "auto":
             changes["similarity"] = "curved" if curved_surface(self.noise) else "angle"
         if params.normal_source == "auto":
@@ -269,8 +275,8 @@ class CloudFrame:
 def automatic(params: Params) -> list[str]:
     """The names of the parameters left at 'auto', which the cloud's noise estimate
     decides (:meth:`CloudFrame.resolve`)."""
-    return [name for name in ("k", "iterations", "similarity", "normal_source",
-                              "boundary_blur", "curvature_sigma")
+    return [name for name in ("k", "iterations", "sigma_theta", "similarity",
+                              "normal_source", "boundary_blur", "curvature_sigma")
             if getattr(params, name) == "auto"]
 
 

@@ -11,12 +11,11 @@ Presets
     from the measured noise-to-spacing ratio (wider, and 8 outer iterations instead of 6,
     where the normals say the cloud is made of flat faces), lambda in units of each
     neighbourhood's robust residual scale, exact block updates, best-fit normals on flat
-    faces and eq. (2) measured against a fitted normal field with the points' own normals
-    on curved surfaces, planes that fit far worse than a point's best down-weighted, open
-    boundaries put back
-    (isotropic noise assumed; with ``boundary_blur=0``, noise along the normals, the bias
-    of kNN balls on curved surfaces is taken back instead; docs/algorithm.md has the
-    measurements behind each choice).
+    faces and eq. (2) measured against a fitted normal field, with the points' own normals
+    and sigma_theta 20 instead of 15, on curved surfaces, planes that fit far worse than a
+    point's best down-weighted, open boundaries put back (isotropic noise assumed; with
+    ``boundary_blur=0``, noise along the normals, the bias of kNN balls on curved surfaces
+    is taken back instead; docs/algorithm.md has the measurements behind each choice).
 ``Params.paper()``
     the paper's recommended values (K=30, r=5, t=50, tol=1e-6, lambda0=1, sigma_theta=15 deg,
     tau=1e-6) and its lambda rule lambda0 * d / sqrt(N), with the invariant choices of the
@@ -87,8 +86,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "between two iterations", minimum=0.0),
     ParamSpec("lambda0", "λ0", float, 1.5, "outlier-sparsity multiplier (see scale): λ = λ0·d/√N, "
               "or λ0 × the local residual scale", minimum=0.0),
-    ParamSpec("sigma_theta", "σθ", float, 15.0, "normal-similarity bandwidth of eq. (2), "
-              "degrees", minimum=0.0, exclusive_minimum=True),
+    ParamSpec("sigma_theta", "σθ", float, "auto", "normal-similarity bandwidth of eq. (2), "
+              "degrees; 'auto' is the paper's 15 where the normals say the cloud is made of "
+              "flat faces (as for K), 20 on curved surfaces, where the curved similarity "
+              "leaves the normals' noise as the angle's main part", minimum=0.0,
+              exclusive_minimum=True, auto=True),
     ParamSpec("similarity", "", str, "auto", "what eq. (2)'s angle is measured against: "
               "'angle' (the paper: the centre's normal), 'curved' (a departure: the normal "
               "that the centre's linear normal field, fitted to its columns' normals with "

@@ -53,7 +53,7 @@ def test_las_and_laz_round_trip_through_mrpca_denoise(rel, tmp_path, results, ca
     # docs/algorithm.md): one of its two pairs, whichever this file reads as
     assert (res.params.similarity, res.params.normal_source) in (("curved", "own"),
                                                                  ("angle", "best"))
-    assert res.params.replace(boundary_blur="auto", curvature_sigma="auto",
+    assert res.params.replace(boundary_blur="auto", curvature_sigma="auto", sigma_theta="auto",
                               similarity="auto", normal_source="auto") == \
         Params(k=6, iterations=1, rpca_iters=5)
     assert_las_round_trip(src, dst, res.positions)

@@ -81,28 +81,35 @@ def test_engines_compute_the_same_curved_weights():
 
 
 def test_auto_picks_by_the_facet_statistic():
-    """Flat faces keep eq. (2) as written and the best-fit normals (they sharpen the
-    creases there); a curved surface gets the curved similarity and its own normals.
+    """Flat faces keep eq. (2) as written, the paper's sigma_theta and the best-fit normals
+    (they sharpen the creases there); a curved surface gets the curved similarity, its own
+    normals and sigma_theta 20.
     An explicit choice is kept; the faithful preset is the paper's."""
+    def chosen(res):
+        return res.params.similarity, res.params.normal_source, res.params.sigma_theta
+
     planes = denoise(synthetic.two_planes(6000, noise=0.01, seed=1).points, Params(k=60,
                                                                                 iterations=1))
-    assert (planes.params.similarity, planes.params.normal_source) == ("angle", "best")
+    assert chosen(planes) == ("angle", "best", 15.0)
     sphere = denoise(synthetic.sphere(6000, noise=0.01, seed=1).points, Params(k=60,
                                                                             iterations=1))
-    assert (sphere.params.similarity, sphere.params.normal_source) == ("curved", "own")
+    assert chosen(sphere) == ("curved", "own", 20.0)
     kept = denoise(synthetic.sphere(3000, noise=0.01, seed=1).points,
-                   Params(k=30, iterations=1, similarity="angle", normal_source="best"))
-    assert (kept.params.similarity, kept.params.normal_source) == ("angle", "best")
-    assert (Params.faithful().similarity, Params.faithful().normal_source) == ("angle",
-                                                                                "centre")
+                   Params(k=30, iterations=1, sigma_theta=15, similarity="angle",
+                          normal_source="best"))
+    assert chosen(kept) == ("angle", "best", 15.0)
+    faithful = Params.faithful()
+    assert (faithful.similarity, faithful.normal_source, faithful.sigma_theta) == (
+        "angle", "centre", 15.0)
 
 
 @pytest.mark.slow
 def test_the_sphere_comes_out_rounder():
     """20K points on the unit sphere, noise 1% of d_bb along the normals, the default
     otherwise (K 110, 6 iterations): RMSE to the sphere 1.28e-3 d_bb with eq. (2) as
-    written and best-fit normals, 0.91e-3 now (Taubin, the best classical filter of the
-    benchmark: 0.91). Measured, not run here: the curved similarity alone gives 1.15; the
+    written, sigma_theta 15 and best-fit normals, 0.89e-3 now (0.91 with sigma_theta 15;
+    Taubin, the best classical filter of the benchmark: 0.91). Measured, not run here, at
+    sigma_theta 15: the curved similarity alone gives 1.15; the
     own normals alone 1.35, worse: smooth normals let eq. (2)'s inward pull act
     undisturbed (the best-fit normals' facets break it up), so they come only with the
     curved similarity."""
@@ -113,6 +120,6 @@ def test_the_sphere_comes_out_rounder():
         return metrics.rmse(cloud.surface.distance(out)) / cloud.d_bb
 
     default = rmse()
-    paper = rmse(similarity="angle", normal_source="best")
+    paper = rmse(sigma_theta=15, similarity="angle", normal_source="best")
     assert default <= 1.0e-3, f"sphere 1% RMSE {default * 1e3:.3f}e-3 d_bb > 1.0e-3"
     assert default <= 0.8 * paper, (default, paper)

@@ -211,9 +211,10 @@ def test_a_frame_keeps_an_explicit_k_and_refuses_an_auto_it_cannot_resolve():
     # a frame built for an explicit K (and blur) still resolves 'auto' from its noise
     fixed = CloudFrame.of(pts, Params(k=25, boundary_blur=0.5))
     assert fixed.k == 25 and fixed.resolve(Params()) == frame.resolve(Params())
-    bare = CloudFrame.of(pts, Params(k=20, iterations=6, similarity="angle",
+    bare = CloudFrame.of(pts, Params(k=20, iterations=6, sigma_theta=15, similarity="angle",
                                      normal_source="best", boundary_blur=0, curvature_sigma=0))
     assert bare.noise is None
-    with pytest.raises(ValueError, match="k, iterations, similarity, normal_source, "
-                                         "boundary_blur, curvature_sigma='auto' needs"):
+    with pytest.raises(ValueError, match="k, iterations, sigma_theta, similarity, "
+                                         "normal_source, boundary_blur, curvature_sigma='auto' "
+                                         "needs"):
         bare.resolve(Params())
