@@ -77,9 +77,14 @@ OWN_FIT_INNER = 0.5
 #: normal_source="own": the weights of eq. (2) use a point's own neighbourhood's normal
 #: unless the best-fitting neighbourhood containing it is this many times thinner
 WEIGHT_FIT_FACTOR = 3.0
-#: sigma_theta="auto": the paper's bandwidth of eq. (2) on flat faces, a wider one on
-#: curved surfaces (docs/algorithm.md, step 12)
-SIGMA_THETA, CURVED_SIGMA_THETA = 15.0, 20.0
+#: what sigma_theta, similarity and normal_source 'auto' resolve to, by what the facet
+#: statistic reads (:func:`mrpca.core.noise.curved_surface`): on flat faces the paper's
+#: eq. (2) and bandwidth with best-fit normals, on curved surfaces the curvature taken out
+#: of the angle, a wider bandwidth and the points' own normals (docs/algorithm.md, step 12)
+WEIGHTING = {
+    "flat": dict(sigma_theta=15.0, similarity="angle", normal_source="best"),
+    "curved": dict(sigma_theta=20.0, similarity="curved", normal_source="own"),
+}
 
 
 @dataclass
@@ -203,13 +208,10 @@ class CloudFrame:
             changes["k"] = auto_k(self.noise, self.n)
         if params.iterations == "auto":
             changes["iterations"] = auto_iterations(self.noise)
-        if params.sigma_theta == "auto":
-            changes["sigma_theta"] = CURVED_SIGMA_THETA if curved_surface(self.noise) \
-                else SIGMA_THETA
-        if params.similarity == "auto":
-            changes["similarity"] = "curved" if curved_surface(self.noise) else "angle"
-        if params.normal_source == "auto":
-            changes["normal_source"] = "own" if curved_surface(self.noise) else "best"
+        weighing = [name for name in WEIGHTING["flat"] if getattr(params, name) == "auto"]
+        if weighing:
+            chosen = WEIGHTING["curved" if curved_surface(self.noise) else "flat"]
+            changes.update({name: chosen[name] for name in weighing})
         if params.boundary_blur == "auto":
             changes["boundary_blur"] = self.noise.measured_sigma
         if params.curvature_sigma == "auto":

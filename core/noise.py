@@ -259,8 +259,8 @@ def auto_iterations(est: NoiseEstimate) -> int:
 def curved_surface(est: NoiseEstimate) -> bool:
     """Whether the facet statistic says the cloud is curved surfaces rather than flat
     faces (at most :data:`CURVED_MAX`, or no statistic): such clouds get the curved
-    similarity and their own normals, the others eq. (2) as written and best-fit normals
-    (docs/algorithm.md, step 12)."""
+    similarity, sigma_theta 20 and their own normals, the others eq. (2) as written, 15
+    and best-fit normals (``mrpca.core.mrpca.WEIGHTING``; docs/algorithm.md, step 12)."""
     return not est.facet_density > CURVED_MAX
 
 

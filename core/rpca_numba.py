@@ -28,8 +28,6 @@ from .weights import SPAN_FLOOR
 
 __all__ = ["solve_numba"]
 
-_SPAN_FLOOR = SPAN_FLOOR
-
 _opts = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 
 _PROCRUSTES, _EXACT, _IRLS = 0, 1, 2
@@ -360,7 +358,7 @@ def _curved_weights(Y, prev_normals, row, K, inv_sig2, w):
     t = a11 + a22
     d2 = a11 * a22 - a12 * a12
     p = q = r = 0.0
-    if t > 0.0 and d2 > _SPAN_FLOOR * t * t:
+    if t > 0.0 and d2 > SPAN_FLOOR * t * t:
         det = t * d2
         p = (r1 * (t * a22 - a12 * a12) - a12 * (r2 * a22 - a12 * r3)) / det
         q = (a11 * (r2 * a22 - a12 * r3) - r1 * a12 * a22) / det

@@ -15,7 +15,12 @@ def normal_weights(normals_i: np.ndarray, normals_l: np.ndarray, sigma_theta_deg
     Column 0 is the centre itself, whose angle is 0: its weight is exactly 1 (computing it
     would give arccos of a rounded 1, about 1.5e-8 rad, and a zero weight for tiny sigma).
     """
-    dot = np.abs((normals_l * normals_i[:, None, :]).sum(-1))
+    return _angle_weights(np.abs((normals_l * normals_i[:, None, :]).sum(-1)),
+                          sigma_theta_deg)
+
+
+def _angle_weights(dot: np.ndarray, sigma_theta_deg: float) -> np.ndarray:
+    """exp(-theta^2 / sigma^2) of theta = arccos(dot) (B, K), column 0 exactly 1."""
     theta = np.arccos(np.minimum(dot, 1.0))
     sig = math.radians(sigma_theta_deg)
     w = np.exp(-(theta * theta) / (sig * sig))
@@ -91,12 +96,7 @@ def curved_weights(Y: np.ndarray, normals_i: np.ndarray, normals_l: np.ndarray,
     """
     w0 = normal_weights(normals_i, normals_l, sigma_theta_deg)
     m = shape_operator(Y, normals_i, normals_l, w0)
-    dot = np.abs((normals_l * m).sum(-1))
-    theta = np.arccos(np.minimum(dot, 1.0))
-    sig = math.radians(sigma_theta_deg)
-    w = np.exp(-(theta * theta) / (sig * sig))
-    w[:, 0] = 1.0
-    return w
+    return _angle_weights(np.abs((normals_l * m).sum(-1)), sigma_theta_deg)
 
 
 def fit_weights(fit: np.ndarray, ref: np.ndarray, ratio: float) -> np.ndarray:

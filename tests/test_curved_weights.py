@@ -15,16 +15,18 @@ from mrpca.core.weights import curved_weights, normal_weights
 
 
 def _columns(points: np.ndarray, normals: np.ndarray, centre: int, k: int):
+    """One neighbourhood's columns from its centre, the centre's normal, the columns'
+    normals and their indices."""
     idx = KnnIndex(points).query(k, np.array([centre])).idx
     Y = points[idx] - points[centre]
-    return Y, normals[[centre]], normals[idx]
+    return Y, normals[[centre]], normals[idx], idx[0]
 
 
 def test_a_sphere_keeps_its_far_columns():
     """Exact normals of the unit sphere, K = 300 of 20K points (a disk 14 deg wide): eq.
     (2) weighs the rim down for the curvature alone, the curved similarity does not."""
     x = synthetic.sphere(20_000, noise=0.0, seed=1).clean
-    Y, ni, nl = _columns(x, x, 0, 300)
+    Y, ni, nl, _ = _columns(x, x, 0, 300)
     angle = normal_weights(ni, nl, 15.0)
     curved = curved_weights(Y, ni, nl, 15.0)
     assert angle.min() < 0.75                 # the rim: 14 deg, exp(-(14/15)^2) = 0.42
@@ -51,8 +53,7 @@ def test_a_crease_still_cuts_the_other_face(dihedral, gain, cap, own):
                        [-math.sin(beta), 0.0, -math.cos(beta)])
     centre = int(np.argmin(np.abs(x[:, 0] + 0.05 * math.cos(beta)) + np.abs(x[:, 1] - 0.5)))
     assert face[centre] == 0
-    Y, ni, nl = _columns(x, normals, centre, 400)
-    idx = KnnIndex(x).query(400, np.array([centre])).idx[0]
+    Y, ni, nl, idx = _columns(x, normals, centre, 400)
     other = face[idx] == 1
     assert other.sum() > 20
     angle = normal_weights(ni, nl, 15.0)[0]
