@@ -144,29 +144,14 @@ def _in_own_thread(factory) -> Iterator[Any]:
         t.join()
 
 
-@contextlib.contextmanager
-def _connect(address: str) -> Iterator[Any]:
-    from distributed import Client
-    from mrpca.worker import ClusterUnavailable
-
-    try:
-        # the default client: the worker's waits (distributed.wait) look it up
-        c = Client(address, timeout="10s")
-    except (OSError, TimeoutError) as exc:
-        raise ClusterUnavailable(f"cannot reach the Dask scheduler at {address}: "
-                                 f"{exc}") from None
-    try:
-        yield c
-    finally:
-        c.close()
-
-
 def _dask_client(s: Settings):
     """The service's one Dask client: connected to ``s.scheduler``, or on an embedded
     LocalCluster of ``s.workers`` processes."""
+    from mrpca.worker.cluster import connect, local_client
+
     if s.scheduler is not None:
-        return _connect(s.scheduler)
-    from mrpca.worker import local_client
+        # the default client: the worker's waits (distributed.wait) look it up
+        return connect(s.scheduler, set_as_default=True)
 
     return _in_own_thread(lambda: local_client(s.workers))
 

@@ -205,11 +205,21 @@ def test_no_auth_and_keys_together_are_refused(tmp_path):
 
 def test_unreachable_scheduler_stops_the_server_with_one_line(tmp_path):
     r = serve_status("--data-dir", str(tmp_path / "d"), "--port", str(free_port()),
-                     env={"MRPCA_SCHEDULER": f"tcp://127.0.0.1:{free_port()}"})
+                     env={"MRPCA_SCHEDULER": f"tcp://127.0.0.1:{free_port()}",
+                          "MRPCA_CONNECT_TIMEOUT": "1.5"})
     assert r.returncode == 6, r.stderr
     assert r.stderr.strip().startswith("mrpca: error: cannot reach the Dask scheduler at "
                                        "tcp://127.0.0.1:"), r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_a_bad_connect_timeout_stops_the_server_with_one_line(tmp_path):
+    r = serve_status("--data-dir", str(tmp_path / "d"), "--port", str(free_port()),
+                     env={"MRPCA_SCHEDULER": f"tcp://127.0.0.1:{free_port()}",
+                          "MRPCA_CONNECT_TIMEOUT": "ten"})
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip() == ("mrpca: error: MRPCA_CONNECT_TIMEOUT must be a positive "
+                                "number of seconds, got 'ten'"), r.stderr
 
 
 def test_settings_come_from_the_environment_and_a_stop_closes_the_embedded_cluster(

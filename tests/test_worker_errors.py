@@ -4,6 +4,7 @@ before any work, never a traceback from deep inside a task or a half-written out
 from __future__ import annotations
 
 import re
+import time
 
 import numpy as np
 import pytest
@@ -44,9 +45,21 @@ def test_truncated_laz_is_rejected_with_reason_and_no_output(tmp_path):
     assert not (tmp_path / "out.laz").exists()
 
 
-def test_unreachable_scheduler_is_reported_with_its_address():
+def test_unreachable_scheduler_is_reported_with_its_address(monkeypatch):
+    monkeypatch.setenv("MRPCA_CONNECT_TIMEOUT", "1.5")  # the default waits 10 s
     pts = synthetic.cube(2_000, seed=0).points
+    t0 = time.monotonic()
     with pytest.raises(ClusterUnavailable, match="tcp://127.0.0.1:9"):
+        denoise_tiled(pts, PARAMS, scheduler="tcp://127.0.0.1:9", tile_points=500)
+    assert time.monotonic() - t0 < 8, "MRPCA_CONNECT_TIMEOUT was not honoured"
+
+
+@pytest.mark.parametrize("value", ["soon", "0", "-3", "nan"])
+def test_a_bad_connect_timeout_is_refused_by_name(monkeypatch, value):
+    monkeypatch.setenv("MRPCA_CONNECT_TIMEOUT", value)
+    pts = synthetic.cube(2_000, seed=0).points
+    with pytest.raises(InvalidParameters, match=rf"^MRPCA_CONNECT_TIMEOUT must be a "
+                                                rf"positive number of seconds, got '{value}'$"):
         denoise_tiled(pts, PARAMS, scheduler="tcp://127.0.0.1:9", tile_points=500)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import uuid
 from collections.abc import Iterator
@@ -15,10 +16,47 @@ from mrpca.core.errors import InvalidParameters
 from .errors import ClusterUnavailable
 from .graph import DaskRunner, InlineRunner
 
-__all__ = ["runner_for", "local_client", "check_workers", "check_worker_count"]
+__all__ = ["runner_for", "local_client", "connect", "connect_timeout", "check_workers",
+           "check_worker_count"]
 
-_CONNECT_TIMEOUT = "10s"
+#: seconds to wait for a scheduler address to answer, unless MRPCA_CONNECT_TIMEOUT says
+CONNECT_TIMEOUT_S = 10.0
 _WORKER_WAIT_S = 30
+
+
+def connect_timeout() -> float:
+    """Seconds to wait for a Dask scheduler to answer: ``MRPCA_CONNECT_TIMEOUT`` when set
+    (a positive number), else :data:`CONNECT_TIMEOUT_S`."""
+    text = os.environ.get("MRPCA_CONNECT_TIMEOUT", "").strip()
+    if not text:
+        return CONNECT_TIMEOUT_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise InvalidParameters(f"MRPCA_CONNECT_TIMEOUT must be a positive number of "
+                                f"seconds, got {text!r}")
+    return value
+
+
+@contextlib.contextmanager
+def connect(address: str, *, set_as_default: bool = False):
+    """A ``distributed.Client`` connected to the scheduler at ``address``, closed on exit;
+    ClusterUnavailable, naming the address, when it does not answer within
+    :func:`connect_timeout` seconds."""
+    from distributed import Client
+
+    timeout = connect_timeout()
+    try:
+        c = Client(address, timeout=timeout, set_as_default=set_as_default)
+    except (OSError, TimeoutError) as exc:
+        raise ClusterUnavailable(f"cannot reach the Dask scheduler at {address}: "
+                                 f"{exc}") from None
+    try:
+        yield c
+    finally:
+        c.close()
 
 
 def check_worker_count(workers) -> None:
@@ -49,25 +87,18 @@ def runner_for(client=None, scheduler: str | None = None, workers: int | None = 
         yield InlineRunner()
         return
     try:
-        from distributed import Client
+        import distributed  # noqa: F401
     except ImportError:  # pragma: no cover - the extra is installed in every test env
         raise InvalidParameters("running more than one tile needs Dask: pip install "
                                 "'mrpca[worker]'") from None
     if scheduler is not None:
-        try:
-            c = Client(scheduler, timeout=_CONNECT_TIMEOUT, set_as_default=False)
-        except (OSError, TimeoutError) as exc:
-            raise ClusterUnavailable(f"cannot reach the Dask scheduler at {scheduler}: "
-                                     f"{exc}") from None
-        try:
+        with connect(scheduler) as c:
             try:
                 c.wait_for_workers(1, timeout=_WORKER_WAIT_S)
             except TimeoutError:
                 raise ClusterUnavailable(f"the Dask scheduler at {scheduler} has no workers "
                                          f"(waited {_WORKER_WAIT_S} s)") from None
             yield DaskRunner(c)
-        finally:
-            c.close()
         return
     with local_client(workers, set_as_default=False) as c:
         yield DaskRunner(c)
