@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
@@ -23,3 +24,18 @@ def shared_file(rel: str) -> Path:
 @pytest.fixture
 def shared():
     return shared_file
+
+
+@functools.cache
+def default_run(name: str):
+    """``(cloud, denoise(cloud.points, Params()))`` for a 20K-point cloud that several
+    tests score (each asks a different question of the same run, which takes 3-8 s):
+    ``"planes150"``, two planes at 150 deg, and ``"sphere"``, the unit sphere, both with
+    noise along the normals of 1% of d_bb, seed 0 (the benchmark's planes150 and sphere
+    rows at 1%). Callers must not modify what they get."""
+    from mrpca.core import Params, denoise, synthetic
+
+    clouds = {"planes150": lambda: synthetic.two_planes(20_000, 150.0, noise=0.01, seed=0),
+              "sphere": lambda: synthetic.sphere(20_000, noise=0.01, seed=0)}
+    cloud = clouds[name]()
+    return cloud, denoise(cloud.points, Params())

@@ -13,7 +13,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import REPO
+from conftest import REPO, default_run
 from mrpca.core import Params, denoise, metrics
 
 sys.path.insert(0, str(REPO))  # the benchmarks folder is not an installed package
@@ -41,12 +41,20 @@ def _best_pca_projection(cloud) -> tuple[float, dict]:
     return best
 
 
+def _default_planes150(cloud):
+    """The default's run on the benchmark's planes150 row at 1%, shared with other tests
+    (conftest.default_run builds the same cloud)."""
+    shared, result = default_run("planes150")
+    np.testing.assert_array_equal(shared.points, cloud.points)
+    return result
+
+
 @pytest.mark.slow
 def test_default_beats_iterated_pca_projection_on_planes_150_at_1_percent():
     cloud = make_cloud(Case("planes150", n=20_000, noise_kind="normal", sigma=0.01))
     assert _rmse_dbb(cloud, cloud.points) == pytest.approx(0.01, rel=0.05)  # the noise asked
 
-    mrpca = _rmse_dbb(cloud, denoise(cloud.points, Params()).positions)
+    mrpca = _rmse_dbb(cloud, _default_planes150(cloud).positions)
     pca, setting = _best_pca_projection(cloud)
 
     assert pca < 0.0015, f"the PCA projection sweep itself regressed: {pca:.2e} at {setting}"
@@ -72,7 +80,7 @@ def test_default_keeps_the_crease_and_wins_at_2_percent_noise():
     1.72e-3); the default measured 1.28e-3 and 1.42e-3, and 1.12e-3 and 1.04e-3 with the
     facet gain (docs/algorithm.md step 7; Taubin, the best classical filter at 2%: 1.41e-3)."""
     one = make_cloud(Case("planes150", n=20_000, noise_kind="normal", sigma=0.01))
-    edge = _edge_rmse_dbb(one, denoise(one.points, Params()).positions)
+    edge = _edge_rmse_dbb(one, _default_planes150(one).positions)
     assert edge <= 1.3e-3, f"edge RMSE at 1% noise {edge * 1e3:.2f}e-3 d_bb > 1.3e-3"
     two = make_cloud(Case("planes150", n=20_000, noise_kind="normal", sigma=0.02))
     rmse = _rmse_dbb(two, denoise(two.points, Params()).positions)

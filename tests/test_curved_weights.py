@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import default_run
 from mrpca.core import Params, denoise, metrics, synthetic
 from mrpca.core.knn import KnnIndex
 from mrpca.core.rpca import solve_neighbourhoods
@@ -114,13 +115,13 @@ def test_the_sphere_comes_out_rounder():
     own normals alone 1.35, worse: smooth normals let eq. (2)'s inward pull act
     undisturbed (the best-fit normals' facets break it up), so they come only with the
     curved similarity."""
-    cloud = synthetic.sphere(20_000, noise=0.01, seed=0)
+    cloud, result = default_run("sphere")
 
-    def rmse(**p):
-        out = denoise(cloud.points, Params(**p)).positions
+    def rmse(out):
         return metrics.rmse(cloud.surface.distance(out)) / cloud.d_bb
 
-    default = rmse()
-    paper = rmse(sigma_theta=15, similarity="angle", normal_source="best")
+    default = rmse(result.positions)
+    paper = rmse(denoise(cloud.points, Params(sigma_theta=15, similarity="angle",
+                                              normal_source="best")).positions)
     assert default <= 1.0e-3, f"sphere 1% RMSE {default * 1e3:.3f}e-3 d_bb > 1.0e-3"
     assert default <= 0.8 * paper, (default, paper)

@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import default_run
 from mrpca.core import InvalidInput, Params, denoise, metrics, synthetic
 
 
 @pytest.mark.parametrize("angle", [140.0, 150.0, 160.0])
 def test_default_denoising_cuts_the_error_of_two_planes_fivefold(angle):
     """20K points, noise along the normals with sigma = 1% of d_bb (Figure 1)."""
-    cloud = synthetic.two_planes(20000, angle, noise=0.01, seed=0)
-    result = denoise(cloud.points, Params())
+    if angle == 150.0:
+        cloud, result = default_run("planes150")
+    else:
+        cloud = synthetic.two_planes(20000, angle, noise=0.01, seed=0)
+        result = denoise(cloud.points, Params())
     before = metrics.rmse(cloud.surface.distance(cloud.points))
     after = metrics.rmse(cloud.surface.distance(result.positions))
     assert after <= before / 5, f"RMSE {before:.3g} -> {after:.3g} ({before / after:.2f}x)"
@@ -28,8 +32,7 @@ def _normal_error_deg(normals: np.ndarray, truth: np.ndarray) -> float:
 def test_output_normals_follow_a_curved_surface():
     """The output normal is the point's own plane's, not the best-fitting neighbourhood's
     (which can be centred K points away: 6.7 deg mean error on this sphere)."""
-    cloud = synthetic.sphere(20000, noise=0.01, seed=0)
-    result = denoise(cloud.points, Params())
+    cloud, result = default_run("sphere")
     err = _normal_error_deg(result.normals, cloud.normals)
     assert err <= 3.0, f"mean normal error {err:.2f} deg"
 
@@ -41,8 +44,7 @@ def test_output_normals_stay_sharp_at_a_crease():
     (262) and the 8 iterations the facet gain gives these planes: 8.8 deg, 12.1 where the
     better-fitting neighbourhood may hold the point anywhere, not only in its nearest half
     (its rim reaches over the crease and gives the far face's normal)."""
-    cloud = synthetic.two_planes(20000, 150.0, noise=0.01, seed=0)
-    result = denoise(cloud.points, Params())
+    cloud, result = default_run("planes150")
     near = synthetic.crease_distance(cloud.clean, cloud.creases) <= 0.02
     err = _normal_error_deg(result.normals[near], cloud.normals[near])
     assert err <= 10.0, f"mean normal error next to the crease {err:.2f} deg"
