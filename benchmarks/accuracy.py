@@ -46,6 +46,8 @@ if __package__ in (None, ""):  # run as a script: make `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mrpca.core import Params, denoise
+from mrpca.core.mrpca import automatic
+from mrpca.core.noise import curved_surface
 
 from benchmarks import datasets as D
 from benchmarks.baselines import BASELINES, Baseline, Output
@@ -208,7 +210,37 @@ def run_mrpca(truth: Truth, params: Params, method: str = "mrpca") -> dict:
     res = denoise(truth.cloud.points, params)
     dt = time.perf_counter() - t0
     out = Output(res.positions, res.normals, np.arange(len(res.positions)))
-    return _row(truth, method, params.to_dict(), out, dt)
+    row = _row(truth, method, params.to_dict(), out, dt)
+    return {**row, "resolved": resolved_choices(params, res.params, res.frame, truth)}
+
+
+def resolved_choices(params: Params, resolved: Params, frame, truth: Truth) -> dict:
+    """What each parameter ``params`` left at 'auto' became on this cloud (``resolved``,
+    the run's own; lengths in units of sigma, the case's noise), and which weighting the
+    facet statistic picked (flat faces or curved surfaces)."""
+    got = {name: getattr(resolved, name) for name in automatic(params)}
+    for name in ("boundary_blur", "curvature_sigma"):
+        if name in got:
+            got[name] = float(got[name]) / truth.cloud.sigma
+    if frame is not None and frame.noise is not None:
+        got["surface"] = "curved" if curved_surface(frame.noise) else "flat"
+        got["facet_density"] = float(frame.noise.facet_density)
+    return got
+
+
+def choices_table(rows: Sequence[dict], method: str = "mrpca") -> str:
+    """What the default's automatic choices became per case (Markdown)."""
+    cols = ("surface", "facet_density", "k", "iterations", "sigma_theta", "similarity",
+            "normal_source", "boundary_blur", "curvature_sigma")
+    lines = ["| case | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for r in rows:
+        if r["method"] != method or "resolved" not in r:
+            continue
+        got = r["resolved"]
+        cells = [f"{v:.2f}" if isinstance(v := got.get(c, "–"), float) else str(v)
+                 for c in cols]
+        lines.append(f"| {r['label']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def _mrpca_once(truth: Truth, params: Params, method: str,
@@ -588,6 +620,15 @@ def write_reports(rows: Sequence[dict], stem: str, command: str,
     if any(r["method"] == "mrpca_candidate" for r in rows):
         parts += ["## Where the candidate is not ahead", "",
                   _verdict(rows, "mrpca_candidate"), ""]
+    if any(r["method"] == "mrpca" and "resolved" in r for r in rows):
+        parts += ["## What the default chose", "",
+                  "Each automatic parameter of `Params()` as the cloud's noise estimate "
+                  "resolved it (`CloudFrame.resolve`): the facet statistic and the "
+                  "weighting it picks (flat faces above 2.3: eq. (2), sigma_theta 15, "
+                  "best-fit normals; curved surfaces: the curved similarity, 20, own "
+                  "normals), K, the outer iterations, and the in-plane blur and normal "
+                  "excess of steps 9 and 11 in units of the case's sigma.", "",
+                  choices_table(rows), ""]
     parts += ["## Chosen baseline settings", "", settings_table(rows), "",
               "## Sweep grids", "", "(o3d_laplacian and o3d_taubin grids are unions of "
               "products: see `benchmarks/baselines.py`.)", "", grids_table(), ""]

@@ -59,3 +59,27 @@ def test_render_rewrites_the_markdown_and_keeps_the_json(tmp_path, monkeypatch):
     md = (tmp_path / "accuracy-quick.md").read_text()
     assert "## Scorecard of mrpca (default)" in md
     assert "- b: behind on rmse (2.00x the best baseline)" in md
+
+
+@pytest.mark.parametrize(("dataset", "surface", "similarity"),
+                         [("planes150", "flat", "angle"), ("sphere", "curved", "curved")])
+def test_a_default_row_says_what_each_automatic_parameter_became(dataset, surface,
+                                                                 similarity):
+    from mrpca.core import Params, denoise
+
+    from benchmarks.datasets import Case
+    from benchmarks.scoring import prepare
+
+    truth = prepare(Case(dataset, n=3000, sigma=0.01))
+    row = A.run_mrpca(truth, Params())
+    used = denoise(truth.cloud.points, Params()).params
+    got = row["resolved"]
+    assert (got["surface"], got["similarity"]) == (surface, similarity)
+    assert (got["k"], got["iterations"], got["sigma_theta"], got["normal_source"]) == (
+        used.k, used.iterations, used.sigma_theta, used.normal_source)
+    assert got["boundary_blur"] == pytest.approx(used.boundary_blur / truth.cloud.sigma)
+    table = A.choices_table([row])
+    assert table.splitlines()[2].startswith(f"| {truth.case.label} | {surface} | ")
+    # an explicit value is no choice of the cloud's
+    explicit = A.run_mrpca(truth, Params(k=20, iterations=2))["resolved"]
+    assert "k" not in explicit and "iterations" not in explicit
