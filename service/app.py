@@ -150,9 +150,8 @@ def _dask_client(s: Settings):
     from mrpca.worker.cluster import connect, local_client
 
     if s.scheduler is not None:
-        # the default client: the worker's waits (distributed.wait) look it up
+        # the process's default client, as the embedded cluster's is (local_client)
         return connect(s.scheduler, set_as_default=True)
-
     return _in_own_thread(lambda: local_client(s.workers))
 
 

@@ -38,4 +38,8 @@ def default_run(name: str):
     clouds = {"planes150": lambda: synthetic.two_planes(20_000, 150.0, noise=0.01, seed=0),
               "sphere": lambda: synthetic.sphere(20_000, noise=0.01, seed=0)}
     cloud = clouds[name]()
-    return cloud, denoise(cloud.points, Params())
+    result = denoise(cloud.points, Params())
+    for array in (cloud.points, cloud.clean, cloud.normals, result.positions, result.normals,
+                  result.outlier_score):
+        array.setflags(write=False)  # a test that writes to them fails, not its neighbours
+    return cloud, result

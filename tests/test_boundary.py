@@ -120,8 +120,8 @@ def _strips(cloud, sigma):
 
 @pytest.fixture(scope="module")
 def iso_planes():
-    # 10K points (K 194): the figures of the 20K benchmark row (3.08 -> 0.81 near the
-    # edges, 0.63 inside) at a third of the time
+    # 10K points (K 194): the conclusions of the 20K benchmark row (3.08 -> 0.81 near the
+    # edges, 0.63 inside; here 2.96 -> 0.93 and 0.70) at a third of the time
     cloud = synthetic.two_planes(10000, 150.0, noise=0.01, noise_kind="isotropic", seed=0)
     on = denoise(cloud.points, Params())
     off = denoise(cloud.points, Params(boundary_blur=0))

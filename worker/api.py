@@ -16,7 +16,7 @@ from mrpca.core.errors import InvalidParameters
 from mrpca.core.mrpca import validate_points
 from mrpca.core.orient import orient_normals
 
-from .cluster import check_worker_count, check_workers, runner_for
+from .cluster import check_worker_count, check_workers, connect_timeout, runner_for
 from .graph import Outcome, drive
 from .ingest import (
     Ingested,
@@ -61,11 +61,15 @@ class TiledResult(DenoiseResult):
     seconds: float = 0.0
 
 
-def check_options(tile_points, split, halo, workers) -> None:
-    """Validate the tiling options at the boundary (InvalidParameters names the bad one)."""
+def check_options(tile_points, split, halo, workers, scheduler=None) -> None:
+    """Validate the tiling options at the boundary (InvalidParameters names the bad one),
+    and MRPCA_CONNECT_TIMEOUT when a scheduler address is to be connected to, before any
+    input is read."""
     check_tile_points(tile_points)
     check_split(split)
     check_worker_count(workers)
+    if scheduler is not None:
+        connect_timeout()
     if halo is not None and not (isinstance(halo, (int, float)) and halo > 0
                                  and np.isfinite(halo)):
         raise InvalidParameters(f"halo must be a number > 0 (a width in the cloud's units), "
@@ -162,7 +166,7 @@ def denoise_tiled(points, params: Params | None = None, client=None, *,
     """
     t0 = time.perf_counter()
     params = params or Params()
-    check_options(tile_points, split, halo, workers)
+    check_options(tile_points, split, halo, workers, scheduler)
     pts = validate_points(points, params)
     with tiled_job(array_identity(pts),
                    lambda run: ingest_array(run, pts, params, int(tile_points), split),
@@ -267,7 +271,7 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     """
     t0 = time.perf_counter()
     params = params or Params()
-    check_options(tile_points, split, halo, workers)
+    check_options(tile_points, split, halo, workers, scheduler)
     src, dst = Path(src), Path(dst)
     count = check_input(src, params, scan=False).count
     n_tiles_planned = max(1, -(-count // int(tile_points)))
