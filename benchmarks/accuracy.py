@@ -45,7 +45,7 @@ import numpy as np
 if __package__ in (None, ""):  # run as a script: make `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mrpca.core import Params, denoise
+from mrpca.core import DenoiseResult, Params, denoise
 from mrpca.core.mrpca import automatic
 from mrpca.core.noise import curved_surface
 
@@ -211,20 +211,21 @@ def run_mrpca(truth: Truth, params: Params, method: str = "mrpca") -> dict:
     dt = time.perf_counter() - t0
     out = Output(res.positions, res.normals, np.arange(len(res.positions)))
     row = _row(truth, method, params.to_dict(), out, dt)
-    return {**row, "resolved": resolved_choices(params, res.params, res.frame, truth)}
+    return {**row, "resolved": resolved_choices(params, res, truth)}
 
 
-def resolved_choices(params: Params, resolved: Params, frame, truth: Truth) -> dict:
-    """What each parameter ``params`` left at 'auto' became on this cloud (``resolved``,
-    the run's own; lengths in units of sigma, the case's noise), and which weighting the
-    facet statistic picked (flat faces or curved surfaces)."""
-    got = {name: getattr(resolved, name) for name in automatic(params)}
+def resolved_choices(params: Params, result: DenoiseResult, truth: Truth) -> dict:
+    """What each parameter ``params`` left at 'auto' became on this cloud (the run's own
+    ``result.params``; lengths in units of sigma, the case's noise), and which weighting
+    the facet statistic picked (flat faces or curved surfaces)."""
+    got = {name: getattr(result.params, name) for name in automatic(params)}
     for name in ("boundary_blur", "curvature_sigma"):
         if name in got:
             got[name] = float(got[name]) / truth.cloud.sigma
-    if frame is not None and frame.noise is not None:
-        got["surface"] = "curved" if curved_surface(frame.noise) else "flat"
-        got["facet_density"] = float(frame.noise.facet_density)
+    noise = result.frame.noise if result.frame is not None else None
+    if noise is not None:
+        got["surface"] = "curved" if curved_surface(noise) else "flat"
+        got["facet_density"] = float(noise.facet_density)
     return got
 
 

@@ -65,14 +65,16 @@ def test_render_rewrites_the_markdown_and_keeps_the_json(tmp_path, monkeypatch):
                          [("planes150", "flat", "angle"), ("sphere", "curved", "curved")])
 def test_a_default_row_says_what_each_automatic_parameter_became(dataset, surface,
                                                                  similarity):
-    from mrpca.core import Params, denoise
+    from mrpca.core import Params
+    from mrpca.core.mrpca import CloudFrame
 
     from benchmarks.datasets import Case
     from benchmarks.scoring import prepare
 
     truth = prepare(Case(dataset, n=3000, sigma=0.01))
     row = A.run_mrpca(truth, Params())
-    used = denoise(truth.cloud.points, Params()).params
+    # what denoise runs with: the frame's resolution of the defaults
+    used = CloudFrame.of(truth.cloud.points, Params()).resolve(Params())
     got = row["resolved"]
     assert (got["surface"], got["similarity"]) == (surface, similarity)
     assert (got["k"], got["iterations"], got["sigma_theta"], got["normal_source"]) == (
