@@ -70,6 +70,12 @@ class ParamSpec:
         return " ".join(p for p in (kind, lo, "and" if lo and hi else "", hi) if p)
 
 
+# Upper bounds on the iteration counts: five and ten times the largest of the paper's
+# Table 1 (r = 20, t = 100). A run is stopped between outer iterations only, so a
+# request for a billion iterations would hold a service's job slot and worker for good.
+MAX_ITERATIONS = 100
+MAX_RPCA_ITERS = 1000
+
 PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("k", "K", int, "auto", "neighbourhood size: points in each local RPCA fit, the "
               "point itself included; 'auto' picks it from the measured noise-to-spacing ratio, "
@@ -78,10 +84,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "16 on sparse clouds with thin parts)",
               minimum=3, auto=True),
     ParamSpec("iterations", "r", int, "auto", "outer MRPCA iterations (Algorithm 2); 'auto' "
-              "is 6, or 8 where the normals say the cloud is made of flat faces (as for K)",
-              minimum=1, auto=True),
+              "is 6, or 8 where the normals say the cloud is made of flat faces (as for K); at "
+              "most 100", minimum=1, maximum=MAX_ITERATIONS, auto=True),
     ParamSpec("rpca_iters", "t", int, 50, "maximum RPCA iterations per neighbourhood "
-              "(Algorithm 1)", minimum=1),
+              "(Algorithm 1; at most 1000)", minimum=1, maximum=MAX_RPCA_ITERS),
     ParamSpec("tol", "tol", float, 1e-6, "RPCA stop: relative change of the objective (P5) "
               "between two iterations", minimum=0.0),
     ParamSpec("lambda0", "λ0", float, 1.5, "outlier-sparsity multiplier (see scale): λ = λ0·d/√N, "

@@ -189,6 +189,10 @@ def _install_error_handlers(app: FastAPI) -> None:
         if request.method in ("POST", "PUT") and not _is_json(request):
             return _problem(UnsupportedMediaType(
                 "the body must be JSON (Content-Type: application/json)"))
+        if any(e.get("type") == "missing" and tuple(e.get("loc", ())) == ("body",)
+               for e in exc.errors()):
+            return _problem(BadRequest("the body is empty: it must be a JSON execution "
+                                       "request, {\"inputs\": {\"cloud\": {\"href\": ...}}}"))
         return _problem(InvalidParameters(_validation_message(exc)))
 
     @app.exception_handler(StarletteHTTPException)

@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import httpx
 from mrpca.core.errors import InvalidInput
@@ -29,7 +31,11 @@ from mrpca.core.errors import InvalidInput
 from .errors import (
     JobDismissed,
     JobFailed,
+    JobNotFound,
+    NotFound,
     ServerUnavailable,
+    ServiceError,
+    UploadNotFound,
     error_from_problem,
 )
 
@@ -88,9 +94,12 @@ class Job:
         state = f" {self.last.status}" if self.last else ""
         return f"<Job {self.id}{state}>"
 
+    def _path(self, tail: str = "") -> str:
+        return f"/jobs/{_segment(self.id, JobNotFound, 'job')}{tail}"
+
     def status(self) -> JobStatus:
         """The job's current statusInfo."""
-        self.last = JobStatus.from_doc(self.client._json("GET", f"/jobs/{self.id}"))
+        self.last = JobStatus.from_doc(self.client._json("GET", self._path()))
         return self.last
 
     def wait(self, progress: bool = False, poll: float = 0.5,
@@ -142,10 +151,15 @@ class Job:
         dest = Path(dest)
         tmp = dest.with_name(f".{dest.name}.part")
         try:
-            with self.client._stream("GET", f"/jobs/{self.id}/results/cloud") as r, \
-                    open(tmp, "wb") as f:
-                for block in r.iter_bytes(_CHUNK):
-                    f.write(block)
+            with self.client._stream("GET", self._path("/results/cloud")) as r:
+                _check_extension(dest, r.headers.get("content-disposition", ""))
+                try:
+                    f = open(tmp, "wb")  # noqa: SIM115 (closed below)
+                except OSError as exc:
+                    raise InvalidInput(f"cannot write {dest}: {exc.strerror or exc}") from None
+                with f:
+                    for block in r.iter_bytes(_CHUNK):
+                        f.write(block)
             os.replace(tmp, dest)
         finally:
             tmp.unlink(missing_ok=True)
@@ -153,11 +167,11 @@ class Job:
 
     def report(self) -> dict[str, Any]:
         """The run's statistics (per iteration, tiles, tile-stages reused)."""
-        return self.client._json("GET", f"/jobs/{self.id}/results/report")
+        return self.client._json("GET", self._path("/results/report"))
 
     def dismiss(self) -> JobStatus:
         """Dismiss the job: a running one is cancelled, its files removed."""
-        self.last = JobStatus.from_doc(self.client._json("DELETE", f"/jobs/{self.id}"))
+        self.last = JobStatus.from_doc(self.client._json("DELETE", self._path()))
         return self.last
 
 
@@ -204,7 +218,7 @@ class Client:
     def _stream(self, method: str, path: str) -> Iterator[httpx.Response]:
         try:
             with self._http.stream(method, path) as r:
-                if r.status_code >= 400:
+                if r.status_code >= 300:
                     r.read()
                     _raise_for(r)
                 yield r
@@ -235,7 +249,7 @@ class Client:
     def delete_upload(self, upload: Upload | str) -> None:
         """Delete an upload (jobs made from it keep their input)."""
         uid = upload.id if isinstance(upload, Upload) else upload
-        self._send("DELETE", f"/uploads/{uid}")
+        self._send("DELETE", f"/uploads/{_segment(uid, UploadNotFound, 'upload')}")
 
     def submit(self, source: Upload | str | os.PathLike, *, on_server: bool = False,
                **inputs: Any) -> Job:
@@ -280,9 +294,34 @@ class Client:
         return [Job(self, d["jobID"], JobStatus.from_doc(d)) for d in doc["jobs"]]
 
 
+def _check_extension(dest: Path, disposition: str) -> None:
+    """Refuse to write a cloud under an extension of another format (the server sends
+    the job's own file name, whose extension is the format it wrote)."""
+    sent = re.search(r'filename="([^"]*)"', disposition)
+    ext = Path(sent.group(1)).suffix.lower() if sent else ""
+    same = {".xyz": ".txt", ".txt": ".xyz"}
+    mine = dest.suffix.lower()
+    if ext and mine != ext and same.get(mine) != ext:
+        raise InvalidInput(f"{dest}: the job wrote a {ext[1:]} cloud; give the output the "
+                           f"extension {ext} (the server converts nothing after the run)")
+
+
+def _segment(ident: str, missing: type[NotFound], what: str) -> str:
+    """``ident`` as one path segment of a URL: every reserved character escaped, so an ID
+    such as ``../uploads/x`` names no other route; an empty one names no job at all."""
+    ident = str(ident)
+    if not ident:
+        raise missing(f"no {what} has an empty ID")
+    seg = quote(ident, safe="")
+    return seg.replace(".", "%2E") if set(ident) == {"."} else seg
+
+
 def _raise_for(r: httpx.Response) -> None:
-    if r.status_code < 400:
+    if r.status_code < 300:
         return
+    if r.status_code < 400:  # the API answers no request with a redirect
+        raise ServiceError(f"unexpected answer {r.status_code} from the server for "
+                           f"{r.request.method} {r.request.url.path}")
     try:
         doc = r.json()
     except ValueError:

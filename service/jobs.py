@@ -62,7 +62,10 @@ _Inputs = create_model(
 
 
 class ExecuteRequest(BaseModel):
-    """An OGC API - Processes execution request for the ``mrpca`` process."""
+    """An OGC API - Processes execution request for the ``mrpca`` process (a field it
+    does not know, a misspelt ``response`` say, is refused rather than ignored)."""
+
+    model_config = ConfigDict(extra="forbid")
 
     inputs: _Inputs  # type: ignore[valid-type]
     outputs: dict[str, Any] | None = Field(
@@ -114,6 +117,10 @@ def _output_format(outputs: dict[str, Any] | None) -> str | None:
     if unknown:
         raise InvalidParameters(f"unknown output(s) {', '.join(sorted(map(str, unknown)))}; "
                                 f"the outputs are {', '.join(_OUTPUTS)}")
+    for name, value in outputs.items():
+        if not isinstance(value, dict):
+            raise InvalidParameters(f"outputs.{name} must be an object, e.g. "
+                                    f"{{\"format\": {{\"mediaType\": ...}}}}, got {value!r}")
     cloud = outputs.get("cloud")
     fmt = cloud.get("format") if isinstance(cloud, dict) else None
     media = fmt.get("mediaType") if isinstance(fmt, dict) else None

@@ -63,6 +63,21 @@ def test_unknown_extension_is_rejected_before_any_work(inp, out, tmp_path, capsy
           f"{bad}: unsupported file format")
 
 
+@pytest.mark.parametrize("out, why", [("missing/o.xyz", "no such folder"),
+                                      ("folder.xyz", "it is a folder"),
+                                      ("in.xyz/o.xyz", "not a folder")])
+@pytest.mark.parametrize("command", ["denoise", "submit"])
+def test_an_output_that_cannot_be_written_is_refused_before_any_work(command, out, why,
+                                                                     tmp_path, capsys):
+    (tmp_path / "in.xyz").write_text("1 2 3\n" * 20)
+    (tmp_path / "folder.xyz").mkdir()
+    argv = _denoise(tmp_path, tmp_path / "in.xyz", out=out)
+    if command == "submit":  # refused before the (unreachable) server is asked anything
+        argv = ["submit", argv[1], "-o", argv[2], *argv[3:], "--server", "http://127.0.0.1:9"]
+    line = fails(argv, capsys, 1, f"cannot write {tmp_path / out}: ")
+    assert line.endswith(why), line
+
+
 def test_outlier_score_into_off_is_refused_before_any_work(tmp_path, capsys):
     fails(_denoise(tmp_path, tmp_path / "missing.xyz", "--outlier-score", out="o.off"),
           capsys, UnsupportedFormat.exit_code, "OFF has no place for the outlier score")
@@ -116,7 +131,7 @@ def test_duplicate_points_are_legal(tmp_path, capsys):
 
 @pytest.mark.parametrize("args, match", [
     (["--k", "2"], "integer >= 3, got 2"),
-    (["--rpca-iters", "0"], "rpca_iters (t) must be an integer >= 1, got 0"),
+    (["--rpca-iters", "0"], "rpca_iters (t) must be an integer >= 1 and <= 1000, got 0"),
     (["--tau", "-1"], "tau (τ) must be a number >= 0"),
     (["--lambda0", "-0.5"], "lambda0 (λ0) must be a number >= 0"),
     (["--sigma-theta", "0"], "sigma_theta (σθ) must be 'auto' or a number > 0"),

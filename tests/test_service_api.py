@@ -192,6 +192,9 @@ def test_k_larger_than_the_cloud_is_422(alice):
     (dict(sigma_theta=0), ["sigma_theta", "> 0"]),
     (dict(tau="big"), ["tau", "'big'"]),
     (dict(iterations=1.5), ["iterations", "1.5"]),
+    # a run stops between outer iterations only: no request may hold a worker for good
+    (dict(iterations=10**9), ["iterations", "<= 100", "1000000000"]),
+    (dict(rpca_iters=10**9), ["rpca_iters", "<= 1000"]),
     (dict(lambda0={"value": -1}), ["lambda0", "-1"]),
     (dict(flavour=3), ["unknown input(s) flavour"]),
     (dict(format="e57"), ["format must be one of"]),
@@ -234,9 +237,39 @@ def test_other_addresses_are_never_fetched(alice):
      ["response"]),
     (dict(json={"inputs": {"cloud": {"href": "sub/simple.laz"}}, "outputs": {"x": {}}}), 422,
      ["unknown output"]),
+    (dict(json={"inputs": {"cloud": {"href": "sub/simple.laz"}}, "outputs": {"cloud": 5}}),
+     422, ["outputs.cloud must be an object"]),
+    # a misspelt field is refused, not ignored (the job would run with the default)
+    (dict(json={"inputs": {"cloud": {"href": "sub/simple.laz"}}, "respnse": "document"}),
+     422, ["respnse"]),
+    (dict(content=b"", headers={"Content-Type": "application/json"}), 400,
+     ["the body is empty"]),
 ])
 def test_malformed_execution_requests_are_4xx_json(alice, kw, status, words):
     problem(alice.post("/processes/mrpca/execution", **kw), status, *words)
+
+
+def test_the_client_escapes_ids_and_checks_where_it_writes(server, alice, alices_job,
+                                                           tmp_path):
+    from mrpca.core.errors import InvalidInput
+    from mrpca.service.client import Client, Job
+    from mrpca.service.errors import NotFound
+    up = upload(alice, shared_file("las/simple.laz")).json()
+    with Client(server.url, api_key=KEY_A) as c:
+        # an ID is one path segment: none reaches another route (this one would have
+        # deleted the upload)
+        for bad in ("", ".", "..", f"../uploads/{up['id']}", "?", "#x",
+                    "x/../../processes/mrpca"):
+            with pytest.raises(NotFound):
+                Job(c, bad).dismiss()
+        assert alice.get(f"/uploads/{up['id']}").status_code == 200
+        job = c.job(alices_job["id"])
+        with pytest.raises(InvalidInput, match="the job wrote a laz cloud"):
+            job.download(tmp_path / "out.xyz")
+        with pytest.raises(InvalidInput, match="cannot write"):
+            job.download(tmp_path / "no-such-folder" / "out.laz")
+        assert list(tmp_path.iterdir()) == []
+        assert job.download(tmp_path / "out.laz").stat().st_size > 0
 
 
 def test_malformed_uploads_and_routes_are_4xx_json(alice):

@@ -453,9 +453,19 @@ class CloudWriter:
 def check_output(dst: str | os.PathLike, *, normals: bool = False,
                  outlier_score: bool = False) -> None:
     """Raise now what writing ``dst`` with these outputs would raise (an unsupported
-    extension, a format that cannot hold the outlier score), before any work is done."""
+    extension, a format that cannot hold the outlier score, a folder that is not
+    there), before any work is done."""
     codec_for(dst).check(WriteOptions(Path(dst), normals=normals,
                                       outlier_score=outlier_score))
+    dst = Path(dst)
+    if dst.is_dir():
+        raise MRPCAError(f"cannot write {dst}: it is a folder")
+    folder = dst.parent
+    if not folder.is_dir():
+        why = "not a folder" if folder.exists() else "no such folder"
+        raise MRPCAError(f"cannot write {dst}: {folder}: {why}")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise MRPCAError(f"cannot write {dst}: {folder} is not writable")
 
 
 def open_writer(dst: str | os.PathLike, src: str | os.PathLike | Cloud, *,
