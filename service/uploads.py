@@ -12,18 +12,21 @@ that cannot be denoised: 422 with the reason otherwise.
 from __future__ import annotations
 
 import email.message
+import logging
 import shutil
 import uuid
 from pathlib import Path
 
 from mrpca.core.io import codec_for
 from starlette.concurrency import run_in_threadpool
-from starlette.requests import Request
+from starlette.requests import ClientDisconnect, Request
 
 from .errors import BadRequest, PayloadTooLarge, UnsupportedMediaType
 from .inputs import MEDIA_TYPES, inspect_cloud, safe_name
 from .settings import Settings
 from .store import JobStore, UploadRecord
+
+log = logging.getLogger("mrpca.service")
 
 __all__ = ["receive_upload", "remove_upload"]
 
@@ -83,6 +86,11 @@ async def receive_upload(request: Request, owner: str, settings: Settings,
                     raise _too_large(limit)
                 f.write(chunk)
         info = await run_in_threadpool(inspect_cloud, path, name, True)
+    except ClientDisconnect:
+        # the client went away mid-file: nothing to answer, nothing kept, one log line
+        shutil.rmtree(folder, ignore_errors=True)
+        log.warning("upload %s: the client disconnected after %d bytes", name, size)
+        raise BadRequest(f"the upload of {name} was cut off after {size} bytes") from None
     except BaseException:
         shutil.rmtree(folder, ignore_errors=True)
         raise

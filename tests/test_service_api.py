@@ -272,6 +272,26 @@ def test_the_client_escapes_ids_and_checks_where_it_writes(server, alice, alices
         assert job.download(tmp_path / "out.laz").stat().st_size > 0
 
 
+def test_an_upload_cut_off_mid_file_leaves_nothing_and_no_traceback(server, alice):
+    import socket
+    import time
+    body = shared_file("las/simple.laz").read_bytes()
+    with socket.create_connection(("127.0.0.1", server.port)) as sock:
+        sock.sendall((f"POST /uploads?filename=cut.laz HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                      f"Authorization: Bearer {KEY_A}\r\n"
+                      f"Content-Type: application/octet-stream\r\n"
+                      f"Content-Length: {len(body)}\r\n\r\n").encode()
+                     + body[:len(body) // 3])
+        time.sleep(0.5)
+    deadline = time.monotonic() + 10
+    while "disconnected" not in server.log() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    log = server.log()
+    assert "upload cut.laz: the client disconnected after" in log, log
+    assert "Traceback" not in log, log
+    assert not [p for p in (server.data_dir / "uploads").rglob("cut.laz")]
+
+
 def test_malformed_uploads_and_routes_are_4xx_json(alice):
     problem(alice.post("/uploads", content=b"x"), 400, "filename")
     problem(alice.post("/uploads", params={"filename": "a.laz"}, content=b"--x--",
