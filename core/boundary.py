@@ -41,6 +41,8 @@ tabulated once.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.special import erfc
 
@@ -87,9 +89,11 @@ def _log_phi(x: np.ndarray) -> np.ndarray:
     return np.log(0.5 * erfc(np.maximum(x, _LOG_PHI_FLOOR) * -0.7071067811865476))
 
 
-def _log_z_table() -> np.ndarray:
+@functools.cache
+def log_z_table() -> np.ndarray:
     """log Z(e, sigma) = log int_{-1}^{1} sqrt(1 - s^2) Phi((e - s) / sigma) ds, on the
-    (FINE + 1, len(_SIG)) grid; midpoint rule on 2000 cells."""
+    (FINE + 1, len(_SIG)) grid; midpoint rule on 2000 cells. Made on first use (a few
+    seconds), not at import: every command of the CLI imports this module."""
     cells = 2000
     s = -1.0 + (np.arange(cells) + 0.5) * (2.0 / cells)
     chord = np.sqrt(1.0 - s * s) * (2.0 / cells)
@@ -98,9 +102,6 @@ def _log_z_table() -> np.ndarray:
         z = np.exp(_log_phi((_E[:, None] - s[None, :]) / sig))
         out[:, j] = np.log((z * chord).sum(-1))
     return out
-
-
-_LOG_Z = _log_z_table()
 
 
 def _sigma_position(sig):
@@ -116,7 +117,8 @@ def _log_likelihood(s: np.ndarray, on: np.ndarray, sig: np.ndarray,
     t = _sigma_position(sig)
     i = np.minimum(t.astype(np.intp), len(_SIG) - 2)[:, None]
     f = (t - i[:, 0])[:, None]
-    log_z = _LOG_Z[cols, i] * (1.0 - f) + _LOG_Z[cols, i + 1] * f
+    table = log_z_table()
+    log_z = table[cols, i] * (1.0 - f) + table[cols, i + 1] * f
     x = (_E[cols][:, :, None] - s[:, None, :]) / sig[:, None, None]
     return (_log_phi(x) * on[:, None, :]).sum(-1) - on.sum(axis=1)[:, None] * log_z
 

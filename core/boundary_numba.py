@@ -15,13 +15,13 @@ from .boundary import (
     _LOG_PHI_FLOOR,
     _LOG_SIG,
     _LOG_SIG_STEP,
-    _LOG_Z,
     FINE,
     FOLD_FRACTION,
     INNER_REACH,
     MIN_OFFSET,
     ON_PLANE,
     STEPS,
+    log_z_table,
 )
 from .rpca_numba import _opts, _perp_pair
 
@@ -162,7 +162,7 @@ def shift_numba(points, c, idx, L, normal, sigma, fit):
     _kernel(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(c),
             np.ascontiguousarray(idx), L, np.ascontiguousarray(normal),
             np.ascontiguousarray(fit, dtype=np.float64), float(sigma), _E,
-            _LOG_Z, float(_LOG_SIG[0]), float(_LOG_SIG_STEP), len(_LOG_SIG), MIN_OFFSET,
+            log_z_table(), float(_LOG_SIG[0]), float(_LOG_SIG_STEP), len(_LOG_SIG), MIN_OFFSET,
             ON_PLANE * float(sigma), FOLD_FRACTION, INNER_REACH, FINE,
             np.asarray(STEPS, dtype=np.int64), _INSIDE, shift)
     return shift
