@@ -28,6 +28,7 @@ from fastapi import Depends, FastAPI, Query, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, StreamingResponse
 from mrpca.core.errors import InvalidParameters, MRPCAError
+from mrpca.core.io import make_folder
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -96,7 +97,7 @@ class Service:
         if self.runner is not None:
             return
         s = self.settings
-        Path(s.data_dir).mkdir(parents=True, exist_ok=True)
+        make_folder(s.data_dir, "--data-dir")
         self.store = JobStore(Path(s.data_dir) / "jobs.sqlite")
         self._stack.callback(self.store.close)
         try:

@@ -16,6 +16,7 @@ is :class:`~mrpca.service.errors.ServerUnavailable`.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import re
 import time
@@ -26,7 +27,7 @@ from typing import Any
 from urllib.parse import quote
 
 import httpx
-from mrpca.core.errors import InvalidInput
+from mrpca.core.errors import InvalidInput, InvalidParameters
 
 from .errors import (
     JobDismissed,
@@ -189,6 +190,9 @@ class Client:
     """
 
     def __init__(self, url: str, api_key: str | None = None, timeout: float = 30.0):
+        if not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout > 0):
+            raise InvalidParameters(f"the timeout must be a positive number of seconds, got "
+                                    f"{timeout!r}")
         self.url = url.rstrip("/")
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
         self._http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout)

@@ -159,6 +159,12 @@ def test_usage_errors_exit_2(argv, capsys):
     assert "usage:" in capsys.readouterr().err
 
 
+def test_a_count_option_says_what_it_wants_not_a_function_name(capsys):
+    assert main(["serve", "--jobs", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "argument --jobs: invalid positive integer value: '0'" in err, err
+
+
 def test_ctrl_c_exits_130_without_traceback(tmp_path, capsys, monkeypatch):
     def interrupted(job, progress=None):
         raise KeyboardInterrupt
@@ -181,3 +187,41 @@ def test_unexpected_error_is_one_line_unless_debug(tmp_path, capsys, monkeypatch
         main(["--debug", *_denoise(tmp_path, shared_file("las/simple.las"))])
     with pytest.raises(ZeroDivisionError):
         main([*_denoise(tmp_path, shared_file("las/simple.las")), "--debug"])
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["demo", "--points", "2000", "--seed", "-1"], "--seed must be at least 0, got -1"),
+    (["demo", "--points", "2000", "--keep", "{file}"], "--keep {file}: not a folder"),
+    (["denoise", "{src}", "{out}", "--k", "5", "--work-dir", "{file}"],
+     "work_dir {file}: not a folder"),
+    (["jobs", "--server", "http://127.0.0.1:9", "--timeout", "0"],
+     "the timeout must be a positive number of seconds, got 0.0"),
+    (["jobs", "--server", "http://127.0.0.1:9", "--timeout", "-1"],
+     "the timeout must be a positive number of seconds, got -1.0"),
+])
+def test_bad_folders_seeds_and_timeouts_are_named_not_crashes(argv, match, tmp_path, capsys):
+    names = dict(file=str(tmp_path / "a-file"), src=str(tmp_path / "in.xyz"),
+                 out=str(tmp_path / "o.xyz"))
+    (tmp_path / "a-file").write_text("not a folder")
+    (tmp_path / "in.xyz").write_text("1 2 3\n" * 20)
+    fails([a.format(**names) for a in argv], capsys, InvalidParameters.exit_code,
+          match.format(**names))
+    assert not (tmp_path / "o.xyz").exists()
+
+
+def test_eval_refuses_a_truth_without_size_or_area(tmp_path, capsys):
+    (tmp_path / "out.xyz").write_text("0 0 0\n1 1 0\n0 1 1\n")
+    (tmp_path / "flat.obj").write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
+    (tmp_path / "point.xyz").write_text("1 2 3\n1 2 3\n")
+    fails(["eval", str(tmp_path / "out.xyz"), "--truth", str(tmp_path / "flat.obj")], capsys,
+          InvalidInput.exit_code, "flat.obj: the truth mesh has no area")
+    fails(["eval", str(tmp_path / "out.xyz"), "--truth", str(tmp_path / "point.xyz"),
+           "--json"], capsys, InvalidInput.exit_code, "point.xyz: the truth is a single point")
+
+
+def test_a_negative_ply_vertex_count_is_a_corrupt_file(tmp_path, capsys):
+    (tmp_path / "neg.ply").write_text("ply\nformat ascii 1.0\nelement vertex -300\n"
+                                      "property float x\nproperty float y\nproperty float z\n"
+                                      "end_header\n")
+    fails(_denoise(tmp_path, tmp_path / "neg.ply"), capsys, CorruptInput.exit_code,
+          "element needs a name and a count >= 0")

@@ -38,7 +38,7 @@ def test_obj_without_faces_is_a_point_truth(tmp_path):
 @pytest.mark.parametrize("text, match", [
     ("", "the file is empty"),
     ("# nothing\nvt 0 0\n", "no 'v' vertex lines"),
-    (SQUARE + "f 1 2 9\n", "refers to vertex 8 but there are 4"),
+    (SQUARE + "f 1 2 9\n", "refers to vertex 9 but there are 4"),
     (SQUARE + "f 0 1 2\n", "start at 1"),
     (SQUARE + "f 1 2 x\n", "not an integer"),
 ])

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from mrpca.core import CloudFrame, DenoiseResult, IterationStats, Params
 from mrpca.core.errors import InvalidParameters
+from mrpca.core.io import make_folder
 from mrpca.core.mrpca import validate_points
 from mrpca.core.orient import orient_normals
 
@@ -87,7 +88,7 @@ def open_run(work_dir, key: str) -> Iterator[tuple[RunDir, bool]]:
             run.root.mkdir(parents=True)
             yield run, True
         return
-    run = RunDir(Path(work_dir) / key)
+    run = RunDir(make_folder(work_dir, "work_dir") / key)
     run.root.mkdir(parents=True, exist_ok=True)
     yield run, False
 

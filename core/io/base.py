@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InvalidInput, MRPCAError, UnsupportedFormat
+from ..errors import InvalidInput, InvalidParameters, MRPCAError, UnsupportedFormat
 from .atomic import AtomicFile
 
 __all__ = [
@@ -466,6 +466,21 @@ def check_output(dst: str | os.PathLike, *, normals: bool = False,
         raise MRPCAError(f"cannot write {dst}: {folder}: {why}")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise MRPCAError(f"cannot write {dst}: {folder} is not writable")
+
+
+def make_folder(path: str | os.PathLike, what: str) -> Path:
+    """Create the folder ``path`` (and its parents) if it is not there; a file in its
+    place, or a place where no folder can be made, is an InvalidParameters naming
+    ``what`` (the option that gave the path), not an OSError."""
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise InvalidParameters(f"{what} {folder}: not a folder") from None
+    except OSError as exc:
+        raise InvalidParameters(f"{what} {folder}: cannot make the folder "
+                                f"({exc.strerror or exc})") from None
+    return folder
 
 
 def open_writer(dst: str | os.PathLike, src: str | os.PathLike | Cloud, *,

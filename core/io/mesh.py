@@ -53,6 +53,7 @@ def read_truth(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray | None]:
             faces = None
         elif faces.min() < 0 or faces.max() >= len(verts):
             bad = faces[(faces < 0) | (faces >= len(verts))][0]
+            bad += 1 if ext == ".obj" else 0  # as the file numbers them: OBJ from 1
             raise CorruptInput(f"{p.name}: a face refers to vertex {int(bad)} but there are "
                                f"{len(verts)} vertices")
     return verts, faces

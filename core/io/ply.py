@@ -109,6 +109,8 @@ def read_header(fh, name: str) -> PlyHeader:
                 if encoding not in _ENCODINGS:
                     raise UnsupportedFormat(f"{name}: unknown PLY format {encoding!r}")
             elif key == "element":
+                if len(words) != 3 or int(words[2]) < 0:
+                    raise ValueError(f"an element needs a name and a count >= 0: {line!r}")
                 elements.append(PlyElement(words[1], int(words[2])))
             elif key == "property":
                 if not elements:
@@ -126,7 +128,10 @@ def read_header(fh, name: str) -> PlyHeader:
                 raise ValueError(f"unexpected header line {line!r}")
         except MRPCAError:
             raise
-        except (IndexError, ValueError) as exc:
+        except IndexError:
+            raise CorruptInput(f"{name}: malformed PLY header: line {line!r} is cut "
+                               "short") from None
+        except ValueError as exc:
             raise CorruptInput(f"{name}: malformed PLY header: {exc}") from None
     if encoding is None:
         raise CorruptInput(f"{name}: the PLY header has no format line")

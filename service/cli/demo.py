@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from mrpca.core import Params, synthetic
 from mrpca.core.errors import InvalidParameters
-from mrpca.core.io import read_cloud
+from mrpca.core.io import make_folder, read_cloud
 
 from .progress import ProgressBar
 
@@ -72,14 +72,15 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidParameters(f"--points must be at least 1000, got {args.points}")
     if not 0 < args.noise < 0.2:
         raise InvalidParameters(f"--noise must be in (0, 0.2), got {args.noise}")
+    if args.seed < 0:
+        raise InvalidParameters(f"--seed must be at least 0, got {args.seed}")
     if args.tiles < 1:
         raise InvalidParameters(f"--tiles must be at least 1, got {args.tiles}")
     cloud = SHAPES[args.shape](args.points, args.noise, args.seed)
     show = args.progress if args.progress is not None else sys.stderr.isatty()
     bar = ProgressBar("tile-stages") if show else None
     with tempfile.TemporaryDirectory(prefix="mrpca-demo-") as tmp:
-        folder = args.keep or Path(tmp)
-        folder.mkdir(parents=True, exist_ok=True)
+        folder = make_folder(args.keep, "--keep") if args.keep else Path(tmp)
         src, dst = folder / f"{args.shape}-noisy.ply", folder / f"{args.shape}-denoised.ply"
         write_ply(src, cloud.points)
 
@@ -105,7 +106,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(figures, indent=2))
     else:
-        print(f"{args.shape}: {res.count} points, {res.tiles} tiles, K={res.params.k}, "
+        tiles = f"{res.tiles} tile{'s' * (res.tiles != 1)}"
+        print(f"{args.shape}: {res.count} points, {tiles}, K={res.params.k}, "
               f"{res.params.iterations} iterations, {res.seconds:.1f} s | RMSE to the true "
               f"surface {before / d_bb:.2e} -> "
               f"{after / d_bb:.2e} x d_bb ({figures['improvement']:.1f}x lower)")

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -49,13 +48,19 @@ def accuracy(cloud: Path, truth: Path) -> dict:
     verts, faces = read_truth(truth)
     if not len(verts) or not np.isfinite(verts).all():
         raise InvalidInput(f"{truth.name}: the truth has no usable vertices")
-    surface = TriangleSurface(verts, faces) if faces is not None else None
-    rep = evaluate(pts, verts, surface)
     d = float(np.linalg.norm(verts.max(axis=0) - verts.min(axis=0)))
+    if not d > 0:
+        raise InvalidInput(f"{truth.name}: the truth is a single point (its bounding box "
+                           "has no size)")
+    surface = TriangleSurface(verts, faces) if faces is not None else None
+    if surface is not None and not surface.area.sum() > 0:
+        raise InvalidInput(f"{truth.name}: the truth mesh has no area (every face is "
+                           "degenerate)")
+    rep = evaluate(pts, verts, surface)
     out = rep.to_dict()
     out["bbox_diagonal"] = d
     for k in _FIGURES:
-        out[f"{k}_relative"] = out[k] / d if d > 0 else math.nan
+        out[f"{k}_relative"] = out[k] / d
     return out
 
 
