@@ -74,6 +74,12 @@ class ExecuteRequest(BaseModel):
     response: Literal["raw", "document"] = Field(
         default="raw", description="what GET /jobs/{id}/results returns: the cloud "
                                    "itself (raw) or a JSON document of both outputs")
+    # the other fields of the standard's request, which older clients still send
+    mode: Literal["async", "auto", "sync"] | None = Field(
+        default=None, description="accepted for clients of the 1.0 drafts: the execution "
+                                  "is always asynchronous ('sync' is refused)")
+    subscriber: dict[str, Any] | None = Field(
+        default=None, description="not supported (refused): poll GET /jobs/{id} instead")
 
 
 def _plain(value: Any) -> Any:
@@ -145,6 +151,11 @@ class Execution:
 
 def parse(req: ExecuteRequest) -> Execution:
     """Validate everything but the cloud itself."""
+    if req.mode == "sync":
+        raise InvalidParameters("mode 'sync' is not offered: the execution is always "
+                                "asynchronous (poll GET /jobs/{id})")
+    if req.subscriber is not None:
+        raise InvalidParameters("subscriber callbacks are not offered: poll GET /jobs/{id}")
     given = {k: _plain(v) for k, v in req.inputs.model_dump(exclude={"cloud"}).items()
              if v is not None}
     given.update({k: _plain(v) for k, v in (req.inputs.model_extra or {}).items()})

@@ -218,6 +218,11 @@ def test_a_path_under_the_data_root_runs(alice):
     r = execute(alice, "sub/simple.laz", **SMALL)
     assert r.status_code == 201, r.text
     assert wait_job(alice, r.json()["jobID"])["status"] == "successful"
+    # an older client's "mode": "async" is the one way jobs run anyway
+    r = alice.post("/processes/mrpca/execution", json={
+        "inputs": {"cloud": {"href": "sub/simple.laz"}, **SMALL}, "mode": "async"})
+    assert r.status_code == 201, r.text
+    assert wait_job(alice, r.json()["jobID"])["status"] == "successful"
 
 
 def test_other_addresses_are_never_fetched(alice):
@@ -244,6 +249,11 @@ def test_other_addresses_are_never_fetched(alice):
      422, ["respnse"]),
     (dict(content=b"", headers={"Content-Type": "application/json"}), 400,
      ["the body is empty"]),
+    (dict(json={"inputs": {"cloud": {"href": "sub/simple.laz"}}, "mode": "sync"}), 422,
+     ["always asynchronous"]),
+    (dict(json={"inputs": {"cloud": {"href": "sub/simple.laz"}},
+                "subscriber": {"successUri": "http://127.0.0.1:9/done"}}), 422,
+     ["subscriber callbacks are not offered"]),
 ])
 def test_malformed_execution_requests_are_4xx_json(alice, kw, status, words):
     problem(alice.post("/processes/mrpca/execution", **kw), status, *words)
