@@ -28,6 +28,7 @@ from urllib.parse import quote
 
 import httpx
 from mrpca.core.errors import InvalidInput, InvalidParameters
+from mrpca.core.io.atomic import AtomicFile
 
 from .errors import (
     JobDismissed,
@@ -150,20 +151,16 @@ class Job:
         """Stream the denoised cloud to ``dest`` (written to a temporary name, then
         renamed); return its path."""
         dest = Path(dest)
-        tmp = dest.with_name(f".{dest.name}.part")
-        try:
-            with self.client._stream("GET", self._path("/results/cloud")) as r:
-                _check_extension(dest, r.headers.get("content-disposition", ""))
-                try:
-                    f = open(tmp, "wb")  # noqa: SIM115 (closed below)
-                except OSError as exc:
-                    raise InvalidInput(f"cannot write {dest}: {exc.strerror or exc}") from None
-                with f:
+        with self.client._stream("GET", self._path("/results/cloud")) as r:
+            _check_extension(dest, r.headers.get("content-disposition", ""))
+            out = AtomicFile(dest)  # the writers' all-or-nothing file: "cannot write ..."
+            try:
+                with open(out.path, "wb") as f:
                     for block in r.iter_bytes(_CHUNK):
                         f.write(block)
-            os.replace(tmp, dest)
-        finally:
-            tmp.unlink(missing_ok=True)
+                out.commit()
+            finally:
+                out.discard()
         return dest
 
     def report(self) -> dict[str, Any]:

@@ -261,7 +261,7 @@ def test_malformed_execution_requests_are_4xx_json(alice, kw, status, words):
 
 def test_the_client_escapes_ids_and_checks_where_it_writes(server, alice, alices_job,
                                                            tmp_path):
-    from mrpca.core.errors import InvalidInput
+    from mrpca.core.errors import InvalidInput, MRPCAError
     from mrpca.service.client import Client, Job
     from mrpca.service.errors import NotFound
     up = upload(alice, shared_file("las/simple.laz")).json()
@@ -276,8 +276,9 @@ def test_the_client_escapes_ids_and_checks_where_it_writes(server, alice, alices
         job = c.job(alices_job["id"])
         with pytest.raises(InvalidInput, match="the job wrote a laz cloud"):
             job.download(tmp_path / "out.xyz")
-        with pytest.raises(InvalidInput, match="cannot write"):
+        with pytest.raises(MRPCAError, match="cannot write") as cut:
             job.download(tmp_path / "no-such-folder" / "out.laz")
+        assert cut.value.exit_code == 1, cut.value  # as a writer's "cannot write"
         assert list(tmp_path.iterdir()) == []
         assert job.download(tmp_path / "out.laz").stat().st_size > 0
 

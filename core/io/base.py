@@ -455,9 +455,8 @@ def check_output(dst: str | os.PathLike, *, normals: bool = False,
     """Raise now what writing ``dst`` with these outputs would raise (an unsupported
     extension, a format that cannot hold the outlier score, a folder that is not
     there), before any work is done."""
-    codec_for(dst).check(WriteOptions(Path(dst), normals=normals,
-                                      outlier_score=outlier_score))
     dst = Path(dst)
+    codec_for(dst).check(WriteOptions(dst, normals=normals, outlier_score=outlier_score))
     if dst.is_dir():
         raise MRPCAError(f"cannot write {dst}: it is a folder")
     folder = dst.parent
