@@ -292,9 +292,9 @@ def _normal_excess(noise: NoiseEstimate, blur: float) -> float:
 
 
 def min_points(params: Params) -> int:
-    """The fewest points a cloud needs for ``params``: a point and its K neighbours
-    (K + 1), or 4 when K is chosen automatically."""
-    return 4 if params.k == "auto" else params.k + 1
+    """The fewest points a cloud needs for ``params``: one K-neighbourhood (K points, the
+    point itself included), or 4 when K is chosen automatically."""
+    return 4 if params.k == "auto" else params.k
 
 
 def check_point_count(n: int, params: Params, name: str | None = None) -> None:

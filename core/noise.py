@@ -232,7 +232,7 @@ def auto_k(est: NoiseEstimate, n: int) -> int:
     a flat noisy plane (``crossing_k``) and :data:`NEEDLE_FRACTION` of the scale where
     its thin parts make needles of the neighbourhoods (``needle_k``); then at least
     K_MIN (THIN_K_MIN where the crossing comes that early), times :func:`facet_gain`
-    where the normals say the cloud is made of flat faces, at most K_MAX and n - 1."""
+    where the normals say the cloud is made of flat faces, at most K_MAX and n (the whole cloud)."""
     k = K_REF * est.ratio ** K_EXPONENT
     if est.feature_k:
         k = min(k, FEATURE_FRACTION * est.feature_k)
@@ -247,7 +247,7 @@ def auto_k(est: NoiseEstimate, n: int) -> int:
     gain = facet_gain(est.facet_density)
     if gain > 1.0:
         k = round(k * gain)
-    return int(min(k, K_MAX, n - 1))
+    return int(min(k, K_MAX, n))
 
 
 def auto_iterations(est: NoiseEstimate) -> int:

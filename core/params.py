@@ -66,7 +66,7 @@ class ParamSpec:
         lo = "" if self.minimum is None else (
             f"> {self.minimum:g}" if self.exclusive_minimum else f">= {self.minimum:g}")
         hi = "" if self.maximum is None else f"<= {self.maximum:g}"
-        kind = "an integer" if self.type is int else "a number"
+        kind = "an integer" if self.type is int else "a finite number"
         return " ".join(p for p in (kind, lo, "and" if lo and hi else "", hi) if p)
 
 
@@ -81,7 +81,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "point itself included; 'auto' picks it from the measured noise-to-spacing ratio, "
               "kept below the scales where features, curvature or thin parts show and up to 1.5x "
               "wider where the normals say the cloud is made of flat faces (20-400; down to "
-              "16 on sparse clouds with thin parts)",
+              "16 on sparse clouds with thin parts; at most the cloud's point count)",
               minimum=3, auto=True),
     ParamSpec("iterations", "r", int, "auto", "outer MRPCA iterations (Algorithm 2); 'auto' "
               "is 6, or 8 where the normals say the cloud is made of flat faces (as for K); at "

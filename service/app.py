@@ -177,6 +177,17 @@ def _is_json(request: Request) -> bool:
     return ctype == "application/json" or ctype.endswith("+json")
 
 
+#: The most characters of a client's ID or path an error message repeats.
+SHOWN_CHARS = 80
+
+
+def _shown(text: str) -> str:
+    """``text`` as an error message repeats it: whole, or its start and its length."""
+    if len(text) <= SHOWN_CHARS:
+        return text
+    return f"{text[:SHOWN_CHARS]}... ({len(text)} characters)"
+
+
 def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(MRPCAError)
     async def mrpca_error(request: Request, exc: MRPCAError) -> JSONResponse:
@@ -199,10 +210,10 @@ def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         if exc.status_code == 404:
-            return _problem(NotFound(f"no route {request.url.path}"))
+            return _problem(NotFound(f"no route {_shown(request.url.path)}"))
         if exc.status_code == 405:
             return _problem(MethodNotAllowed(f"{request.method} is not allowed on "
-                                             f"{request.url.path}"))
+                                             f"{_shown(request.url.path)}"))
         kind = next((k for k in ERRORS if k.status == exc.status_code), None)
         err = kind.error(str(exc.detail)) if kind else ServiceError(str(exc.detail))
         doc = problem_of(err) | {"status": exc.status_code}
@@ -265,18 +276,18 @@ def create_app(settings: Settings) -> FastAPI:
     def own_job(job_id: str, who: str) -> JobRecord:
         job = svc.store.get_job(job_id, owner=who)
         if job is None:
-            raise JobNotFound(f"no job {job_id}")
+            raise JobNotFound(f"no job {_shown(job_id)}")
         return job
 
     def own_upload(upload_id: str, who: str) -> UploadRecord:
         up = svc.store.get_upload(upload_id, who)
         if up is None:
-            raise UploadNotFound(f"no upload {upload_id}")
+            raise UploadNotFound(f"no upload {_shown(upload_id)}")
         return up
 
     def check_process(process_id: str) -> None:
         if process_id != PROCESS_ID:
-            raise ProcessNotFound(f"no process {process_id}; this server has {PROCESS_ID}")
+            raise ProcessNotFound(f"no process {_shown(process_id)}; this server has {PROCESS_ID}")
 
     @app.get("/", response_model=LandingPage, tags=["discovery"])
     def landing_page(b: Base) -> LandingPage:

@@ -90,10 +90,18 @@ def test_format_warnings_are_one_line_each(tmp_path, capsys):
         "mrpca: warning: o.xyz: not representable in XYZ, dropped: 5000 faces\n"
 
 
-def test_fewer_than_k_plus_one_points(tmp_path, capsys):
-    (tmp_path / "few.xyz").write_text("0 0 0\n1 0 0\n0 1 0\n1 1 0\n1 1 1\n")
+def test_fewer_than_k_points(tmp_path, capsys):
+    (tmp_path / "few.xyz").write_text("0 0 0\n1 0 0\n0 1 0\n1 1 0\n")
     fails(_denoise(tmp_path, tmp_path / "few.xyz"), capsys, InvalidInput.exit_code,
-          "few.xyz: the cloud has 5 point(s); K=5 needs at least 6")
+          "few.xyz: the cloud has 4 point(s); K=5 needs at least 5")
+
+
+def test_exactly_k_points_is_enough(tmp_path):
+    # K counts the point itself (the help says so): K points make one neighbourhood.
+    (tmp_path / "five.xyz").write_text("0 0 0\n1 0 0\n0 1 0\n1 1 0\n0.5 0.5 0.01\n")
+    assert main(_denoise(tmp_path, tmp_path / "five.xyz", "-q", out="o.xyz")) == 0
+    out = np.loadtxt(tmp_path / "o.xyz")
+    assert out.shape == (5, 3) and np.isfinite(out).all()
 
 
 @pytest.mark.parametrize("bad", ["nan", "inf", "-inf"])
@@ -132,10 +140,10 @@ def test_duplicate_points_are_legal(tmp_path, capsys):
 @pytest.mark.parametrize("args, match", [
     (["--k", "2"], "integer >= 3, got 2"),
     (["--rpca-iters", "0"], "rpca_iters (t) must be an integer >= 1 and <= 1000, got 0"),
-    (["--tau", "-1"], "tau (τ) must be a number >= 0"),
-    (["--lambda0", "-0.5"], "lambda0 (λ0) must be a number >= 0"),
-    (["--sigma-theta", "0"], "sigma_theta (σθ) must be 'auto' or a number > 0"),
-    (["--sigma-theta", "-3"], "sigma_theta (σθ) must be 'auto' or a number > 0"),
+    (["--tau", "-1"], "tau (τ) must be a finite number >= 0"),
+    (["--lambda0", "-0.5"], "lambda0 (λ0) must be a finite number >= 0"),
+    (["--sigma-theta", "0"], "sigma_theta (σθ) must be 'auto' or a finite number > 0"),
+    (["--sigma-theta", "-3"], "sigma_theta (σθ) must be 'auto' or a finite number > 0"),
     (["--faithful", "--preset", "paper"], "--faithful conflicts with --preset paper"),
     (["--orient", "viewpoint"], "needs --viewpoint"),
     (["--orient", "mst", "--no-normals"], "cannot go with --no-normals"),
@@ -149,6 +157,13 @@ def test_bad_parameters_are_rejected_before_reading(args, match, tmp_path, capsy
 def test_missing_input_file(tmp_path, capsys):
     fails(_denoise(tmp_path, tmp_path / "missing.laz"), capsys, InvalidInput.exit_code,
           "missing.laz: no such file")
+
+
+@pytest.mark.parametrize("name", ["scans", "scans.ply"])
+def test_a_folder_as_input_is_named_a_folder(name, tmp_path, capsys):
+    (tmp_path / name).mkdir()
+    fails(_denoise(tmp_path, tmp_path / name), capsys, InvalidInput.exit_code,
+          f"{name}: is a folder, not a point-cloud file")
 
 
 @pytest.mark.parametrize("argv", [["denoise"], ["denoise", "a.las", "b.las", "--k", "x"],

@@ -51,6 +51,17 @@ def test_csv_header_finds_xyz_by_name_and_keeps_the_column_order(tmp_path):
         "9,14.0,16.0,18.0,30,0.0,0.0,1.0,0.0"]
 
 
+def test_a_csv_written_from_a_whitespace_file_is_comma_separated(tmp_path):
+    src = tmp_path / "in.xyz"
+    src.write_text("# scan\n1 2 3 7\n4 5 6 8\n")
+    cloud = read_cloud(src)
+    write_cloud(tmp_path / "out.csv", cloud, cloud.points)
+    assert _lines(tmp_path / "out.csv") == ["# scan", "1.0,2.0,3.0,7", "4.0,5.0,6.0,8"]
+    np.testing.assert_array_equal(read_cloud(tmp_path / "out.csv").points, cloud.points)
+    write_cloud(tmp_path / "back.xyz", read_cloud(tmp_path / "out.csv"), cloud.points)
+    assert _lines(tmp_path / "back.xyz")[1] == "1.0,2.0,3.0,7"  # a text file keeps its own
+
+
 def test_existing_normal_columns_are_overwritten_not_duplicated(tmp_path):
     src = tmp_path / "in.txt"
     src.write_text("x y z nx ny nz\n0 0 0 1 0 0\n1 0 0 1 0 0\n0 1 0 1 0 0\n")

@@ -135,6 +135,8 @@ def test_other_owners_job_is_a_404_on_every_job_route(alice, bob, alices_job):
     problem(bob.get(f"/uploads/{up['id']}"), 404, "no upload")
     problem(execute(bob, up["href"], **SMALL), 404, "no upload")
     problem(bob.delete(f"/uploads/{up['id']}"), 404, "no upload")
+    long = "x" * 5_000  # an error repeats the start of an ID, not all of it
+    assert problem(bob.get(f"/jobs/{long}"), 404) == f"no job {'x' * 80}... (5000 characters)"
     # Alice still has everything
     assert alice.get(f"/jobs/{job_id}").json()["status"] == "successful"
     assert job_id in [j["jobID"] for j in alice.get("/jobs").json()["jobs"]]

@@ -20,7 +20,7 @@ PARAMS = Params(k=10, iterations=1)
 @pytest.mark.parametrize("options, message", [
     (dict(tile_points=0), "tile_points must be an integer >= 1, got 0"),
     (dict(split="4d"), "split must be one of auto, 2d, 3d, got '4d'"),
-    (dict(halo=-1.0), "halo must be a number > 0"),
+    (dict(halo=-1.0), "halo must be a finite number > 0"),
     (dict(workers=0, tile_points=500), "workers must be an integer >= 1, got 0"),
 ])
 def test_bad_tiling_options_are_rejected_with_reason(options, message):
@@ -88,7 +88,7 @@ def test_check_input_counts_non_finite_points_over_the_whole_file(tmp_path):
 
 
 @pytest.mark.parametrize("k, n, message", [
-    (10, 10, "the cloud has 10 point(s); K=10 needs at least 11"),
+    (10, 9, "the cloud has 9 point(s); K=10 needs at least 10"),
     ("auto", 3, "the cloud has 3 point(s); K=auto needs at least 4"),
 ])
 def test_check_input_refuses_too_few_points_for_k(tmp_path, k, n, message):

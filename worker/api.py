@@ -73,7 +73,7 @@ def check_options(tile_points, split, halo, workers, scheduler=None) -> None:
         connect_timeout()
     if halo is not None and not (isinstance(halo, (int, float)) and halo > 0
                                  and np.isfinite(halo)):
-        raise InvalidParameters(f"halo must be a number > 0 (a width in the cloud's units), "
+        raise InvalidParameters(f"halo must be a finite number > 0 (a width in the cloud's units), "
                                 f"got {halo!r}")
 
 

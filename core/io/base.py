@@ -32,6 +32,7 @@ __all__ = [
     "OUTLIER_NAME",
     "WriteOptions",
     "check_output",
+    "check_source",
     "codec_for",
     "open_reader",
     "open_writer",
@@ -293,6 +294,17 @@ def _exists(path: Path) -> None:
         raise InvalidInput(f"{path}: is a folder, not a point-cloud file")
 
 
+def check_source(path: str | os.PathLike) -> Codec:
+    """The codec of an input file that exists and is not a folder; InvalidInput or
+    :class:`UnsupportedFormat` otherwise (a folder is named as one, whatever its name)."""
+    path = Path(path)
+    if path.is_dir():
+        _exists(path)
+    codec = codec_for(path)
+    _exists(path)
+    return codec
+
+
 def open_reader(path: str | os.PathLike) -> CloudReader:
     """Open a point-cloud file for sequential reading (format from the extension).
 
@@ -304,8 +316,7 @@ def open_reader(path: str | os.PathLike) -> CloudReader:
         empty, truncated or malformed file.
     """
     path = Path(path)
-    codec = codec_for(path)
-    _exists(path)
+    codec = check_source(path)
     try:
         return codec.open(path)
     except OSError as exc:

@@ -237,8 +237,13 @@ class TextCodec(Codec):
                     layout[i] = ("new", n)
             added = self.added(set(names) if h.names else set(), opts)
             layout += [("new", n) for n in added]
-            head = h.preamble + ([h.sep.join(names + added)] if h.names else [])
-            return TableWriter(self, path, source, layout, head, h.sep)
+            # A .csv made from a whitespace-separated file is comma-separated, unless a
+            # text column could hold a comma of its own.
+            sep = h.sep
+            if opts.suffix == ".csv" and h.delimiter is None and h.fast:
+                sep = ","
+            head = h.preamble + ([sep.join(names + added)] if h.names else [])
+            return TableWriter(self, path, source, layout, head, sep)
         schema, rename = self.foreign(source)
         wanted = self.outputs_names(opts)
         layout = [("xyz", a) for a in range(3)]
