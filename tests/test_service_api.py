@@ -227,6 +227,17 @@ def test_a_path_under_the_data_root_runs(alice):
     assert wait_job(alice, r.json()["jobID"])["status"] == "successful"
 
 
+def test_mrpca_submit_on_server_needs_no_local_file(server, alice, tmp_path, monkeypatch,
+                                                     capsys):
+    from mrpca.service.cli import main
+
+    monkeypatch.chdir(tmp_path)  # sub/simple.laz is under the server's root, not here
+    assert main(["submit", "sub/simple.laz", "--on-server", "--server", server.url,
+                 "--api-key", KEY_A, "--k", "10", "--iterations", "1"]) == 0
+    job_id = capsys.readouterr().out.strip()
+    assert wait_job(alice, job_id)["status"] == "successful"
+
+
 def test_other_addresses_are_never_fetched(alice):
     problem(execute(alice, "http://192.0.2.1/x.laz", **SMALL), 400, "fetches nothing")
     problem(execute(alice, "ftp://127.0.0.1/x.laz", **SMALL), 400, "unsupported scheme")

@@ -291,5 +291,4 @@ def test_submitting_a_missing_local_file_says_so(server, tmp_path, capsys):
     assert main(["submit", str(tmp_path / "nowhere.laz"), "--server", server.url,
                  "--api-key", KEY]) == InvalidInput.exit_code
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "nowhere.laz: cannot be read (No such file or directory)" \
-        in err[0], err
+    assert len(err) == 1 and err[0].endswith("nowhere.laz: no such file"), err

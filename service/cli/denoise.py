@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from mrpca.core import Params
 from mrpca.core.errors import InvalidInput, InvalidParameters
-from mrpca.core.io import check_output, check_source
+from mrpca.core.io import check_output, check_source, codec_for
 from mrpca.core.orient import METHODS
 from mrpca.core.params import PARAMETERS, PRESETS, TABLE1, ParamSpec
 
@@ -197,7 +197,10 @@ def job_from_args(args: argparse.Namespace) -> DenoiseJob:
                                 "cannot go with --no-normals")
     # what cannot be read or written fails now, not after the work
     check_output(args.output, normals=normals, outlier_score=args.outlier_score)
-    check_source(args.input)
+    if getattr(args, "on_server", False):
+        codec_for(args.input)  # a path on the server: only its name can be checked here
+    else:
+        check_source(args.input)
     workers = getattr(args, "workers", None)
     tile_points = getattr(args, "tile_points", None)
     if workers is not None and workers < 1:
