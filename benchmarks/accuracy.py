@@ -232,7 +232,7 @@ def resolved_choices(params: Params, result: DenoiseResult, truth: Truth) -> dic
 def choices_table(rows: Sequence[dict], method: str = "mrpca") -> str:
     """What the default's automatic choices became per case (Markdown)."""
     cols = ("surface", "facet_density", "k", "iterations", "sigma_theta", "similarity",
-            "normal_source", "boundary_blur", "curvature_sigma")
+            "normal_source", "boundary_blur", "curvature_sigma", "crease_k")
     lines = ["| case | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for r in rows:
         if r["method"] != method or "resolved" not in r:
@@ -627,8 +627,9 @@ def write_reports(rows: Sequence[dict], stem: str, command: str,
                   "resolved it (`CloudFrame.resolve`): the facet statistic and the "
                   "weighting it picks (flat faces above 2.3: eq. (2), sigma_theta 15, "
                   "best-fit normals; curved surfaces: the curved similarity, 20, own "
-                  "normals), K, the outer iterations, and the in-plane blur and normal "
-                  "excess of steps 9 and 11 in units of the case's sigma.", "",
+                  "normals), K, the outer iterations, the in-plane blur and normal "
+                  "excess of steps 9 and 11 in units of the case's sigma, and the crease "
+                  "step's neighbourhood of step 13 (0: off).", "",
                   choices_table(rows), ""]
     parts += ["## Chosen baseline settings", "", settings_table(rows), "",
               "## Sweep grids", "", "(o3d_laplacian and o3d_taubin grids are unions of "

@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from .accumulate import Accumulator
+from .crease import auto_crease_k, crease_models, crease_project
 from .curvature import curvature_shift, curvature_vectors
 from .errors import InvalidInput
 from .knn import KnnIndex
@@ -212,6 +213,9 @@ class CloudFrame:
         if weighing:
             chosen = WEIGHTING["curved" if curved_surface(self.noise) else "flat"]
             changes.update({name: chosen[name] for name in weighing})
+        if params.crease_k == "auto":
+            k = changes.get("k", params.k)
+            changes["crease_k"] = auto_crease_k(int(k), not curved_surface(self.noise))
         if params.boundary_blur == "auto":
             changes["boundary_blur"] = self.noise.measured_sigma
         if params.curvature_sigma == "auto":
@@ -278,7 +282,7 @@ def automatic(params: Params) -> list[str]:
     """The names of the parameters left at 'auto', which the cloud's noise estimate
     decides (:meth:`CloudFrame.resolve`)."""
     return [name for name in ("k", "iterations", "sigma_theta", "similarity",
-                              "normal_source", "boundary_blur", "curvature_sigma")
+                              "normal_source", "boundary_blur", "curvature_sigma", "crease_k")
             if getattr(params, name) == "auto"]
 
 
@@ -396,6 +400,10 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     # the curvature-bias correction is made once, on the last iteration's neighbourhoods
     # (the smoothest surface, whose quadrics see curvature rather than noise)
     curvature = params.curvature_sigma if iteration == params.iterations else 0.0
+    # the crease step too, on the previous iteration's positions and normals of each
+    # target's own neighbourhood (mrpca.core.crease)
+    crease_k = min(params.crease_k, k) if (iteration == params.iterations
+                                           and prev_normals is not None) else 0
     index = KnnIndex(current, ids=ids, workers=workers)
 
     best_normals = params.normal_source in ("best", "own")
@@ -411,6 +419,10 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     own_fit = np.full(m, np.inf)
     shift = np.zeros((m, 3)) if boundary > 0 else None
     solved = 0
+    creased = []  # (target positions, models) of the crease step
+    if crease_k:
+        target_row = np.full(m, -1, dtype=np.intp)
+        target_row[np.asarray(targets)] = np.arange(len(targets))
     centres = np.arange(m) if candidates is None else np.asarray(candidates, dtype=np.intp)
     if len(centres) > 1 and not (np.diff(centres) > 0).all():
         raise ValueError("iterate(): candidates must be ascending indices")
@@ -440,6 +452,13 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         if curvature > 0:
             acc.add_curvature(idx, curvature_vectors(current[idx], res.normal, ~res.flagged,
                                                      compiled=acc.compiled))
+        if crease_k:
+            mine = target_row[c] >= 0
+            if mine.any():
+                near = idx[mine, :crease_k]
+                models = crease_models(current[near], prev_normals[near],
+                                       prev_normals[c[mine]])
+                creased.append((target_row[c[mine]][models.rows], models))
         normals[c] = res.normal
         if res.shift is not None:
             shift[c] = res.shift
@@ -453,6 +472,9 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         pos += shift[t]
     if curvature > 0 and acc.curv_sum is not None:
         pos += curvature_shift(acc.curv_sum[t], acc.curv_n[t], curvature)
+    for rows, models in creased:
+        if len(rows):
+            pos[rows] = crease_project(pos[rows], models)
     if np.isnan(normals[t]).any():
         raise RuntimeError("internal error: a target's own neighbourhood was not solved")
     score = np.divide(acc.n_out[t], acc.n_mem[t], out=np.zeros(len(t)),

@@ -150,6 +150,13 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "'auto' is the part of the measured noise beyond boundary_blur, √(σ² − σb²): "
               "0 for isotropic noise (the default), σ with boundary_blur=0; 0 turns it off",
               minimum=0.0, auto=True),
+    ParamSpec("crease_k", "Kc", int, "auto", "crease step (a departure from the paper): in "
+              "the last iteration, a point whose Kc nearest neighbours (of its K) hold two "
+              "flat faces goes onto the nearer face's plane, fitted to that face's "
+              "members, instead of their blend, which rounds the crease; not at corners, "
+              "where a third face shows; 'auto' is K/2 where the normals say the cloud is "
+              "made of flat faces (as for K), else 0; 0 turns it off",
+              minimum=0, auto=True),
     ParamSpec("engine", "", str, "auto", "RPCA kernel: 'numba' (compiled), 'numpy' (batched "
               "arrays) or 'auto' (numba when installed)", choices=("auto", "numba", "numpy")),
 )
@@ -160,7 +167,7 @@ _PAPER = dict(k=30, iterations=5, rpca_iters=50, tol=1e-6, lambda0=1.0, sigma_th
               tau=1e-6, scale="rms")
 _FAITHFUL_ALGO = dict(init="canonical", solver="procrustes", scale="bbox",
                       normal_source="centre", outlier_rule="lambda", boundary_blur=0.0,
-                      fit_ratio=0.0, curvature_sigma=0.0, similarity="angle")
+                      fit_ratio=0.0, curvature_sigma=0.0, similarity="angle", crease_k=0)
 
 #: The paper's Table 1: K, lambda0, r, t, tol, sigma_theta, tau per model.
 TABLE1: dict[str, dict[str, float]] = {
@@ -267,6 +274,7 @@ class Params:
     outlier_rule: str = _SPECS["outlier_rule"].default
     boundary_blur: float = _SPECS["boundary_blur"].default
     curvature_sigma: float = _SPECS["curvature_sigma"].default
+    crease_k: int = _SPECS["crease_k"].default
     engine: str = field(default=_SPECS["engine"].default, compare=False)
 
     def __post_init__(self) -> None:

@@ -80,6 +80,7 @@ def test_a_default_row_says_what_each_automatic_parameter_became(dataset, surfac
     assert (got["k"], got["iterations"], got["sigma_theta"], got["normal_source"]) == (
         used.k, used.iterations, used.sigma_theta, used.normal_source)
     assert got["boundary_blur"] == pytest.approx(used.boundary_blur / truth.cloud.sigma)
+    assert got["crease_k"] == used.crease_k and (used.crease_k > 0) == (surface == "flat")
     table = A.choices_table([row])
     assert table.splitlines()[2].startswith(f"| {truth.case.label} | {surface} | ")
     # an explicit value is no choice of the cloud's

@@ -10,17 +10,19 @@ from mrpca.core import InvalidInput, Params, denoise, metrics, synthetic
 
 @pytest.mark.parametrize("angle", [140.0, 150.0, 160.0])
 def test_default_denoising_cuts_the_error_of_two_planes_fivefold(angle):
-    """20K points, noise along the normals with sigma = 1% of d_bb (Figure 1)."""
+    """Noise along the normals with sigma = 1% of d_bb (Figure 1): 20K points at 150 deg
+    (the cloud other tests share), 10K at 140 and 160 deg (half the time; measured
+    fivefold and more at either size)."""
     if angle == 150.0:
         cloud, result = default_run("planes150")
     else:
-        cloud = synthetic.two_planes(20000, angle, noise=0.01, seed=0)
+        cloud = synthetic.two_planes(10000, angle, noise=0.01, seed=0)
         result = denoise(cloud.points, Params())
     before = metrics.rmse(cloud.surface.distance(cloud.points))
     after = metrics.rmse(cloud.surface.distance(result.positions))
     assert after <= before / 5, f"RMSE {before:.3g} -> {after:.3g} ({before / after:.2f}x)"
     # denoising must not buy its RMSE by collapsing or tearing the sampling
-    sample, _ = cloud.surface.sample(20000, np.random.default_rng(1))
+    sample, _ = cloud.surface.sample(len(cloud.points), np.random.default_rng(1))
     assert metrics.chamfer(result.positions, sample) <= metrics.chamfer(cloud.points, sample)
 
 
@@ -53,7 +55,8 @@ def test_output_normals_stay_sharp_at_a_crease():
 def test_the_iterations_one_at_a_time_are_the_run_itself():
     # denoise_steps yields the cloud after each outer iteration (to watch a long run, or
     # to score each iteration: benchmarks/iterations.py); its last is denoise's result,
-    # and with the curvature step off (the default) its k-th is a k-iteration run's
+    # and with the last iteration's own steps off (the curvature correction, off by
+    # default, and the crease step) its k-th is a k-iteration run's
     from mrpca.core import denoise_steps
 
     cloud = synthetic.two_planes(3000, 150.0, noise=0.01, seed=2)
@@ -63,8 +66,13 @@ def test_the_iterations_one_at_a_time_are_the_run_itself():
     np.testing.assert_array_equal(steps[-1].positions, whole.positions)
     np.testing.assert_array_equal(steps[-1].normals, whole.normals)
     assert steps[-1].params == whole.params
-    two = denoise(cloud.points, Params(iterations=2))
-    np.testing.assert_array_equal(steps[1].positions, two.positions)
+    assert whole.params.crease_k > 0
+    plain = list(denoise_steps(cloud.points, Params(iterations=4, crease_k=0)))
+    two = denoise(cloud.points, Params(iterations=2, crease_k=0))
+    np.testing.assert_array_equal(plain[1].positions, two.positions)
+    # the crease step moves the last iteration's points only
+    np.testing.assert_array_equal(plain[2].positions, steps[2].positions)
+    assert not np.array_equal(plain[3].positions, steps[3].positions)
     # each step is the cloud of its own iteration, not a view of one that moves on
     assert not np.shares_memory(steps[0].positions, steps[-1].positions)
     assert not np.shares_memory(steps[0].outlier_score, steps[-1].outlier_score)

@@ -52,10 +52,11 @@ def test_numba_and_numpy_engines_agree(solver, init):
     # 1e-10 from those ties: the open-boundary step (a centroid offset, a column on the
     # plane or not) and the curvature correction (a column flagged as an outlier or not
     # changes a K = 20 quadric) turn it into moves of a few 1e-3 on two or three points,
-    # the fit tolerance into 1e-8. test_default_steps_agree below, test_boundary.py and
+    # the fit tolerance into 1e-8, the crease step (a member assigned to one face or the
+    # other) likewise. test_default_steps_agree below, test_boundary.py and
     # test_fit_weights.py compare the engines with them on.
     a, b = _both_engines(pts, k=20, iterations=2, solver=solver, init=init, scale="bbox",
-                         boundary_blur=0, fit_ratio=0, curvature_sigma=0)
+                         boundary_blur=0, fit_ratio=0, curvature_sigma=0, crease_k=0)
     assert np.abs(a.positions - b.positions).max() <= 1e-9 * bbox_diagonal(pts)
     # irls weighs columns by lambda/|d|: on one duplicate pair's best-fit neighbourhood this
     # amplifies the engines' different rounding to 7e-9 in the normal (positions: 2e-15)
@@ -77,11 +78,20 @@ def test_default_steps_agree(shape):
            "roof with outliers": lambda: synthetic.two_planes(3000, 150.0, noise=0.01,
                                                               outliers=0.02, seed=5),
            }[shape]().points
+    d = bbox_diagonal(pts)
     for extra in ({}, {"boundary_blur": 0}):   # the default; range noise (curvature on)
-        a, b = _both_engines(pts, **extra)
+        a, b = _both_engines(pts, crease_k=0, **extra)
         assert a.params.fit_ratio > 0
         assert (a.params.curvature_sigma > 0) == bool(extra)
-        assert np.abs(a.positions - b.positions).max() <= 1e-12 * bbox_diagonal(pts)
+        assert np.abs(a.positions - b.positions).max() <= 1e-12 * d
+    # The crease step decides per point (a candidate, a gate passed, a member on one face
+    # or the other): the engines' rounding can tip a decision that sits on its threshold,
+    # which moves that point by a fraction of the noise (measured: 19 of the cube's 3000
+    # points, by at most 0.24 sigma; 4 of the roof's); every other point agrees as above.
+    a, b = _both_engines(pts)
+    gap = np.linalg.norm(a.positions - b.positions, axis=1)
+    assert (gap > 1e-12 * d).mean() <= 0.01, (gap > 1e-12 * d).sum()
+    assert gap.max() <= 0.005 * d
 
 
 @pytest.mark.parametrize("engine", ["numpy", "numba"])

@@ -11,8 +11,9 @@ import pytest
 from mrpca.core import Params, denoise, synthetic
 from mrpca.worker import denoise_tiled, local_client
 
-# every step of the default, and the curvature correction (off by default: isotropic noise
-# is assumed) given a noise figure, so that its last-stage quadrics cross tiles too
+# every step of the default (the cube's flat faces turn the crease step on), and the
+# curvature correction (off by default: isotropic noise is assumed) given a noise figure,
+# so that its last-stage quadrics and two-plane fits cross tiles too
 PARAMS = Params(k=20, iterations=3, curvature_sigma=0.015)
 
 
@@ -52,6 +53,7 @@ def test_tiled_result_equals_untiled(client, split):
     one, _ = one_tile()
     many = denoise_tiled(pts, PARAMS, client, tile_points=5_000, split=split)
     assert many.tiles >= 9
+    assert ref.params.crease_k > 0 and many.params.crease_k == ref.params.crease_k
     assert min(many.halo_overhead) > 0, "the tiles exchanged no halo"
     assert_same_result(many, one, pts)
     assert_same_result(many, ref, pts)

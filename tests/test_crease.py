@@ -1,0 +1,88 @@
+"""The crease step (mrpca.core.crease): a point whose neighbourhood holds two flat faces
+goes onto the nearer face, not onto their blend; nothing happens on one face or at a
+corner, and the default turns it on for flat-face clouds only."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mrpca.core import Params, denoise, metrics, synthetic
+from mrpca.core.crease import crease_models, crease_project
+
+BEND = np.radians(30.0)  # two planes at 150 degrees
+
+
+def _roof(k: int = 64, seed: int = 0):
+    """k points of a noise-free roof around the crease (the y axis), with their normals:
+    z = 0 for x < 0, z = tan(30 deg) x for x > 0."""
+    rng = np.random.default_rng(seed)
+    x, y = rng.uniform(-1, 1, (2, k))
+    z = np.where(x > 0, np.tan(BEND) * x, 0.0)
+    up = np.array([0.0, 0.0, 1.0])
+    tilted = np.array([-np.sin(BEND), 0.0, np.cos(BEND)])
+    normals = np.where((x > 0)[:, None], tilted, up)
+    return np.stack([x, y, z], axis=1), normals
+
+
+def _distance_to_roof(p: np.ndarray) -> np.ndarray:
+    """Distance to the roof: the nearer of its two half-planes."""
+    n_b = np.array([-np.sin(BEND), 0.0, np.cos(BEND)])
+    d_a = np.hypot(np.maximum(p[:, 0], 0.0), p[:, 2])            # half-plane x <= 0
+    along = p @ np.array([np.cos(BEND), 0.0, np.sin(BEND)])        # in-plane, off the line
+    d_b = np.where(along >= 0, np.abs(p @ n_b), np.hypot(along, p @ n_b))
+    return np.minimum(d_a, d_b)
+
+
+def test_a_rounded_point_at_a_crease_goes_back_onto_a_face():
+    X, N = _roof()
+    # where a one-plane fit puts a point at the crease: below both faces, on their blend
+    centres = np.array([[0.02, 0.1, -0.03], [-0.05, -0.2, -0.02], [0.08, 0.3, 0.0]])
+    m = crease_models(np.repeat(X[None], 3, 0), np.repeat(N[None], 3, 0),
+                      np.tile(N[np.argmax(X[:, 0])], (3, 1)))
+    assert m.rows.tolist() == [0, 1, 2]
+    out = crease_project(centres, m)
+    assert _distance_to_roof(out).max() <= 1e-9
+    assert _distance_to_roof(centres).min() > 0.01
+    # the nearer face: a point on the flat side stays on the flat side
+    assert out[1, 0] <= 1e-9 and out[1, 2] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_one_face_or_a_corner_is_left_alone():
+    X, N = _roof()
+    flat = np.tile([0.0, 0.0, 1.0], (len(X), 1))
+    m = crease_models(X[None] * [1, 1, 0], flat[None], flat[:1])
+    assert len(m.rows) == 0, "one face: no neighbour's normal differs"
+    # a cube's corner: three faces, and two planes are the wrong model there
+    rng = np.random.default_rng(1)
+    u, v = rng.uniform(0, 1, (2, 90))
+    face = np.repeat(np.arange(3), 30)
+    P = np.zeros((90, 3))
+    for f in range(3):
+        sel = face == f
+        axes = [a for a in range(3) if a != f]
+        P[sel, axes[0]], P[sel, axes[1]] = u[sel], v[sel]
+    Nc = np.eye(3)[face]
+    m = crease_models(P[None], Nc[None], Nc[:1])
+    assert len(m.rows) == 0, "a corner must not get a two-face model"
+
+
+def test_the_default_sharpens_a_crease_and_costs_the_faces_nothing():
+    """8K points of two planes at 150 deg, noise along the normals 0.5% of d_bb. Measured:
+    edge RMSE (within 2 sigma of the crease) 1.00 -> 0.66 x 1e-3 d_bb, RMSE 0.474 -> 0.445."""
+    cloud = synthetic.two_planes(8000, 150.0, noise=0.005, seed=3)
+    near = synthetic.crease_distance(cloud.clean, cloud.creases) <= 2 * cloud.sigma
+    on = denoise(cloud.points, Params())
+    off = denoise(cloud.points, Params(crease_k=0))
+    assert on.params.crease_k == on.params.k // 2 and off.params.crease_k == 0
+    d_on, d_off = (cloud.surface.distance(r.positions) for r in (on, off))
+    assert metrics.rmse(d_on[near]) <= 0.8 * metrics.rmse(d_off[near])
+    assert metrics.rmse(d_on) <= metrics.rmse(d_off)
+    assert metrics.rmse(d_on[~near]) <= 1.01 * metrics.rmse(d_off[~near])
+
+
+def test_curved_clouds_and_the_faithful_preset_do_without_it():
+    sphere = synthetic.sphere(3000, noise=0.01, seed=0).points
+    assert denoise(sphere, Params(iterations=1)).params.crease_k == 0
+    roof = synthetic.two_planes(3000, 150.0, noise=0.01, seed=0).points
+    assert denoise(roof, Params.faithful(iterations=1)).params.crease_k == 0
+    assert denoise(roof, Params(iterations=1)).params.crease_k > 0
