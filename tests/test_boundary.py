@@ -105,9 +105,12 @@ def test_compiled_step_equals_numpy(kind):
 
 @pytest.mark.skipif(not numba_available(), reason="numba is not installed")
 def test_engines_agree_with_the_step_on():
-    """Both engines denoise a cloud with open edges and a crease to the same points."""
+    """Both engines denoise a cloud with open edges and a crease to the same points (the
+    crease step off: its per-point decisions can tip on the engines' rounding, which
+    tests/test_engines_agree.py bounds)."""
     cloud = synthetic.two_planes(4000, 150.0, noise=0.01, noise_kind="isotropic", seed=2)
-    a, b = (denoise(cloud.points, Params(engine=e, iterations=3)) for e in ("numpy", "numba"))
+    a, b = (denoise(cloud.points, Params(engine=e, iterations=3, crease_k=0))
+            for e in ("numpy", "numba"))
     assert a.params.boundary_blur > 0
     assert np.abs(a.positions - b.positions).max() <= 1e-9 * cloud.d_bb
 
