@@ -55,8 +55,10 @@ MIN_MEMBERS, MIN_FACE = 16, 6
 
 
 def auto_crease_k(k: int, flat_faces: bool) -> int:
-    """crease_k='auto': :data:`CREASE_FRACTION` of K on flat-face clouds, else 0 (off)."""
-    return max(int(round(CREASE_FRACTION * k)), MIN_MEMBERS) if flat_faces else 0
+    """crease_k='auto': :data:`CREASE_FRACTION` of K, at least :data:`MIN_MEMBERS`, on
+    flat-face clouds whose K holds that many; else 0 (off)."""
+    kc = max(int(round(CREASE_FRACTION * k)), MIN_MEMBERS)
+    return kc if flat_faces and kc <= k else 0
 
 
 @dataclass

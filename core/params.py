@@ -154,8 +154,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "the last iteration, a point whose Kc nearest neighbours (of its K) hold two "
               "flat faces goes onto the nearer face's plane, fitted to that face's "
               "members, instead of their blend, which rounds the crease; not at corners, "
-              "where a third face shows; 'auto' is K/2 where the normals say the cloud is "
-              "made of flat faces (as for K), else 0; 0 turns it off",
+              "where a third face shows; 'auto' is K/2 (at least 16) where the normals say "
+              "the cloud is made of flat faces (as for K) and K holds that many, else 0; 0 "
+              "turns it off",
               minimum=0, auto=True),
     ParamSpec("engine", "", str, "auto", "RPCA kernel: 'numba' (compiled), 'numpy' (batched "
               "arrays) or 'auto' (numba when installed)", choices=("auto", "numba", "numpy")),
