@@ -29,7 +29,7 @@ The fits use the previous iteration's positions and normals of the point's own
 K-neighbourhood, the ones this iteration solves with, so the step needs nothing that a
 tile and its halo do not hold and the tiled result stays equal to the untiled one.
 Measured over the 38 flat-face rows of the accuracy table, and the rest left alone, in
-docs/benchmarks/README.md ("The crease step").
+docs/benchmarks/README.md (item "Creases rounded to a fillet").
 """
 
 from __future__ import annotations
