@@ -97,13 +97,24 @@ class Service:
         if self.runner is not None:
             return
         s = self.settings
-        make_folder(s.data_dir, "--data-dir")
-        self.store = JobStore(Path(s.data_dir) / "jobs.sqlite")
+        data = Path(s.data_dir)
+        new_dir = not data.exists()
+        db = data / "jobs.sqlite"
+        new_db = new_dir or not db.exists()
+        make_folder(data, "--data-dir")
+        self.store = JobStore(db)
         self._stack.callback(self.store.close)
         try:
             self.client = self._stack.enter_context(_dask_client(s))
         except BaseException:
             self._stack.close()
+            # a start that cannot connect leaves the data dir as it found it
+            if new_db:
+                for f in (db, db.with_name(db.name + "-wal"), db.with_name(db.name + "-shm")):
+                    f.unlink(missing_ok=True)
+            if new_dir:
+                with contextlib.suppress(OSError):
+                    data.rmdir()
             raise
         self.runner = JobRunner(self.store, s, self.client)
         self._stack.callback(self.runner.close)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import httpx
 import pytest
+from mrpca.service.store import JobStore
 
 STARTUP_S = 90
 
@@ -211,6 +212,13 @@ def test_unreachable_scheduler_stops_the_server_with_one_line(tmp_path):
     assert r.stderr.strip().startswith("mrpca: error: cannot reach the Dask scheduler at "
                                        "tcp://127.0.0.1:"), r.stderr
     assert "Traceback" not in r.stderr
+    assert not (tmp_path / "d").exists(), "a start that cannot connect leaves nothing behind"
+    # ... and a data dir with its jobs as it was
+    JobStore(tmp_path / "kept" / "jobs.sqlite").close()
+    r = serve_status("--data-dir", str(tmp_path / "kept"), "--port", str(free_port()),
+                     env={"MRPCA_SCHEDULER": f"tcp://127.0.0.1:{free_port()}",
+                          "MRPCA_CONNECT_TIMEOUT": "1.5"})
+    assert r.returncode == 6 and (tmp_path / "kept" / "jobs.sqlite").is_file(), r.stderr
 
 
 def test_a_bad_connect_timeout_stops_the_server_with_one_line(tmp_path):
