@@ -38,6 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .rpca import _cov, frames_of_scatter
+
 __all__ = ["CreaseModels", "crease_models", "crease_project", "auto_crease_k",
            "CREASE_FRACTION"]
 
@@ -80,13 +82,14 @@ class CreaseModels:
 
 
 def _fit(X: np.ndarray, w: np.ndarray):
-    """Weighted least-squares planes of each row: centroid, unit normal, RMS residual."""
+    """Weighted least-squares planes of each row: centroid, unit normal, RMS residual.
+    The normal is the RPCA solver's PCA frame of the weighted scatter, with its
+    convention for degenerate members (collinear or identical points)."""
     sw = np.maximum(w.sum(1), 1e-300)
     c = np.einsum("mk,mkj->mj", w, X) / sw[:, None]
-    Y = X - c[:, None, :]
-    C = np.einsum("mk,mki,mkj->mij", w, Y, Y) / sw[:, None, None]
-    ev, V = np.linalg.eigh(C)
-    return c, V[:, :, 0], np.sqrt(np.maximum(ev[:, 0], 0.0))
+    C = _cov((X - c[:, None, :]) * np.sqrt(w)[..., None])
+    _, n = frames_of_scatter(C)
+    return c, n, np.sqrt(np.maximum(np.einsum("mi,mij,mj->m", n, C, n), 0.0) / sw)
 
 
 def _dist(X: np.ndarray, c: np.ndarray, n: np.ndarray) -> np.ndarray:

@@ -316,7 +316,12 @@ def _pca_frames(Yo: np.ndarray):
     columns): n = u1 x e_a normalised, e_a the axis least aligned with the line direction
     u1; two equal largest: u1 = n x e_a normalised.
     """
-    C = _cov(Yo)
+    return frames_of_scatter(_cov(Yo))
+
+
+def frames_of_scatter(C: np.ndarray):
+    """:func:`_pca_frames` of (B, 3, 3) scatter matrices (weighted ones too: the crease
+    step's face planes, :mod:`mrpca.core.crease`)."""
     lam, vec = np.linalg.eigh(C)  # ascending eigenvalues
     u = vec[:, :, 2].copy()
     nrm = vec[:, :, 0].copy()
