@@ -98,9 +98,12 @@ class Service:
             return
         s = self.settings
         data = Path(s.data_dir)
-        new_dir = not data.exists()
+        # the folders (nearest first) and files this start makes
+        dirs = [d for d in (data, *data.parents) if not (d.exists() or d.is_symlink())]
         db = data / "jobs.sqlite"
-        new_db = new_dir or not db.exists()
+        made = [] if not dirs and (db.exists() or db.is_symlink()) else \
+            [f for f in (db, db.with_name(db.name + "-wal"), db.with_name(db.name + "-shm"))
+             if not (f.exists() or f.is_symlink())]
         make_folder(data, "--data-dir")
         self.store = JobStore(db)
         self._stack.callback(self.store.close)
@@ -109,12 +112,11 @@ class Service:
         except BaseException:
             self._stack.close()
             # a start that cannot connect leaves the data dir as it found it
-            if new_db:
-                for f in (db, db.with_name(db.name + "-wal"), db.with_name(db.name + "-shm")):
+            with contextlib.suppress(OSError):
+                for f in made:
                     f.unlink(missing_ok=True)
-            if new_dir:
-                with contextlib.suppress(OSError):
-                    data.rmdir()
+                for d in dirs:
+                    d.rmdir()
             raise
         self.runner = JobRunner(self.store, s, self.client)
         self._stack.callback(self.runner.close)

@@ -205,7 +205,7 @@ def test_no_auth_and_keys_together_are_refused(tmp_path):
 
 
 def test_unreachable_scheduler_stops_the_server_with_one_line(tmp_path):
-    r = serve_status("--data-dir", str(tmp_path / "d"), "--port", str(free_port()),
+    r = serve_status("--data-dir", str(tmp_path / "d" / "data"), "--port", str(free_port()),
                      env={"MRPCA_SCHEDULER": f"tcp://127.0.0.1:{free_port()}",
                           "MRPCA_CONNECT_TIMEOUT": "1.5"})
     assert r.returncode == 6, r.stderr
