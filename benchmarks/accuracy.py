@@ -46,7 +46,7 @@ if __package__ in (None, ""):  # run as a script: make `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mrpca.core import DenoiseResult, Params, denoise
-from mrpca.core.mrpca import automatic
+from mrpca.core.mrpca import AUTOMATIC, automatic
 from mrpca.core.noise import curved_surface
 
 from benchmarks import datasets as D
@@ -231,8 +231,7 @@ def resolved_choices(params: Params, result: DenoiseResult, truth: Truth) -> dic
 
 def choices_table(rows: Sequence[dict], method: str = "mrpca") -> str:
     """What the default's automatic choices became per case (Markdown)."""
-    cols = ("surface", "facet_density", "k", "iterations", "sigma_theta", "similarity",
-            "normal_source", "boundary_blur", "curvature_sigma", "crease_k")
+    cols = ("surface", "facet_density", *AUTOMATIC)
     lines = ["| case | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for r in rows:
         if r["method"] != method or "resolved" not in r:

@@ -149,8 +149,8 @@ def crease_models(X: np.ndarray, normals: np.ndarray, centre_normal: np.ndarray
             planes.append((np.where(keep, c2, c), np.where(keep, n2, n)))
         (ca, na), (cb, nb) = planes
         lab = _dist(X, ca, na) <= _dist(X, cb, nb)
-    share = lab.mean(1)
     count = lab.sum(1)
+    share = count / k
     _, _, r1 = _fit(X, np.ones(lab.shape))
     r2 = np.sqrt((np.minimum(_dist(X, ca, na), _dist(X, cb, nb)) ** 2).mean(1))
     sep = np.degrees(np.arccos(np.clip(np.abs((na * nb).sum(1)), 0.0, 1.0)))

@@ -278,12 +278,15 @@ class CloudFrame:
                                 np.einsum("ij,ij->", local, local), params, sample=sample)
 
 
+#: the parameters whose 'auto' the cloud's noise estimate decides (CloudFrame.resolve)
+AUTOMATIC = ("k", "iterations", "sigma_theta", "similarity", "normal_source",
+             "boundary_blur", "curvature_sigma", "crease_k")
+
+
 def automatic(params: Params) -> list[str]:
     """The names of the parameters left at 'auto', which the cloud's noise estimate
     decides (:meth:`CloudFrame.resolve`)."""
-    return [name for name in ("k", "iterations", "sigma_theta", "similarity",
-                              "normal_source", "boundary_blur", "curvature_sigma", "crease_k")
-            if getattr(params, name) == "auto"]
+    return [name for name in AUTOMATIC if getattr(params, name) == "auto"]
 
 
 def _normal_excess(noise: NoiseEstimate, blur: float) -> float:

@@ -101,7 +101,7 @@ class Service:
         # the folders (nearest first) and files this start makes
         dirs = [d for d in (data, *data.parents) if not (d.exists() or d.is_symlink())]
         db = data / "jobs.sqlite"
-        made = [] if not dirs and (db.exists() or db.is_symlink()) else \
+        made = [] if db.exists() or db.is_symlink() else \
             [f for f in (db, db.with_name(db.name + "-wal"), db.with_name(db.name + "-shm"))
              if not (f.exists() or f.is_symlink())]
         make_folder(data, "--data-dir")
