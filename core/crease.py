@@ -7,8 +7,9 @@ band some noise widths wide (edge RMSE is where mrpca lost to CGAL's bilateral f
 This step fits the *two* planes instead, where the previous iteration's normals say a
 neighbourhood spans two faces:
 
-1. Candidates: a point some of whose ``k`` nearest neighbours (``crease_k``) have normals
-   more than :data:`CANDIDATE_DEG` off its own.
+1. Candidates: a point some of whose ``k`` nearest neighbours (``crease_k``; 'auto' is
+   twice K, :data:`CREASE_FRACTION`: fits of K/2 stayed tilted by the fillet) have
+   normals more than :data:`CANDIDATE_DEG` off its own.
 2. Two planes by alternating fits (Lloyd): members split by which of two normals (the
    centre's and the member normal furthest from it) theirs is nearer, each group's
    least-squares plane fitted, members reassigned to the plane they are nearer; then
@@ -20,16 +21,21 @@ neighbourhood spans two faces:
    member normal more than :data:`CORNER_DEG` off the great circle through the two
    planes' normals -- a third face's normal is, and two planes are the wrong model at a
    corner (on the PU-Net icosahedron at 2 % noise the step without this gate raised RMSE
-   from 3.33 to 4.27, all of it within 3 sigma of a vertex).
+   from 3.33 to 4.27, all of it within 3 sigma of a vertex); and under
+   :data:`MAX_BETWEEN_SHARE` of the member normals more than a third of the planes'
+   angle from both (a crease's normals jump from one face's to the other's, a smooth
+   bend's spread between them: two planes fit a bend too, and cost the curved clouds
+   1-3 % RMSE without this gate).
 4. The point (the iteration's new position) goes to the nearer of its projections onto
    the two half-planes (each face's side of the line, read from its members; a
    projection past the line goes onto the line).
 
-The fits use the previous iteration's positions and normals of the point's own
-K-neighbourhood, the ones this iteration solves with, so the step needs nothing that a
-tile and its halo do not hold and the tiled result stays equal to the untiled one.
-Measured over the 38 flat-face rows of the accuracy table, and the rest left alone, in
-docs/benchmarks/README.md (item "Creases rounded to a fillet").
+The fits use the previous iteration's positions and normals, the ones this iteration
+solves with, of the point's ``crease_k`` nearest: within its own K-neighbourhood where
+``crease_k`` <= K, else from a query of their own, whose balls the tiled run's halo
+check counts too (:mod:`mrpca.worker.halo`), so the tiled result stays equal to the
+untiled one. Measured over the 38 flat-face rows of the accuracy table, and the rest
+left alone, in docs/benchmarks/README.md (item "Creases rounded to a fillet").
 """
 
 from __future__ import annotations
@@ -38,13 +44,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rpca import _cov, frames_of_scatter
+from .rpca import frames_of_scatter
 
 __all__ = ["CreaseModels", "crease_models", "crease_project", "auto_crease_k",
            "CREASE_FRACTION"]
 
-#: crease_k='auto': this fraction of K where the cloud is made of flat faces (else off)
-CREASE_FRACTION = 0.5
+#: crease_k='auto': this multiple of K where the cloud is made of flat faces (else off)
+CREASE_FRACTION = 2.0
 #: a candidate has a neighbour whose normal is more than this far from its own (degrees)
 CANDIDATE_DEG = 5.0
 #: alternating fits of the two planes, then refits without the band next to the line
@@ -52,15 +58,17 @@ LLOYD_ITERATIONS, BAND_REFITS, BAND_SHARE = 6, 2, 0.5
 #: gates: the planes' angle (degrees), each plane's share of the members, the two-plane
 #: residual over the one-plane residual, and a third face's normal (degrees)
 MIN_SEPARATION_DEG, MIN_SHARE, MAX_RESIDUAL_RATIO, CORNER_DEG = 10.0, 0.15, 0.7, 10.0
+#: gate: the share of member normals more than a third of the planes' angle from both
+#: (a crease's normals jump from one face's to the other's; a smooth bend's spread)
+MAX_BETWEEN_SHARE = 0.1
 #: fewest members a neighbourhood needs for the step, and each face's plane
 MIN_MEMBERS, MIN_FACE = 16, 6
 
 
 def auto_crease_k(k: int, flat_faces: bool) -> int:
-    """crease_k='auto': :data:`CREASE_FRACTION` of K, at least :data:`MIN_MEMBERS`, on
-    flat-face clouds whose K holds that many; else 0 (off)."""
-    kc = max(int(round(CREASE_FRACTION * k)), MIN_MEMBERS)
-    return kc if flat_faces and kc <= k else 0
+    """crease_k='auto': :data:`CREASE_FRACTION` times K, at least :data:`MIN_MEMBERS`, on
+    flat-face clouds; else 0 (off)."""
+    return max(int(round(CREASE_FRACTION * k)), MIN_MEMBERS) if flat_faces else 0
 
 
 @dataclass
@@ -81,19 +89,53 @@ class CreaseModels:
     d: np.ndarray
 
 
-def _fit(X: np.ndarray, w: np.ndarray):
-    """Weighted least-squares planes of each row: centroid, unit normal, RMS residual.
-    The normal is the RPCA solver's PCA frame of the weighted scatter, with its
-    convention for degenerate members (collinear or identical points)."""
-    sw = np.maximum(w.sum(1), 1e-300)
-    c = np.einsum("mk,mkj->mj", w, X) / sw[:, None]
-    C = _cov((X - c[:, None, :]) * np.sqrt(w)[..., None])
-    _, n = frames_of_scatter(C)
-    return c, n, np.sqrt(np.maximum(np.einsum("mi,mij,mj->m", n, C, n), 0.0) / sw)
+class _Members:
+    """The members of each row in the form that makes a weighted plane fit one matrix
+    product: coordinates relative to the row's first member, with their squares and
+    cross products (the fits repeat a dozen times over the same members)."""
 
+    def __init__(self, X: np.ndarray):
+        self.o = X[:, 0, :].copy()
+        self.Y = X - self.o[:, None, :]
+        x, y, z = self.Y[..., 0], self.Y[..., 1], self.Y[..., 2]
+        self.F = np.stack([np.ones_like(x), x, y, z, x * x, y * y, z * z, x * y, x * z,
+                           y * z], axis=1)  # (M, 10, k)
+        self.all = self.moments(np.ones(x.shape))
 
-def _dist(X: np.ndarray, c: np.ndarray, n: np.ndarray) -> np.ndarray:
-    return np.abs(np.einsum("mkj,mj->mk", X - c[:, None, :], n))
+    def moments(self, w: np.ndarray) -> np.ndarray:
+        """The weighted sums of each row's members' F: (M, 10)."""
+        return np.matmul(self.F, w[:, :, None])[..., 0]
+
+    def fit(self, w: np.ndarray | None = None, mom: np.ndarray | None = None):
+        """Weighted least-squares planes of each row (weights ``w``, or their moments
+        ``mom``): centroid, unit normal, RMS residual. The normal is the RPCA solver's
+        PCA frame of the weighted scatter, with its convention for degenerate members
+        (collinear or identical points)."""
+        mom = self.moments(w) if mom is None else mom
+        sw = np.maximum(mom[:, 0], 1e-300)
+        mean = mom[:, 1:4] / sw[:, None]
+        C = np.empty((len(mom), 3, 3))
+        for col, (a, b) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
+            C[:, a, b] = C[:, b, a] = mom[:, 4 + col] - sw * mean[:, a] * mean[:, b]
+        _, n = frames_of_scatter(C)
+        r2 = np.maximum(np.einsum("mi,mij,mj->m", n, C, n), 0.0) / sw
+        return self.o + mean, n, np.sqrt(r2)
+
+    def fit_split(self, lab: np.ndarray):
+        """:meth:`fit` of the members in ``lab`` and of the others (their moments are the
+        row's less the first group's)."""
+        mom = self.moments(lab.astype(float))
+        return self.fit(mom=mom), self.fit(mom=self.all - mom)
+
+    def dists(self, ca: np.ndarray, na: np.ndarray, cb: np.ndarray, nb: np.ndarray):
+        """Each member's distances to its row's two planes (through ``c``, normal ``n``)."""
+        off = np.stack([((ca - self.o) * na).sum(1), ((cb - self.o) * nb).sum(1)], axis=1)
+        D = np.abs(np.matmul(self.Y, np.stack([na, nb], axis=2)) - off[:, None, :])
+        return D[..., 0], D[..., 1]
+
+    def nearer_a(self, ca, na, cb, nb) -> np.ndarray:
+        da, db = self.dists(ca, na, cb, nb)
+        return da <= db
 
 
 def _line(ca, na, cb, nb):
@@ -129,10 +171,10 @@ def crease_models(X: np.ndarray, normals: np.ndarray, centre_normal: np.ndarray
     na = centre_normal[rows]
     nb = Nm[np.arange(len(rows)), np.argmin(cos, axis=1)]
     lab = np.abs(np.einsum("mkj,mj->mk", Nm, na)) >= np.abs(np.einsum("mkj,mj->mk", Nm, nb))
+    mem = _Members(X)
     for _ in range(LLOYD_ITERATIONS):
-        ca, na, _ = _fit(X, lab.astype(float))
-        cb, nb, _ = _fit(X, (~lab).astype(float))
-        lab = _dist(X, ca, na) <= _dist(X, cb, nb)
+        (ca, na, _), (cb, nb, _) = mem.fit_split(lab)
+        lab = mem.nearer_a(ca, na, cb, nb)
     for _ in range(BAND_REFITS):
         l0, d, _ = _line(ca, na, cb, nb)
         R = X - l0[:, None, :]
@@ -144,22 +186,26 @@ def crease_models(X: np.ndarray, normals: np.ndarray, centre_normal: np.ndarray
             cut = np.sort(np.where(member, off, -np.inf), axis=1)
             idx = np.clip(k - member.sum(1) + (member.sum(1) * BAND_SHARE).astype(int), 0, k - 1)
             w = member & (off > cut[np.arange(len(off)), idx][:, None])
-            c2, n2, _ = _fit(X, w.astype(float))
+            c2, n2, _ = mem.fit(w.astype(float))
             keep = (w.sum(1) >= MIN_FACE)[:, None]  # too few beyond the band: it stays
             planes.append((np.where(keep, c2, c), np.where(keep, n2, n)))
         (ca, na), (cb, nb) = planes
-        lab = _dist(X, ca, na) <= _dist(X, cb, nb)
+        lab = mem.nearer_a(ca, na, cb, nb)
     count = lab.sum(1)
     share = count / k
-    _, _, r1 = _fit(X, np.ones(lab.shape))
-    r2 = np.sqrt((np.minimum(_dist(X, ca, na), _dist(X, cb, nb)) ** 2).mean(1))
+    _, _, r1 = mem.fit(mom=mem.all)
+    r2 = np.sqrt((np.minimum(*mem.dists(ca, na, cb, nb)) ** 2).mean(1))
     sep = np.degrees(np.arccos(np.clip(np.abs((na * nb).sum(1)), 0.0, 1.0)))
     l0, d, has_line = _line(ca, na, cb, nb)
     corner = (np.abs(np.einsum("mkj,mj->mk", Nm, d))
               > np.sin(np.radians(CORNER_DEG))).any(1)
+    # member normals more than a third of the planes' angle from both planes' normals
+    third = np.cos(np.radians(sep / 3.0))[:, None]
+    between = ((np.abs(np.einsum("mkj,mj->mk", Nm, na)) < third)
+               & (np.abs(np.einsum("mkj,mj->mk", Nm, nb)) < third)).mean(1)
     ok = (has_line & (sep > MIN_SEPARATION_DEG) & (share > MIN_SHARE)
           & (share < 1.0 - MIN_SHARE) & (np.minimum(count, k - count) >= MIN_FACE)
-          & (r2 < MAX_RESIDUAL_RATIO * r1) & ~corner)
+          & (between < MAX_BETWEEN_SHARE) & (r2 < MAX_RESIDUAL_RATIO * r1) & ~corner)
 
     def side(n, member):
         u = np.cross(n, d)

@@ -75,6 +75,8 @@ OWN_FIT_FACTOR = 4.0
 #: distance from the centre): one whose rim reaches over a crease is no witness for the
 #: points there (docs/algorithm.md, step 6)
 OWN_FIT_INNER = 0.5
+#: the crease step's fits are made this many members (rows x Kc) at a time
+CREASE_CHUNK = 250_000
 #: normal_source="own": the weights of eq. (2) use a point's own neighbourhood's normal
 #: unless the best-fitting neighbourhood containing it is this many times thinner
 WEIGHT_FIT_FACTOR = 3.0
@@ -161,6 +163,8 @@ class IterationResult:
     outlier_score: np.ndarray  # (T,)
     rpca_iters: np.ndarray     # (T,) RPCA iterations of the targets' own neighbourhoods
     radius: np.ndarray         # (M,) K-th-neighbour distance of every candidate (nan if none)
+    crease_radius: np.ndarray | None  # (T,) the crease step's Kc-th-neighbour distance,
+    #                            where its fits reach past the K nearest (Kc > K), else None
     n_solved: int              # neighbourhoods solved (targets and context)
 
 
@@ -404,8 +408,8 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     # (the smoothest surface, whose quadrics see curvature rather than noise)
     curvature = params.curvature_sigma if iteration == params.iterations else 0.0
     # the crease step too, on the previous iteration's positions and normals of each
-    # target's own neighbourhood (mrpca.core.crease)
-    crease_k = min(params.crease_k, k) if (iteration == params.iterations
+    # target's crease_k nearest (mrpca.core.crease)
+    crease_k = min(params.crease_k, m) if (iteration == params.iterations
                                            and prev_normals is not None) else 0
     index = KnnIndex(current, ids=ids, workers=workers)
 
@@ -423,9 +427,12 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     shift = np.zeros((m, 3)) if boundary > 0 else None
     solved = 0
     creased = []  # (target positions, models) of the crease step
+    crease_radius = None
     if crease_k:
         target_row = np.full(m, -1, dtype=np.intp)
         target_row[np.asarray(targets)] = np.arange(len(targets))
+        # fits wider than the K nearest need their own query (and a halo that holds it)
+        crease_radius = np.full(len(targets), np.nan) if crease_k > k else None
     centres = np.arange(m) if candidates is None else np.asarray(candidates, dtype=np.intp)
     if len(centres) > 1 and not (np.diff(centres) > 0).all():
         raise ValueError("iterate(): candidates must be ascending indices")
@@ -456,12 +463,19 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             acc.add_curvature(idx, curvature_vectors(current[idx], res.normal, ~res.flagged,
                                                      compiled=acc.compiled))
         if crease_k:
-            mine = target_row[c] >= 0
-            if mine.any():
-                near = idx[mine, :crease_k]
+            mine = np.flatnonzero(target_row[c] >= 0)
+            # in pieces of CREASE_CHUNK members: the fits hold a few (rows, Kc, 3) arrays
+            step = max(1, CREASE_CHUNK // crease_k)
+            for rows in (mine[i:i + step] for i in range(0, len(mine), step)):
+                if crease_radius is None:
+                    near = idx[rows, :crease_k]
+                else:
+                    wide = index.query(crease_k, c[rows])
+                    near = wide.idx
+                    crease_radius[target_row[c[rows]]] = wide.radius
                 models = crease_models(current[near], prev_normals[near],
-                                       prev_normals[c[mine]])
-                creased.append((target_row[c[mine]][models.rows], models))
+                                       prev_normals[c[rows]])
+                creased.append((target_row[c[rows]][models.rows], models))
         normals[c] = res.normal
         if res.shift is not None:
             shift[c] = res.shift
@@ -498,7 +512,8 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     return IterationResult(positions=pos, normals=normals[t], own_normals=own,
                            best_fit=acc.best_fit[t] if acc.best else None,
                            outlier_score=score,
-                           rpca_iters=iters[t], radius=radius, n_solved=solved)
+                           rpca_iters=iters[t], radius=radius, n_solved=solved,
+                           crease_radius=crease_radius)
 
 
 ProgressFn = Callable[[int, int, IterationStats], None]

@@ -151,12 +151,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "0 for isotropic noise (the default), σ with boundary_blur=0; 0 turns it off",
               minimum=0.0, auto=True),
     ParamSpec("crease_k", "Kc", int, "auto", "crease step (a departure from the paper): in "
-              "the last iteration, a point whose Kc nearest neighbours (of its K) hold two "
-              "flat faces goes onto the nearer face's plane, fitted to that face's "
-              "members, instead of their blend, which rounds the crease; not at corners, "
-              "where a third face shows; 'auto' is K/2 (at least 16) where the normals say "
-              "the cloud is made of flat faces (as for K) and K holds that many, else 0; 0 "
-              "turns it off",
+              "the last iteration, a point whose Kc nearest neighbours hold two flat faces "
+              "goes onto the nearer face's plane, fitted to that face's members, instead "
+              "of their blend, which rounds the crease; not at corners, where a third face "
+              "shows, nor on smooth bends, whose normals spread instead of jumping; 'auto' "
+              "is 2K (at least 16) where the normals say the cloud is made of flat faces "
+              "(as for K), else 0; 0 turns it off",
               minimum=0, auto=True),
     ParamSpec("engine", "", str, "auto", "RPCA kernel: 'numba' (compiled), 'numpy' (batched "
               "arrays) or 'auto' (numba when installed)", choices=("auto", "numba", "numpy")),

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mrpca.core import Params, denoise, metrics, synthetic
+from mrpca.core import Params, crease, denoise, metrics, synthetic
 from mrpca.core.crease import crease_models, crease_project
 
 BEND = np.radians(30.0)  # two planes at 150 degrees
@@ -66,16 +66,30 @@ def test_one_face_or_a_corner_is_left_alone():
     assert len(m.rows) == 0, "a corner must not get a two-face model"
 
 
+def test_a_smooth_bend_is_left_alone(monkeypatch):
+    """A 30 deg arc of a cylinder: two planes fit it well enough for the other gates, but
+    its normals spread over the arc instead of jumping from one face's to the other's."""
+    rng = np.random.default_rng(0)
+    a, y = np.radians(rng.uniform(-15, 15, 128)), rng.uniform(-0.5, 0.5, 128)
+    P = np.stack([np.sin(a), y, np.cos(a)], axis=1)
+    N = P * [1.0, 0.0, 1.0]
+    assert len(crease_models(P[None], N[None], np.array([[0.0, 0.0, 1.0]])).rows) == 0
+    monkeypatch.setattr(crease, "MAX_BETWEEN_SHARE", 1.0)
+    assert len(crease_models(P[None], N[None], np.array([[0.0, 0.0, 1.0]])).rows) == 1, \
+        "without the jump gate two planes model the bend"
+
+
 def test_the_default_sharpens_a_crease_and_costs_the_faces_nothing():
     """8K points of two planes at 150 deg, noise along the normals 0.5% of d_bb. Measured:
-    edge RMSE (within 2 sigma of the crease) 1.00 -> 0.66 x 1e-3 d_bb, RMSE 0.474 -> 0.445."""
+    edge RMSE (within 2 sigma of the crease) 1.00 -> 0.50 x 1e-3 d_bb, RMSE 0.472 -> 0.438
+    (with fits of K/2 instead of 2K: 0.66 and 0.445)."""
     cloud = synthetic.two_planes(8000, 150.0, noise=0.005, seed=3)
     near = synthetic.crease_distance(cloud.clean, cloud.creases) <= 2 * cloud.sigma
     on = denoise(cloud.points, Params())
     off = denoise(cloud.points, Params(crease_k=0))
-    assert on.params.crease_k == on.params.k // 2 and off.params.crease_k == 0
+    assert on.params.crease_k == 2 * on.params.k and off.params.crease_k == 0
     d_on, d_off = (cloud.surface.distance(r.positions) for r in (on, off))
-    assert metrics.rmse(d_on[near]) <= 0.8 * metrics.rmse(d_off[near])
+    assert metrics.rmse(d_on[near]) <= 0.6 * metrics.rmse(d_off[near])
     assert metrics.rmse(d_on) <= metrics.rmse(d_off)
     assert metrics.rmse(d_on[~near]) <= 1.01 * metrics.rmse(d_off[~near])
 

@@ -86,8 +86,8 @@ def test_default_steps_agree(shape):
         assert np.abs(a.positions - b.positions).max() <= 1e-12 * d
     # The crease step decides per point (a candidate, a gate passed, a member on one face
     # or the other): the engines' rounding can tip a decision that sits on its threshold,
-    # which moves that point by a fraction of the noise (measured: 19 of the cube's 3000
-    # points, by at most 0.24 sigma; 4 of the roof's); every other point agrees as above.
+    # which moves that point by a fraction of the noise (measured: 10 of the cube's 3000
+    # points, by at most 0.24 sigma; none of the roof's); every other point agrees as above.
     a, b = _both_engines(pts)
     gap = np.linalg.norm(a.positions - b.positions, axis=1)
     assert (gap > 1e-12 * d).mean() <= 0.01, (gap > 1e-12 * d).sum()

@@ -48,16 +48,16 @@ def _edge_and_faces(cloud, x):
 
 @pytest.mark.parametrize("shape, k, gain", [("cube", 32, 0.88), ("octahedron", 58, 0.93)])
 def test_creases_come_out_sharper_and_the_faces_no_worse(shape, k, gain):
-    """Measured at 10K points, 1% noise (in 1e-3 d_bb), the rest of the defaults: edge
-    RMSE cube 4.42 -> 3.63, octahedron 3.09 -> 2.77; faces more than 6 sigma from a
-    crease 1.62 -> 1.60, 1.26 -> 1.24 (with boundary_blur=0, the curvature correction on:
-    3.67 -> 3.06, 2.59 -> 2.40). K is fixed at what the automatic rule chose when this
-    was measured, so the test is of the fit tolerance alone (with the cap at 0.75 of the
-    feature scale, docs/algorithm.md step 7, the cube gets K = 20: edge RMSE 4.19 ->
-    4.02, faces 2.13 -> 2.19)."""
+    """Measured at 10K points, 1% noise (in 1e-3 d_bb), the rest of the defaults but the
+    crease step (crease_k=0: the test is of the fit tolerance alone; K is fixed at what
+    the automatic rule chose when it was first measured): edge RMSE cube 4.53 -> 3.29,
+    octahedron 3.10 -> 2.63; faces more than 6 sigma from a crease 1.50 -> 1.48, 1.20 ->
+    1.16. With the crease step of docs/algorithm.md step 13 the two overlap at the
+    creases: 3.54 -> 2.86 and 2.55 -> 2.42."""
     cloud = getattr(synthetic, shape)(10000, noise=0.01, seed=3)
-    off = _edge_and_faces(cloud, denoise(cloud.points, Params(k=k, fit_ratio=0)).positions)
-    on = _edge_and_faces(cloud, denoise(cloud.points, Params(k=k)).positions)
+    off = _edge_and_faces(cloud, denoise(cloud.points, Params(k=k, fit_ratio=0, crease_k=0))
+                          .positions)
+    on = _edge_and_faces(cloud, denoise(cloud.points, Params(k=k, crease_k=0)).positions)
     assert on[0] <= gain * off[0], (on, off)
     assert on[1] <= 1.02 * off[1], (on, off)
 

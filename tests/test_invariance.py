@@ -45,9 +45,10 @@ def test_default_result_moves_with_a_rotated_and_translated_cloud():
 
 def test_the_crease_step_tips_on_rounding_for_few_points_by_little():
     """The crease step decides per point (a candidate, a gate, a member's face): on the
-    moved cloud's 1e-10 rounding some of those decisions tip. Measured on this roof: 26
-    of 3000 points at K 20 (crease_k 16), 10 at the automatic K 92, by at most 0.3 sigma
-    (0.003 d_bb); every other point follows the motion to 1e-8."""
+    moved cloud's 1e-10 rounding some of those decisions tip. Measured on this roof: 10
+    of 3000 points at K 20 (crease_k 40), none at the automatic K 78 (with fits of K/2:
+    26 and 10), by at most 0.26 sigma (0.0026 d_bb); every other point follows the motion
+    to 1e-8."""
     pts = _cloud()
     params = Params(k=20, iterations=3)
     here = denoise(pts, params)

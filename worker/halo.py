@@ -10,8 +10,9 @@ result equals the untiled one when
     so each tile reports, for the other tiles' boxes, the halo they need
     (:func:`halo_needed_by`);
 (b) every neighbourhood the task solves (those whose ball reaches ``box``) has its whole
-    ball inside G (else its kNN may be truncated); the task reports the halo its own
-    balls need (:func:`halo_needed_own`).
+    ball inside G (else its kNN may be truncated), and so has each owned point's crease
+    ball where the crease step's fits reach past the K nearest (``crease_k`` > K, last
+    stage only); the task reports the halo its own balls need (:func:`halo_needed_own`).
 
 Only the points within ``CENTRE_SHARE`` of the halo (:func:`centre_candidates`) are
 queried for their kNN; the rest of G is context. That loses nothing: a ball reaching

@@ -226,6 +226,11 @@ def run_stage(spec: StageSpec) -> dict:
     need_own = halo.halo_needed_own(box, pos[solved], res.radius[solved], spec.eps, cloud)
     # what the balls need regardless of the cloud's edge: steadier from stage to stage
     need_fit = halo.halo_needed_own(box, pos[solved], res.radius[solved], spec.eps)
+    if res.crease_radius is not None:
+        # the crease step's fits, wider than K, are the owned points' balls too (last
+        # stage only, so they need not steer a next stage's halo through need_fit)
+        need_own = np.maximum(need_own, halo.halo_needed_own(
+            box, pos[targets], res.crease_radius, spec.eps, cloud))
     radius_o = res.radius[targets]
     need_of = _needs_of_others(spec, boxes, box, pos_o, radius_o)
 
