@@ -123,7 +123,9 @@ class _Members:
 
     def fit_split(self, lab: np.ndarray):
         """:meth:`fit` of the members in ``lab`` and of the others (their moments are the
-        row's less the first group's)."""
+        row's less the first group's: exact for an empty group, but a group of one or two
+        members gets its normal from rounding rather than the convention; such a row
+        fails the MIN_FACE gate unless the group grows)."""
         mom = self.moments(lab.astype(float))
         return self.fit(mom=mom), self.fit(mom=self.all - mom)
 

@@ -53,7 +53,9 @@ def test_las_and_laz_round_trip_through_mrpca_denoise(rel, tmp_path, results, ca
     # docs/algorithm.md): one of its two pairs, whichever this file reads as
     assert (res.params.similarity, res.params.normal_source) in (("curved", "own"),
                                                                  ("angle", "best"))
-    assert res.params.crease_k == 0  # K = 6 is too few points for two planes
+    # the crease step's fits: 2K, raised to its floor of 16 (mrpca.core.crease), on
+    # flat-face clouds; 0 on curved ones
+    assert res.params.crease_k == (16 if res.params.normal_source == "best" else 0)
     assert res.params.replace(boundary_blur="auto", curvature_sigma="auto", sigma_theta="auto",
                               similarity="auto", normal_source="auto", crease_k="auto") == \
         Params(k=6, iterations=1, rpca_iters=5)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from mrpca.core import Params, crease, denoise, metrics, synthetic
+from mrpca.core import mrpca as mrpca_module
 from mrpca.core.crease import crease_models, crease_project
 
 BEND = np.radians(30.0)  # two planes at 150 degrees
@@ -92,6 +93,18 @@ def test_the_default_sharpens_a_crease_and_costs_the_faces_nothing():
     assert metrics.rmse(d_on[near]) <= 0.6 * metrics.rmse(d_off[near])
     assert metrics.rmse(d_on) <= metrics.rmse(d_off)
     assert metrics.rmse(d_on[~near]) <= 1.01 * metrics.rmse(d_off[~near])
+
+
+@pytest.mark.parametrize("crease_k", [16, 40])  # within K (its prefix) and wider (a query)
+def test_the_step_gives_the_same_bits_whatever_its_pieces(monkeypatch, crease_k):
+    """The fits run in pieces of CREASE_CHUNK members; each row's fit is its own."""
+    pts = synthetic.two_planes(3000, 150.0, noise=0.005, seed=2).points
+    params = Params(k=20, iterations=3, crease_k=crease_k)
+    whole = denoise(pts, params)
+    assert not np.array_equal(whole.positions, denoise(pts, params.replace(crease_k=0))
+                              .positions), "the step moved nothing here"
+    monkeypatch.setattr(mrpca_module, "CREASE_CHUNK", 7 * crease_k)
+    np.testing.assert_array_equal(denoise(pts, params).positions, whole.positions)
 
 
 def test_curved_clouds_and_the_faithful_preset_do_without_it():
