@@ -106,12 +106,11 @@ class _Members:
         """The weighted sums of each row's members' F: (M, 10)."""
         return np.matmul(self.F, w[:, :, None])[..., 0]
 
-    def fit(self, w: np.ndarray | None = None, mom: np.ndarray | None = None):
-        """Weighted least-squares planes of each row (weights ``w``, or their moments
-        ``mom``): centroid, unit normal, RMS residual. The normal is the RPCA solver's
-        PCA frame of the weighted scatter, with its convention for degenerate members
-        (collinear or identical points)."""
-        mom = self.moments(w) if mom is None else mom
+    def fit(self, mom: np.ndarray):
+        """Weighted least-squares planes of each row from its weighted :meth:`moments`:
+        centroid, unit normal, RMS residual. The normal is the RPCA solver's PCA frame of
+        the weighted scatter, with its convention for degenerate members (collinear or
+        identical points)."""
         sw = np.maximum(mom[:, 0], 1e-300)
         mean = mom[:, 1:4] / sw[:, None]
         C = np.empty((len(mom), 3, 3))
@@ -127,7 +126,7 @@ class _Members:
         members gets its normal from rounding rather than the convention; such a row
         fails the MIN_FACE gate unless the group grows)."""
         mom = self.moments(lab.astype(float))
-        return self.fit(mom=mom), self.fit(mom=self.all - mom)
+        return self.fit(mom), self.fit(self.all - mom)
 
     def dists(self, ca: np.ndarray, na: np.ndarray, cb: np.ndarray, nb: np.ndarray):
         """Each member's distances to its row's two planes (through ``c``, normal ``n``)."""
@@ -188,14 +187,14 @@ def crease_models(X: np.ndarray, normals: np.ndarray, centre_normal: np.ndarray
             cut = np.sort(np.where(member, off, -np.inf), axis=1)
             idx = np.clip(k - member.sum(1) + (member.sum(1) * BAND_SHARE).astype(int), 0, k - 1)
             w = member & (off > cut[np.arange(len(off)), idx][:, None])
-            c2, n2, _ = mem.fit(w.astype(float))
+            c2, n2, _ = mem.fit(mem.moments(w.astype(float)))
             keep = (w.sum(1) >= MIN_FACE)[:, None]  # too few beyond the band: it stays
             planes.append((np.where(keep, c2, c), np.where(keep, n2, n)))
         (ca, na), (cb, nb) = planes
         lab = mem.nearer_a(ca, na, cb, nb)
     count = lab.sum(1)
     share = count / k
-    _, _, r1 = mem.fit(mom=mem.all)
+    _, _, r1 = mem.fit(mem.all)
     r2 = np.sqrt((np.minimum(*mem.dists(ca, na, cb, nb)) ** 2).mean(1))
     sep = np.degrees(np.arccos(np.clip(np.abs((na * nb).sum(1)), 0.0, 1.0)))
     l0, d, has_line = _line(ca, na, cb, nb)
