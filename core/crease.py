@@ -12,7 +12,8 @@ neighbourhood spans two faces:
    normals more than :data:`CANDIDATE_DEG` off its own.
 2. Two planes by alternating fits (Lloyd): members split by which of two normals (the
    centre's and the member normal furthest from it) theirs is nearer, each group's
-   least-squares plane fitted, members reassigned to the plane they are nearer; then
+   least-squares plane fitted (a group left with under three members keeps its plane),
+   members reassigned to the plane they are nearer; then
    each plane fitted again without the half of its members nearest the line where the
    planes meet (the rounded band, which tilts the fit).
 3. Gates (otherwise the point is left as the iteration put it): the planes at least
@@ -103,8 +104,11 @@ class _Members:
         self.all = self.moments(np.ones(x.shape))
 
     def moments(self, w: np.ndarray) -> np.ndarray:
-        """The weighted sums of each row's members' F: (M, 10)."""
-        return np.matmul(self.F, w[:, :, None])[..., 0]
+        """The weighted sums of each row's members' F: (M, 10) for weights (M, k), (M, 10,
+        G) for G sets of them (M, k, G)."""
+        if w.ndim == 2:
+            return np.matmul(self.F, w[:, :, None])[..., 0]
+        return np.matmul(self.F, w)
 
     def fit(self, mom: np.ndarray):
         """Weighted least-squares planes of each row from its weighted :meth:`moments`:
@@ -120,13 +124,17 @@ class _Members:
         r2 = np.maximum(np.einsum("mi,mij,mj->m", n, C, n), 0.0) / sw
         return self.o + mean, n, np.sqrt(r2)
 
-    def fit_split(self, lab: np.ndarray):
-        """:meth:`fit` of the members in ``lab`` and of the others (their moments are the
-        row's less the first group's: exact for an empty group, but a group of one or two
-        members gets its normal from rounding rather than the convention; such a row
-        fails the MIN_FACE gate unless the group grows)."""
-        mom = self.moments(lab.astype(float))
-        return self.fit(mom), self.fit(self.all - mom)
+    def fit_groups(self, lab: np.ndarray, a, b):
+        """The planes (centroid, normal) of the members in ``lab`` and of the others, each
+        group's moments summed from its own members; a group of fewer than three members
+        has no plane and keeps its previous one, ``a`` or ``b``."""
+        mom = self.moments(np.stack([lab, ~lab], axis=2).astype(float))
+        planes = []
+        for g, (c0, n0) in enumerate((a, b)):
+            c, n, _ = self.fit(mom[..., g])
+            few = (mom[:, 0, g] < 3)[:, None]
+            planes.append((np.where(few, c0, c), np.where(few, n0, n)))
+        return planes
 
     def dists(self, ca: np.ndarray, na: np.ndarray, cb: np.ndarray, nb: np.ndarray):
         """Each member's distances to its row's two planes (through ``c``, normal ``n``)."""
@@ -173,8 +181,11 @@ def crease_models(X: np.ndarray, normals: np.ndarray, centre_normal: np.ndarray
     nb = Nm[np.arange(len(rows)), np.argmin(cos, axis=1)]
     lab = np.abs(np.einsum("mkj,mj->mk", Nm, na)) >= np.abs(np.einsum("mkj,mj->mk", Nm, nb))
     mem = _Members(X)
+    # before the first fit: both planes through the members' centroid, with the seeds'
+    # normals (what a group too small for a plane keeps)
+    ca = cb = mem.o + mem.all[:, 1:4] / k
     for _ in range(LLOYD_ITERATIONS):
-        (ca, na, _), (cb, nb, _) = mem.fit_split(lab)
+        (ca, na), (cb, nb) = mem.fit_groups(lab, (ca, na), (cb, nb))
         lab = mem.nearer_a(ca, na, cb, nb)
     for _ in range(BAND_REFITS):
         l0, d, _ = _line(ca, na, cb, nb)

@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from .accumulate import Accumulator
+from .crease import MIN_MEMBERS as CREASE_MIN_MEMBERS
 from .crease import auto_crease_k, crease_models, crease_project
 from .curvature import curvature_shift, curvature_vectors
 from .errors import InvalidInput
@@ -411,6 +412,8 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     # target's crease_k nearest (mrpca.core.crease)
     crease_k = min(params.crease_k, m) if (iteration == params.iterations
                                            and prev_normals is not None) else 0
+    if crease_k < CREASE_MIN_MEMBERS:
+        crease_k = 0  # too few members for the step (nor a query wider than K for it)
     index = KnnIndex(current, ids=ids, workers=workers)
 
     best_normals = params.normal_source in ("best", "own")

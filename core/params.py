@@ -156,7 +156,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "of their blend, which rounds the crease; not at corners, where a third face "
               "shows, nor on smooth bends, whose normals spread instead of jumping; 'auto' "
               "is 2K (at least 16) where the normals say the cloud is made of flat faces "
-              "(as for K), else 0; 0 turns it off",
+              "(as for K), else 0; 0, or any value under 16, turns it off",
               minimum=0, auto=True),
     ParamSpec("engine", "", str, "auto", "RPCA kernel: 'numba' (compiled), 'numpy' (batched "
               "arrays) or 'auto' (numba when installed)", choices=("auto", "numba", "numpy")),

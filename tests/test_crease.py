@@ -113,3 +113,40 @@ def test_curved_clouds_and_the_faithful_preset_do_without_it():
     roof = synthetic.two_planes(3000, 150.0, noise=0.01, seed=0).points
     assert denoise(roof, Params.faithful(iterations=1)).params.crease_k == 0
     assert denoise(roof, Params(iterations=1)).params.crease_k > 0
+
+
+def test_a_face_of_one_or_two_members_keeps_the_plane_it_had():
+    """Two points make no plane: a group the alternating fits leave that small keeps its
+    previous plane rather than a normal made of rounding."""
+    X, N = _roof()
+    mem = crease._Members(X[None])
+    lab = (X[:, 0] > 0)[None]
+    lab[0, np.flatnonzero(~lab[0])[2:]] = True  # all but two members on the first face
+    before = (np.array([[0.0, 0.0, 0.0]]), np.array([[0.0, 0.0, 1.0]]))
+    (ca, na), (cb, nb) = mem.fit_groups(lab, before, before)
+    np.testing.assert_array_equal(cb, before[0])
+    np.testing.assert_array_equal(nb, before[1])
+    # the first group's plane is its own least-squares plane
+    c, n, _ = mem.fit(mem.moments(lab.astype(float)))
+    np.testing.assert_allclose(np.abs((na * n).sum()), 1.0, atol=1e-12)
+    np.testing.assert_allclose(ca, c, atol=1e-12)
+
+
+def test_a_crease_k_under_the_floor_turns_the_step_off():
+    """The step needs MIN_MEMBERS members: a smaller crease_k, even one above K, leaves the
+    points where the iteration put them and asks for no query (nor halo) beyond K."""
+    from mrpca.core.mrpca import CloudFrame, iterate
+
+    pts = synthetic.two_planes(2000, 150.0, noise=0.005, seed=1).points
+    frame = CloudFrame.of(pts, Params(k=10))
+    local = pts - pts.mean(axis=0)
+    first = iterate(local, local, None, frame.lam, frame.resolve(Params(k=10, crease_k=0)),
+                    iteration=1)
+    runs = {}
+    for kc in (0, crease.MIN_MEMBERS - 1):
+        params = frame.resolve(Params(k=10, iterations=2, crease_k=kc))
+        runs[kc] = iterate(first.positions, local, first.normals, frame.lam, params,
+                           iteration=2)
+    small = runs[crease.MIN_MEMBERS - 1]
+    assert small.crease_radius is None
+    np.testing.assert_array_equal(small.positions, runs[0].positions)

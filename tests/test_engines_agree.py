@@ -86,11 +86,12 @@ def test_default_steps_agree(shape):
         assert np.abs(a.positions - b.positions).max() <= 1e-12 * d
     # The crease step decides per point (a candidate, a gate passed, a member on one face
     # or the other): the engines' rounding can tip a decision that sits on its threshold,
-    # which moves that point by a fraction of the noise (measured: 10 of the cube's 3000
-    # points, by at most 0.24 sigma; none of the roof's); every other point agrees as above.
+    # which would move that point by a fraction of the noise (measured: none of the
+    # cube's 3000 points; 10, by up to 0.22 sigma, while a face the fits left with one or
+    # two members took a normal made of rounding); every other point agrees as above.
     a, b = _both_engines(pts)
     gap = np.linalg.norm(a.positions - b.positions, axis=1)
-    assert (gap > 1e-12 * d).mean() <= 0.01, (gap > 1e-12 * d).sum()
+    assert (gap > 1e-12 * d).mean() <= 0.001, (gap > 1e-12 * d).sum()
     assert gap.max() <= 0.005 * d
 
 

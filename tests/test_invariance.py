@@ -45,10 +45,10 @@ def test_default_result_moves_with_a_rotated_and_translated_cloud():
 
 def test_the_crease_step_tips_on_rounding_for_few_points_by_little():
     """The crease step decides per point (a candidate, a gate, a member's face): on the
-    moved cloud's 1e-10 rounding some of those decisions tip. Measured on this roof: 10
-    of 3000 points at K 20 (crease_k 40), none at the automatic K 78 (with fits of K/2:
-    26 and 10), by at most 0.26 sigma (0.0026 d_bb); every other point follows the motion
-    to 1e-8."""
+    moved cloud's 1e-10 rounding such a decision can tip. Measured on this roof: none of
+    the 3000 points at K 20 (crease_k 40) nor at the automatic K 78; 10 at K 20, by up
+    to 0.26 sigma, while a face the alternating fits left with one or two members took a
+    normal made of rounding (it now keeps its plane). The bounds leave room for a tie."""
     pts = _cloud()
     params = Params(k=20, iterations=3)
     here = denoise(pts, params)
@@ -56,7 +56,7 @@ def test_the_crease_step_tips_on_rounding_for_few_points_by_little():
     assert here.params.crease_k > 0
     gap = np.linalg.norm(moved.positions - (here.positions @ ROTATION.T + SHIFT), axis=1)
     gap /= bbox_diagonal(pts)
-    assert (gap > 1e-8).mean() <= 0.02, (gap > 1e-8).sum()
+    assert (gap > 1e-8).mean() <= 0.001, (gap > 1e-8).sum()
     assert gap.max() <= 0.005
 
 
