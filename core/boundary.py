@@ -92,14 +92,18 @@ def _log_phi(x: np.ndarray) -> np.ndarray:
 @functools.cache
 def log_z_table() -> np.ndarray:
     """log Z(e, sigma) = log int_{-1}^{1} sqrt(1 - s^2) Phi((e - s) / sigma) ds, on the
-    (FINE + 1, len(_SIG)) grid; midpoint rule on 2000 cells. Made on first use (a few
-    seconds), not at import: every command of the CLI imports this module."""
+    (FINE + 1, len(_SIG)) grid; midpoint rule on 2000 cells. Made on first use (about a
+    second), not at import: every command of the CLI imports this module."""
     cells = 2000
     s = -1.0 + (np.arange(cells) + 0.5) * (2.0 / cells)
     chord = np.sqrt(1.0 - s * s) * (2.0 / cells)
+    # e - s takes a few thousand distinct values on the two grids: Phi is evaluated once
+    # per value and sigma, and gathered (the same bits as on the whole (e, s) grid)
+    diff, where = np.unique(_E[:, None] - s[None, :], return_inverse=True)
+    where = where.reshape(len(_E), cells)
     out = np.empty((len(_E), len(_SIG)))
     for j, sig in enumerate(_SIG):
-        z = np.exp(_log_phi((_E[:, None] - s[None, :]) / sig))
+        z = np.exp(_log_phi(diff / sig))[where]
         out[:, j] = np.log((z * chord).sum(-1))
     return out
 

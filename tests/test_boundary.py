@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from mrpca.core import Params, denoise, synthetic
+from mrpca.core import Params, boundary, denoise, synthetic
 from mrpca.core.boundary import boundary_shift
 from mrpca.core.rpca import numba_available
 
@@ -160,3 +160,24 @@ def test_the_faithful_preset_has_no_boundary_step():
     assert Params.faithful().boundary_blur == 0.0
     assert Params.table1("fandisk").boundary_blur == 0.0
     assert Params().boundary_blur == "auto"
+
+
+def test_the_likelihood_table_is_the_integral_it_names():
+    """log Z(e, sigma) = log int_{-1}^{1} sqrt(1 - s^2) Phi((e - s) / sigma) ds, tabulated
+    once per process from Phi at the distinct values of e - s: the same bits as the
+    midpoint rule over the whole (e, s) grid (checked on three columns), and the integral
+    itself to the rule's accuracy (the square root at the ends limits it to about 1e-5)."""
+    from scipy import integrate, special
+
+    table = boundary.log_z_table()
+    cells = 2000
+    s = -1.0 + (np.arange(cells) + 0.5) * (2.0 / cells)
+    chord = np.sqrt(1.0 - s * s) * (2.0 / cells)
+    for j in (0, 35, len(boundary._SIG) - 1):
+        z = np.exp(boundary._log_phi((boundary._E[:, None] - s[None, :]) / boundary._SIG[j]))
+        np.testing.assert_array_equal(table[:, j], np.log((z * chord).sum(-1)))
+    for i, j in ((250, 35), (500, 50), (900, 10)):
+        e, sig = boundary._E[i], boundary._SIG[j]
+        exact, _ = integrate.quad(lambda t, e=e, sig=sig: np.sqrt(1 - t * t)
+                                  * special.ndtr((e - t) / sig), -1, 1, points=[e], limit=200)
+        assert table[i, j] == pytest.approx(np.log(exact), abs=5e-5)  # measured: 2e-6-9e-6

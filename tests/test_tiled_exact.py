@@ -132,12 +132,13 @@ def test_curved_surfaces_get_the_same_weights_in_tiles(client):
 def test_crease_fits_wider_than_k_widen_the_last_halo(client):
     """The crease step's fits may reach past the K nearest (crease_k > K): their balls
     count in the halo check too. Here they hold 20 times K's points, about 4.5 times as
-    wide, past what the K balls ask of the halo; without counting them 94 points near
-    the tiles' faces came out up to 2e-3 d_bb off the untiled result."""
-    pts = synthetic.two_planes(20_000, 150.0, noise=0.005, seed=1).points
-    params = Params(k=50, iterations=3, crease_k=1000)
+    wide, past what the K balls ask of the halo; without counting them 49 points near
+    the tiles' faces came out up to 8e-4 d_bb off the untiled result (with two
+    iterations instead of three, none: the step then moves no point the halo misses)."""
+    pts = synthetic.two_planes(8_000, 150.0, noise=0.005, seed=1).points
+    params = Params(k=30, iterations=3, crease_k=600)
     ref = denoise(pts, params)
-    got = denoise_tiled(pts, params, client, tile_points=2_500, split="2d")
-    assert got.params.crease_k == 1000 and got.tiles >= 8
+    got = denoise_tiled(pts, params, client, tile_points=1_000, split="2d")
+    assert got.params.crease_k == 600 and got.tiles >= 8
     assert got.reruns >= 1
     assert_same_result(got, ref, pts)
