@@ -33,10 +33,11 @@ neighbourhood spans two faces:
 
 The fits use the previous iteration's positions and normals, the ones this iteration
 solves with, of the point's ``crease_k`` nearest: within its own K-neighbourhood where
-``crease_k`` <= K, else from a query of their own, whose balls the tiled run's halo
-check counts too (:mod:`mrpca.worker.halo`), so the tiled result stays equal to the
-untiled one. Measured over the 38 flat-face rows of the accuracy table, and the rest
-left alone, in docs/benchmarks/README.md (item "Creases rounded to a fillet").
+``crease_k`` <= K, else from a wider query that also gives the K-neighbourhoods (its
+first K members), whose balls the tiled run's halo check counts too
+(:mod:`mrpca.worker.halo`), so the tiled result stays equal to the untiled one.
+Measured over the 38 flat-face rows of the accuracy table, and the rest left alone, in
+docs/benchmarks/README.md (item "Creases rounded to a fillet").
 """
 
 from __future__ import annotations

@@ -34,10 +34,14 @@ class Neighbourhoods:
         indices into the indexed points; ``idx[:, 0]`` is the query point itself.
     radius : (Q,) float64
         distance from the query point to its farthest (K-th) member.
+    inner_radius : (Q,) float64 or None
+        with ``KnnIndex.query(..., inner=J)``: the distance to the J-th member, so that
+        ``idx[:, :J]`` and ``inner_radius`` are the J-neighbourhoods, bit for bit.
     """
 
     idx: np.ndarray
     radius: np.ndarray
+    inner_radius: np.ndarray | None = None
 
 
 def _sq_dist(points: np.ndarray, centre_idx: np.ndarray, cand: np.ndarray) -> np.ndarray:
@@ -82,8 +86,13 @@ class KnnIndex:
         self.compiled = numba_available()
         self.tree = cKDTree(self.points, leafsize=16, balanced_tree=False, compact_nodes=False)
 
-    def query(self, k: int, centres: np.ndarray | None = None) -> Neighbourhoods:
-        """K-neighbourhoods of the points ``centres`` (indices; default all)."""
+    def query(self, k: int, centres: np.ndarray | None = None,
+              inner: int | None = None) -> Neighbourhoods:
+        """K-neighbourhoods of the points ``centres`` (indices; default all). With
+        ``inner`` (J <= K) the J-neighbourhoods come with them: the members are ordered
+        by (squared distance, id), a total order, so the first J of the K nearest are the
+        J nearest, and ``inner_radius`` is the J-th member's distance in the same
+        arithmetic as a J query's ``radius``."""
         if centres is None:
             centres = np.arange(self.n)
         centres = np.asarray(centres, dtype=np.intp)
@@ -92,6 +101,9 @@ class KnnIndex:
         q = len(centres)
         idx = np.empty((q, k), dtype=np.intp)
         radius = np.empty(q, dtype=np.float64)
+        if inner is not None and not 1 <= inner <= k:
+            raise ValueError(f"inner={inner} must lie in 1..k={k}")
+        inner_radius = None if inner is None else np.empty(q, dtype=np.float64)
         todo = np.arange(q)
         kk = min(k + 1, self.n)
         while len(todo):
@@ -110,6 +122,8 @@ class KnnIndex:
             rows = todo[ok]
             idx[rows] = cand[ok, :k]
             radius[rows] = np.sqrt(np.maximum(d2[ok, k - 1], 0.0))
+            if inner is not None:
+                inner_radius[rows] = np.sqrt(np.maximum(d2[ok, inner - 1], 0.0))
             todo = todo[~ok]
             kk = min(2 * kk, self.n)
-        return Neighbourhoods(idx=idx, radius=radius)
+        return Neighbourhoods(idx=idx, radius=radius, inner_radius=inner_radius)

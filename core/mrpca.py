@@ -33,7 +33,7 @@ from .crease import MIN_MEMBERS as CREASE_MIN_MEMBERS
 from .crease import auto_crease_k, crease_models, crease_project
 from .curvature import curvature_shift, curvature_vectors
 from .errors import InvalidInput
-from .knn import KnnIndex
+from .knn import KnnIndex, Neighbourhoods
 from .noise import (
     NoiseEstimate,
     auto_iterations,
@@ -397,7 +397,6 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
                          "resolve the parameters with CloudFrame.resolve first")
     if targets is None:
         targets = np.arange(m)
-    chunk = chunk or max(256, 1_500_000 // k)
     # the open-boundary step reads the input's noise, so it runs in the first
     # BOUNDARY_ITERATIONS only: on points it has already moved it would read a sharper
     # boundary as a blurred one further in, and erode it iteration by iteration
@@ -414,6 +413,11 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
                                            and prev_normals is not None) else 0
     if crease_k < CREASE_MIN_MEMBERS:
         crease_k = 0  # too few members for the step (nor a query wider than K for it)
+    # fits wider than the K nearest need their own query (and a halo that holds it): the
+    # targets' crease_k nearest, whose first K are their K-neighbourhoods bit for bit
+    # (mrpca.core.knn orders by a total order), so it replaces their K query
+    wide = crease_k > k
+    chunk = chunk or max(256, 1_500_000 // (crease_k if wide else k))
     index = KnnIndex(current, ids=ids, workers=workers)
 
     best_normals = params.normal_source in ("best", "own")
@@ -434,19 +438,28 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     if crease_k:
         target_row = np.full(m, -1, dtype=np.intp)
         target_row[np.asarray(targets)] = np.arange(len(targets))
-        # fits wider than the K nearest need their own query (and a halo that holds it)
-        crease_radius = np.full(len(targets), np.nan) if crease_k > k else None
+        crease_radius = np.full(len(targets), np.nan) if wide else None
     centres = np.arange(m) if candidates is None else np.asarray(candidates, dtype=np.intp)
     if len(centres) > 1 and not (np.diff(centres) > 0).all():
         raise ValueError("iterate(): candidates must be ascending indices")
     for start in range(0, len(centres), chunk):
         cand = centres[start:start + chunk]
-        nbh = index.query(k, cand)
+        if wide:
+            own = target_row[cand] >= 0
+            far = index.query(crease_k, cand[own], inner=k)
+            in_far = np.cumsum(own) - 1  # a target's row of far
+            nbh = Neighbourhoods(np.empty((len(cand), k), np.intp), np.empty(len(cand)))
+            nbh.idx[own], nbh.radius[own] = far.idx[:, :k], far.inner_radius
+            if not own.all():
+                rest = index.query(k, cand[~own])
+                nbh.idx[~own], nbh.radius[~own] = rest.idx, rest.radius
+        else:
+            nbh = index.query(k, cand)
         radius[cand] = nbh.radius
-        c, idx = cand, nbh.idx
+        c, idx, at = cand, nbh.idx, np.arange(len(cand))
         if centre_filter is not None:
             keep = np.asarray(centre_filter(cand, nbh.radius), dtype=bool)
-            c, idx = cand[keep], idx[keep]
+            c, idx, at = cand[keep], idx[keep], at[keep]
         if not len(c):
             continue
         solved += len(c)
@@ -470,12 +483,11 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             # in pieces of CREASE_CHUNK members: the fits hold a few (rows, Kc, 3) arrays
             step = max(1, CREASE_CHUNK // crease_k)
             for rows in (mine[i:i + step] for i in range(0, len(mine), step)):
-                if crease_radius is None:
-                    near = idx[rows, :crease_k]
+                if wide:
+                    near = far.idx[in_far[at[rows]]]
+                    crease_radius[target_row[c[rows]]] = far.radius[in_far[at[rows]]]
                 else:
-                    wide = index.query(crease_k, c[rows])
-                    near = wide.idx
-                    crease_radius[target_row[c[rows]]] = wide.radius
+                    near = idx[rows, :crease_k]
                 models = crease_models(current[near], prev_normals[near],
                                        prev_normals[c[rows]])
                 creased.append((target_row[c[rows]][models.rows], models))

@@ -79,3 +79,19 @@ def test_subset_with_global_ids_gives_the_whole_cloud_neighbourhoods_inside(shuf
     assert (got[~deep] != whole[ids[~deep]]).any()
     # and they are still the brute-force order within the subset, by global id
     np.testing.assert_array_equal(got, ids[brute_force_knn(pts[ids], K, ids=ids)])
+
+
+@pytest.mark.parametrize("cloud", CLOUDS)
+def test_a_wide_query_carries_the_narrow_neighbourhoods_bit_for_bit(cloud):
+    """The last iteration's crease fits ask for the 2K nearest and take their first K as
+    the K-neighbourhoods instead of a second query: that prefix and its inner radius must
+    be the K query's own, ties and duplicates included."""
+    pts = CLOUDS[cloud]()
+    index = KnnIndex(pts)
+    centres = np.arange(0, len(pts), 3)
+    narrow, wide = index.query(K, centres), index.query(3 * K, centres, inner=K)
+    np.testing.assert_array_equal(wide.idx[:, :K], narrow.idx)
+    assert wide.inner_radius.tobytes() == narrow.radius.tobytes()
+    assert (wide.radius >= wide.inner_radius).all()
+    with pytest.raises(ValueError, match="inner"):
+        index.query(K, centres, inner=K + 1)
