@@ -417,7 +417,8 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     # targets' crease_k nearest, whose first K are their K-neighbourhoods bit for bit
     # (mrpca.core.knn orders by a total order), so it replaces their K query
     wide = crease_k > k
-    chunk = chunk or max(256, 1_500_000 // (crease_k if wide else k))
+    # about 1.5M members per chunk (fewer than 256 rows only for a very wide crease_k)
+    chunk = chunk or (max(1, 1_500_000 // crease_k) if wide else max(256, 1_500_000 // k))
     index = KnnIndex(current, ids=ids, workers=workers)
 
     best_normals = params.normal_source in ("best", "own")
