@@ -73,7 +73,8 @@ class KnnIndex:
     points : (M, 3) float64
         positions to index (and to query).
     ids : (M,) int64, optional
-        global point ids used to break distance ties; default ``arange(M)``.
+        unique global point ids used to break distance ties (what makes the order a
+        total one); default ``arange(M)``.
     workers : int
         threads for the tree queries (scipy's ``workers``; -1 = all cores).
     """

@@ -417,8 +417,11 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     # targets' crease_k nearest, whose first K are their K-neighbourhoods bit for bit
     # (mrpca.core.knn orders by a total order), so it replaces their K query
     wide = crease_k > k
-    # about 1.5M members per chunk (fewer than 256 rows only for a very wide crease_k)
-    chunk = chunk or (max(1, 1_500_000 // crease_k) if wide else max(256, 1_500_000 // k))
+    # about 1.5M members per chunk (fewer than 256 rows only for a very wide crease_k;
+    # a caller's chunk too is held to that in the wide query)
+    chunk = chunk or max(256, 1_500_000 // k)
+    if wide:
+        chunk = min(chunk, max(1, 1_500_000 // crease_k))
     index = KnnIndex(current, ids=ids, workers=workers)
 
     best_normals = params.normal_source in ("best", "own")
@@ -492,6 +495,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
                 models = crease_models(current[near], prev_normals[near],
                                        prev_normals[c[rows]])
                 creased.append((target_row[c[rows]][models.rows], models))
+            far = None  # the wide query's members, before the next chunk's
         normals[c] = res.normal
         if res.shift is not None:
             shift[c] = res.shift

@@ -97,7 +97,9 @@ def test_the_default_sharpens_a_crease_and_costs_the_faces_nothing():
 
 @pytest.mark.parametrize("crease_k", [16, 40])  # within K (its prefix) and wider (a query)
 def test_the_step_gives_the_same_bits_whatever_its_pieces(monkeypatch, crease_k):
-    """The fits run in pieces of CREASE_CHUNK members; each row's fit is its own."""
+    """The fits run in pieces of CREASE_CHUNK members, and the wide query (crease_k > K,
+    whose first K members are the K-neighbourhoods) in the iteration's chunks of rows;
+    each row's neighbours and fit are its own, however the rows are cut."""
     pts = synthetic.two_planes(3000, 150.0, noise=0.005, seed=2).points
     params = Params(k=20, iterations=3, crease_k=crease_k)
     whole = denoise(pts, params)
@@ -105,6 +107,12 @@ def test_the_step_gives_the_same_bits_whatever_its_pieces(monkeypatch, crease_k)
                               .positions), "the step moved nothing here"
     monkeypatch.setattr(mrpca_module, "CREASE_CHUNK", 7 * crease_k)
     np.testing.assert_array_equal(denoise(pts, params).positions, whole.positions)
+    iterate = mrpca_module.iterate
+    monkeypatch.setattr(mrpca_module, "iterate",
+                        lambda *a, **kw: iterate(*a, **{**kw, "chunk": 37}))
+    cut = denoise(pts, params)
+    np.testing.assert_array_equal(cut.positions, whole.positions)
+    np.testing.assert_array_equal(cut.normals, whole.normals)
 
 
 def test_curved_clouds_and_the_faithful_preset_do_without_it():

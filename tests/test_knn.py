@@ -81,13 +81,15 @@ def test_subset_with_global_ids_gives_the_whole_cloud_neighbourhoods_inside(shuf
     np.testing.assert_array_equal(got, ids[brute_force_knn(pts[ids], K, ids=ids)])
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["numba-order", "numpy-order"])
 @pytest.mark.parametrize("cloud", CLOUDS)
-def test_a_wide_query_carries_the_narrow_neighbourhoods_bit_for_bit(cloud):
+def test_a_wide_query_carries_the_narrow_neighbourhoods_bit_for_bit(cloud, compiled):
     """The last iteration's crease fits ask for the 2K nearest and take their first K as
     the K-neighbourhoods instead of a second query: that prefix and its inner radius must
-    be the K query's own, ties and duplicates included."""
+    be the K query's own, ties and duplicates included, with either row ordering."""
     pts = CLOUDS[cloud]()
     index = KnnIndex(pts)
+    index.compiled = index.compiled and compiled
     centres = np.arange(0, len(pts), 3)
     narrow, wide = index.query(K, centres), index.query(3 * K, centres, inner=K)
     np.testing.assert_array_equal(wide.idx[:, :K], narrow.idx)
@@ -95,3 +97,7 @@ def test_a_wide_query_carries_the_narrow_neighbourhoods_bit_for_bit(cloud):
     assert (wide.radius >= wide.inner_radius).all()
     with pytest.raises(ValueError, match="inner"):
         index.query(K, centres, inner=K + 1)
+    # asked for every point (the tree's candidates are the whole cloud)
+    few = KnnIndex(pts[:40])
+    few.compiled = index.compiled
+    np.testing.assert_array_equal(few.query(40, inner=K).idx[:, :K], few.query(K).idx)
