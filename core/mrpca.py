@@ -488,8 +488,9 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             step = max(1, CREASE_CHUNK // crease_k)
             for rows in (mine[i:i + step] for i in range(0, len(mine), step)):
                 if wide:
-                    near = far.idx[in_far[at[rows]]]
-                    crease_radius[target_row[c[rows]]] = far.radius[in_far[at[rows]]]
+                    f = in_far[at[rows]]
+                    near = far.idx[f]
+                    crease_radius[target_row[c[rows]]] = far.radius[f]
                 else:
                     near = idx[rows, :crease_k]
                 models = crease_models(current[near], prev_normals[near],
