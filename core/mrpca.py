@@ -34,6 +34,7 @@ from .crease import auto_crease_k, crease_models, crease_project
 from .curvature import curvature_shift, curvature_vectors
 from .errors import InvalidInput
 from .knn import KnnIndex, Neighbourhoods
+from .moments import CloudMoments
 from .noise import (
     NoiseEstimate,
     auto_iterations,
@@ -243,7 +244,9 @@ class CloudFrame:
         ----------
         n, lower, upper : the point count and bounding box.
         sum_, sumsq : the sum of the coordinates and of their squared norms, taken
-            relative to the bounding-box centre.
+            relative to the bounding-box centre; exact sums
+            (:class:`mrpca.core.moments.CloudMoments`) give every split of the cloud
+            into chunks the same frame, bit for bit.
         sample : (S, 3) float64, optional
             the points whose global id is a multiple of ``noise.sample_stride(n)``, in id
             order and relative to the bounding-box centre; needed when
@@ -279,8 +282,9 @@ class CloudFrame:
         lower, upper = points.min(axis=0), points.max(axis=0)
         local = points - 0.5 * (lower + upper)
         sample = local[::sample_stride(len(points))] if cls.needs_sample(params) else None
-        return cls.from_moments(len(points), lower, upper, local.sum(axis=0),
-                                np.einsum("ij,ij->", local, local), params, sample=sample)
+        moments = CloudMoments().add(local)
+        return cls.from_moments(len(points), lower, upper, moments.sum_, moments.sumsq,
+                                params, sample=sample)
 
 
 #: the parameters whose 'auto' the cloud's noise estimate decides (CloudFrame.resolve)

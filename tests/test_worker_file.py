@@ -44,9 +44,9 @@ def test_denoised_file_keeps_every_attribute_and_equals_the_core(client, tmp_pat
     assert got.tiles >= 4 and got.split == "2d"
 
     cloud = read_cloud(src)
-    assert CloudFrame.of(cloud.points, params).k == got.params.k, \
-        "the streamed frame chose another K than the in-memory one"
-    ref = denoise(cloud.points, params, frame=got.frame)
+    assert CloudFrame.of(cloud.points, params) == got.frame, \
+        "the streamed frame differs from the in-memory one"
+    ref = denoise(cloud.points, params)
     ref_path = tmp_path / "core.laz"
     write_cloud(ref_path, cloud, ref.positions, normals=ref.normals,
                 outlier_score=ref.outlier_score)

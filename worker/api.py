@@ -232,8 +232,9 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     The input is streamed twice (bounds and a planning sample, then the tile shards) and
     the output written in the input's point order with only X/Y/Z changed (plus the
     optional normal and outlier-score dimensions); no process holds more than a tile
-    and its halo. The result equals :func:`mrpca.core.denoise` on the same points with
-    the same :class:`~mrpca.core.CloudFrame` (``result.frame``).
+    and its halo. The result equals :func:`mrpca.core.denoise` on the same points, bit
+    for bit: the streamed :class:`~mrpca.core.CloudFrame` (``result.frame``) is the
+    in-memory one, its sums exact (:mod:`mrpca.core.moments`).
 
     Parameters
     ----------

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from mrpca.core import CloudFrame
 from mrpca.core.errors import CorruptInput, InvalidInput
+from mrpca.core.moments import CloudMoments
 from mrpca.core.mrpca import check_point_count
 from mrpca.core.noise import sample_stride
 
@@ -234,8 +235,7 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     partial = run.root / "tiles.partial"
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir(parents=True)
-    total = np.zeros(3)
-    total_sq = 0.0
+    moments = CloudMoments()  # exact: the same bits as the in-memory CloudFrame.of
     counts = np.zeros(len(plan), dtype=np.int64)
     # the frame's noise subsample: ids that are multiples of the stride, in id order
     stride = sample_stride(n) if CloudFrame.needs_sample(params) else 0
@@ -245,8 +245,7 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
             raise CorruptInput(f"{src.name}: the file changed while it was being read")
         for start, xyz in r.iter_chunks(chunk):
             local = xyz - origin
-            total += local.sum(axis=0)
-            total_sq += float(np.einsum("ij,ij->", local, local))
+            moments.add(local)
             ids = np.arange(start, start + len(xyz), dtype=np.int64)
             if stride:
                 noise_sample.append(local[(-start) % stride::stride])
@@ -256,6 +255,6 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
         raise CorruptInput(f"{src.name}: the file changed while it was being read")
     shutil.rmtree(run.tiles_dir, ignore_errors=True)
     os.replace(partial, run.tiles_dir)
-    frame = CloudFrame.from_moments(n, lo, hi, total, total_sq, params,
+    frame = CloudFrame.from_moments(n, lo, hi, moments.sum_, moments.sumsq, params,
                                     sample=np.concatenate(noise_sample) if stride else None)
     return _finish(run, n, frame, plan, counts)
