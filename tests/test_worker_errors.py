@@ -4,7 +4,10 @@ before any work, never a traceback from deep inside a task or a half-written out
 from __future__ import annotations
 
 import re
+import socket
+import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -52,6 +55,63 @@ def test_unreachable_scheduler_is_reported_with_its_address(monkeypatch):
     with pytest.raises(ClusterUnavailable, match="tcp://127.0.0.1:9"):
         denoise_tiled(pts, PARAMS, scheduler="tcp://127.0.0.1:9", tile_points=500)
     assert time.monotonic() - t0 < 8, "MRPCA_CONNECT_TIMEOUT was not honoured"
+
+
+@pytest.fixture
+def silent_listener():
+    """A 127.0.0.1 port that accepts connections and never says a word (a scheduler
+    that hangs, or something else listening there)."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(8)
+    held = []
+    stop = threading.Event()
+
+    def accept():
+        server.settimeout(0.2)
+        while not stop.is_set():
+            try:
+                held.append(server.accept()[0])
+            except OSError:
+                continue
+
+    thread = threading.Thread(target=accept, daemon=True)
+    thread.start()
+    yield f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    stop.set()
+    thread.join()
+    for c in held:
+        c.close()
+    server.close()
+
+
+def test_a_scheduler_that_never_answers_is_given_up_on_in_time(monkeypatch, tmp_path,
+                                                               silent_listener):
+    monkeypatch.setenv("MRPCA_CONNECT_TIMEOUT", "1.5")
+    src = tmp_path / "cube.xyz"
+    np.savetxt(src, synthetic.cube(2_000, seed=0).points)
+    work = tmp_path / "work"
+    t0 = time.monotonic()
+    with pytest.raises(ClusterUnavailable, match="did not answer within 1.5 s"):
+        denoise_file(src, tmp_path / "out.xyz", PARAMS, scheduler=silent_listener,
+                     tile_points=500, work_dir=work)
+    assert time.monotonic() - t0 < 8, "the connection was not given up on"
+    assert not work.exists(), "the input was ingested before the scheduler was asked"
+
+
+@pytest.mark.parametrize("address, why", [
+    ("foo", "Invalid url scheme"),
+    ("tcp://127.0.0.1", "missing port number"),
+    ("http://127.0.0.1:8786", "unknown address scheme 'http'"),
+    ("inproc://x", "pass its client instead"),
+    ("", "must be a text such as tcp://host:8786"),
+])
+def test_a_malformed_scheduler_address_is_refused_at_once(address, why):
+    pts = synthetic.cube(2_000, seed=0).points
+    t0 = time.monotonic()
+    with pytest.raises(InvalidParameters, match=re.escape(why)):
+        denoise_tiled(pts, PARAMS, scheduler=address, tile_points=500)
+    assert time.monotonic() - t0 < 2
 
 
 @pytest.mark.parametrize("value", ["soon", "0", "-3", "nan"])
@@ -109,3 +169,54 @@ def test_check_input_names_a_file_it_cannot_read(tmp_path):
     cut.write_bytes(data[: len(data) // 2])
     with pytest.raises(CorruptInput, match="cut.laz.*truncated"):
         check_input(cut)
+
+
+def test_a_second_run_of_the_same_job_in_one_work_dir_is_refused(tmp_path):
+    from mrpca.worker import RunBusy
+    from mrpca.worker.api import open_run
+
+    with open_run(tmp_path / "work", "job") as (run, temporary):
+        assert not temporary
+        with pytest.raises(RunBusy, match="another run of the same input and parameters"):
+            with open_run(tmp_path / "work", "job"):
+                pass
+        with open_run(tmp_path / "work", "other"):  # another job: its own folder and lock
+            pass
+        run.remove()  # the first run's success removes its folder under the lock
+    with open_run(tmp_path / "work", "job") as (again, _):  # and the next one starts
+        assert again.root.is_dir()
+
+
+def test_a_work_dir_where_no_folder_can_be_made_is_refused(tmp_path):
+    # /proc/self is a folder that no one, root included, can make folders in
+    if not Path("/proc/self").is_dir():
+        pytest.skip("needs Linux's /proc")
+    with pytest.raises(InvalidParameters, match=r"^work_dir /proc/self/\w+: cannot make"):
+        denoise_tiled(synthetic.cube(2_000, seed=0).points, PARAMS, tile_points=500,
+                      work_dir="/proc/self")
+
+
+def test_a_work_dir_that_cannot_hold_folders_is_refused(tmp_path):
+    afile = tmp_path / "a-file"
+    afile.write_text("")
+    with pytest.raises(InvalidParameters, match=r"^work_dir .*a-file"):
+        denoise_tiled(synthetic.cube(2_000, seed=0).points, PARAMS, tile_points=500,
+                      work_dir=afile / "below")
+
+
+@pytest.mark.parametrize("name, why", [
+    ("no-such-folder/out.xyz", "no such folder"),
+    ("out.unknown", "unknown.*extension|not a supported|format"),
+])
+def test_denoise_file_checks_its_output_before_the_work(tmp_path, monkeypatch, name, why):
+    import mrpca.worker.api as api
+
+    src = tmp_path / "cube.xyz"
+    np.savetxt(src, synthetic.cube(2_000, seed=0).points)
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the job started before its output was checked")
+
+    monkeypatch.setattr(api, "tiled_job", no_work)
+    with pytest.raises(MRPCAError, match=why):
+        denoise_file(src, tmp_path / name, PARAMS, tile_points=500)

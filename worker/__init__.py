@@ -8,7 +8,7 @@ Public names::
     Bounds, Tile, TilePlan, plan_tiles   the tile planner and its box value type
     local_client                      a Client on a fresh local cluster (processes, 127.0.0.1)
     Cancelled, ClusterUnavailable,
-    WorkerLost                        errors of this layer (under mrpca.core.MRPCAError)
+    RunBusy, WorkerLost               errors of this layer (under mrpca.core.MRPCAError)
     DEFAULT_TILE_POINTS
 
 Needs the ``worker`` extra (``pip install 'mrpca[worker]'``) for runs of more than one
@@ -18,7 +18,7 @@ tile; a cloud of one tile runs in the calling process.
 from .api import DEFAULT_TILE_POINTS, FileResult, TiledResult, denoise_file, denoise_tiled
 from .bounds import Bounds
 from .cluster import local_client
-from .errors import Cancelled, ClusterUnavailable, WorkerLost
+from .errors import Cancelled, ClusterUnavailable, RunBusy, WorkerLost
 from .ingest import InputSummary, check_input
 from .tiling import Tile, TilePlan, plan_tiles
 
@@ -29,6 +29,7 @@ __all__ = [
     "DEFAULT_TILE_POINTS",
     "FileResult",
     "InputSummary",
+    "RunBusy",
     "Tile",
     "TilePlan",
     "TiledResult",

@@ -13,11 +13,17 @@ from pathlib import Path
 import numpy as np
 from mrpca.core import CloudFrame, DenoiseResult, IterationStats, Params
 from mrpca.core.errors import InvalidParameters
-from mrpca.core.io import make_folder
+from mrpca.core.io import check_output, make_folder
 from mrpca.core.mrpca import validate_points
 from mrpca.core.orient import orient_normals
 
-from .cluster import check_worker_count, check_workers, connect_timeout, runner_for
+from .cluster import (
+    check_worker_count,
+    check_workers,
+    connect_timeout,
+    probe_scheduler,
+    runner_for,
+)
 from .graph import Outcome, drive
 from .ingest import (
     Ingested,
@@ -64,13 +70,14 @@ class TiledResult(DenoiseResult):
 
 def check_options(tile_points, split, halo, workers, scheduler=None) -> None:
     """Validate the tiling options at the boundary (InvalidParameters names the bad one),
-    and MRPCA_CONNECT_TIMEOUT when a scheduler address is to be connected to, before any
-    input is read."""
+    and, when a scheduler address is to be connected to, MRPCA_CONNECT_TIMEOUT, the
+    address and that a scheduler answers there (ClusterUnavailable), before any input
+    is read."""
     check_tile_points(tile_points)
     check_split(split)
     check_worker_count(workers)
     if scheduler is not None:
-        connect_timeout()
+        probe_scheduler(scheduler, connect_timeout())
     if halo is not None and not (isinstance(halo, (int, float)) and halo > 0
                                  and np.isfinite(halo)):
         raise InvalidParameters(f"halo must be a finite number > 0 (a width in the cloud's units), "
@@ -81,16 +88,17 @@ def check_options(tile_points, split, halo, workers, scheduler=None) -> None:
 def open_run(work_dir, key: str) -> Iterator[tuple[RunDir, bool]]:
     """The run directory for ``key`` under ``work_dir`` (a fresh temporary folder when
     None); yields (run, temporary). A temporary one is removed on exit, a given one
-    only after success (so that a rerun resumes)."""
+    only after success (so that a rerun resumes); a given one is locked for the run
+    (:meth:`RunDir.locked`: RunBusy when another process runs the same job there)."""
     if work_dir is None:
         with tempfile.TemporaryDirectory(prefix="mrpca-") as tmp:
             run = RunDir(Path(tmp) / key)
             run.root.mkdir(parents=True)
             yield run, True
         return
-    run = RunDir(make_folder(work_dir, "work_dir") / key)
-    run.root.mkdir(parents=True, exist_ok=True)
-    yield run, False
+    run = RunDir(make_folder(make_folder(work_dir, "work_dir") / key, "work_dir"))
+    with run.locked():
+        yield run, False
 
 
 @contextlib.contextmanager
@@ -280,6 +288,7 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     _check_orient(orient, viewpoint, n_tiles_planned)
     if dst.exists() and dst.resolve() == src.resolve():
         raise InvalidParameters(f"the output {dst} is the input: choose another path")
+    check_output(dst, normals=normals, outlier_score=outlier_score)  # not after the work
     with tiled_job(file_identity(src),
                    lambda run: ingest_file(run, src, params, int(tile_points), split),
                    params, tile_points=tile_points, split=split, work_dir=work_dir,

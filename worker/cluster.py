@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import contextlib
 import logging
 import math
@@ -17,7 +19,7 @@ from .errors import ClusterUnavailable
 from .graph import DaskRunner, InlineRunner
 
 __all__ = ["runner_for", "local_client", "connect", "connect_timeout", "check_workers",
-           "check_worker_count"]
+           "check_worker_count", "check_scheduler_address", "probe_scheduler"]
 
 #: seconds to wait for a scheduler address to answer, unless MRPCA_CONNECT_TIMEOUT says
 CONNECT_TIMEOUT_S = 10.0
@@ -40,14 +42,74 @@ def connect_timeout() -> float:
     return value
 
 
+def check_scheduler_address(address) -> None:
+    """InvalidParameters unless ``address`` is a Dask address Dask can connect to
+    ("tcp://host:port", or another comm's scheme with what it needs)."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+    from distributed.comm.registry import get_backend
+
+    if not isinstance(address, str) or not address.strip():
+        raise InvalidParameters(f"the scheduler address must be a text such as "
+                                f"tcp://host:8786, got {address!r}")
+    try:
+        scheme, location = parse_address(address, strict=True)
+        get_backend(scheme)
+        if scheme == "inproc":
+            raise ValueError("an inproc address reaches a scheduler of this process "
+                             "only: pass its client instead")
+        if scheme in ("tcp", "tls"):
+            parse_host_port(location)
+    except ValueError as exc:
+        raise InvalidParameters(f"the scheduler address {address!r} is not one Dask can "
+                                f"connect to ({exc}); expected tcp://host:port") from None
+
+
+def probe_scheduler(address: str, timeout: float | None = None) -> None:
+    """Check that a Dask scheduler answers at ``address`` within ``timeout`` seconds
+    (:func:`connect_timeout` by default): a connection and one identity request, under
+    one deadline, since a listener that accepts and never answers holds a
+    ``distributed.Client`` far longer than its own timeout. ClusterUnavailable,
+    naming the address, otherwise."""
+    from distributed.comm import connect as comm_connect
+
+    check_scheduler_address(address)
+    timeout = connect_timeout() if timeout is None else timeout
+
+    async def ask():
+        comm = await comm_connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    def run():
+        return asyncio.run(asyncio.wait_for(ask(), timeout))
+
+    # a thread of its own: the caller may be running an event loop
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        try:
+            reply = pool.submit(run).result()
+        except (asyncio.TimeoutError, TimeoutError):
+            raise ClusterUnavailable(f"the Dask scheduler at {address} did not answer "
+                                     f"within {timeout:g} s (MRPCA_CONNECT_TIMEOUT)") from None
+        except Exception as exc:  # OSError, CommClosedError, a garbled reply
+            raise ClusterUnavailable(f"cannot reach the Dask scheduler at {address}: "
+                                     f"{exc}") from None
+    if not (isinstance(reply, dict) and reply.get("type") == "Scheduler"):
+        raise ClusterUnavailable(f"{address} answered, but not as a Dask scheduler")
+
+
 @contextlib.contextmanager
 def connect(address: str, *, set_as_default: bool = False):
     """A ``distributed.Client`` connected to the scheduler at ``address``, closed on exit;
-    ClusterUnavailable, naming the address, when it does not answer within
-    :func:`connect_timeout` seconds."""
+    InvalidParameters for an address Dask cannot use, ClusterUnavailable, naming the
+    address, when it does not answer within :func:`connect_timeout` seconds
+    (:func:`probe_scheduler` first)."""
     from distributed import Client
 
     timeout = connect_timeout()
+    probe_scheduler(address, timeout)
     try:
         c = Client(address, timeout=timeout, set_as_default=set_as_default)
     except (OSError, TimeoutError) as exc:

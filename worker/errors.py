@@ -6,6 +6,8 @@
     ├── Cancelled            the caller's cancel event was set; the work directory keeps
     │                        every finished tile-stage, so a rerun resumes
     ├── ClusterUnavailable   the Dask scheduler named by ``scheduler=`` cannot be reached
+    ├── RunBusy              another process is running the same job in the same
+    │                        ``work_dir`` (the two would remove each other's files)
     └── WorkerLost           a task's worker died on every try (out of memory?); the work
                              directory keeps every finished tile-stage
 """
@@ -14,7 +16,7 @@ from __future__ import annotations
 
 from mrpca.core.errors import MRPCAError
 
-__all__ = ["Cancelled", "ClusterUnavailable", "WorkerLost"]
+__all__ = ["Cancelled", "ClusterUnavailable", "RunBusy", "WorkerLost"]
 
 
 class Cancelled(MRPCAError):
@@ -27,6 +29,12 @@ class ClusterUnavailable(MRPCAError):
     """The Dask scheduler given by address cannot be reached, or has no workers."""
 
     exit_code = 6
+
+
+class RunBusy(MRPCAError):
+    """Another process holds the lock of this run's folder in the work directory."""
+
+    exit_code = 8
 
 
 class WorkerLost(MRPCAError):

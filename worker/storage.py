@@ -7,6 +7,7 @@ with the same inputs finds its own files again and a different run, or one by an
 version of mrpca, never does)::
 
     <work_dir>/<key>/
+        lock                            held (flock) while a run uses the folder
         manifest.json                   the plan and tile counts: ingest complete
         frame.pickle                    the whole cloud's CloudFrame
         tiles/t00007.bin                tile 7: ids and original positions (local frame),
@@ -22,11 +23,14 @@ Every file is written to a temporary name and renamed into place, so a reader se
 whole file or none; a stage output counts as present only once its summary exists (the
 summary is written last). Files are immutable: a stage rerun with a wider halo writes
 new names (the halo width is part of them), so a task killed and rerun by Dask, or a
-resumed run, can only ever find complete results of the same computation.
+resumed run, can only ever find complete results of the same computation. Two runs
+of the same key at once would remove each other's files: the second is refused
+(:class:`~mrpca.worker.errors.RunBusy`) while the first holds ``lock``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -37,6 +41,9 @@ import uuid
 from pathlib import Path
 
 import numpy as np
+from mrpca.core.errors import InvalidParameters
+
+from .errors import RunBusy
 
 __all__ = ["TILE_DTYPE", "OUT_DTYPE", "RunDir", "RowReader", "code_version", "run_key",
            "file_identity", "array_identity", "halo_key", "save_array", "save_raw", "append_raw",
@@ -304,6 +311,44 @@ class RunDir:
                 for f in ("out", "rim"):
                     (self.root / s[f]).unlink(missing_ok=True)
             p.unlink(missing_ok=True)
+
+    @contextlib.contextmanager
+    def locked(self):
+        """Hold this run's ``lock`` (an exclusive flock) for the block: RunBusy at once
+        when another process holds it, InvalidParameters when the folder cannot be
+        written. Where flock is missing (not POSIX) the block runs unlocked."""
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - POSIX everywhere mrpca is tested
+            yield
+            return
+        path = self.root / "lock"
+        while True:
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                raise InvalidParameters(f"work_dir {self.root}: cannot write there "
+                                        f"({exc.strerror or exc})") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise RunBusy(f"another run of the same input and parameters is using "
+                              f"{self.root}: wait for it to finish, or give another "
+                              f"work_dir") from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            # the folder went (a finished run removed it) between the open and the lock
+            os.close(fd)
+            self.root.mkdir(parents=True, exist_ok=True)
+        try:
+            yield
+        finally:
+            os.close(fd)  # releases the lock
 
     def remove(self) -> None:
         shutil.rmtree(self.root, ignore_errors=True)
