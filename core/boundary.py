@@ -31,7 +31,11 @@ that move to the centre's updated position, in its first iterations only):
    crease or the side of a thin part: the surface goes on there) or the columns on the
    plane reach less than ``INNER_REACH`` x R inward (a strip narrower than the disk, not
    a half disk: a thin part seen flat), a centre past the line (e < 0; the centre is at
-   s = 0) is moved by -e inward, onto it.
+   s = 0) is moved by -e inward, onto it, by at most ``MAX_OVERSHOOT`` sigmas.
+
+Only where the edge can be placed finer than the noise (``SPARSE_GAP``: on a cloud whose
+spacing is many noise widths the outermost point cannot be told from one that noise
+carried out, and the step is skipped).
 
 Each neighbourhood is handled on its own, from its own columns and the one cloud-wide
 sigma, so a tile that holds the same neighbourhoods gets the same bits as the whole cloud.
@@ -46,7 +50,8 @@ import functools
 import numpy as np
 from scipy.special import erfc
 
-__all__ = ["boundary_shift", "FOLD_FRACTION", "INNER_REACH", "MIN_OFFSET", "ON_PLANE"]
+__all__ = ["boundary_shift", "FOLD_FRACTION", "INNER_REACH", "MAX_OVERSHOOT", "MIN_OFFSET",
+           "ON_PLANE", "SPARSE_GAP"]
 
 #: centroid offset (over the disk radius R) from which a neighbourhood is a boundary
 #: candidate: a full disk of K uniform points has its centroid about 0.5 R / sqrt(K)
@@ -62,6 +67,17 @@ FOLD_FRACTION = 0.05
 #: the columns on the plane must reach this far inward (times R): a boundary of a half
 #: disk, not one side of a strip narrower than the disk (a thin part seen flat)
 INNER_REACH = 0.8
+#: the boundary is looked for only where it can be placed finer than the noise: the
+#: expected gap between a uniform half disk's edge and its nearest column along the
+#: normal of the edge, pi R / (2 count), at most this many sigmas. Clouds of the accuracy
+#: table are at 0.02-0.63 where the step moves a point (the PU-Net camel at 10K points
+#: and 1% the highest); a cloud whose spacing is many noise widths (a few hundred points,
+#: sparse lidar) cannot tell a point carried past its edge from its outermost point, and
+#: moved its rim points by up to 0.45 of the cloud's extent
+SPARSE_GAP = 1.0
+#: nor further than noise carries a point past the edge (this many sigmas; clouds of
+#: the table move at most 3.4)
+MAX_OVERSHOOT = 4.0
 #: boundary positions: a grid of FINE + 1 values over [-1, 1] x R, searched in stages:
 #: every STEPS[0]-th of them, then every STEPS[i]-th within one step of the stage
 #: before (11 values a stage; the last step is 0.008 R, a fraction of the noise at every
@@ -196,7 +212,10 @@ def boundary_shift(Y: np.ndarray, L: np.ndarray, normal: np.ndarray, sigma: floa
     gx, gy = x.sum(axis=1), y.sum(axis=1)
     g = np.hypot(gx, gy)
     planar = np.ones(len(Y), dtype=bool) if fit is None else np.isfinite(fit)
-    cand = np.flatnonzero((g > MIN_OFFSET * R * count) & (R > 0) & planar)
+    # the edge must be placed finer than the noise: its expected gap to the nearest
+    # column, pi R / (2 count), at most SPARSE_GAP sigma (sparse clouds have no say)
+    located = np.pi * R <= 2.0 * SPARSE_GAP * sigma * count
+    cand = np.flatnonzero((g > MIN_OFFSET * R * count) & (R > 0) & planar & located)
     if not len(cand):
         return shift
     R, g, on = R[cand], g[cand], on[cand]
@@ -211,7 +230,8 @@ def boundary_shift(Y: np.ndarray, L: np.ndarray, normal: np.ndarray, sigma: floa
     # flat) does not, and is left alone
     reach = np.where(on, s, np.inf).min(axis=1) < -INNER_REACH
     open_ = (beyond.sum(axis=1) <= FOLD_FRACTION * Y.shape[1]) & reach
-    over = np.where(open_, np.maximum(-e, 0.0) * R, 0.0)   # the centre is at s = 0
+    # the centre is at s = 0; no further than noise carries a point
+    over = np.where(open_, np.minimum(np.maximum(-e, 0.0) * R, MAX_OVERSHOOT * sigma), 0.0)
     outward = dx[:, None] * ea[cand] + dy[:, None] * eb[cand]
     shift[cand] = -over[:, None] * outward
     return shift

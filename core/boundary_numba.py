@@ -18,8 +18,10 @@ from .boundary import (
     FINE,
     FOLD_FRACTION,
     INNER_REACH,
+    MAX_OVERSHOOT,
     MIN_OFFSET,
     ON_PLANE,
+    SPARSE_GAP,
     STEPS,
     log_z_table,
 )
@@ -61,7 +63,8 @@ def _column(points, idx, L, b, l, ci, n0, n1, n2, a0, a1, a2, b0, b1, b2):
 
 @nb.njit(parallel=True, **_opts)
 def _kernel(points, centres, idx, L, normal, fit, sigma, E, log_z, log_sig0, log_sig_step,
-            n_sig, min_offset, on_plane, fold, reach, fine_n, steps, inside, shift):
+            n_sig, min_offset, on_plane, fold, reach, fine_n, steps, inside, sparse_gap,
+            max_over, shift):
     B, K = idx.shape
     for b in nb.prange(B):
         if not math.isfinite(fit[b]):
@@ -84,7 +87,8 @@ def _kernel(points, centres, idx, L, normal, fit, sigma, E, log_z, log_sig0, log
             r2 = max(r2, x * x + y * y)
         R = math.sqrt(r2)
         g = math.hypot(gx, gy)
-        if not (g > min_offset * R * count and R > 0):
+        if not (g > min_offset * R * count and R > 0
+                and math.pi * R <= 2.0 * sparse_gap * sigma * count):
             continue
         # second pass, boundary candidates only: every column's outward coordinate
         dx, dy = -gx / g, -gy / g
@@ -147,7 +151,7 @@ def _kernel(points, centres, idx, L, normal, fit, sigma, E, log_z, log_sig0, log
         if beyond > fold * K:
             continue
         if e < 0:
-            over = -e * R
+            over = min(-e * R, max_over)
             shift[b, 0] = -over * (dx * a0 + dy * b0)
             shift[b, 1] = -over * (dx * a1 + dy * b1)
             shift[b, 2] = -over * (dx * a2 + dy * b2)
@@ -164,5 +168,6 @@ def shift_numba(points, c, idx, L, normal, sigma, fit):
             np.ascontiguousarray(fit, dtype=np.float64), float(sigma), _E,
             log_z_table(), float(_LOG_SIG[0]), float(_LOG_SIG_STEP), len(_LOG_SIG), MIN_OFFSET,
             ON_PLANE * float(sigma), FOLD_FRACTION, INNER_REACH, FINE,
-            np.asarray(STEPS, dtype=np.int64), _INSIDE, shift)
+            np.asarray(STEPS, dtype=np.int64), _INSIDE, SPARSE_GAP,
+            MAX_OVERSHOOT * float(sigma), shift)
     return shift

@@ -12,12 +12,13 @@ from mrpca.core.rpca import numba_available
 SIGMA = 0.1
 
 
-def _neighbourhoods(kind: str, n: int = 64, k: int = 120, seed: int = 0):
+def _neighbourhoods(kind: str, n: int = 64, k: int = 120, seed: int = 0,
+                    past: tuple[float, float] = (-3.0, 3.0)):
     """Neighbourhoods in the plane z = 0 (plus noise), centre first, as a solver would
     hand them over: columns Y relative to the centre, estimates L on the plane, normals.
 
     kind: 'edge' (the surface is x <= 0, blurred in-plane by SIGMA, centres at x = c,
-    c in [-3, 3] x SIGMA), 'interior' (a full disk), 'strip' (0.1 <= x <= 0.4 of a
+    c in ``past`` x SIGMA), 'interior' (a full disk), 'strip' (0.1 <= x <= 0.4 of a
     disk of radius 1, the centre a sigma beside it: a thin part seen flat) or 'fold'
     (x <= 0 in the plane and, past x = 0, the surface turns down by 90 degrees)."""
     rng = np.random.default_rng(seed)
@@ -25,7 +26,7 @@ def _neighbourhoods(kind: str, n: int = 64, k: int = 120, seed: int = 0):
     truth_edge = np.empty(n)
     for b in range(n):
         pts = []
-        c = rng.uniform(-3 * SIGMA, 3 * SIGMA) if kind == "edge" else 0.0
+        c = rng.uniform(past[0] * SIGMA, past[1] * SIGMA) if kind == "edge" else 0.0
         while len(pts) < k - 1:
             q = rng.uniform(-1, 1, 2)
             if q @ q > 1:
@@ -65,6 +66,37 @@ def test_a_centre_past_an_open_edge_is_moved_back_onto_it():
     assert np.abs(moved_to[inside]).max() == 0.0
 
 
+def test_no_point_is_moved_further_than_noise_carries_one():
+    """A centre 6-10 sigma past the edge (not noise: the edge's own point, or an
+    outlier) is moved by at most MAX_OVERSHOOT sigmas."""
+    Y, L, normal, edge = _neighbourhoods("edge", past=(6.0, 10.0))
+    moved = np.linalg.norm(boundary_shift(Y, L, normal, SIGMA), axis=1)
+    assert moved.max() == pytest.approx(boundary.MAX_OVERSHOOT * SIGMA)
+    assert (moved > 0).all()
+
+
+def test_a_sparse_neighbourhood_is_left_alone():
+    """Columns many noise widths apart (8 in the disk: the edge's expected gap to the
+    nearest column is 2 sigma) cannot tell a centre carried past the edge from the
+    outermost point: nothing moves. 16 columns (1 sigma) still place the edge."""
+    Y, L, normal, _ = _neighbourhoods("edge", k=8, past=(2.0, 3.0))
+    assert not boundary_shift(Y, L, normal, SIGMA).any()
+    Y, L, normal, _ = _neighbourhoods("edge", k=17, past=(2.0, 3.0))
+    assert boundary_shift(Y, L, normal, SIGMA).any()
+
+
+def test_a_cloud_of_a_few_hundred_points_keeps_its_rim():
+    """200 points on a unit square, noise 1% along z: the spacing (0.07) is seven noise
+    widths, so the step has no say; it had moved rim points in-plane by up to 0.05 (0.45
+    of the square with 4 points)."""
+    rng = np.random.default_rng(0)
+    for n in (4, 10, 50, 200):
+        pts = np.c_[rng.uniform(0, 1, (n, 2)), rng.normal(0, 0.01, n)]
+        got = denoise(pts, Params())
+        assert got.params.boundary_blur > 0
+        assert np.abs(got.positions[:, :2] - pts[:, :2]).max() < 0.005, n
+
+
 @pytest.mark.parametrize("kind", ["interior", "strip", "fold"])
 def test_no_boundary_no_move(kind):
     """A full disk has no boundary; a strip narrower than the disk (a thin part) and a
@@ -88,11 +120,13 @@ def test_a_neighbourhood_without_a_plane_has_no_boundary():
 
 
 @pytest.mark.skipif(not numba_available(), reason="numba is not installed")
-@pytest.mark.parametrize("kind", ["edge", "interior", "strip", "fold"])
-def test_compiled_step_equals_numpy(kind):
+@pytest.mark.parametrize("kind, k, past", [
+    ("edge", 120, (-3.0, 3.0)), ("interior", 120, None), ("strip", 120, None),
+    ("fold", 120, None), ("edge", 120, (6.0, 10.0)), ("edge", 12, (2.0, 3.0))])
+def test_compiled_step_equals_numpy(kind, k, past):
     from mrpca.core.boundary_numba import shift_numba
 
-    Y, L, normal, _ = _neighbourhoods(kind, n=48, seed=3)
+    Y, L, normal, _ = _neighbourhoods(kind, n=48, k=k, seed=3, past=past or (-3.0, 3.0))
     n, k, _ = Y.shape
     # the compiled kernel reads columns by index: lay the neighbourhoods out as points
     points = Y.reshape(-1, 3)
