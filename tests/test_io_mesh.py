@@ -41,6 +41,7 @@ def test_obj_without_faces_is_a_point_truth(tmp_path):
     (SQUARE + "f 1 2 9\n", "refers to vertex 9 but there are 4"),
     (SQUARE + "f 0 1 2\n", "start at 1"),
     (SQUARE + "f 1 2 x\n", "not an integer"),
+    ("v 0 0 0\nv 1 0 x\n", r"vertex 2: coordinate 'x' is not a number$"),
 ])
 def test_malformed_obj_is_corrupt_input(text, match, tmp_path):
     with pytest.raises(CorruptInput, match=match):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import shared_file
 from mrpca.core.errors import CorruptInput, UnsupportedFormat
-from mrpca.core.io import read_cloud, read_truth, write_cloud
+from mrpca.core.io import FormatWarning, read_cloud, read_truth, write_cloud
 
 ENCODINGS = {"ascii": "<", "binary_little_endian": "<", "binary_big_endian": ">"}
 _PLY_TYPE = {"f4": "float", "f8": "double", "u1": "uchar", "i4": "int", "i2": "short"}
@@ -119,6 +119,11 @@ def test_truncated_ply_is_rejected_with_reason(encoding, tmp_path):
      "unknown property type"),
     (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
      b"property float z\nend_header\n1 2 3\n1 2 oops\n", "line 9: cannot read"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+     b"property float z\nproperty float x\nend_header\n1 2 3 4\n",
+     "the vertex element has property 'x' more than once"),
+    (b"ply\nformat binary_little_endian 1.0\ncomment cut\nelement ver",
+     r"truncated: the file ends in the middle of the PLY header \(line 4\)"),
 ])
 def test_malformed_ply_is_corrupt_input_naming_the_problem(text, match, tmp_path):
     assert_unreadable(tmp_path / "bad.ply", text, match)
@@ -142,3 +147,34 @@ def test_nan_in_ply_is_read_and_left_to_validation(tmp_path):
     v["y"][3] = np.nan
     cloud = read_cloud(make_ply(tmp_path / "nan.ply", "ascii", v))
     assert np.isnan(cloud.points[3, 1]) and np.isfinite(np.delete(cloud.points, 3, 0)).all()
+
+
+def _int_ply(path: Path, ptype: str, xyz) -> Path:
+    v = np.zeros(len(xyz), dtype=[(a, _PLY_NUMPY[ptype]) for a in "xyz"])
+    for i, a in enumerate("xyz"):
+        v[a] = np.asarray(xyz)[:, i]
+    head = ["ply", "format binary_little_endian 1.0", f"element vertex {len(v)}",
+            *[f"property {ptype} {a}" for a in "xyz"], "end_header"]
+    path.write_bytes(("\n".join(head) + "\n").encode() + v.tobytes())
+    return path
+
+
+_PLY_NUMPY = {"short": "<i2", "uchar": "u1", "int": "<i4"}
+
+
+def test_integer_ply_coordinates_are_rounded_to_the_nearest_value(tmp_path):
+    cloud = read_cloud(_int_ply(tmp_path / "s.ply", "short", [[0, 0, 0], [5, 5, 5]]))
+    new = np.array([[0.9, -0.9, 1.6], [4.4, -1.6, 30000.2]])
+    write_cloud(tmp_path / "o.ply", cloud, new)
+    out = read_cloud(tmp_path / "o.ply")
+    assert out.header.vertices.props[0][1] == "short"
+    np.testing.assert_array_equal(out.points, [[1, -1, 2], [4, -2, 30000]])
+
+
+def test_integer_ply_coordinates_out_of_range_are_clipped_with_a_warning(tmp_path):
+    cloud = read_cloud(_int_ply(tmp_path / "u.ply", "uchar", [[0, 0, 0], [255, 1, 1]]))
+    with pytest.warns(FormatWarning, match=r"outside the range of the file's uchar "
+                                           r"coordinates \(0\.\.255\)"):
+        write_cloud(tmp_path / "o.ply", cloud, np.array([[-1.2, 0.2, 3], [256.4, 1, 1]]))
+    np.testing.assert_array_equal(read_cloud(tmp_path / "o.ply").points,
+                                  [[0, 0, 3], [255, 1, 1]])  # not 255 and 0 (wrapped)

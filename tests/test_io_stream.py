@@ -6,6 +6,7 @@ from __future__ import annotations
 import errno
 import os
 import stat
+import tempfile
 import tracemalloc
 
 import laspy
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 from conftest import shared_file
 from mrpca.core.errors import InvalidInput, MRPCAError
-from mrpca.core.io import open_reader, open_writer, read_cloud, write_cloud
+from mrpca.core.io import check_output, open_reader, open_writer, read_cloud, write_cloud
 from test_io_ply import _vertices, make_ply
 
 
@@ -152,3 +153,39 @@ def test_missing_output_folder_is_a_one_line_error(tmp_path):
     cloud = read_cloud(shared_file("las/simple.las"))
     with pytest.raises(MRPCAError, match="cannot write .*nope/o.laz"):
         write_cloud(tmp_path / "nope" / "o.laz", cloud, cloud.points)
+
+
+def _read_only_folder(folder, monkeypatch) -> None:
+    """``folder`` behaves as on a read-only file system, to a process that (like root)
+    passes every os.access check."""
+    real = tempfile.mkstemp
+
+    def mkstemp(*args, dir=None, **kwargs):
+        if dir is not None and os.path.samefile(dir, folder):
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+        return real(*args, dir=dir, **kwargs)
+
+    monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
+    monkeypatch.setattr(os, "access", lambda *args, **kwargs: True)
+
+
+def test_an_unwritable_folder_is_found_before_any_work_even_as_root(tmp_path, monkeypatch,
+                                                                     capsys):
+    from mrpca.service.cli import main
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    _read_only_folder(ro, monkeypatch)
+    with pytest.raises(MRPCAError, match=rf"^cannot write {ro / 'o.xyz'}: {ro} is not "
+                                         r"writable \(Read-only file system\)$"):
+        check_output(ro / "o.xyz")
+    # the CLI checks the output before it even looks at the (missing) input
+    assert main(["denoise", str(tmp_path / "missing.xyz"), str(ro / "o.xyz")]) == 1
+    assert capsys.readouterr().err == \
+        f"mrpca: error: cannot write {ro / 'o.xyz'}: {ro} is not writable " \
+        "(Read-only file system)\n"
+
+
+def test_checking_an_output_leaves_nothing_in_its_folder(tmp_path):
+    check_output(tmp_path / "o.las", normals=True, outlier_score=True)
+    assert list(tmp_path.iterdir()) == []

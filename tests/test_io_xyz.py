@@ -15,16 +15,29 @@ def _lines(path) -> list[str]:
     return path.read_text().splitlines()
 
 
-def test_xyz_round_trip_keeps_extra_column_values_and_integers(tmp_path):
+def test_xyz_round_trip_writes_every_other_column_back_as_its_input_text(tmp_path):
+    # IDs past 2**53 and with leading zeros, numbers as written: nothing is re-formatted
     src = tmp_path / "in.xyz"
-    src.write_text("# scanned 2024\n1.5 2 3 255 0 0 0.100\n4 5 6.25 0 255 0 0.2\n"
-                   "7 8 9 0 0 255 1e-3\n")
+    src.write_text("# scanned 2024\n1.5 2 3 255 00042 9007199254740993 0.100\n"
+                   "4 5 6.25 0 00043 9007199254740995 0.2\n7 8 9 0 00044 -1 1e-3\n")
     cloud = read_cloud(src)
     np.testing.assert_array_equal(cloud.points, [[1.5, 2, 3], [4, 5, 6.25], [7, 8, 9]])
+    np.testing.assert_array_equal(cloud.attributes["col3"], [255, 0, 0])
     write_cloud(tmp_path / "out.xyz", cloud, cloud.points + [[0.1, 0, 0]])
     assert _lines(tmp_path / "out.xyz") == [
-        "# scanned 2024", "1.6 2.0 3.0 255 0 0 0.1", "4.1 5.0 6.25 0 255 0 0.2",
-        "7.1 8.0 9.0 0 0 255 0.001"]
+        "# scanned 2024", "1.6 2.0 3.0 255 00042 9007199254740993 0.100",
+        "4.1 5.0 6.25 0 00043 9007199254740995 0.2", "7.1 8.0 9.0 0 00044 -1 1e-3"]
+
+
+def test_csv_with_a_header_keeps_big_integer_ids_exactly(tmp_path):
+    src = tmp_path / "in.csv"
+    src.write_text("x,y,z,id\n0,0,0,9007199254740993\n1,0,0,9007199254740995\n")
+    cloud = read_cloud(src)
+    write_cloud(tmp_path / "out.csv", cloud, cloud.points,
+                normals=np.tile([0.0, 0.0, 1.0], (2, 1)))
+    assert _lines(tmp_path / "out.csv") == [
+        "x,y,z,id,nx,ny,nz", "0.0,0.0,0.0,9007199254740993,0.0,0.0,1.0",
+        "1.0,0.0,0.0,9007199254740995,0.0,0.0,1.0"]
 
 
 def test_text_with_a_non_numeric_column_keeps_every_token_exactly(tmp_path):
@@ -49,6 +62,32 @@ def test_csv_header_finds_xyz_by_name_and_keeps_the_column_order(tmp_path):
         "id,X,Y,Z,intensity,nx,ny,nz,mrpca_outlier",
         "7,2.0,4.0,6.0,10,0.0,0.0,1.0,0.0", "8,8.0,10.0,12.0,20,0.0,0.0,1.0,0.0",
         "9,14.0,16.0,18.0,30,0.0,0.0,1.0,0.0"]
+
+
+def test_quoted_csv_header_names_are_found_and_written_back_as_they_were(tmp_path):
+    src = tmp_path / "in.csv"
+    src.write_text('"id","x","y","z"\n0,0.25,0.5,0.125\n1,1.5,2.5,3.5\n')
+    cloud = read_cloud(src)
+    np.testing.assert_array_equal(cloud.points, [[0.25, 0.5, 0.125], [1.5, 2.5, 3.5]])
+    write_cloud(tmp_path / "out.csv", cloud, cloud.points + 1)
+    assert _lines(tmp_path / "out.csv") == ['"id","x","y","z"', "0,1.25,1.5,1.125",
+                                            "1,2.5,3.5,4.5"]
+
+
+@pytest.mark.parametrize("header, missing", [("id,east,north,elev", "x, y, z columns"),
+                                             ("x,y,height,id", "z column")])
+def test_a_header_without_x_y_z_names_is_refused_naming_its_columns(header, missing,
+                                                                    tmp_path):
+    assert_unreadable(tmp_path / "in.csv", f"{header}\n0,1,2,3\n1,2,3,4\n".encode(),
+                      f"header without {missing} \\(found: {header.replace(',', ', ')}\\)")
+
+
+def test_tab_separated_text_stays_tab_separated(tmp_path):
+    src = tmp_path / "in.txt"
+    src.write_text("x\ty\tz\tv\n1\t2\t3\t7\n4\t5\t6\t8\n")
+    write_cloud(tmp_path / "o.txt", read_cloud(src), np.ones((2, 3)))
+    assert _lines(tmp_path / "o.txt") == ["x\ty\tz\tv", "1.0\t1.0\t1.0\t7",
+                                          "1.0\t1.0\t1.0\t8"]
 
 
 def test_a_csv_written_from_a_whitespace_file_is_comma_separated(tmp_path):
@@ -140,6 +179,21 @@ def test_noff_cloud_keeps_its_normals_and_mesh_off_keeps_faces(tmp_path):
     out = read_cloud(tmp_path / "camel.off")
     assert out.header.keyword(False) == "NOFF" and out.header.nf == 5000
     assert out.trailer == mesh.trailer
+
+
+@pytest.mark.parametrize("text, match, error", [
+    ("0.5 1 2\n1 2 3\n", "not an OFF file \\(it starts with '0.5'\\)", CorruptInput),
+    ("x y z\n1 2 3\n", "not an OFF file", CorruptInput),
+    ("4OFF\n3 0 0\n0 0 0 0\n1 0 0 0\n0 1 0 0\n", "4OFF .* not supported",
+     UnsupportedFormat),
+    ("nOFF\n3\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n", "nOFF .* not supported", UnsupportedFormat),
+    ("OFF\n-4 0 0\n", "negative element counts -4 0 0", CorruptInput),
+    ("OFF\n4 x 0\n", "malformed OFF counts line '4 x 0'", CorruptInput),
+    ("OFF\n", "the OFF header is incomplete", CorruptInput),
+    ("OFF\n1 0 0\n", "the header says 1 vertex but the file has none", CorruptInput),
+])
+def test_bad_off_headers_name_the_problem(text, match, error, tmp_path):
+    assert_unreadable(tmp_path / "bad.off", text.encode(), match, error)
 
 
 def test_off_cannot_store_an_outlier_score(tmp_path):

@@ -23,6 +23,13 @@ def _umask() -> int:
     return mask
 
 
+def _temporary(dst: Path) -> Path:
+    """A new empty ``.<name>.<random>.part`` file in ``dst``'s folder."""
+    fd, name = tempfile.mkstemp(dir=dst.parent, prefix=f".{dst.name}.", suffix=".part")
+    os.close(fd)
+    return Path(name)
+
+
 class AtomicFile:
     """A temporary file that becomes ``dst`` on :meth:`commit` and vanishes on :meth:`discard`.
 
@@ -34,14 +41,18 @@ class AtomicFile:
 
     def __init__(self, dst: str | os.PathLike) -> None:
         self.dst = Path(dst)
-        folder = self.dst.parent
         try:
-            fd, name = tempfile.mkstemp(dir=folder, prefix=f".{self.dst.name}.", suffix=".part")
+            self.path = _temporary(self.dst)
         except OSError as exc:
             raise MRPCAError(f"cannot write {self.dst}: {exc.strerror or exc}") from None
-        os.close(fd)
-        self.path = Path(name)
         self.done = False
+
+    @staticmethod
+    def probe(dst: str | os.PathLike) -> None:
+        """Make and remove a temporary file beside ``dst``: an OSError if its folder does
+        not take new files (read-only file systems and the like, whatever the
+        permission bits say; root passes every ``os.access`` check)."""
+        _temporary(Path(dst)).unlink()
 
     def commit(self) -> None:
         """Move the finished temporary file into place (with the usual file permissions)."""

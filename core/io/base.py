@@ -34,6 +34,8 @@ __all__ = [
     "check_output",
     "check_source",
     "codec_for",
+    "source_chunks",
+    "to_integers",
     "open_reader",
     "open_writer",
     "read_cloud",
@@ -93,6 +95,13 @@ class Codec:
     def dropped(self, header: Any) -> str | None:
         """What besides the points a conversion to another format loses (e.g. faces)."""
         return None
+
+    def colour_scale(self, header: Any) -> float | None:
+        """The factor taking this format's red/green/blue to 16 bits (LAS's colours):
+        257 for 8-bit colours (PLY's uchar), None where they are 16-bit already or the
+        format does not say."""
+        dtype = self.schema(header).get("red")
+        return 257.0 if dtype is not None and np.dtype(dtype) == np.uint8 else None
 
     def check(self, opts: WriteOptions) -> None:
         """Refuse, before anything is written, outputs the format cannot hold."""
@@ -262,6 +271,20 @@ class Cloud:
         return self.codec.columns(self.header, self.records)
 
 
+def source_chunks(source: Source, n: int = 1 << 20) -> Iterator[tuple[np.ndarray, Any]]:
+    """Every ``(positions, records)`` block of a source, without moving it: an in-memory
+    cloud's whole records at once, a file's by a second reader of it (for writers that
+    must see all the points before their header: bounds, value ranges)."""
+    cloud = getattr(source, "cloud", None)
+    if cloud is not None:
+        yield cloud.points, cloud.records
+        return
+    with open_reader(source.path) as r:
+        while r.position < r.count:
+            rec = r.read(n)
+            yield r.xyz(rec), rec
+
+
 class _MemorySource(_Source):
     """The records of a :class:`Cloud`, served like a reader re-reading its file."""
 
@@ -342,6 +365,32 @@ def read_cloud(path: str | os.PathLike) -> Cloud:
 
 
 # -- writing ------------------------------------------------------------------------------
+
+def to_integers(values, dtype, lo: float | None = None,
+                hi: float | None = None) -> tuple[np.ndarray, int, int]:
+    """``values`` stored in the integer ``dtype``: rounded to the nearest integer (NaN as
+    0) and clipped to ``lo..hi`` (the dtype's range by default), never truncated or
+    wrapped. Returns the array, how many values were clipped and how many were not
+    integers (for the caller's warning)."""
+    dtype = np.dtype(dtype)
+    info = np.iinfo(dtype)
+    lo = info.min if lo is None else lo
+    hi = info.max if hi is None else hi
+    v = np.asarray(values)
+    if v.dtype.kind == "b":
+        v = v.astype(np.uint8)
+    rounded = 0
+    if v.dtype.kind == "f":
+        v = np.nan_to_num(v, nan=0.0)
+        r = np.rint(v)
+        rounded = int(np.count_nonzero(r != v))
+        v = r
+    out_of_range = (v < lo) | (v > hi)
+    clipped = int(np.count_nonzero(out_of_range))
+    if clipped:
+        v = np.clip(v, lo, hi)
+    return v.astype(dtype), clipped, rounded
+
 
 def _column(values, m: int, what: str, width: int | None) -> np.ndarray:
     a = np.asarray(values, dtype=np.float64)
@@ -465,7 +514,8 @@ def check_output(dst: str | os.PathLike, *, normals: bool = False,
                  outlier_score: bool = False) -> None:
     """Raise now what writing ``dst`` with these outputs would raise (an unsupported
     extension, a format that cannot hold the outlier score, a folder that is not
-    there), before any work is done."""
+    there, a folder where no file can be made: tried by making and removing a temporary
+    file in it), before any work is done."""
     dst = Path(dst)
     codec_for(dst).check(WriteOptions(dst, normals=normals, outlier_score=outlier_score))
     if dst.is_dir():
@@ -474,8 +524,12 @@ def check_output(dst: str | os.PathLike, *, normals: bool = False,
     if not folder.is_dir():
         why = "not a folder" if folder.exists() else "no such folder"
         raise MRPCAError(f"cannot write {dst}: {folder}: {why}")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise MRPCAError(f"cannot write {dst}: {folder} is not writable")
+    # os.access would not do: root passes it everywhere, read-only file systems included
+    try:
+        AtomicFile.probe(dst)
+    except OSError as exc:
+        raise MRPCAError(f"cannot write {dst}: {folder} is not writable "
+                         f"({exc.strerror or exc})") from None
 
 
 def make_folder(path: str | os.PathLike, what: str) -> Path:

@@ -6,6 +6,13 @@ re-quantised to the file's scale. When they would not fit the 32-bit integers wi
 file's offset, the offset is moved (on the file's own quantisation grid) and a
 :class:`~mrpca.core.io.FormatWarning` says so; header bounds are recomputed.
 
+A file made from another format is LAS 1.2 (point format 0-3, by whether it has colours
+and GPS time), or LAS 1.4 (6-8) when it has a dimension only LAS 1.4 has or values a LAS
+1.2 field cannot hold (classes above 31 ...: the source is read once more to know);
+attributes named like a standard dimension, in any case, are stored in it; 8-bit colours
+(PLY uchar, OFF) are scaled to LAS's 16 bits. What is still clipped or rounded to fit an
+integer field, and what is dropped, is said by a warning.
+
 COPC input is written as plain LAS/LAZ: its hierarchy EVLR indexes compressed chunks by
 octree node, which new positions invalidate, so the COPC info VLR and hierarchy EVLR
 are dropped (with a warning).
@@ -22,10 +29,21 @@ import laspy
 import numpy as np
 from laspy.point.format import ExtraBytesParams
 from laspy.point.record import ScaleAwarePointRecord
+from laspy.vlrs.known import ExtraBytesVlr, LasZipVlr
 from laspy.vlrs.vlrlist import VLRList
 
 from ..errors import CorruptInput, InvalidInput, MRPCAError
-from .base import CloudReader, Codec, FormatWarning, FormatWriter, WriteOptions, register
+from .base import (
+    CloudReader,
+    Codec,
+    FormatWarning,
+    FormatWriter,
+    WriteOptions,
+    register,
+    source_chunks,
+    to_integers,
+)
+from .tables import plural
 
 __all__ = ["LasCodec"]
 
@@ -33,6 +51,11 @@ _I32 = (np.iinfo(np.int32).min, np.iinfo(np.int32).max)
 _XYZ = ("X", "Y", "Z")
 _EXTRA_TYPES = {np.dtype(t) for t in ("u1", "i1", "u2", "i2", "u4", "i4", "u8", "i8", "f4",
                                       "f8")}
+#: every standard dimension name of the point formats written from other formats
+_STANDARD = {n for pf in (3, 8) for n in laspy.PointFormat(pf).dimension_names} - set(_XYZ)
+#: standard dimensions that only the LAS 1.4 point formats (6+) have
+_ONLY_14 = set(laspy.PointFormat(8).dimension_names) - set(laspy.PointFormat(3).dimension_names)
+_COLOURS = ("red", "green", "blue")
 
 
 def _is_copc(vlr) -> bool:
@@ -51,11 +74,12 @@ class _LasReader(CloudReader):
             raise
         except Exception as exc:
             raise CorruptInput(f"{self.name}: corrupt or truncated point data after point "
-                               f"{self.position} (the header says {self.count} points): "
+                               f"{self.position} (the header says {plural(self.count, 'point')}): "
                                f"{exc}") from None
         if len(rec) < m:
-            raise CorruptInput(f"{self.name}: truncated: the header says {self.count} points "
-                               f"but the file ends after {self.position + len(rec)}")
+            raise CorruptInput(f"{self.name}: truncated: the header says "
+                               f"{plural(self.count, 'point')} but the file ends after "
+                               f"{self.position + len(rec)}")
         return rec
 
     def close(self) -> None:
@@ -68,8 +92,8 @@ def _check_size(name: str, fh, header: laspy.LasHeader, size: int) -> None:
         rec = header.point_format.size
         if start + n * rec > size:
             have = max(0, (size - start) // rec)
-            raise CorruptInput(f"{name}: truncated: the header says {n} points but the file "
-                               f"ends after {have}")
+            raise CorruptInput(f"{name}: truncated: the header says {plural(n, 'point')} but "
+                               f"the file ends after {have}")
         return
     if n == 0:
         return
@@ -78,8 +102,8 @@ def _check_size(name: str, fh, header: laspy.LasHeader, size: int) -> None:
     raw = fh.read(8)
     table = int.from_bytes(raw, "little", signed=True) if len(raw) == 8 else size + 1
     if table > size or table == 0:
-        raise CorruptInput(f"{name}: truncated: the header says {n} points but the file "
-                           f"ends at byte {size}, before its compressed data is complete "
+        raise CorruptInput(f"{name}: truncated: the header says {plural(n, 'point')} but "
+                           f"the file ends at byte {size}, before its compressed data is complete "
                            f"(chunk table expected at byte {table})")
 
 
@@ -129,25 +153,43 @@ class LasCodec(Codec):
     def take(self, rec, start, stop):
         return rec[start:stop]
 
+    def dropped(self, header) -> str | None:
+        # the extra-bytes VLR becomes columns and the laszip VLR is about compression
+        records = [v for v in [*header.vlrs, *(header.evlrs or [])]
+                   if not isinstance(v, (ExtraBytesVlr, LasZipVlr))]
+        crs = [v for v in records if v.user_id == "LASF_Projection"]
+        lost = ["the CRS"] if crs else []
+        for kind, group in (("VLR", header.vlrs), ("EVLR", header.evlrs or [])):
+            other = [v for v in group if v in records and v not in crs]
+            if other:
+                ids = sorted({str(v.user_id) for v in other})
+                lost.append(f"{plural(len(other), kind)} ({', '.join(ids)})")
+        return ", ".join(lost) or None
+
     def writer(self, path: Path, source, opts: WriteOptions) -> FormatWriter:
         return _LasWriter(self, path, source, opts)
 
 
-def _source_bounds(source) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of a source's own positions (one streaming pass over a file), padded by 5%
-    of the extent: the scale for a file made from another format without given bounds."""
-    from .base import open_reader
-
-    cloud = getattr(source, "cloud", None)
-    if cloud is not None:
-        lo, hi = cloud.points.min(axis=0), cloud.points.max(axis=0)
-    else:
-        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-        with open_reader(source.path) as r:
-            for _, xyz in r.iter_chunks(1 << 20):
-                lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
+def _survey(source, names: list[str], rename: dict[str, str]):
+    """One pass over a source (a second reader of its file): the bounds of its positions,
+    padded by 5% of the extent (the scale for a file made from another format without
+    given bounds), and the (min, max) of the columns ``names`` (by their new names)."""
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    ranges = {n: (np.inf, -np.inf) for n in names}
+    for xyz, rec in source_chunks(source):
+        if len(xyz):
+            lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
+        if not names or not len(xyz):
+            continue
+        cols = {rename.get(k, k): v for k, v in source.columns(rec).items()}
+        for n in names:
+            v = np.asarray(cols[n], dtype=np.float64)
+            if np.isnan(v).all():
+                continue
+            a, b = ranges[n]
+            ranges[n] = (min(a, float(np.nanmin(v))), max(b, float(np.nanmax(v))))
     pad = 0.05 * (hi - lo).max()
-    return lo - pad, hi + pad
+    return (lo - pad, hi + pad), ranges
 
 
 def _fit_offsets(header: laspy.LasHeader, bounds, name: str) -> None:
@@ -181,15 +223,28 @@ def _foreign_scale(bounds) -> tuple[np.ndarray, np.ndarray]:
     return np.full(3, scale), np.round(0.5 * (lo + hi) / scale) * scale
 
 
-def _cast(values: np.ndarray, dtype: np.dtype, top: int | None = None) -> np.ndarray:
-    values = np.asarray(values)
-    if dtype.kind in "ui":
-        info = np.iinfo(dtype)
-        hi = info.max if top is None else top
-        if values.dtype.kind == "f":
-            values = np.rint(np.nan_to_num(values))
-        return np.clip(values, info.min, hi).astype(dtype)
-    return values.astype(dtype)
+def _field_range(field) -> tuple[int, int]:
+    """What a point record's integer field holds (a bit field less than its byte)."""
+    info = np.iinfo(np.asarray(field).dtype)
+    top = getattr(field, "max_value_allowed", None)
+    return int(info.min), int(info.max if top is None else top)
+
+
+def _limits(header: laspy.LasHeader, schema) -> dict[str, tuple[int, int]]:
+    """The ranges of the integer standard fields of ``header``'s format in ``schema``."""
+    rec = ScaleAwarePointRecord.zeros(1, header=header)
+    names = set(header.point_format.dimension_names) & set(schema)
+    return {n: _field_range(rec[n]) for n in names
+            if np.asarray(rec[n]).dtype.kind in "ui"}
+
+
+def _may_exceed(dtype, lo: int, hi: int) -> bool:
+    """Whether values of ``dtype`` can fall outside ``lo..hi``."""
+    dtype = np.dtype(dtype)
+    if dtype.kind not in "ui":
+        return dtype.kind != "b"
+    info = np.iinfo(dtype)
+    return info.min < lo or info.max > hi
 
 
 class _LasWriter(FormatWriter):
@@ -236,13 +291,34 @@ class _LasWriter(FormatWriter):
         return h
 
     def _foreign_header(self, source, opts: WriteOptions) -> laspy.LasHeader:
-        schema, self.rename = self.codec.foreign(source)
-        rgb = {"red", "green", "blue"} <= set(schema)
+        schema, rename = self.codec.foreign(source)
+        # a foreign attribute named like a standard dimension (any case) is stored in it
+        lower = {n.lower(): n for n in _STANDARD}
+        case = {n: lower[n.lower()] for n in schema
+                if n.lower() in lower and n not in _STANDARD and lower[n.lower()] not in schema}
+        self.rename = {k: case.get(rename.get(k, k), rename.get(k, k))
+                       for k in source.schema()}
+        schema = {case.get(n, n): dt for n, dt in schema.items()}
+        rgb = set(_COLOURS) <= set(schema)
         gps = "gps_time" in schema
         pf = (3 if gps else 2) if rgb else (1 if gps else 0)
         h = laspy.LasHeader(version="1.2", point_format=pf)
+        h14 = laspy.LasHeader(version="1.4", point_format=(7 if rgb else 6))
+        limits, wider = _limits(h, schema), _limits(h14, schema)
+        # values a LAS 1.2 field cannot hold but LAS 1.4's can (classes above 31, return
+        # numbers above 7), or dimensions only LAS 1.4 has: a LAS 1.4 point format
+        scan = [n for n, (lo, hi) in limits.items()
+                if wider.get(n) != (lo, hi) and _may_exceed(schema[n], lo, hi)]
+        bounds = opts.bounds
+        ranges: dict[str, tuple[float, float]] = {}
+        if scan or bounds is None:
+            found, ranges = _survey(source, scan, self.rename)
+            bounds = found if bounds is None else bounds
+        if _ONLY_14 & set(schema) or any(ranges[n][0] < limits[n][0] or
+                                         ranges[n][1] > limits[n][1] for n in scan):
+            pf = (8 if "nir" in schema else 7) if rgb else 6
+            h = laspy.LasHeader(version="1.4", point_format=pf)
         standard = set(h.point_format.dimension_names) - set(_XYZ)
-        # a foreign attribute named like a standard dimension is stored in it
         self.standard = {n for n in schema if n in standard}
         extras, dropped = [], []
         for n, dt in schema.items():
@@ -254,16 +330,18 @@ class _LasWriter(FormatWriter):
                 continue
             extras.append(ExtraBytesParams(n, dt.newbyteorder("=")))
         extras += [ExtraBytesParams(n, "f4") for n in self.codec.added(set(schema), opts)]
-        if dropped:
-            warnings.warn(f"{self.name}: attributes not representable in LAS dropped: "
-                          f"{', '.join(dropped)}", FormatWarning, stacklevel=2)
+        lost = source.codec.dropped(source.header)
+        if dropped or lost:
+            what = ", ".join(dropped + ([lost] if lost else []))
+            warnings.warn(f"{self.name}: not representable in LAS, dropped: {what}",
+                          FormatWarning, stacklevel=3)
         if extras:
             h.add_extra_dims(extras)
         self.kept = self.standard | {e.name for e in extras}
-        bounds = opts.bounds if opts.bounds is not None else _source_bounds(source)
         h.scales, h.offsets = _foreign_scale(bounds)
-        self.u8_colour = {n for n in ("red", "green", "blue")
-                          if n in self.standard and schema[n] == np.uint8}
+        scale = source.codec.colour_scale(source.header) if rgb else None
+        self.colour_scale = {n: scale for n in _COLOURS if scale and n in self.standard}
+        self.warned: set[str] = set()
         return h
 
     # -- points ------------------------------------------------------------------------
@@ -290,14 +368,19 @@ class _LasWriter(FormatWriter):
                 src.view(np.uint8).reshape(m, -1)
         else:
             cols = {self.rename.get(k, k): v for k, v in self.source.columns(rec).items()}
-            for n in self.kept & set(cols):
+            for n in sorted(self.kept & set(cols)):
                 v = cols[n]
-                if n in self.u8_colour:
-                    v = v.astype(np.uint16) * 257
+                if n in self.colour_scale:
+                    v = np.rint(v * self.colour_scale[n])
                 field = out[n]
+                kind = np.asarray(field).dtype
+                if kind.kind not in "ui":
+                    field[:] = v
+                    continue
                 # bit fields hold less than their byte: clip to what they hold
-                top = getattr(field, "max_value_allowed", None)
-                field[:] = _cast(v, np.asarray(field).dtype, top)
+                lo, hi = _field_range(field)
+                field[:], clipped, rounded = to_integers(v, kind, lo, hi)
+                self._warn_fit(n, clipped, rounded, lo, hi)
         q = self._quantise(xyz)
         for a, d in enumerate(_XYZ):
             arr[d] = q[:, a]
@@ -305,6 +388,19 @@ class _LasWriter(FormatWriter):
             out[n][:] = v
         self.stats.grow(arr)
         self._w.write_points(out)
+
+    def _warn_fit(self, n: str, clipped: int, rounded: int, lo, hi) -> None:
+        """One warning per dimension whose values its LAS field cannot hold as they are."""
+        if n in self.warned or not (clipped or rounded):
+            return
+        self.warned.add(n)
+        what = []
+        if clipped:
+            what.append(f"values outside {lo}..{hi} clipped")
+        if rounded:
+            what.append("non-integer values rounded")
+        warnings.warn(f"{self.name}: {n} is an integer field of LAS point format "
+                      f"{self.pf.id}: {' and '.join(what)}", FormatWarning, stacklevel=4)
 
     def finish(self, source) -> None:
         self.stats.store()

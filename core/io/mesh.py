@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import CorruptInput, UnsupportedFormat
 from .base import _REGISTRY, _exists, open_reader
 from .ply import _TYPES, PlyElement
-from .tables import counted_polygons, fan_triangles, ragged_rows
+from .tables import counted_polygons, fan_triangles, first_bad_row, plural, ragged_rows
 
 __all__ = ["read_truth"]
 
@@ -59,16 +59,28 @@ def read_truth(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray | None]:
     return verts, faces
 
 
+def _is_float(token: bytes) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
 def _read_obj(p: Path) -> tuple[np.ndarray, np.ndarray | None]:
     data = p.read_bytes()
     v = _OBJ_V.findall(data)
     if not v:
         raise CorruptInput(f"{p.name}: " + ("the file is empty" if not data.strip() else
                                             "no 'v' vertex lines (not an OBJ mesh?)"))
+    tokens = np.array(v)
     try:
-        verts = np.array(v).astype(np.float64)
-    except ValueError as exc:
-        raise CorruptInput(f"{p.name}: a vertex coordinate is not a number: {exc}") from None
+        verts = tokens.astype(np.float64)
+    except ValueError:
+        i = first_bad_row(tokens)
+        bad = next(t for t in tokens[i] if not _is_float(t))
+        raise CorruptInput(f"{p.name}: vertex {i + 1}: coordinate "
+                           f"{bad.decode('utf-8', 'replace')!r} is not a number") from None
     lines = _OBJ_F.findall(data)
     if not lines:
         return verts, None
@@ -97,8 +109,8 @@ def _off_faces(reader) -> np.ndarray | None:
     while len(lines) < h.nf:
         block = list(islice(reader._fh, h.nf - len(lines)))
         if not block:
-            raise CorruptInput(f"{reader.name}: truncated: the header says {h.nf} faces but "
-                               f"the file ends after {len(lines)}")
+            raise CorruptInput(f"{reader.name}: truncated: the header says "
+                               f"{plural(h.nf, 'face')} but the file ends after {len(lines)}")
         arr = np.char.strip(np.char.partition(np.array(block), "#")[:, 0])
         lines += arr[arr != ""].tolist()
     tokens, counts = ragged_rows(lines)
@@ -138,8 +150,8 @@ def _ply_ascii_faces(reader, after: list[PlyElement]) -> np.ndarray:
     for e in after:
         lines = list(islice(reader.text, e.count))
         if len(lines) < e.count:
-            raise CorruptInput(f"{reader.name}: truncated: the header says {e.count} "
-                               f"{e.name} but the file ends after {len(lines)}")
+            raise CorruptInput(f"{reader.name}: truncated: the header says "
+                               f"{plural(e.count, e.name)} but the file ends after {len(lines)}")
         if e.name != "face":
             continue
         if not e.props or e.props[0][2] is None:
@@ -180,7 +192,7 @@ def _binary_element(data: bytes, pos: int, e: PlyElement, order: str, name: str)
     if f == 0:
         return pos, {pname: (np.zeros(0, np.int64), np.zeros(0, np.int64))}
     if nbytes < pre + cdt.itemsize:
-        raise CorruptInput(f"{name}: truncated: the header says {f} {e.name} but the data "
+        raise CorruptInput(f"{name}: truncated: the header says {plural(f, e.name)} but the data "
                            "ends before the first")
     n0 = int(_gather(buf, np.array([pos + pre]), cdt)[0])
     stride = pre + cdt.itemsize + n0 * idt.itemsize + post
@@ -219,8 +231,8 @@ def _record_starts(buf, pos, f, pre, post, cdt, idt, name, what) -> np.ndarray:
     chain = chain[:f]
     if (chain >= b - pos).any():
         have = int(np.argmax(chain >= b - pos))
-        raise CorruptInput(f"{name}: truncated: the header says {f} {what} but the file ends "
-                           f"after {have}")
+        raise CorruptInput(f"{name}: truncated: the header says {plural(f, what)} but the "
+                           f"file ends after {have}")
     return chain + pos
 
 

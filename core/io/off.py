@@ -14,6 +14,7 @@ from pathlib import Path
 
 from ..errors import CorruptInput, UnsupportedFormat
 from .base import CloudReader, FormatWarning, FormatWriter, WriteOptions, register
+from .tables import plural
 from .xyz import TableWriter, TextCodec, TextHeader, TextReader, column_kinds
 
 __all__ = ["OffCodec", "OffHeader", "read_off_header"]
@@ -52,25 +53,32 @@ def read_off_header(path: Path) -> OffHeader:
     if path.stat().st_size == 0:
         raise CorruptInput(f"{path.name}: the file is empty")
     it = _tokens(path)
+    incomplete = CorruptInput(f"{path.name}: the OFF header is incomplete")
+    line, words = next(it, (0, None))
+    if words is None:
+        raise incomplete
+    m = _KEYWORD.match(words[0])
+    if not m:
+        raise CorruptInput(f"{path.name}: not an OFF file (it starts with {words[0]!r})")
+    if m.group(4) or m.group(5):
+        raise UnsupportedFormat(f"{path.name}: {words[0]} (4-D or n-D OFF) is not "
+                                "supported")
+    counts = words[1:]
+    if not counts:
+        line, counts = next(it, (line, None))
+        if counts is None:
+            raise incomplete
     try:
-        line, words = next(it)
-        m = _KEYWORD.match(words[0])
-        if not m:
-            raise CorruptInput(f"{path.name}: not an OFF file (it starts with {words[0]!r})")
-        if m.group(4) or m.group(5):
-            raise UnsupportedFormat(f"{path.name}: {words[0]} (4-D or n-D OFF) is not "
-                                    "supported")
-        counts = words[1:]
-        if not counts:
-            line, counts = next(it)
         nv, nf, ne = (int(c) for c in (counts + ["0", "0"])[:3])
-        first_line, first = next(it) if nv else (line, ["0"] * 3)
-    except StopIteration:
-        raise CorruptInput(f"{path.name}: the OFF header is incomplete") from None
     except ValueError:
-        raise CorruptInput(f"{path.name}: malformed OFF counts line {counts!r}") from None
-    if nv < 0 or nf < 0:
-        raise CorruptInput(f"{path.name}: negative element counts {nv} {nf}")
+        raise CorruptInput(f"{path.name}: malformed OFF counts line "
+                           f"{' '.join(counts)!r}") from None
+    if nv < 0 or nf < 0 or ne < 0:
+        raise CorruptInput(f"{path.name}: negative element counts {nv} {nf} {ne}")
+    first_line, first = next(it, (line, None)) if nv else (line, ["0"] * 3)
+    if first is None:
+        raise CorruptInput(f"{path.name}: truncated: the header says "
+                           f"{plural(nv, 'vertex', 'vertices')} but the file has none")
     st, c, n = bool(m.group(1)), bool(m.group(2)), bool(m.group(3))
     width = len(first)
     names = ["x", "y", "z"] + (["nx", "ny", "nz"] if n else [])
@@ -96,7 +104,16 @@ class OffCodec(TextCodec):
         return TextReader(self, path, h, h.nv, h.lines, "off")
 
     def dropped(self, header) -> str | None:
-        return f"{header.nf} faces" if header.nf else None
+        lost = [plural(header.nf, "face")] if header.nf else []
+        text = super().dropped(header)
+        return ", ".join(lost + ([text] if text else [])) or None
+
+    def colour_scale(self, header) -> float | None:
+        if not header.c:
+            return None
+        # OFF colours are integers 0..255 or floats 0..1
+        at = header.column_names().index("red")
+        return 257.0 if all(header.intlike[at:at + 3]) else 65535.0
 
     def check(self, opts: WriteOptions) -> None:
         if opts.outlier_score:

@@ -2,8 +2,11 @@
 
 The vertex element's properties (colours, normals, anything) are kept with their types;
 the other elements (faces, edges ...) are copied verbatim, so PLY -> PLY keeps the
-input's encoding. Positions are stored in the type the file declares for x, y, z.
-Files made from another format are binary little-endian with double x, y, z.
+input's encoding. Positions are stored in the type the file declares for x, y, z
+(integer types rounded to the nearest value; one outside the type's range is clipped
+with a :class:`~mrpca.core.io.FormatWarning`). Files made from another format are binary
+little-endian with double x, y, z; 16-bit colours (LAS) that are all 8-bit values times
+257 become uchar again, others stay ushort.
 """
 
 from __future__ import annotations
@@ -18,8 +21,17 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import CorruptInput, MRPCAError, UnsupportedFormat
-from .base import CloudReader, Codec, FormatWarning, FormatWriter, WriteOptions, register
-from .tables import RowReader, format_rows, text_io
+from .base import (
+    CloudReader,
+    Codec,
+    FormatWarning,
+    FormatWriter,
+    WriteOptions,
+    register,
+    source_chunks,
+    to_integers,
+)
+from .tables import RowReader, format_rows, plural, text_io
 
 __all__ = ["PlyCodec", "PlyElement", "PlyHeader", "read_header"]
 
@@ -91,6 +103,9 @@ def read_header(fh, name: str) -> PlyHeader:
         nlines += 1
         if not raw or fh.tell() > _MAX_HEADER:
             raise CorruptInput(f"{name}: the PLY header has no end_header line")
+        if not raw.endswith(b"\n") and raw.strip() != b"end_header":
+            raise CorruptInput(f"{name}: truncated: the file ends in the middle of the PLY "
+                               f"header (line {nlines}), before its end_header line")
         try:
             line = raw.decode("ascii").strip()
         except UnicodeDecodeError:
@@ -135,6 +150,12 @@ def read_header(fh, name: str) -> PlyHeader:
             raise CorruptInput(f"{name}: malformed PLY header: {exc}") from None
     if encoding is None:
         raise CorruptInput(f"{name}: the PLY header has no format line")
+    for e in elements:
+        seen = [p[0] for p in e.props]
+        twice = sorted({n for n in seen if seen.count(n) > 1})
+        if twice:
+            raise CorruptInput(f"{name}: malformed PLY header: the {e.name} element has "
+                               f"property {twice[0]!r} more than once")
     names = [e.name for e in elements]
     if "vertex" not in names:
         raise CorruptInput(f"{name}: the PLY file has no vertex element")
@@ -174,28 +195,31 @@ class _PlyReader(CloudReader):
             deque(islice(self.text, skip), maxlen=0)
             self.rows = RowReader(self.text, self.name, dtype=np.float64,
                                   ncols=len(h.vertices.props), line=h.lines + skip + 1,
-                                  expected=f"{self.count} vertices")
+                                  expected=plural(self.count, "vertex", "vertices"))
             return
         start = h.body + sum(e.count * e.dtype(h.encoding).itemsize for e in before)
         end = start + self.count * self.dtype.itemsize
         if end > size:
             have = max(0, (size - start) // self.dtype.itemsize)
-            raise CorruptInput(f"{self.name}: truncated: the header says {self.count} "
-                               f"vertices but the file ends after {have}")
+            raise CorruptInput(f"{self.name}: truncated: the header says "
+                               f"{plural(self.count, 'vertex', 'vertices')} but the file "
+                               f"ends after {have}")
         self._fh.seek(start)
 
     def _read(self, m: int) -> np.ndarray:
         if self.header.encoding != "ascii":
             buf = self._fh.read(m * self.dtype.itemsize)
             if len(buf) < m * self.dtype.itemsize:
-                raise CorruptInput(f"{self.name}: truncated: the header says {self.count} "
-                                   "vertices but the file ends after "
+                raise CorruptInput(f"{self.name}: truncated: the header says "
+                                   f"{plural(self.count, 'vertex', 'vertices')} but the file "
+                                   "ends after "
                                    f"{self.position + len(buf) // self.dtype.itemsize}")
             return np.frombuffer(buf, dtype=self.dtype)
         rows = self.rows.read(m)
         if len(rows) < m:
-            raise CorruptInput(f"{self.name}: truncated: the header says {self.count} "
-                               f"vertices but the file ends after {self.position + len(rows)}")
+            raise CorruptInput(f"{self.name}: truncated: the header says "
+                               f"{plural(self.count, 'vertex', 'vertices')} but the file "
+                               f"ends after {self.position + len(rows)}")
         arr = np.empty(m, dtype=self.dtype)
         for i, n in enumerate(self.dtype.names):
             arr[n] = rows[:, i]
@@ -239,12 +263,26 @@ class PlyCodec(Codec):
         return {n: dt[n] for n in dt.names if n not in ("x", "y", "z")}
 
     def dropped(self, header) -> str | None:
-        others = [f"{e.count} {e.name}" for i, e in enumerate(header.elements)
+        others = [plural(e.count, e.name) for i, e in enumerate(header.elements)
                   if i != header.vertex and e.count]
         return ", ".join(others) or None
 
     def writer(self, path: Path, source, opts: WriteOptions) -> FormatWriter:
         return _PlyWriter(self, path, source, opts)
+
+
+def _eight_bit_colours(source, schema, rename) -> dict[str, np.dtype]:
+    """uchar for 16-bit red/green/blue of another format (LAS) when every value is an
+    8-bit one times 257, as LAS stores 8-bit colours: PLY -> LAS -> PLY gives uchar
+    colours back (one pass over the source; no value changes)."""
+    names = ("red", "green", "blue")
+    if not all(np.dtype(schema.get(n, np.float64)) == np.uint16 for n in names):
+        return {}
+    for _, rec in source_chunks(source):
+        cols = {rename.get(k, k): v for k, v in source.columns(rec).items()}
+        if any((cols[n] % 257).any() for n in names):
+            return {}
+    return {n: np.dtype(np.uint8) for n in names}
 
 
 class _PlyWriter(FormatWriter):
@@ -263,6 +301,7 @@ class _PlyWriter(FormatWriter):
             header = PlyHeader(src.encoding, list(src.comments), elements, src.vertex, 0)
         else:
             schema, self.rename = codec.foreign(source)
+            schema.update(_eight_bit_colours(source, schema, self.rename))
             props = [(n, "double", None) for n in ("x", "y", "z")]
             dropped = [n for n, dt in schema.items() if _ply_type(dt) is None]
             props += [(n, _ply_type(dt), None) for n, dt in schema.items()
@@ -278,6 +317,7 @@ class _PlyWriter(FormatWriter):
         vert.props += [(n, "float", None) for n in codec.added(existing, opts)]
         self.header = header
         self.dtype = vert.dtype(header.encoding)
+        self.name, self.clipped = opts.dst.name, False
         self._fh = open(path, "wb")
         self._fh.write(header.text())
 
@@ -287,9 +327,22 @@ class _PlyWriter(FormatWriter):
         for k, v in cols.items():
             k = self.rename.get(k, k)
             if k in self.dtype.names:
+                if self.dtype[k] == np.uint8 and v.dtype == np.uint16:
+                    v = v // 257  # 8-bit colours that LAS stored times 257
                 arr[k] = v
         for a, n in enumerate("xyz"):
-            arr[n] = xyz[:, a]
+            if self.dtype[n].kind == "f":
+                arr[n] = xyz[:, a]
+                continue
+            # integer coordinates: the nearest value, never truncated or wrapped
+            arr[n], clipped, _ = to_integers(xyz[:, a], self.dtype[n])
+            if clipped and not self.clipped:
+                self.clipped = True
+                info = np.iinfo(self.dtype[n])
+                warnings.warn(f"{self.name}: new positions outside the range of the file's "
+                              f"{_NAMES[self.dtype[n].str[1:]]} coordinates "
+                              f"({info.min}..{info.max}) were clipped to it", FormatWarning,
+                              stacklevel=3)
         for n, v in self.codec.outputs(normals, score).items():
             arr[n] = v
         if self.header.encoding == "ascii":

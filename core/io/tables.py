@@ -15,20 +15,47 @@ import numpy as np
 
 from ..errors import CorruptInput
 
-__all__ = ["RowReader", "as_text", "counted_polygons", "fan_triangles", "format_rows",
-           "ragged_rows", "text_io"]
+__all__ = ["RowReader", "as_text", "counted_polygons", "fan_triangles", "first_bad_row",
+           "format_rows", "plural", "ragged_rows", "text_io"]
 
 
-def _loadtxt(lines: list[str], dtype, delimiter, comments, ncols):
+def plural(n: int, word: str, many: str | None = None) -> str:
+    """``"1 point"``, ``"2 points"`` (``many`` for irregular plurals)."""
+    return f"{n} {word if n == 1 else many or word + 's'}"
+
+
+def first_bad_row(tokens: np.ndarray) -> int:
+    """Index of the first row of a token array that does not parse as numbers (bisection,
+    no row loop; only on an error path)."""
+    lo, hi = 0, len(tokens)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        try:
+            tokens[lo:mid].astype(np.float64)
+        except ValueError:
+            hi = mid
+        else:
+            lo = mid
+    return lo
+
+
+def _loadtxt(lines: list[str], dtype, delimiter, comments, ncols, text=None):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
         rows = np.loadtxt(lines, dtype=dtype, delimiter=delimiter, comments=comments,
                           ndmin=2)
-    if rows.size == 0:
-        return np.empty((0, ncols or 0), dtype=rows.dtype)
-    if ncols is not None and rows.shape[1] != ncols:
-        raise ValueError(f"{rows.shape[1]} columns instead of {ncols}")
-    return rows
+        if rows.size == 0:
+            rows = np.empty((0, ncols or 0), dtype=rows.dtype)
+        elif ncols is not None and rows.shape[1] != ncols:
+            raise ValueError(f"{rows.shape[1]} columns instead of {ncols}")
+        if text is None:
+            return rows
+        if not len(rows) or not text:
+            return rows, np.empty((len(rows), len(text)), dtype=str)
+        # the same lines again, for the exact tokens of the columns kept as text
+        tokens = np.loadtxt(lines, dtype=str, delimiter=delimiter, comments=comments,
+                            ndmin=2, usecols=text)
+    return rows, np.char.strip(tokens) if delimiter else tokens
 
 
 class RowReader:
@@ -53,13 +80,17 @@ class RowReader:
     expected : str, optional
         what the header promises (``"1000 vertices"``), for the message when the file
         ends in the middle of a row.
+    text : tuple of int, optional
+        columns also kept as their exact tokens: :meth:`read` then returns the pair
+        ``(rows, tokens)``, ``tokens`` the (m, len(text)) str array of those columns.
     """
 
     def __init__(self, fh, name: str, *, dtype=str, delimiter: str | None = None,
                  comments: str | None = None, ncols: int | None = None, line: int = 1,
-                 expected: str | None = None):
+                 expected: str | None = None, text: tuple[int, ...] | None = None):
         self.fh, self.name, self.dtype = fh, name, dtype
         self.delimiter, self.comments, self.ncols = delimiter, comments, ncols
+        self.text = text
         self.line, self.expected = line, expected
         self.eof = False
         self.rows = 0
@@ -76,7 +107,8 @@ class RowReader:
 
     def _parse(self, lines: list[str], first: int) -> np.ndarray:
         try:
-            return _loadtxt(lines, self.dtype, self.delimiter, self.comments, self.ncols)
+            return _loadtxt(lines, self.dtype, self.delimiter, self.comments, self.ncols,
+                            self.text)
         except ValueError as exc:
             if len(lines) == 1:
                 if not lines[0].endswith("\n"):  # the last line, cut short
@@ -94,22 +126,30 @@ class RowReader:
         self._parse(lines[half:], first + half)
         raise AssertionError("unreachable")  # pragma: no cover
 
-    def read(self, m: int) -> np.ndarray:
-        """The next ``m`` rows as an (m, ncols) array; fewer only at the end of the file."""
+    def read(self, m: int):
+        """The next ``m`` rows as an (m, ncols) array (and their tokens, with ``text``);
+        fewer only at the end of the file."""
         blocks, have = [], 0
         while have < m and not self.eof:
             lines = self._lines(m - have)
             if not lines:
                 break
-            rows = self._parse(lines, self.line)
+            parsed = self._parse(lines, self.line)
+            rows = parsed if self.text is None else parsed[0]
             self.line += len(lines)
             self.rows += len(rows)
             if len(rows):
-                blocks.append(rows)
+                blocks.append(parsed)
                 have += len(rows)
         if not blocks:
-            return np.empty((0, self.ncols or 0), dtype=self.dtype)
-        return blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+            rows = np.empty((0, self.ncols or 0), dtype=self.dtype)
+            return rows if self.text is None else \
+                (rows, np.empty((0, len(self.text)), dtype=str))
+        if len(blocks) == 1:
+            return blocks[0]
+        if self.text is None:
+            return np.concatenate(blocks)
+        return tuple(np.concatenate(part) for part in zip(*blocks, strict=True))
 
 
 _ROWS_PER_JOIN = 1 << 16
@@ -121,10 +161,9 @@ def _tight(col: np.ndarray) -> np.ndarray:
     return col.astype(f"S{max(width, 1)}")
 
 
-def as_text(col: np.ndarray, intlike: bool = False) -> np.ndarray:
+def as_text(col: np.ndarray) -> np.ndarray:
     """Column values as bytes text: integers plainly, floats in the shortest form that
-    reads back to the same value (float32 as float32), strings UTF-8; with ``intlike``,
-    integral floats are written as integers."""
+    reads back to the same value (float32 as float32), strings UTF-8."""
     col = np.asarray(col)
     if col.dtype.kind == "U":
         try:
@@ -135,15 +174,6 @@ def as_text(col: np.ndarray, intlike: bool = False) -> np.ndarray:
         return _tight(col)
     if col.dtype.kind == "b":
         col = col.astype(np.uint8)
-    if intlike and col.dtype.kind == "f":
-        whole = np.isfinite(col) & (col == np.round(col)) & (np.abs(col) < 2.0**53)
-        if whole.all():
-            return _tight(col.astype(np.int64).astype("S"))
-        text = col.astype("S")
-        if whole.any():
-            ints = np.where(whole, col, 0).astype(np.int64).astype(text.dtype)
-            text = np.where(whole, ints, text)
-        return _tight(text)
     return _tight(col.astype("S"))
 
 

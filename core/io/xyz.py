@@ -1,11 +1,14 @@
 """XYZ / TXT / CSV text clouds: one point a line, whitespace, comma or semicolon separated.
 
-An optional first line of column names is recognised (it does not parse as numbers);
-``x``, ``y``, ``z`` are found by name when it has them, otherwise they are the first three
-columns; lines starting with ``#`` are comments. Every other column keeps its values:
-numeric tables are parsed as numbers (fast) and written back in the shortest text that
-reads back to the same value, integer columns as integers; a table with any non-numeric
-column keeps every column's exact text. Positions are written to full double precision.
+An optional first line of column names is recognised (it does not parse as numbers;
+quotes around the names are ignored); ``x``, ``y``, ``z`` (any case) are found by name, and
+a header that does not name all three is refused, naming the columns it has. Without a
+header the coordinates are the first three columns. Lines starting with ``#`` are
+comments. Every other column is written back exactly as its input text (the header line,
+the comment lines and the separator too: a tab-separated file stays tab-separated), so
+IDs keep their leading zeros and big integers every digit; their values as numbers are
+what other formats get, and a text column, which they cannot hold, is dropped there with
+a warning. Positions are written to full double precision.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import numpy as np
 
 from ..errors import CorruptInput
 from .base import CloudReader, Codec, FormatWarning, FormatWriter, WriteOptions, register
-from .tables import RowReader, as_text, format_rows
+from .tables import RowReader, as_text, first_bad_row, format_rows, plural
 
 __all__ = ["Rows", "TextCodec", "TextHeader", "TextReader", "TableWriter", "column_kinds"]
 
@@ -47,47 +50,44 @@ class TextHeader:
     numeric: tuple[bool, ...] = ()      # which columns hold numbers (from the first row)
     preamble: list[str] = field(default_factory=list)  # comment lines before the data
     intlike: tuple[bool, ...] = ()      # which columns hold integers (from the first row)
+    blank: str = " "                    # the whitespace between columns ("\t" if tabs)
+    labels: list[str] | None = None     # the header line's names as written (quotes...)
 
     def column_names(self) -> list[str]:
         return self.names or [f"col{i}" for i in range(self.ncols)]
 
     @property
+    def others(self) -> tuple[int, ...]:
+        """The columns other than x, y, z, in file order: those kept as tokens."""
+        return tuple(i for i in range(self.ncols) if i not in self.xyz)
+
+    @property
     def fast(self) -> bool:
-        """Every column is numeric: rows are parsed as numbers, not kept as text."""
+        """Every column is numeric: rows are parsed as numbers (the others also kept as
+        their tokens), not as text."""
         return all(self.numeric)
 
     @property
     def sep(self) -> str:
-        return self.delimiter or " "
+        return self.delimiter or self.blank
 
 
 @dataclass
 class Rows:
-    """A block of text rows: every column (float64, or the exact text when a column is
-    not numeric) and the positions."""
+    """A block of text rows: the exact tokens of every column but x, y, z (in
+    ``header.others`` order), the positions, and the other columns as numbers when the
+    table was parsed as numbers."""
 
-    values: np.ndarray  # (m, ncols) float64 or str
-    xyz: np.ndarray     # (m, 3) float64
+    text: np.ndarray                    # (m, len(others)) str
+    xyz: np.ndarray                     # (m, 3) float64
+    numbers: np.ndarray | None = None   # (m, len(others)) float64, in a numeric table
 
     def __len__(self) -> int:
-        return len(self.values)
+        return len(self.xyz)
 
     def __getitem__(self, s: slice) -> Rows:
-        return Rows(self.values[s], self.xyz[s])
-
-
-def _first_bad(tokens: np.ndarray) -> int:
-    """Index of the first row that does not parse as numbers (bisection, no row loop)."""
-    lo, hi = 0, len(tokens)
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        try:
-            tokens[lo:mid].astype(np.float64)
-        except ValueError:
-            hi = mid
-        else:
-            lo = mid
-    return lo
+        return Rows(self.text[s], self.xyz[s],
+                    None if self.numbers is None else self.numbers[s])
 
 
 def count_rows(path: Path) -> int:
@@ -120,25 +120,30 @@ class TextReader(CloudReader):
                               dtype=np.float64 if header.fast else str,
                               delimiter=header.delimiter,
                               comments="#", ncols=header.ncols, line=skip + 1,
-                              expected=f"{count} points" if fmt == "off" else None)
+                              expected=plural(count, "point") if fmt == "off" else None,
+                              text=header.others if header.fast else None)
 
     def _read(self, m: int) -> Rows:
         rows = self.rows.read(m)
-        if len(rows) < m:
-            raise CorruptInput(f"{self.name}: truncated: expected {self.count} points but the "
-                               f"file ends after {self.position + len(rows)}")
+        got = len(rows[0] if self.header.fast else rows)
+        if got < m:
+            raise CorruptInput(f"{self.name}: truncated: expected "
+                               f"{plural(self.count, 'point')} but the file ends after "
+                               f"{self.position + got}")
+        xyz, others = list(self.header.xyz), list(self.header.others)
         if self.header.fast:
-            return Rows(rows, rows[:, list(self.header.xyz)])
+            numbers, text = rows
+            return Rows(text, numbers[:, xyz], numbers[:, others])
         if self.header.delimiter:
             rows = np.char.strip(rows)
-        coords = rows[:, list(self.header.xyz)]
+        coords = rows[:, xyz]
         try:
-            xyz = coords.astype(np.float64)
+            pos = coords.astype(np.float64)
         except ValueError:
-            i = _first_bad(coords)
+            i = first_bad_row(coords)
             raise CorruptInput(f"{self.name}: point {self.position + i + 1}: coordinates "
                                f"{' '.join(coords[i])!r} are not numbers") from None
-        return Rows(rows, xyz)
+        return Rows(rows[:, others], pos)
 
     def copy_rest(self, out) -> None:
         while chunk := self._fh.read(1 << 20):
@@ -173,6 +178,14 @@ def column_kinds(tokens: list[str]) -> tuple[tuple[bool, ...], tuple[bool, ...]]
             tuple(bool(_INTEGER.match(t)) for t in tokens))
 
 
+def _header_name(token: str) -> str:
+    """A header token without comment marks (``//X`` of CloudCompare) or quotes."""
+    name = token.strip().lstrip("/#").strip()
+    if len(name) >= 2 and name[0] == name[-1] and name[0] in "\"'":
+        name = name[1:-1].strip()
+    return name
+
+
 class TextCodec(Codec):
     name = "xyz"
     extensions = (".xyz", ".txt", ".csv")
@@ -189,21 +202,28 @@ class TextCodec(Codec):
         if len(tokens) < 3:
             raise CorruptInput(f"{path.name}: line {at + 1} has {len(tokens)} column(s); "
                                "a point needs x, y and z")
-        names, skip, rows, data = None, at, count_rows(path), tokens
+        names, labels, skip, rows, data = None, None, at, count_rows(path), tokens
         xyz = (0, 1, 2)
         if not all(column_kinds(tokens)[0][:3]):
-            names = [t.lstrip("/#").strip() for t in tokens]
+            labels = tokens
+            names = [_header_name(t) for t in tokens]
+            low = [n.lower() for n in names]
+            missing = [a for a in "xyz" if a not in low]
+            if missing:
+                raise CorruptInput(
+                    f"{path.name}: line {at + 1} is a header without "
+                    f"{', '.join(missing)} column{'s' if len(missing) > 1 else ''} (found: "
+                    f"{', '.join(names)}); name the coordinate columns x, y and z")
+            xyz = (low.index("x"), low.index("y"), low.index("z"))
             skip, rows = at + 1, rows - 1
             if len(found) < 2:
                 raise CorruptInput(f"{path.name}: no points in the file")
             data = _split(found[1][1].strip(), delimiter)
-            low = [n.lower() for n in names]
-            if {"x", "y", "z"} <= set(low):
-                xyz = (low.index("x"), low.index("y"), low.index("z"))
         # the types of the columns come from the first data row
         numeric, intlike = column_kinds(data)
+        blank = "\t" if delimiter is None and "\t" in first.strip() else " "
         header = TextHeader(path.name, len(tokens), xyz, names, delimiter, numeric,
-                            preamble, intlike)
+                            preamble, intlike, blank, labels)
         return TextReader(self, path, header, rows, skip, "xyz")
 
     def xyz(self, header, rec: Rows) -> np.ndarray:
@@ -211,19 +231,30 @@ class TextCodec(Codec):
 
     def columns(self, header, rec) -> dict[str, np.ndarray]:
         out = {}
-        for i, n in enumerate(header.column_names()):
-            if i in header.xyz or not header.numeric[i]:
+        names = header.column_names()
+        for j, i in enumerate(header.others):
+            if not header.numeric[i]:
+                continue
+            if rec.numbers is not None:
+                out[names[i]] = rec.numbers[:, j]
                 continue
             try:
-                out[n] = rec.values[:, i].astype(np.float64)
+                out[names[i]] = rec.text[:, j].astype(np.float64)
             except ValueError:
-                raise CorruptInput(f"{header.name}: column {n!r} is not numeric in every "
-                                   "row") from None
+                raise CorruptInput(f"{header.name}: column {names[i]!r} is not numeric in "
+                                   "every row") from None
         return out
 
     def schema(self, header) -> dict[str, np.dtype]:
-        return {n: np.dtype(np.float64) for i, n in enumerate(header.column_names())
-                if i not in header.xyz and header.numeric[i]}
+        names = header.column_names()
+        return {names[i]: np.dtype(np.float64) for i in header.others if header.numeric[i]}
+
+    def dropped(self, header) -> str | None:
+        text = [n for i, n in enumerate(header.column_names())
+                if i not in header.xyz and not header.numeric[i]]
+        if not text:
+            return None
+        return f"text column{'s' if len(text) > 1 else ''} {', '.join(text)}"
 
     def writer(self, path: Path, source, opts: WriteOptions) -> FormatWriter:
         if source.codec is self:
@@ -242,7 +273,7 @@ class TextCodec(Codec):
             sep = h.sep
             if opts.suffix == ".csv" and h.delimiter is None and h.fast:
                 sep = ","
-            head = h.preamble + ([sep.join(names + added)] if h.names else [])
+            head = h.preamble + ([sep.join((h.labels or names) + added)] if h.names else [])
             return TableWriter(self, path, source, layout, head, sep)
         schema, rename = self.foreign(source)
         wanted = self.outputs_names(opts)
@@ -280,7 +311,8 @@ class TableWriter(FormatWriter):
         self.codec, self.source, self.layout, self.sep = codec, source, layout, sep
         self.rename = rename or {}
         self.foreign = source.codec is not codec
-        self.intlike = () if self.foreign else source.header.intlike
+        if not self.foreign:  # the source's column i is its tokens' column slot[i]
+            self.slot = {i: j for j, i in enumerate(source.header.others)}
         self._fh = open(path, "wb")
         if head:
             self._fh.write(("\n".join(head) + "\n").encode("utf-8"))
@@ -293,7 +325,7 @@ class TableWriter(FormatWriter):
         out = []
         for kind, key in self.layout:
             if kind == "tok":
-                out.append(as_text(rec.values[:, key], self.intlike[key]))
+                out.append(as_text(rec.text[:, self.slot[key]]))
             elif kind == "xyz":
                 out.append(xyz[:, key])
             elif kind == "new":

@@ -1,0 +1,168 @@
+"""Conversions between formats: values kept where the target can hold them (LAS 1.4 for
+classes LAS 1.2 cannot store, 8-bit colours scaled to LAS's 16 bits and back), and a
+FormatWarning for everything dropped or changed (text columns, faces, CRS/VLRs/EVLRs,
+clipped or rounded values)."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import laspy
+import numpy as np
+import pytest
+from laspy.vlrs.known import WktCoordinateSystemVlr
+from laspy.vlrs.vlrlist import VLRList
+from mrpca.core.io import FormatWarning, open_reader, open_writer, read_cloud, write_cloud
+
+_NUMPY = {"uchar": "u1", "ushort": "<u2", "float": "<f4", "int": "<i4"}
+
+
+def _ply(path: Path, props: dict[str, tuple[str, list]], faces=()) -> Path:
+    """A binary PLY whose vertex properties are ``name: (ply type, values)``."""
+    n = len(next(iter(props.values()))[1])
+    v = np.zeros(n, dtype=[(k, _NUMPY[t]) for k, (t, _) in props.items()])
+    for k, (_, vals) in props.items():
+        v[k] = vals
+    head = ["ply", "format binary_little_endian 1.0", f"element vertex {n}",
+            *[f"property {t} {k}" for k, (t, _) in props.items()]]
+    body = v.tobytes()
+    if len(faces):
+        head += [f"element face {len(faces)}", "property list uchar int vertex_indices"]
+        for f in faces:
+            body += np.array([len(f)], "u1").tobytes() + np.array(f, "<i4").tobytes()
+    path.write_bytes(("\n".join([*head, "end_header"]) + "\n").encode() + body)
+    return path
+
+
+def _xyz(n: int) -> dict[str, tuple[str, list]]:
+    rng = np.random.default_rng(0)
+    return {a: ("float", rng.random(n).tolist()) for a in "xyz"}
+
+
+def _no_warnings(fn) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fn()
+
+
+@pytest.mark.parametrize("classes, version, fmt", [([2, 6, 64, 200], "1.4", 6),
+                                                   ([0, 2, 9, 31], "1.2", 0)])
+def test_ply_classification_goes_to_las_unclipped(classes, version, fmt, tmp_path):
+    src = _ply(tmp_path / "c.ply", {**_xyz(4), "classification": ("uchar", classes)})
+    cloud = read_cloud(src)
+    _no_warnings(lambda: write_cloud(tmp_path / "c.las", cloud, cloud.points))
+    out = laspy.read(tmp_path / "c.las")
+    assert (str(out.header.version), out.header.point_format.id) == (version, fmt)
+    np.testing.assert_array_equal(out.classification, classes)
+    assert list(out.point_format.extra_dimension_names) == []
+    # the streaming writer (which re-reads the source for the classes) writes the same
+    bounds = (cloud.points.min(axis=0), cloud.points.max(axis=0))
+    with open_reader(src) as r, open_writer(tmp_path / "s.las", src, bounds=bounds) as w:
+        for _, xyz in r.iter_chunks(3):
+            w.write(xyz)
+    assert (tmp_path / "s.las").read_bytes() == (tmp_path / "c.las").read_bytes()
+
+
+def test_values_no_las_field_holds_are_clipped_with_a_warning(tmp_path):
+    src = _ply(tmp_path / "c.ply", {**_xyz(3), "classification": ("int", [1, 300, -2])})
+    cloud = read_cloud(src)
+    with pytest.warns(FormatWarning, match=r"classification .* values outside 0\.\.255 "
+                                           "clipped"):
+        write_cloud(tmp_path / "c.las", cloud, cloud.points)
+    np.testing.assert_array_equal(laspy.read(tmp_path / "c.las").classification, [1, 255, 0])
+
+
+def test_text_intensity_of_any_case_is_the_las_dimension_and_rounding_warns(tmp_path):
+    src = tmp_path / "in.txt"
+    src.write_text("X Y Z Intensity\n0 0 0 7\n1 0 0 8\n0 1 0 9\n")
+    cloud = read_cloud(src)
+    _no_warnings(lambda: write_cloud(tmp_path / "o.las", cloud, cloud.points))
+    out = laspy.read(tmp_path / "o.las")
+    assert list(out.point_format.extra_dimension_names) == []
+    np.testing.assert_array_equal(out.intensity, [7, 8, 9])
+    src.write_text("x y z intensity\n0 0 0 0.25\n1 0 0 0.5\n0 1 0 1\n")
+    cloud = read_cloud(src)
+    with pytest.warns(FormatWarning, match="intensity .*non-integer values rounded"):
+        write_cloud(tmp_path / "o.las", cloud, cloud.points)
+
+
+def test_8_bit_ply_colours_are_scaled_for_las_and_come_back_as_uchar(tmp_path):
+    rgb = {c: ("uchar", [0, 7, 128, 255]) for c in ("red", "green", "blue")}
+    cloud = read_cloud(_ply(tmp_path / "c.ply", {**_xyz(4), **rgb}))
+    write_cloud(tmp_path / "c.las", cloud, cloud.points)
+    las = laspy.read(tmp_path / "c.las")
+    np.testing.assert_array_equal(las.red, np.array([0, 7, 128, 255]) * 257)
+    write_cloud(tmp_path / "back.ply", read_cloud(tmp_path / "c.las"), cloud.points)
+    back = read_cloud(tmp_path / "back.ply")
+    for c in rgb:
+        assert back.attributes[c].dtype == np.uint8
+        np.testing.assert_array_equal(back.attributes[c], [0, 7, 128, 255])
+
+
+def test_16_bit_las_colours_stay_16_bit_in_ply(tmp_path):
+    rgb = {c: ("ushort", [0, 1000, 65535]) for c in ("red", "green", "blue")}
+    cloud = read_cloud(_ply(tmp_path / "c.ply", {**_xyz(3), **rgb}))
+    write_cloud(tmp_path / "c.las", cloud, cloud.points)
+    np.testing.assert_array_equal(laspy.read(tmp_path / "c.las").red, [0, 1000, 65535])
+    write_cloud(tmp_path / "back.ply", read_cloud(tmp_path / "c.las"), cloud.points)
+    back = read_cloud(tmp_path / "back.ply").attributes["red"]
+    assert back.dtype == np.uint16
+    np.testing.assert_array_equal(back, [0, 1000, 65535])
+
+
+@pytest.mark.parametrize("colours, scaled", [("255 0 0|0 128 0|9 9 9", [65535, 0, 2313]),
+                                             ("1.0 0 0|0 0.5 0|0 0 0", [65535, 0, 0])])
+def test_coff_colours_are_scaled_to_las_16_bits(colours, scaled, tmp_path):
+    rows = colours.split("|")
+    src = tmp_path / "c.off"
+    src.write_text("COFF\n3 0 0\n" + "".join(f"{i} {i % 2} 0 {c}\n"
+                                             for i, c in enumerate(rows)))
+    cloud = read_cloud(src)
+    _no_warnings(lambda: write_cloud(tmp_path / "c.las", cloud, cloud.points))
+    np.testing.assert_array_equal(laspy.read(tmp_path / "c.las").red, scaled)
+
+
+@pytest.mark.parametrize("ext", [".las", ".ply", ".off"])
+def test_a_text_column_dropped_by_a_conversion_is_named_in_a_warning(ext, tmp_path):
+    src = tmp_path / "in.csv"
+    src.write_text("x,y,z,label\n0,0,0,L0\n1,0,0,L1\n0,1,0,L2\n")
+    cloud = read_cloud(src)
+    with pytest.warns(FormatWarning, match="dropped: text column label"):
+        write_cloud(tmp_path / f"o{ext}", cloud, cloud.points)
+
+
+@pytest.mark.parametrize("faces, what", [([(0, 1, 2)], "1 face$"),
+                                         ([(0, 1, 2), (2, 1, 0)], "2 faces$")])
+def test_ply_faces_dropped_by_a_conversion_to_las_are_named(faces, what, tmp_path):
+    cloud = read_cloud(_ply(tmp_path / "m.ply", _xyz(3), faces))
+    with pytest.warns(FormatWarning, match=f"not representable in LAS, dropped: {what}"):
+        write_cloud(tmp_path / "o.las", cloud, cloud.points)
+
+
+def _las_with_records(path: Path) -> Path:
+    h = laspy.LasHeader(version="1.4", point_format=6)
+    h.vlrs.append(WktCoordinateSystemVlr('GEOGCS["WGS 84",DATUM["WGS_1984",SPHEROID['
+                                         '"WGS 84",6378137,298.257223563]],PRIMEM['
+                                         '"Greenwich",0],UNIT["degree",0.0174532925]]'))
+    h.vlrs.append(laspy.VLR("acme", 7, record_data=b"hello"))
+    las = laspy.LasData(h)
+    las.x, las.y, las.z = np.arange(4.0), np.zeros(4), np.ones(4)
+    las.evlrs = VLRList([laspy.VLR("acme_wave", 8, record_data=b"x" * 10)])
+    las.write(path)
+    return path
+
+
+@pytest.mark.parametrize("ext", [".ply", ".xyz", ".off"])
+def test_las_crs_vlrs_and_evlrs_dropped_by_a_conversion_are_named(ext, tmp_path):
+    cloud = read_cloud(_las_with_records(tmp_path / "in.las"))
+    with pytest.warns(FormatWarning, match=r"dropped: .*the CRS, 1 VLR \(acme\), "
+                                           r"1 EVLR \(acme_wave\)"):
+        write_cloud(tmp_path / f"o{ext}", cloud, cloud.points)
+
+
+def test_las_to_las_keeps_its_records_without_a_warning(tmp_path):
+    cloud = read_cloud(_las_with_records(tmp_path / "in.las"))
+    _no_warnings(lambda: write_cloud(tmp_path / "o.laz", cloud, cloud.points))
+    out = laspy.read(tmp_path / "o.laz")
+    assert [v.user_id for v in out.header.evlrs] == ["acme_wave"]
