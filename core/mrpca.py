@@ -32,7 +32,7 @@ from .accumulate import Accumulator
 from .crease import MIN_MEMBERS as CREASE_MIN_MEMBERS
 from .crease import auto_crease_k, crease_models, crease_project
 from .curvature import curvature_shift, curvature_vectors
-from .errors import InvalidInput
+from .errors import InvalidInput, InvalidParameters
 from .knn import KnnIndex, Neighbourhoods
 from .moments import CloudMoments
 from .noise import (
@@ -43,7 +43,7 @@ from .noise import (
     estimate_noise,
     sample_stride,
 )
-from .params import Params
+from .params import Params, as_params
 from .rpca import solve_neighbourhoods
 from .weights import fit_weights
 
@@ -571,6 +571,7 @@ def denoise(points, params: Params | None = None, *,
     >>> result.positions.shape
     (2000, 3)
     """
+    _check_workers(workers)
     params, frame, pts = _prepare(points, params, frame)
     last = None
     for last in _outer_loop(pts, params, frame, workers):
@@ -594,6 +595,7 @@ def denoise_steps(points, params: Params | None = None, *, frame: CloudFrame | N
     >>> [len(r.stats) for r in denoise_steps(cloud.points, Params(k=30, iterations=3))]
     [1, 2, 3]
     """
+    _check_workers(workers)
     params, frame, pts = _prepare(points, params, frame)
     return (_result(step, params, frame, copy=True)
             for step in _outer_loop(pts, params, frame, workers))
@@ -601,10 +603,17 @@ def denoise_steps(points, params: Params | None = None, *, frame: CloudFrame | N
 
 def _prepare(points, params: Params | None, frame: CloudFrame | None
              ) -> tuple[Params, CloudFrame, np.ndarray]:
-    params = params or Params()
+    params = as_params(params)
     pts = validate_points(points, params)
     frame = frame or CloudFrame.of(pts, params)
     return frame.resolve(params), frame, pts
+
+
+def _check_workers(workers) -> None:
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or \
+            not (workers == -1 or workers >= 1):
+        raise InvalidParameters(f"workers must be -1 (every core) or an integer >= 1, "
+                                f"got {workers!r}")
 
 
 def _outer_loop(pts: np.ndarray, params: Params, frame: CloudFrame, workers: int):

@@ -10,7 +10,7 @@ Presets
     the project's default: rotation- and translation-invariant, adapted to the cloud: K
     from the measured noise-to-spacing ratio (wider, and 8 outer iterations instead of 6,
     where the normals say the cloud is made of flat faces), lambda in units of each
-    neighbourhood's robust residual scale, exact block updates, best-fit normals on flat
+    neighbourhood's robust residual scale, IRLS planes, best-fit normals on flat
     faces and eq. (2) measured against a fitted normal field, with the points' own normals
     and sigma_theta 20 instead of 15, on curved surfaces, planes that fit far worse than a
     point's best down-weighted, open boundaries put back (isotropic noise assumed; with
@@ -19,7 +19,7 @@ Presets
 ``Params.paper()``
     the paper's recommended values (K=30, r=5, t=50, tol=1e-6, lambda0=1, sigma_theta=15 deg,
     tau=1e-6) and its lambda rule lambda0 * d / sqrt(N), with the invariant choices of the
-    default (local-PCA start, exact block updates, d = sqrt(12) x RMS radius instead of the
+    default (local-PCA start, IRLS planes, d = sqrt(12) x RMS radius instead of the
     axis-aligned diagonal, the weights' normals and similarity, the fit tolerance, the
     open-boundary step and the curvature-bias correction as the default has them).
 ``Params.faithful()``
@@ -34,13 +34,15 @@ Presets
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from .errors import InvalidParameters
 
-__all__ = ["Params", "ParamSpec", "PARAMETERS", "PRESETS", "TABLE1"]
+__all__ = ["Params", "ParamSpec", "PARAMETERS", "PRESETS", "TABLE1", "as_params"]
 
 
 @dataclass(frozen=True)
@@ -218,8 +220,8 @@ def _check(spec: ParamSpec, value: Any) -> Any:
     if isinstance(value, bool):
         raise InvalidParameters(bad)
     if spec.type is int:
-        if isinstance(value, float) and value.is_integer():
-            value = int(value)
+        if isinstance(value, float) and value.is_integer() and abs(value) <= 2.0 ** 53:
+            value = int(value)  # 40.0 is 40; 1e30 is no count
         if not isinstance(value, int):
             try:
                 import numpy as np  # numpy integers are fine
@@ -304,11 +306,17 @@ class Params:
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> Params:
-        """A preset by name: 'default', 'paper', 'faithful' or a Table 1 model."""
-        if name == "default":
+        """A preset by name (any case): 'default', 'paper', 'faithful' or a Table 1
+        model."""
+        key = name.lower() if isinstance(name, str) else name
+        if key == "default":
             return cls(**overrides)
-        if name in ("paper", "faithful"):
-            return getattr(cls, name)(**overrides)
+        if key in ("paper", "faithful"):
+            return getattr(cls, key)(**overrides)
+        if key not in TABLE1 and not (isinstance(key, str)
+                                      and key.replace(" ", "-") in TABLE1):
+            raise InvalidParameters(f"unknown preset {name!r}; known: default, paper, "
+                                    f"faithful, {', '.join(sorted(TABLE1))}")
         return cls.table1(name, **overrides)
 
     # -- helpers ---------------------------------------------------------------------
@@ -326,9 +334,40 @@ class Params:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Params:
+        if not isinstance(data, Mapping):
+            raise InvalidParameters(f"parameters must be a mapping of names to values, "
+                                    f"got {type(data).__name__}")
         unknown = set(data) - set(_SPECS)
         if unknown:
             raise InvalidParameters(
                 f"unknown parameter(s) {', '.join(sorted(unknown))}; known: "
                 f"{', '.join(_SPECS)}")
         return cls(**data)
+
+
+_dataclass_init = Params.__init__
+
+
+@functools.wraps(_dataclass_init)
+def _checked_init(self, *args: Any, **kwargs: Any) -> None:
+    unknown = set(kwargs) - set(_SPECS)
+    if unknown:  # InvalidParameters naming the known ones, not a TypeError
+        raise InvalidParameters(f"unknown parameter(s) {', '.join(sorted(unknown))}; "
+                                f"known: {', '.join(_SPECS)}")
+    _dataclass_init(self, *args, **kwargs)
+
+
+Params.__init__ = _checked_init
+
+
+def as_params(params: Params | None) -> Params:
+    """``params``, or the defaults for None; InvalidParameters for anything else (a dict
+    is not taken silently: ``Params(**d)`` or ``Params.from_dict(d)`` makes one)."""
+    if params is None:
+        return Params()
+    if not isinstance(params, Params):
+        hint = " (Params(**d) or Params.from_dict(d) makes one)" \
+            if isinstance(params, Mapping) else ""
+        raise InvalidParameters(f"params must be an mrpca.core.Params{hint}, got "
+                                f"{type(params).__name__}")
+    return params

@@ -220,3 +220,41 @@ def test_a_frame_keeps_an_explicit_k_and_refuses_an_auto_it_cannot_resolve():
                                          "normal_source, boundary_blur, curvature_sigma, "
                                          "crease_k='auto' needs"):
         bare.resolve(Params())
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: Params(kk=1), r"unknown parameter\(s\) kk; known: k, iterations"),
+    (lambda: Params().replace(sigma=3), r"unknown parameter\(s\) sigma; known"),
+    (lambda: Params.from_dict(None), "must be a mapping of names to values, got NoneType"),
+    (lambda: Params.preset("nope"), "unknown preset 'nope'; known: default, paper, faithful"),
+    (lambda: Params(k=1e30), r"k \(K\) must be 'auto' or an integer >= 3, got 1e\+30"),
+])
+def test_misspelt_or_malformed_parameters_are_invalid_parameters(make, match):
+    with pytest.raises(InvalidParameters, match=match):
+        make()
+
+
+def test_a_preset_name_is_taken_in_any_case():
+    assert Params.preset("Paper") == Params.paper()
+    assert Params.preset("FAITHFUL") == Params.faithful()
+    assert Params.preset("Default", k=40) == Params(k=40)
+
+
+@pytest.mark.parametrize("call", ["denoise", "denoise_steps", "denoise_tiled"])
+def test_a_dict_of_parameters_is_refused_with_how_to_make_one(call):
+    import mrpca.core as core
+    import mrpca.worker as worker
+
+    fn = getattr(core, call, None) or getattr(worker, call)
+    pts = np.random.default_rng(0).random((200, 3))
+    with pytest.raises(InvalidParameters, match=r"Params\(\*\*d\) or Params.from_dict\(d\)"):
+        fn(pts, {"k": 10})
+
+
+@pytest.mark.parametrize("workers", [0, -2, 1.5, True])
+def test_a_bad_worker_count_is_named(workers):
+    from mrpca.core import denoise
+
+    pts = np.random.default_rng(0).random((200, 3))
+    with pytest.raises(InvalidParameters, match="workers must be -1"):
+        denoise(pts, Params(k=10, iterations=1), workers=workers)

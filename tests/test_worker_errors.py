@@ -220,3 +220,15 @@ def test_denoise_file_checks_its_output_before_the_work(tmp_path, monkeypatch, n
     monkeypatch.setattr(api, "tiled_job", no_work)
     with pytest.raises(MRPCAError, match=why):
         denoise_file(src, tmp_path / name, PARAMS, tile_points=500)
+
+
+@pytest.mark.parametrize("options, match", [
+    (dict(client="tcp://127.0.0.1:8786"), r"client must be a distributed.Client \(for a "
+                                          r"scheduler address, use scheduler=\), got str"),
+    (dict(cancel=True), r"cancel must be a threading.Event"),
+    (dict(progress=3), r"progress must be a callable"),
+])
+def test_what_runs_and_watches_the_job_is_checked_first(options, match):
+    with pytest.raises(InvalidParameters, match=match):
+        denoise_tiled(synthetic.cube(2_000, seed=0).points, PARAMS, tile_points=500,
+                      **options)

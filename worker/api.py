@@ -16,6 +16,7 @@ from mrpca.core.errors import InvalidParameters
 from mrpca.core.io import check_output, make_folder
 from mrpca.core.mrpca import validate_points
 from mrpca.core.orient import orient_normals
+from mrpca.core.params import as_params
 
 from .cluster import (
     check_worker_count,
@@ -82,6 +83,21 @@ def check_options(tile_points, split, halo, workers, scheduler=None) -> None:
                                  and np.isfinite(halo)):
         raise InvalidParameters(f"halo must be a finite number > 0 (a width in the cloud's units), "
                                 f"got {halo!r}")
+
+
+def check_callers(client, progress, cancel) -> None:
+    """What the caller hands in to run and watch the job: InvalidParameters naming the
+    argument, before any work."""
+    if client is not None and not callable(getattr(client, "submit", None)):
+        hint = " (for a scheduler address, use scheduler=)" if isinstance(client, str) else ""
+        raise InvalidParameters(f"client must be a distributed.Client{hint}, got "
+                                f"{type(client).__name__}")
+    if progress is not None and not callable(progress):
+        raise InvalidParameters(f"progress must be a callable(done, total, info), got "
+                                f"{type(progress).__name__}")
+    if cancel is not None and not callable(getattr(cancel, "is_set", None)):
+        raise InvalidParameters(f"cancel must be a threading.Event (or anything with "
+                                f"is_set()), got {type(cancel).__name__}")
 
 
 @contextlib.contextmanager
@@ -163,7 +179,8 @@ def denoise_tiled(points, params: Params | None = None, client=None, *,
         the first stage's halo width in the cloud's units (default: measured). Only a
         speed setting: a halo too narrow is detected and widened.
     progress : callable(done, total, info), optional
-        called after each finished tile-stage; info has tile, stage, reused, rerun.
+        called after each finished tile-stage; info has tile, stage, reused, rerun,
+        iterations (the outer iteration count).
     cancel : threading.Event, optional
         set it to stop the run (raises :class:`mrpca.worker.Cancelled`).
     keep_work : bool
@@ -174,8 +191,9 @@ def denoise_tiled(points, params: Params | None = None, client=None, *,
     TiledResult
     """
     t0 = time.perf_counter()
-    params = params or Params()
+    params = as_params(params)
     check_options(tile_points, split, halo, workers, scheduler)
+    check_callers(client, progress, cancel)
     pts = validate_points(points, params)
     with tiled_job(array_identity(pts),
                    lambda run: ingest_array(run, pts, params, int(tile_points), split),
@@ -223,9 +241,9 @@ def _check_orient(orient: str, viewpoint, n_tiles: int) -> None:
                        viewpoint=viewpoint)
     elif n_tiles > 1:
         raise InvalidParameters(
-            f"orient='mst' propagates signs across the whole cloud and is not available "
-            f"for a cloud of {n_tiles} tiles; use orient='up' or 'viewpoint' (exact per "
-            f"point), or a tile_points of at least the point count")
+            f"orient 'mst' propagates signs across the whole cloud and is not available "
+            f"for a cloud of {n_tiles} tiles; orient 'up' or 'viewpoint' (exact per "
+            f"point), or tiles of at least the point count (tile_points, --tile-points)")
 
 
 def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None, *,
@@ -280,8 +298,9 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     FileResult
     """
     t0 = time.perf_counter()
-    params = params or Params()
+    params = as_params(params)
     check_options(tile_points, split, halo, workers, scheduler)
+    check_callers(client, progress, cancel)
     src, dst = Path(src), Path(dst)
     count = check_input(src, params, scan=False).count
     n_tiles_planned = max(1, -(-count // int(tile_points)))
