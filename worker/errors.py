@@ -34,7 +34,7 @@ class ClusterUnavailable(MRPCAError):
 class RunBusy(MRPCAError):
     """Another process holds the lock of this run's folder in the work directory."""
 
-    exit_code = 8
+    exit_code = 13
 
 
 class WorkerLost(MRPCAError):
