@@ -192,9 +192,12 @@ def plan_tiles(sample: np.ndarray, n_points: int, tile_points: int,
         hi_lo = list(box.lo)
         hi_lo[a] = s
         mask = pts[:, a] < s
-        # proportional tile counts; a side with too few sample points takes fewer tiles
-        m_left = min(max(m // 2, 1), int(mask.sum()))
-        m_right = min(max(m - m_left, 1), int((~mask).sum()))
+        # tile counts in proportion to the points each side got (duplicates on the
+        # split value can make the sides unequal); a side with too few sample points
+        # takes fewer tiles
+        n_left = int(mask.sum())
+        m_left = min(max(int(round(m * n_left / len(pts))), 1), m - 1, n_left)
+        m_right = min(max(m - m_left, 1), len(pts) - n_left)
         ln, rn = new_node(), new_node()
         axis[node], value[node], left[node], right[node] = a, s, ln, rn
         stack.append((rn, pts[~mask], m_right, Bounds(tuple(hi_lo), box.hi)))
