@@ -92,7 +92,7 @@ def test_a_scheduler_that_never_answers_is_given_up_on_in_time(monkeypatch, tmp_
     np.savetxt(src, synthetic.cube(2_000, seed=0).points)
     work = tmp_path / "work"
     t0 = time.monotonic()
-    with pytest.raises(ClusterUnavailable, match="did not answer within 1.5 s"):
+    with pytest.raises(ClusterUnavailable, match="no answer within 1.5 s"):
         denoise_file(src, tmp_path / "out.xyz", PARAMS, scheduler=silent_listener,
                      tile_points=500, work_dir=work)
     assert time.monotonic() - t0 < 8, "the connection was not given up on"

@@ -91,8 +91,9 @@ def probe_scheduler(address: str, timeout: float | None = None) -> None:
         try:
             reply = pool.submit(run).result()
         except (asyncio.TimeoutError, TimeoutError):
-            raise ClusterUnavailable(f"the Dask scheduler at {address} did not answer "
-                                     f"within {timeout:g} s (MRPCA_CONNECT_TIMEOUT)") from None
+            raise ClusterUnavailable(f"cannot reach the Dask scheduler at {address}: no "
+                                     f"answer within {timeout:g} s (MRPCA_CONNECT_TIMEOUT)"
+                                     ) from None
         except Exception as exc:  # OSError, CommClosedError, a garbled reply
             raise ClusterUnavailable(f"cannot reach the Dask scheduler at {address}: "
                                      f"{exc}") from None
