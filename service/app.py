@@ -9,7 +9,9 @@ Every error a client can cause is a JSON exception ``{type, title, status, detai
 with a 4xx status: the service's own errors and the core's through one table
 (:mod:`.errors`), FastAPI's validation errors (400 for a body that is not JSON, 422
 for one of the wrong shape, 415 for a body that is not JSON at all), unknown routes
-(404) and methods (405).
+(404) and methods (405). A path with an escaped slash (``%2F``) is a 404 before any
+route sees it: Starlette routes on the decoded path, where ``/jobs/J%2Fresults`` would
+be ``/jobs/J/results``, another route.
 """
 
 from __future__ import annotations
@@ -17,12 +19,14 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import shutil
 import threading
 from collections.abc import Iterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
+from urllib.parse import unquote, urlencode
 
 from fastapi import Depends, FastAPI, Query, Request, Response
 from fastapi.exceptions import RequestValidationError
@@ -47,6 +51,7 @@ from .errors import (
     UnsupportedMediaType,
     UploadNotFound,
     problem_of,
+    shown,
 )
 from .inputs import formats, media_type
 from .jobs import ExecuteRequest, create_job
@@ -118,9 +123,31 @@ class Service:
                 for d in dirs:
                     d.rmdir()
             raise
+        self._drop_orphan_uploads()
         self.runner = JobRunner(self.store, s, self.client)
         self._stack.callback(self.runner.close)
         self.runner.resume()
+
+    def _drop_orphan_uploads(self) -> None:
+        """Remove what ``<data_dir>/uploads`` holds that no upload record owns: the
+        partial file of an upload a stop cut off (an upload is recorded only once its
+        file is whole and checked)."""
+        folder = Path(self.settings.data_dir) / "uploads"
+        if not folder.is_dir():
+            return
+        known = self.store.upload_ids()
+        orphans = sorted(p for p in folder.iterdir() if p.name not in known)
+        for p in orphans:
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                with contextlib.suppress(OSError):
+                    p.unlink()
+        if orphans:
+            names = ", ".join(p.name for p in orphans[:5]) + (", ..." if len(orphans) > 5
+                                                            else "")
+            log.info("removed %d upload folder(s) that no upload owns (cut off by a stop "
+                     "of the server): %s", len(orphans), names)
 
     def close(self) -> None:
         self._stack.close()
@@ -190,15 +217,34 @@ def _is_json(request: Request) -> bool:
     return ctype == "application/json" or ctype.endswith("+json")
 
 
-#: The most characters of a client's ID or path an error message repeats.
-SHOWN_CHARS = 80
+_shown = shown
+
+#: what a path with an escaped slash under each collection is not found as
+_COLLECTIONS = {"jobs": (JobNotFound, "job"), "uploads": (UploadNotFound, "upload"),
+                "processes": (ProcessNotFound, "process")}
 
 
-def _shown(text: str) -> str:
-    """``text`` as an error message repeats it: whole, or its start and its length."""
-    if len(text) <= SHOWN_CHARS:
-        return text
-    return f"{text[:SHOWN_CHARS]}... ({len(text)} characters)"
+class _NoEscapedSlash:
+    """ASGI middleware: a request whose path holds ``%2F`` (an escaped ``/``) is a 404
+    problem document naming the ID as sent: no ID (``J%2Fresults%2Freport``) reaches
+    another route through the decoded path the router sees."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        raw = scope.get("raw_path") if scope["type"] == "http" else None
+        if raw and b"%2f" in raw.lower():
+            text = raw.decode("latin-1")
+            parts = text.lstrip("/").split("/")
+            kind = _COLLECTIONS.get(parts[0]) if len(parts) > 1 else None
+            if kind is not None:
+                err: MRPCAError = kind[0](f"no {kind[1]} {shown(unquote(parts[1]))}")
+            else:
+                err = NotFound(f"no route {shown(unquote(text))}")
+            await _problem(err)(scope, receive, send)
+            return
+        await self.app(scope, receive, send)
 
 
 def _install_error_handlers(app: FastAPI) -> None:
@@ -284,6 +330,7 @@ def create_app(settings: Settings) -> FastAPI:
                               "(Authorization: Bearer KEY or X-API-Key) when the server "
                               "has keys.")
     app.state.service = svc
+    app.add_middleware(_NoEscapedSlash)
     _install_error_handlers(app)
 
     def own_job(job_id: str, who: str) -> JobRecord:
@@ -350,7 +397,7 @@ def create_app(settings: Settings) -> FastAPI:
 
     @app.get("/jobs", response_model=JobList, response_model_exclude_none=True,
              responses=_errors(401), tags=["jobs"])
-    def jobs(who: Owner, b: Base,
+    def jobs(request: Request, who: Owner, b: Base,
              status: Annotated[list[str] | None, Query(description="keep these states")]
              = None,
              limit: Annotated[int, Query(ge=1, le=1000)] = 100,
@@ -363,9 +410,20 @@ def create_app(settings: Settings) -> FastAPI:
                                     f"{', '.join(map(repr, bad))}")
         found, total = svc.store.list_jobs(who, states=states, limit=limit, offset=offset)
         root = b.rstrip("/") + "/jobs"
-        links = [Link(href=root, rel="self", type="application/json")]
+        query = request.url.query
+        # every parameter of the request (the status filter ...) stays in each link
+        kept = [(k, v) for k, v in request.query_params.multi_items()
+                if k not in ("limit", "offset")]
+
+        def page(at: int) -> str:
+            return f"{root}?{urlencode([*kept, ('limit', limit), ('offset', at)])}"
+
+        links = [Link(href=f"{root}?{query}" if query else root, rel="self",
+                      type="application/json")]
         if offset + len(found) < total:
-            links.append(Link(href=f"{root}?limit={limit}&offset={offset + limit}", rel="next",
+            links.append(Link(href=page(offset + limit), rel="next", type="application/json"))
+        if offset > 0:
+            links.append(Link(href=page(max(0, offset - limit)), rel="prev",
                               type="application/json"))
         return JobList(jobs=[status_info(b, j) for j in found], links=links,
                        numberMatched=total)
@@ -387,19 +445,20 @@ def create_app(settings: Settings) -> FastAPI:
 
     def finished(jobID: str, who: str) -> JobRecord:
         job = own_job(jobID, who)
+        name = _shown(job.id)
         if job.state == "failed":
-            raise JobFailed(f"job {jobID} failed: {job.error}")
+            raise JobFailed(f"job {name} failed: {job.error}")
         if job.state == "dismissed":
-            raise JobDismissed(f"job {jobID} was dismissed: its results were removed")
+            raise JobDismissed(f"job {name} was dismissed: its results were removed")
         if job.state != "successful" or not job.result_path:
-            raise ResultNotReady(f"job {jobID} is {job.state}: its results are not ready")
+            raise ResultNotReady(f"job {name} is {job.state}: its results are not ready")
         return job
 
     def stream_cloud(job: JobRecord) -> StreamingResponse:
         try:  # an open file stays readable even if a dismiss removes it meanwhile
             f = open(job.result_path, "rb")  # noqa: SIM115 (closed by the generator)
         except OSError:
-            raise JobDismissed(f"job {job.id}: its results were removed") from None
+            raise JobDismissed(f"job {_shown(job.id)}: its results were removed") from None
         size = os.fstat(f.fileno()).st_size
 
         def chunks():

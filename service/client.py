@@ -10,7 +10,10 @@ Every error the server answers with comes back as the exception of
 :mod:`mrpca.service.errors` its type names (``JobFailed``, ``AuthError``,
 ``NotFound`` ...), or the core's (``InvalidParameters``, ``CorruptInput`` ...): one
 tree, rooted at :class:`~mrpca.core.errors.MRPCAError`. A server that cannot be reached
-is :class:`~mrpca.service.errors.ServerUnavailable`.
+is :class:`~mrpca.service.errors.ServerUnavailable`; an answer that is not what an mrpca
+server sends (not JSON, missing fields) is :class:`~mrpca.service.errors.InvalidResponse`;
+a URL without http(s)://, an API key with a control character and the like are
+``InvalidParameters`` before anything is sent.
 """
 
 from __future__ import annotations
@@ -20,29 +23,33 @@ import math
 import os
 import re
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-from urllib.parse import quote
+from urllib.parse import quote, urlsplit
 
 import httpx
-from mrpca.core.errors import InvalidInput, InvalidParameters
+from mrpca.core.errors import InvalidInput, InvalidParameters, MRPCAError
 from mrpca.core.io.atomic import AtomicFile
 
 from .errors import (
+    InvalidResponse,
     JobDismissed,
     JobFailed,
     JobNotFound,
+    JobTimeout,
     NotFound,
     ServerUnavailable,
     ServiceError,
     UploadNotFound,
     error_from_problem,
+    shown,
 )
 
-__all__ = ["Client", "Job", "JobStatus", "Upload"]
+__all__ = ["Client", "Job", "JobPage", "JobStatus", "Upload"]
 
+STATES = ("accepted", "running", "successful", "failed", "dismissed")
 TERMINAL = ("successful", "failed", "dismissed")
 _CHUNK = 1 << 20
 
@@ -62,11 +69,38 @@ class JobStatus:
     links: list[dict] = field(default_factory=list, repr=False)
 
     @classmethod
-    def from_doc(cls, doc: dict) -> JobStatus:
-        return cls(id=doc["jobID"], status=doc["status"], progress=int(doc.get("progress") or 0),
-                   message=doc.get("message") or "", created=doc.get("created"),
-                   started=doc.get("started"), finished=doc.get("finished"),
-                   updated=doc.get("updated"), links=doc.get("links", []))
+    def from_doc(cls, doc: Any) -> JobStatus:
+        """The status of an OGC statusInfo document; InvalidResponse when ``doc`` is not
+        one (no ``jobID``, an unknown ``status``, a ``progress`` that is not 0-100 ...)."""
+        if not isinstance(doc, dict):
+            raise _malformed(f"a statusInfo must be a JSON object, got {_kind(doc)}")
+        job_id, status = doc.get("jobID"), doc.get("status")
+        if not isinstance(job_id, str) or not job_id:
+            raise _malformed(f"a statusInfo needs a jobID string, got {shown(repr(job_id))}")
+        if status not in STATES:
+            raise _malformed(f"statusInfo status must be one of {', '.join(STATES)}, got "
+                             f"{shown(repr(status))}")
+        progress = doc.get("progress")
+        if progress is None:
+            progress = 0
+        elif isinstance(progress, float) and progress.is_integer():
+            progress = int(progress)
+        if isinstance(progress, bool) or not isinstance(progress, int) or \
+                not 0 <= progress <= 100:
+            raise _malformed(f"statusInfo progress must be an integer 0-100, got "
+                             f"{shown(repr(progress))}")
+        text = {k: doc.get(k) for k in ("message", "created", "started", "finished",
+                                        "updated")}
+        for k, v in text.items():
+            if v is not None and not isinstance(v, str):
+                raise _malformed(f"statusInfo {k} must be a string, got {shown(repr(v))}")
+        links = doc.get("links") or []
+        if not isinstance(links, list):
+            raise _malformed(f"statusInfo links must be a list, got {_kind(links)}")
+        return cls(id=job_id, status=status, progress=progress,
+                   message=text["message"] or "", created=text["created"],
+                   started=text["started"], finished=text["finished"],
+                   updated=text["updated"], links=links)
 
     @property
     def done(self) -> bool:
@@ -85,6 +119,43 @@ class Upload:
     format: str
     points: int
 
+    @classmethod
+    def from_doc(cls, doc: Any) -> Upload:
+        """The upload of a ``POST /uploads`` answer; InvalidResponse when it is not one."""
+        types = {"id": str, "href": str, "name": str, "size": int, "format": str,
+                 "points": int}
+        if not isinstance(doc, dict):
+            raise _malformed(f"an upload must be a JSON object, got {_kind(doc)}")
+        for k, t in types.items():
+            if not isinstance(doc.get(k), t) or isinstance(doc.get(k), bool):
+                raise _malformed(f"an upload needs {k} ({t.__name__}), got "
+                                 f"{shown(repr(doc.get(k)))}")
+        return cls(**{k: doc[k] for k in types})
+
+
+class JobPage(list):
+    """One page of :meth:`Client.jobs`: a list of :class:`Job`, with ``total`` (how many
+    jobs match on the server: more than ``offset + len(page)`` means more pages) and the
+    ``offset`` it starts at."""
+
+    def __init__(self, jobs: list[Job], total: int, offset: int):
+        super().__init__(jobs)
+        self.total, self.offset = total, offset
+
+    @property
+    def more(self) -> bool:
+        """Whether the server has jobs after this page."""
+        return self.offset + len(self) < self.total
+
+
+def _kind(value: Any) -> str:
+    return {dict: "an object", list: "a list", str: "a string"}.get(
+        type(value), type(value).__name__)
+
+
+def _malformed(reason: str) -> InvalidResponse:
+    return InvalidResponse(f"the server's answer is not what an mrpca server sends: {reason}")
+
 
 class Job:
     """A job on the server."""
@@ -101,7 +172,7 @@ class Job:
 
     def status(self) -> JobStatus:
         """The job's current statusInfo."""
-        self.last = JobStatus.from_doc(self.client._json("GET", self._path()))
+        self.last = self.client._json("GET", self._path(), parse=JobStatus.from_doc)
         return self.last
 
     def wait(self, progress: bool = False, poll: float = 0.5,
@@ -115,7 +186,8 @@ class Job:
         poll : float
             seconds between polls.
         timeout : float, optional
-            give up after this many seconds (raises ``TimeoutError``).
+            give up after this many seconds (raises :class:`JobTimeout`, a
+            ``TimeoutError`` too).
 
         Raises
         ------
@@ -123,6 +195,8 @@ class Job:
             the job failed (the message is the server's reason).
         JobDismissed
             the job was dismissed.
+        JobTimeout
+            ``timeout`` seconds passed first (the job goes on).
         """
         from .cli.progress import ProgressBar
 
@@ -136,7 +210,7 @@ class Job:
                 if st.done:
                     break
                 if timeout is not None and time.monotonic() - t0 > timeout:
-                    raise TimeoutError(f"job {self.id} is still {st.status} after {timeout} s")
+                    raise JobTimeout(f"job {self.id} is still {st.status} after {timeout} s")
                 time.sleep(poll)
         finally:
             if bar is not None:
@@ -151,6 +225,9 @@ class Job:
         """Stream the denoised cloud to ``dest`` (written to a temporary name, then
         renamed); return its path."""
         dest = Path(dest)
+        if dest.is_dir():  # as the writers say it (check_output)
+            raise MRPCAError(f"cannot write {dest}: it is a folder; give a file name, such "
+                             f"as {dest / 'result.laz'}")
         with self.client._stream("GET", self._path("/results/cloud")) as r:
             _check_extension(dest, r.headers.get("content-disposition", ""))
             out = AtomicFile(dest)  # the writers' all-or-nothing file: "cannot write ..."
@@ -165,11 +242,11 @@ class Job:
 
     def report(self) -> dict[str, Any]:
         """The run's statistics (per iteration, tiles, tile-stages reused)."""
-        return self.client._json("GET", self._path("/results/report"))
+        return self.client._json("GET", self._path("/results/report"), parse=_object)
 
     def dismiss(self) -> JobStatus:
         """Dismiss the job: a running one is cancelled, its files removed."""
-        self.last = JobStatus.from_doc(self.client._json("DELETE", self._path()))
+        self.last = self.client._json("DELETE", self._path(), parse=JobStatus.from_doc)
         return self.last
 
 
@@ -181,7 +258,8 @@ class Client:
     url : str
         the server's base URL (``http://host:port``).
     api_key : str, optional
-        sent as ``Authorization: Bearer <key>``.
+        sent as ``Authorization: Bearer <key>`` (printable ASCII: a key with a newline or
+        another control character is InvalidParameters).
     timeout : float
         seconds for each request (uploads and downloads: between two chunks).
     """
@@ -190,8 +268,8 @@ class Client:
         if not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout > 0):
             raise InvalidParameters(f"the timeout must be a positive number of seconds, got "
                                     f"{timeout!r}")
-        self.url = url.rstrip("/")
-        headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
+        self.url = _check_url(url)
+        headers = {"Authorization": f"Bearer {_check_key(api_key)}"} if api_key else {}
         self._http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout)
 
     def close(self) -> None:
@@ -212,8 +290,25 @@ class Client:
         _raise_for(r)
         return r
 
-    def _json(self, method: str, path: str, **kw) -> Any:
-        return self._send(method, path, **kw).json()
+    def _json(self, method: str, path: str, parse=None, **kw) -> Any:
+        """The JSON document of a 2xx answer, through ``parse`` when given; an answer
+        that is not JSON, or that ``parse`` refuses, is InvalidResponse."""
+        r = self._send(method, path, **kw)
+        where = f"{method} {self.url}{shown(path)}"
+        try:
+            doc = r.json()
+        except ValueError:
+            ctype = r.headers.get("content-type", "no Content-Type")
+            raise InvalidResponse(f"{where}: the server's answer is not what an mrpca server "
+                                  f"sends: HTTP {r.status_code} with a body that is not JSON "
+                                  f"({shown(ctype)}: {shown(repr(r.text[:200]))}); is "
+                                  f"{self.url} an mrpca server?") from None
+        if parse is None:
+            return doc
+        try:
+            return parse(doc)
+        except InvalidResponse as exc:
+            raise InvalidResponse(f"{where}: {exc}") from None
 
     @contextlib.contextmanager
     def _stream(self, method: str, path: str) -> Iterator[httpx.Response]:
@@ -229,11 +324,11 @@ class Client:
     # -- the API --------------------------------------------------------------------------
     def health(self) -> dict[str, Any]:
         """``GET /healthz``."""
-        return self._json("GET", "/healthz")
+        return self._json("GET", "/healthz", parse=_object)
 
     def process(self) -> dict[str, Any]:
         """The ``mrpca`` process description (every input, its range and default)."""
-        return self._json("GET", "/processes/mrpca")
+        return self._json("GET", "/processes/mrpca", parse=_object)
 
     def upload(self, path: str | os.PathLike) -> Upload:
         """Stream a local point-cloud file to the server (checked there)."""
@@ -243,9 +338,9 @@ class Client:
         except OSError as exc:
             raise InvalidInput(f"{path}: cannot be read ({exc.strerror or exc})") from None
         with f:
-            doc = self._json("POST", "/uploads", params={"filename": path.name}, content=f,
-                             headers={"Content-Type": "application/octet-stream"})
-        return Upload(**{k: doc[k] for k in Upload.__dataclass_fields__})
+            return self._json("POST", "/uploads", params={"filename": path.name}, content=f,
+                              headers={"Content-Type": "application/octet-stream"},
+                              parse=Upload.from_doc)
 
     def delete_upload(self, upload: Upload | str) -> None:
         """Delete an upload (jobs made from it keep their input)."""
@@ -273,11 +368,11 @@ class Client:
         body = {"inputs": {"cloud": {"href": href},
                            **{k: v for k, v in inputs.items() if v is not None}}}
         try:
-            doc = self._json("POST", "/processes/mrpca/execution", json=body)
+            st = self._json("POST", "/processes/mrpca/execution", json=body,
+                            parse=JobStatus.from_doc)
         finally:
             if temporary is not None:
                 self.delete_upload(temporary)
-        st = JobStatus.from_doc(doc)
         return Job(self, st.id, st)
 
     def job(self, job_id: str) -> Job:
@@ -286,13 +381,57 @@ class Client:
         job.status()
         return job
 
-    def jobs(self, status: str | None = None, limit: int = 100) -> list[Job]:
-        """The caller's jobs, newest first (each with its last status)."""
-        params: dict[str, Any] = {"limit": limit}
+    def jobs(self, status: str | Sequence[str] | None = None, limit: int = 100,
+             offset: int = 0) -> JobPage:
+        """The caller's jobs, newest first (each with its last status): ``limit`` of
+        them from ``offset`` on, of the states ``status`` (one or several). The page's
+        ``total`` is how many match in all (``page.more``: there are more after it)."""
+        params: dict[str, Any] = {"limit": limit, "offset": offset}
         if status:
-            params["status"] = status
-        doc = self._json("GET", "/jobs", params=params)
-        return [Job(self, d["jobID"], JobStatus.from_doc(d)) for d in doc["jobs"]]
+            params["status"] = [status] if isinstance(status, str) else list(status)
+
+        def page(doc: Any) -> JobPage:
+            if not isinstance(doc, dict) or not isinstance(doc.get("jobs"), list):
+                raise _malformed("a job list must be an object with a list 'jobs'")
+            total = doc.get("numberMatched")
+            if isinstance(total, bool) or not isinstance(total, int):
+                raise _malformed(f"a job list needs numberMatched (an integer), got "
+                                 f"{shown(repr(total))}")
+            found = [JobStatus.from_doc(d) for d in doc["jobs"]]
+            return JobPage([Job(self, st.id, st) for st in found], total, offset)
+
+        return self._json("GET", "/jobs", params=params, parse=page)
+
+
+def _object(doc: Any) -> dict[str, Any]:
+    if not isinstance(doc, dict):
+        raise _malformed(f"expected a JSON object, got {_kind(doc)}")
+    return doc
+
+
+def _check_url(url: Any) -> str:
+    """The server's base URL, without its trailing slash; InvalidParameters unless it
+    is http(s)://host[:port][/path]."""
+    text = url if isinstance(url, str) else repr(url)
+    parts = urlsplit(text.strip()) if isinstance(url, str) else None
+    if parts is None or parts.scheme.lower() not in ("http", "https") or not parts.netloc:
+        bare = text.strip().split("://", 1)[-1] or "127.0.0.1:8080"
+        raise InvalidParameters(f"the server URL needs http:// or https://, such as "
+                                f"http://{shown(bare)}; got {shown(repr(text))}")
+    return text.strip().rstrip("/")
+
+
+def _check_key(key: Any) -> str:
+    """An API key that can go into a header (the key itself is never repeated)."""
+    if not isinstance(key, str):
+        raise InvalidParameters(f"the API key must be a string, got {type(key).__name__}")
+    for ch in key:
+        if not " " <= ch <= "~":
+            what = {"\n": "a newline", "\r": "a carriage return", "\t": "a tab"}.get(
+                ch, f"the character {ch!r}")
+            raise InvalidParameters(f"the API key holds {what}: a key is printable ASCII "
+                                    f"(was it read from a file with its line end?)")
+    return key
 
 
 def _check_extension(dest: Path, disposition: str) -> None:
@@ -307,14 +446,27 @@ def _check_extension(dest: Path, disposition: str) -> None:
                            f"extension {ext} (the server converts nothing after the run)")
 
 
+#: the characters of every job and upload ID (the server's are 32 hex digits)
+_ID = re.compile(r"[A-Za-z0-9_-]+")
+
+
 def _segment(ident: str, missing: type[NotFound], what: str) -> str:
-    """``ident`` as one path segment of a URL: every reserved character escaped, so an ID
-    such as ``../uploads/x`` names no other route; an empty one names no job at all."""
+    """``ident`` as one path segment of a URL. An ID with a character that no ID has
+    (``/``, ``.``, ``?`` ...: ``../uploads/x``, ``J/results``) is refused here, as a
+    ``missing`` naming it, so it never reaches another route; an empty one names no job
+    at all."""
     ident = str(ident)
     if not ident:
         raise missing(f"no {what} has an empty ID")
-    seg = quote(ident, safe="")
-    return seg.replace(".", "%2E") if set(ident) == {"."} else seg
+    if not _ID.fullmatch(ident):
+        raise missing(f"no {what} {shown(ident)}: {what} IDs are letters, digits, '-' "
+                      f"and '_' only (such as 8f3c0d...), not {_odd_char(ident)}")
+    return quote(ident, safe="")
+
+
+def _odd_char(ident: str) -> str:
+    ch = next(c for c in ident if not _ID.fullmatch(c))
+    return {" ": "a space", "/": "'/'"}.get(ch, repr(ch))
 
 
 def _raise_for(r: httpx.Response) -> None:

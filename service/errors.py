@@ -22,7 +22,11 @@
         │   └── JobDismissed    409 the job was dismissed: its results were removed
         ├── PayloadTooLarge     413 an upload above the server's size limit
         ├── UnsupportedMediaType 415 a request body of the wrong Content-Type
-        └── ServerUnavailable   the server cannot be reached, or failed (5xx)
+        ├── ServerUnavailable   the server cannot be reached, or failed (5xx)
+        ├── InvalidResponse     (client only) the server's answer is not what an mrpca
+        │                       server sends: not JSON, or a document of the wrong shape
+        └── JobTimeout          (client only) Job.wait(timeout=...) gave up; also a
+                                builtin TimeoutError
 
 The server turns an exception into ``{"type", "title", "status", "detail"}`` with
 :func:`problem_of`; the client turns such a response back into the same exception with
@@ -59,7 +63,11 @@ __all__ = [
     "ServiceError",
     "UnsupportedMediaType",
     "UploadNotFound",
+    "InvalidResponse",
+    "JobTimeout",
     "ErrorKind",
+    "SHOWN_CHARS",
+    "shown",
     "error_from_problem",
     "kind_of",
     "problem_of",
@@ -141,6 +149,29 @@ class ServerUnavailable(ServiceError):
     """The server cannot be reached, or it failed while answering."""
 
     exit_code = 12
+
+
+class InvalidResponse(ServiceError):
+    """(Client side) the server answered, but not as an mrpca server does: a body that is
+    not JSON, or a document without the fields it should have (another program on that
+    port, a proxy's error page)."""
+
+
+class JobTimeout(ServiceError, TimeoutError):
+    """(Client side) :meth:`~mrpca.service.client.Job.wait` gave up before the job
+    finished; also a builtin ``TimeoutError``, as it was before."""
+
+
+#: The most characters of a client's ID, name or path an error message repeats.
+SHOWN_CHARS = 80
+
+
+def shown(text: object) -> str:
+    """``text`` as an error message repeats it: whole, or its start and its length."""
+    text = str(text)
+    if len(text) <= SHOWN_CHARS:
+        return text
+    return f"{text[:SHOWN_CHARS]}... ({len(text)} characters)"
 
 
 _OGC = "http://www.opengis.net/def/exceptions/ogcapi-processes-1/1.0/"

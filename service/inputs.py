@@ -7,7 +7,8 @@ the data root or absolute inside it. A path that resolves outside the root (``..
 absolute path elsewhere, a symlink out) is :class:`~.errors.Forbidden`. The file is
 opened (format and header) and, up to ``scan_points`` points, read whole to refuse
 NaN/Inf coordinates now rather than in the job. Messages name the file as the caller
-named it, never by the server's own paths. The checks are the worker's
+named it (its first 80 characters when longer), never by the server's own paths.
+The checks are the worker's
 (:func:`mrpca.worker.check_input`, :func:`mrpca.core.mrpca.check_point_count`): a file
 accepted here passes the job's own.
 """
@@ -25,7 +26,7 @@ from mrpca.core.io import codec_for
 from mrpca.core.mrpca import check_point_count
 from mrpca.worker import check_input
 
-from .errors import BadRequest, Forbidden, UploadNotFound
+from .errors import BadRequest, Forbidden, UploadNotFound, shown
 from .settings import Settings
 from .store import JobStore, UploadRecord
 
@@ -63,11 +64,14 @@ def media_type(fmt: str) -> str:
 
 
 def safe_name(name: str) -> str:
-    """A file name safe to create (the last part of ``name``, odd characters replaced),
-    keeping the extension that gives the format."""
+    """A file name safe to create (the last part of ``name``, odd characters replaced,
+    at most 120 characters), keeping the extension that gives the format: a name cut
+    short or without a stem (``..laz``) keeps its extension."""
     base = PurePosixPath(str(name).replace("\\", "/")).name
-    base = re.sub(r"[^A-Za-z0-9._-]", "_", base).lstrip(".")
-    return base[:120] or "cloud"
+    base = re.sub(r"[^A-Za-z0-9._-]", "_", base)
+    suffix = PurePosixPath(base).suffix[:16]
+    stem = (base[:-len(PurePosixPath(base).suffix)] if suffix else base).lstrip(".")
+    return (stem[:120 - len(suffix)] or "cloud") + suffix
 
 
 @dataclass(frozen=True)
@@ -109,8 +113,9 @@ class Resolved:
     """The file a job will read, and the name shown to its owner."""
 
     path: Path
-    shown: str
+    shown: str  # as messages name it (cut to 80 characters)
     upload: UploadRecord | None = None
+    name: str = ""  # the file's name as the caller gave it (names the result)
 
 
 def resolve_href(href: object, owner: str, store: JobStore, settings: Settings) -> Resolved:
@@ -120,6 +125,7 @@ def resolve_href(href: object, owner: str, store: JobStore, settings: Settings) 
                          "path under the server's data root")
     if "\x00" in href:
         raise BadRequest("inputs.cloud.href must not contain NUL characters")
+    cut = shown(href)
     upload = _UPLOAD_PATH.match(href)
     path = href
     if upload is None and "://" in href:
@@ -129,26 +135,27 @@ def resolve_href(href: object, owner: str, store: JobStore, settings: Settings) 
         elif parts.scheme in ("http", "https"):
             upload = _UPLOAD_PATH.match(unquote(parts.path))
             if upload is None:
-                raise BadRequest(f"{href}: this server fetches nothing from other addresses: "
+                raise BadRequest(f"{cut}: this server fetches nothing from other addresses: "
                                  f"upload the file (POST /uploads) and give its href")
         else:
-            raise BadRequest(f"{href}: unsupported scheme {parts.scheme!r}: give "
+            raise BadRequest(f"{cut}: unsupported scheme {shown(parts.scheme)!r}: give "
                              f"/uploads/<id> or a path under the server's data root")
     if upload is not None:
         up = store.get_upload(upload.group(1), owner)
         if up is None or not Path(up.path).is_file():
             raise UploadNotFound(f"no upload {upload.group(1)}")
-        return Resolved(Path(up.path), up.name, up)
-    return Resolved(_under_root(path, settings), href)
+        return Resolved(Path(up.path), shown(up.name), up, up.name)
+    return Resolved(_under_root(path, settings), cut, None, PurePosixPath(href).name)
 
 
-def _under_root(text: str, settings: Settings) -> Path:
+def _under_root(path: str, settings: Settings) -> Path:
+    text = shown(path)
     if settings.data_root is None:
         raise Forbidden(f"{text}: this server has no data root: upload the file "
                         f"(POST /uploads) and give its href")
     root = Path(settings.data_root).resolve()
     try:
-        p = Path(text)
+        p = Path(path)
         resolved = (p if p.is_absolute() else root / p).resolve()
     except (OSError, ValueError, RuntimeError):  # RuntimeError: a symlink loop
         raise Forbidden(f"{text}: not a path under the data root") from None

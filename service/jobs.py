@@ -4,7 +4,10 @@
 "outputs": {...}, "response": "raw" | "document"}``: parameters go by their
 :data:`~mrpca.core.params.PARAMETERS` names (plain values or ``{"value": ...}``) and are
 validated by :class:`~mrpca.core.Params` (422 naming the parameter, its value and the
-range); the cloud is resolved (:mod:`.inputs`), opened and counted; the output format
+range). Words are case-insensitive: every choice (``"solver": "IRLS"``, ``"format":
+"LAZ"``, ``"orient": "Up"``) and ``"auto"``; an integer parameter takes a whole number
+(``10`` or ``10.0``), never ``1.5`` nor a float too large to be one exactly (``1e30``).
+The cloud is resolved (:mod:`.inputs`), opened and counted; the output format
 and options are checked as the writer would check them. Only then is the job recorded
 and queued.
 """
@@ -21,7 +24,8 @@ from typing import Annotated, Any, Literal
 
 from mrpca.core import Params
 from mrpca.core.errors import InvalidParameters, UnsupportedFormat
-from mrpca.core.io import check_output
+from mrpca.core.io import codec_for
+from mrpca.core.io.base import WriteOptions
 from mrpca.core.orient import METHODS
 from mrpca.core.params import PARAMETERS
 from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema, create_model
@@ -53,7 +57,9 @@ def _described(schema: dict, description: str) -> Any:
 
 _Inputs = create_model(
     "ExecuteInputs",
-    __config__=ConfigDict(extra="allow"),
+    # unknown inputs are collected and refused by parse() with the list of the known
+    # ones (a 422); the schema says that no other property is allowed
+    __config__=ConfigDict(extra="allow", json_schema_extra={"additionalProperties": False}),
     cloud=(Href, ...),
     **{s.name: _described(param_schema(s), s.help) for s in PARAMETERS},
     **{name: _described(doc["schema"], doc["description"])
@@ -89,6 +95,33 @@ def _plain(value: Any) -> Any:
     return value
 
 
+#: the largest float that is an exact integer of every smaller magnitude (2**53)
+_EXACT = 2 ** 53
+_SPECS = {s.name: s for s in PARAMETERS}
+
+
+def _param(name: str, value: Any) -> Any:
+    """A parameter's value in the form Params checks: a choice or 'auto' in lower case,
+    an integer parameter's whole float as an int (InvalidParameters for 1.5 or 1e30)."""
+    spec = _SPECS.get(name)
+    if spec is None:
+        return value
+    if isinstance(value, str) and (spec.choices or spec.auto):
+        low = value.strip().lower()
+        if low in (spec.choices or ()) or (spec.auto and low == "auto"):
+            return low
+    if spec.type is int and isinstance(value, float):
+        label = f"{name} ({spec.symbol})" if spec.symbol else name
+        if not math.isfinite(value) or not value.is_integer():
+            raise InvalidParameters(f"{label} must be {spec.range_text()}, got {value!r}: "
+                                    f"not a whole number")
+        if abs(value) > _EXACT:
+            raise InvalidParameters(f"{label} must be {spec.range_text()}, got {value!r}: "
+                                    f"a float that large is not an exact integer")
+        return int(value)
+    return value
+
+
 def _bool(name: str, value: Any) -> bool | None:
     if value is None or isinstance(value, bool):
         return value
@@ -98,8 +131,8 @@ def _bool(name: str, value: Any) -> bool | None:
 def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str | None:
     if value is None:
         return None
-    if isinstance(value, str) and value.lower().lstrip(".") in choices:
-        return value.lower().lstrip(".")
+    if isinstance(value, str) and value.strip().lower().lstrip(".") in choices:
+        return value.strip().lower().lstrip(".")
     raise InvalidParameters(f"{name} must be one of {', '.join(choices)}, got {value!r}")
 
 
@@ -184,7 +217,7 @@ def parse(req: ExecuteRequest) -> Execution:
         raise InvalidParameters(f"unknown input(s) {', '.join(sorted(unknown))}; the inputs "
                                 f"are cloud, {', '.join(_PARAM_NAMES)}, "
                                 f"{', '.join(option_schemas())}")
-    params = Params.preset(preset, **given)
+    params = Params.preset(preset, **{k: _param(k, v) for k, v in given.items()})
     return Execution(href=req.inputs.cloud.href, params=params,
                      options=dict(format=fmt or media_fmt, normals=normals,
                                   outlier_score=outlier, orient=orient, viewpoint=viewpoint,
@@ -213,8 +246,10 @@ def create_job(req: ExecuteRequest, owner: str, store: JobStore, runner: JobRunn
     check_count(points, ex.params, src.shown)
     options = dict(ex.options, format=ex.options["format"] or suffix.lower().lstrip("."))
     try:
-        check_output(f"result.{options['format']}", normals=options["normals"],
-                     outlier_score=options["outlier_score"])
+        # the format only: the result is written in the job's folder, not here
+        result = Path(f"result.{options['format']}")
+        codec_for(result).check(WriteOptions(result, normals=options["normals"],
+                                             outlier_score=options["outlier_score"]))
     except UnsupportedFormat as exc:
         raise InvalidParameters(f"format {options['format']!r}: "
                                 f"{str(exc).partition(': ')[2] or exc}") from None
@@ -232,7 +267,7 @@ def create_job(req: ExecuteRequest, owner: str, store: JobStore, runner: JobRunn
         _link_or_copy(src.path, path)
     job = JobRecord(id=job_id, owner=owner, process=PROCESS_ID, params=ex.params.to_dict(),
                     options=options, input_ref=ex.href, input_path=str(path),
-                    input_name=PurePosixPath(src.shown).name, message="queued")
+                    input_name=PurePosixPath(src.name or src.shown).name, message="queued")
     store.add_job(job)
     runner.submit(job_id)
     return job

@@ -12,7 +12,12 @@ each call is one small transaction of the store (the tile-stage's record and the
 progress), so a poll sees the work within a fraction of a second.
 
 Resume: a job is restarted with the same work folder, where the worker finds every
-tile-stage it had finished and reuses it. On start the runner requeues the jobs a stop
+tile-stage it had finished and reuses it. The report's ``tile_stages_by_start`` counts
+the tile-stages of the result by the start of the job that computed them (this start's
+from its own callbacks, the reused ones from the store's records), and
+``tile_stages_unrecorded`` those reused stages that no start recorded (finished while a
+start was being stopped); together they are every tile-stage of the run. On start
+the runner requeues the jobs a stop
 left ``accepted`` or ``running``; a shutdown stops running jobs (their state stays
 unfinished) so that the next start resumes them. Dismiss sets the job's cancel event:
 the worker cancels its Dask tasks and returns once none is still executing (a task
@@ -132,11 +137,13 @@ class JobRunner:
                                     f"before the job could finish")
             return
         opts = job.options
+        tally = StageTally(job.runs)
 
         def progress(done: int, total: int, info: dict) -> None:
             if info.get("rerun"):
                 return
             stage = int(info["stage"])
+            tally.add(stage, int(info["tile"]), bool(info["reused"]))
             self.store.record_stage(
                 job_id, stage=stage, tile=int(info["tile"]), reused=bool(info["reused"]),
                 done=done, total=total,
@@ -165,7 +172,8 @@ class JobRunner:
             self.store.fail(job_id, f"internal error: {type(exc).__name__}: {exc}")
             return
         self._drop_work(job)
-        self.store.succeed(job_id, str(dst), _report(result, self.store.stage_counts(job_id)))
+        self.store.succeed(job_id, str(dst),
+                           _report(result, tally.counts(self.store.stage_runs(job_id))))
 
     def _drop_work(self, job: JobRecord) -> None:
         """Free what a finished job no longer needs: its work files and its own link to
@@ -174,6 +182,34 @@ class JobRunner:
         shutil.rmtree(folder / "work", ignore_errors=True)
         if Path(job.input_path).parent == folder:
             Path(job.input_path).unlink(missing_ok=True)
+
+
+class StageTally:
+    """The tile-stages one start of a job saw: those it computed, those it reused."""
+
+    def __init__(self, run: int):
+        self.run = run
+        self.computed: set[tuple[int, int]] = set()
+        self.reused: set[tuple[int, int]] = set()
+
+    def add(self, stage: int, tile: int, reused: bool) -> None:
+        (self.reused if reused else self.computed).add((stage, tile))
+
+    def counts(self, recorded: dict[tuple[int, int], int]) -> tuple[dict[int, int], int]:
+        """Tile-stages of this run per start that computed them (this start: what it
+        computed; an earlier one: its records of the stages reused now), and how many
+        reused stages no earlier start recorded."""
+        by_start: dict[int, int] = {}
+        unrecorded = 0
+        if self.computed:
+            by_start[self.run] = len(self.computed)
+        for key in self.reused - self.computed:
+            run = recorded.get(key)
+            if run is None or run >= self.run:
+                unrecorded += 1
+            else:
+                by_start[run] = by_start.get(run, 0) + 1
+        return by_start, unrecorded
 
 
 def _jsonable(obj):
@@ -190,11 +226,14 @@ def _jsonable(obj):
     return obj
 
 
-def _report(result, stage_counts: dict[int, int]) -> dict:
+def _report(result, counts: tuple[dict[int, int], int]) -> dict:
     """The job's statistics: what :class:`mrpca.worker.FileResult` says, less the
-    server's paths, and the tile-stages each start of the job computed."""
+    server's paths, and the run's tile-stages by the start of the job that computed them
+    (:meth:`StageTally.counts`)."""
+    by_start, unrecorded = counts
     d = result.to_dict()
     for private in ("src", "dst"):
         d.pop(private, None)
-    d["tile_stages_by_start"] = {str(k): v for k, v in sorted(stage_counts.items())}
+    d["tile_stages_by_start"] = {str(k): v for k, v in sorted(by_start.items())}
+    d["tile_stages_unrecorded"] = unrecorded
     return _jsonable(d)

@@ -36,6 +36,19 @@ def _positive_int(text: str) -> int:
 _positive_int.__name__ = "positive integer"  # argparse's "invalid positive integer value"
 
 
+def _port(text: str) -> int:
+    try:
+        value = int(str(text).strip())
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 65535:
+        raise ValueError(f"must be a port number 0-65535 (0: any free port), got {text!r}")
+    return value
+
+
+_port.__name__ = "port number"  # argparse's "invalid port number value"
+
+
 def _flag(text: str) -> bool:
     low = str(text).strip().lower()
     if low in ("1", "true", "yes", "on"):
@@ -62,7 +75,7 @@ class Setting:
 
 SETTINGS: tuple[Setting, ...] = (
     Setting("host", "MRPCA_HOST", str, "127.0.0.1", "address to bind"),
-    Setting("port", "MRPCA_PORT", int, 8080, "port to bind (0: any free port)"),
+    Setting("port", "MRPCA_PORT", _port, 8080, "port to bind (0: any free port)"),
     Setting("data_dir", "MRPCA_DATA_DIR", Path, Path("mrpca-data"),
             "where the job store, uploads, work files and results live"),
     Setting("scheduler", "MRPCA_SCHEDULER", str, None,
@@ -145,7 +158,8 @@ class Settings:
                 try:
                     values[s.name] = s.parse(env[s.env])
                 except ValueError as exc:
-                    raise InvalidParameters(f"{s.env}: {exc}") from None
+                    sep = " " if str(exc).startswith("must ") else ": "
+                    raise InvalidParameters(f"{s.env}{sep}{exc}") from None
         return cls(**values)
 
     def key_hashes(self) -> frozenset[str]:
@@ -173,7 +187,8 @@ class Settings:
                 f"could read every job; set MRPCA_API_KEYS or --api-keys-file, or pass "
                 f"--no-auth to serve it open on purpose")
         if not 0 <= self.port <= 65535:
-            raise InvalidParameters(f"port must be 0..65535, got {self.port}")
+            raise InvalidParameters(f"port must be a port number 0-65535 (0: any free port), "
+                                    f"got {self.port}")
         if self.data_root is not None and not Path(self.data_root).is_dir():
             raise InvalidParameters(f"the data root {self.data_root} is not a folder")
         return hashes

@@ -3,8 +3,12 @@
 Standard-library ``sqlite3`` in WAL mode under the data directory. A job row holds its
 owner (the SHA-256 of the API key that created it, never the key), process, parameters,
 input, state, progress, timings, error and results; ``tile_stages`` has a row per
-finished tile-stage (which start of the job computed it), so a job resumed after a
-restart shows what it did not have to redo. State changes are conditional updates
+tile-stage a start of the job computed (the latest start that computed it: a stage
+computed again, after a restart with another tiling say, belongs to the start that
+computed it last), so a job resumed after a restart shows what it did not have to
+redo. A stage finished while a start was being stopped may have no row (the stop came
+between its end and its record): the report counts such stages apart. State changes
+are conditional updates
 (``... WHERE state = 'running'``): a job dismissed while it runs stays dismissed
 whatever its thread does next.
 
@@ -222,19 +226,27 @@ class JobStore:
 
     def record_stage(self, job_id: str, *, stage: int, tile: int, reused: bool, done: int,
                      total: int, message: str) -> None:
-        """A finished tile-stage (kept once; ``reused`` ones were computed by an earlier
-        start) and the progress it brings: ``done`` of ``total`` tile-stages."""
+        """A finished tile-stage (one row per stage and tile: the start that computed it
+        last; ``reused`` ones were computed by an earlier start and keep its row) and the
+        progress it brings: ``done`` of ``total`` tile-stages."""
         now = time.time()
         pct = 0 if total <= 0 else min(99, int(100 * done / total))
         with self._tx() as db:
             if not reused:
-                db.execute("INSERT OR IGNORE INTO tile_stages (job_id, stage, tile, run, "
+                db.execute("INSERT OR REPLACE INTO tile_stages (job_id, stage, tile, run, "
                            "finished) SELECT id, ?, ?, runs, ? FROM jobs WHERE id = ?",
                            (stage, tile, now, job_id))
             db.execute("UPDATE jobs SET progress = MAX(progress, ?), stages_done = ?, "
                        "stages_total = ?, message = ?, updated = ? "
                        "WHERE id = ? AND state = 'running'",
                        (pct, done, total, message, now, job_id))
+
+    def stage_runs(self, job_id: str) -> dict[tuple[int, int], int]:
+        """The start (1: the first) that last computed each recorded (stage, tile)."""
+        with self._lock:
+            rows = self._db.execute("SELECT stage, tile, run FROM tile_stages WHERE "
+                                    "job_id = ?", (job_id,)).fetchall()
+        return {(int(r[0]), int(r[1])): int(r[2]) for r in rows}
 
     def stage_counts(self, job_id: str) -> dict[int, int]:
         """Tile-stages recorded per start of the job (1: the first start)."""
@@ -279,6 +291,11 @@ class JobStore:
             row = self._db.execute("SELECT * FROM uploads WHERE id = ? AND owner = ?",
                                    (upload_id, owner)).fetchone()
         return None if row is None else UploadRecord(**dict(row))
+
+    def upload_ids(self) -> set[str]:
+        """The ID of every recorded upload (whoever owns it)."""
+        with self._lock:
+            return {r[0] for r in self._db.execute("SELECT id FROM uploads").fetchall()}
 
     def delete_upload(self, upload_id: str) -> None:
         with self._tx() as db:

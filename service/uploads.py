@@ -1,8 +1,10 @@
 """``POST /uploads``: a point-cloud file streamed to disk, checked, and kept for jobs.
 
-The body is the file itself (``application/octet-stream`` or the format's media type),
-its name in ``?filename=`` or ``Content-Disposition``; the name's extension gives the
-format, refused (415) before a byte is read. The body is written chunk by chunk as it
+The body is the file itself (``application/octet-stream`` or the media type of the
+format its name says: ``application/vnd.laszip`` for a ``.laz``, ``text/plain`` for a
+``.xyz`` ...; any other Content-Type is a 415), its name in ``?filename=`` or
+``Content-Disposition``; the name's extension gives the format, refused (415, naming the
+file as given) before a byte is read. The body is written chunk by chunk as it
 arrives, never held whole in memory; past ``max_upload_bytes`` (or a larger
 ``Content-Length``) the upload stops with 413 and its bytes are deleted. The spooled
 file is then read (header, every point finite) so that a job never starts from a file
@@ -15,23 +17,21 @@ import email.message
 import logging
 import shutil
 import uuid
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
+from mrpca.core.errors import UnsupportedFormat
 from mrpca.core.io import codec_for
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect, Request
 
-from .errors import BadRequest, PayloadTooLarge, UnsupportedMediaType
-from .inputs import MEDIA_TYPES, inspect_cloud, safe_name
+from .errors import BadRequest, PayloadTooLarge, UnsupportedMediaType, shown
+from .inputs import inspect_cloud, media_type, safe_name
 from .settings import Settings
 from .store import JobStore, UploadRecord
 
 log = logging.getLogger("mrpca.service")
 
 __all__ = ["receive_upload", "remove_upload"]
-
-_ACCEPTED = frozenset({"application/octet-stream", *MEDIA_TYPES.values()})
-
 
 def _disposition_name(header: str | None) -> str | None:
     if not header:
@@ -61,14 +61,21 @@ async def receive_upload(request: Request, owner: str, settings: Settings,
     if not given:
         raise BadRequest("name the file: POST /uploads?filename=cloud.laz (its extension "
                          "gives the format)")
+    base = PurePosixPath(str(given).replace("\\", "/")).name or str(given)
+    try:  # an unknown format is refused before the body is read
+        codec_for(base)
+    except UnsupportedFormat as exc:
+        reason = str(exc).partition(": ")[2] or str(exc)
+        raise UnsupportedFormat(f"{shown(given)}: {reason}") from None
     name = safe_name(given)
-    codec_for(name)  # an unknown format is refused before the body is read
+    ext = Path(name).suffix.lower().lstrip(".")
+    accepted = ("application/octet-stream", media_type(ext))
     ctype = request.headers.get("content-type", "application/octet-stream")
     ctype = ctype.split(";", 1)[0].strip().lower()
-    if ctype not in _ACCEPTED:
+    if ctype not in accepted:
         raise UnsupportedMediaType(
-            f"the body must be the file itself (application/octet-stream or its format's "
-            f"media type), not {ctype}")
+            f"the body must be the file itself, as application/octet-stream or "
+            f"{accepted[1]} (the media type of .{ext}), not {shown(ctype or repr(ctype))}")
     limit = settings.max_upload_bytes
     declared = _declared_length(request)
     if declared is not None and declared > limit:

@@ -344,6 +344,165 @@ def test_a_job_that_fails_says_why_and_has_no_results(alice, root):
     assert not (root.parent / "data" / "jobs" / job_id / "work").exists(), "work files kept"
 
 
+# -- IDs, links and inputs -----------------------------------------------------------------
+
+def test_an_escaped_slash_in_a_job_id_reaches_no_other_route(server, alice, alices_job,
+                                                              capsys):
+    from mrpca.service.cli import main
+
+    job_id, up = alices_job["id"], alices_job["upload"]["id"]
+    for tail in ("%2Fresults%2Freport", "%2Fresults", "%2fresults%2Fcloud", "%2F"):
+        for method in ("GET", "DELETE"):
+            r = alice.request(method, f"/jobs/{job_id}{tail}")
+            assert problem(r, 404, "no job").startswith(f"no job {job_id}/"), tail
+            assert r.json()["type"].endswith("no-such-job")
+    problem(alice.delete(f"/uploads/{up}%2F"), 404, "no upload")
+    problem(alice.get("/processes/mrpca%2Fexecution"), 404, "no process")
+    problem(alice.get("/no%2Fsuch"), 404, "no route /no/such")
+    assert alice.get(f"/jobs/{job_id}").json()["status"] == "successful", "dismissed!"
+    # the commands refuse such an ID before anything is sent
+    remote = ["--server", server.url, "--api-key", KEY_A]
+    for cmd, tail in (("status", "/results/report"), ("status", "/results"),
+                      ("dismiss", "/results")):
+        assert main([cmd, job_id + tail, *remote]) == 9
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"mrpca: error: no job {job_id}{tail}:")
+        assert "unexpected" not in err[0], err
+    assert alice.get(f"/jobs/{job_id}").json()["status"] == "successful"
+
+
+def test_job_list_links_keep_every_query_parameter(alice, alices_job):
+    from urllib.parse import parse_qs, urlsplit
+
+    for _ in range(2):  # at least three successful jobs
+        r = execute(alice, "sub/simple.laz", **SMALL)
+        assert wait_job(alice, r.json()["jobID"])["status"] == "successful"
+    query = "status=successful&status=failed&limit=1&offset=1"
+    doc = alice.get(f"/jobs?{query}").json()
+    links = {link["rel"]: link["href"] for link in doc["links"]}
+    assert links["self"].endswith(f"/jobs?{query}"), links
+    for rel, offset in (("next", "2"), ("prev", "0")):
+        q = parse_qs(urlsplit(links[rel]).query)
+        assert q == {"status": ["successful", "failed"], "limit": ["1"],
+                     "offset": [offset]}, (rel, links[rel])
+    after = alice.get(links["next"]).json()
+    assert after["numberMatched"] == doc["numberMatched"]
+    assert after["jobs"][0]["status"] in ("successful", "failed")
+    # the pages through the client and the command line
+    from mrpca.service.client import Client
+
+    with Client(alice.base_url.__str__(), api_key=KEY_A) as c:
+        page = c.jobs(status=("successful", "failed"), limit=1, offset=1)
+        assert len(page) == 1 and page.total == doc["numberMatched"] and page.more
+        assert page[0].id == doc["jobs"][0]["jobID"]
+
+
+def test_mrpca_jobs_pages_with_offset_and_says_when_there_are_more(server, alices_job,
+                                                                   capsys):
+    from mrpca.service.cli import main
+
+    remote = ["--server", server.url, "--api-key", KEY_A]
+    with server.http(KEY_A) as h:
+        execute(h, "sub/simple.laz", **SMALL)  # two jobs at least, with Alice's
+
+    def ids() -> list[str]:
+        return [line.split()[0] for line in capsys.readouterr().out.strip().splitlines()]
+
+    assert main(["jobs", *remote]) == 0
+    every = ids()
+    assert len(every) >= 2
+    assert main(["jobs", "--limit", "1", "--offset", "1", *remote]) == 0
+    err = capsys.readouterr().err
+    assert main(["jobs", "--limit", "1", "--offset", "1", *remote]) == 0
+    assert ids() == [every[1]]
+    assert err.strip() == (f"mrpca: 2-2 of {len(every)} jobs shown; the next ones: "
+                           f"--offset 2"), err
+    assert main(["jobs", "--offset", str(len(every) - 1), *remote]) == 0
+    out, err = capsys.readouterr()
+    assert [line.split()[0] for line in out.strip().splitlines()] == [every[-1]]
+    assert err == ""
+
+
+def test_the_commands_name_their_key_options(server, capsys, monkeypatch):
+    from mrpca.service.cli import main
+
+    monkeypatch.delenv("MRPCA_API_KEY", raising=False)
+    assert main(["jobs", "--server", server.url]) == 8
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--api-key" in err[0] and "MRPCA_API_KEY" in err[0], err
+    assert "Authorization" not in err[0], err
+    monkeypatch.setenv("MRPCA_API_KEY", "not-a-key")
+    assert main(["jobs", "--server", server.url]) == 8
+    err = capsys.readouterr().err.strip()
+    assert "does not accept the API key of MRPCA_API_KEY" in err, err
+
+
+def test_unknown_inputs_are_refused_and_the_schema_says_so(server, alice):
+    schema = alice.get("/openapi.json").json()["components"]["schemas"]["ExecuteInputs"]
+    assert schema["additionalProperties"] is False
+    problem(execute(alice, "sub/simple.laz", colour="red"), 422, "unknown input(s) colour")
+
+
+def test_choices_and_auto_are_case_insensitive(alice):
+    r = execute(alice, "sub/simple.laz", k="AUTO", iterations="Auto", solver="IRLS",
+                init="PCA", format="LAZ", orient="UP", preset="Paper")
+    assert r.status_code == 201, r.text
+    assert alice.delete(f"/jobs/{r.json()['jobID']}").status_code == 200
+    problem(execute(alice, "sub/simple.laz", solver="IRLZ"), 422, "solver", "'IRLZ'")
+
+
+@pytest.mark.parametrize("value, words", [(1e30, ["1e+30", "not an exact integer"]),
+                                          (10.5, ["10.5", "not a whole number"]),
+                                          (-1e300, ["not an exact integer"])])
+def test_an_integer_parameter_takes_whole_numbers_only(alice, value, words):
+    problem(execute(alice, "sub/simple.laz", k=value), 422, "k (K)", *words)
+
+
+def test_an_integral_float_is_taken_as_an_integer(alice):
+    r = execute(alice, "sub/simple.laz", k=10.0, iterations=1.0)
+    assert r.status_code == 201, r.text
+    alice.delete(f"/jobs/{r.json()['jobID']}")
+
+
+def test_an_upload_of_another_formats_media_type_is_415(alice, tmp_path):
+    body = shared_file("las/simple.laz").read_bytes()
+    for ctype in ("text/plain", "application/x-ply", "application/vnd.las"):
+        detail = problem(alice.post("/uploads", params={"filename": "s.laz"}, content=body,
+                                    headers={"Content-Type": ctype}), 415, ctype)
+        assert "application/vnd.laszip" in detail, detail
+    r = alice.post("/uploads", params={"filename": "s.laz"}, content=body,
+                   headers={"Content-Type": "application/vnd.laszip"})
+    assert r.status_code == 201, r.text
+    rows = "".join(f"{i} {i % 7} {i % 3}\n" for i in range(50)).encode()
+    r = alice.post("/uploads", params={"filename": "p.xyz"}, content=rows,
+                   headers={"Content-Type": "text/plain; charset=utf-8"})
+    assert r.status_code == 201, r.text
+
+
+@pytest.mark.parametrize("name", [".xyz", "sub/.laz"])
+def test_an_upload_named_by_its_extension_alone_names_what_was_given(alice, name):
+    detail = problem(alice.post("/uploads", params={"filename": name}, content=b"0 0 0\n"),
+                     415, "no extension")
+    assert detail.startswith(f"{name}: unsupported file format"), detail
+
+
+def test_a_long_name_keeps_its_extension(server, alice):
+    body = "".join(f"{i} {i % 7} {i % 3}\n" for i in range(50)).encode()
+    r = alice.post("/uploads", params={"filename": "n" * 300 + ".xyz"}, content=body)
+    assert r.status_code == 201, r.text
+    assert r.json()["format"] == "xyz" and r.json()["name"].endswith(".xyz")
+    assert len(r.json()["name"]) <= 120
+
+
+@pytest.mark.parametrize("href, status", [("a" * 3000 + ".laz", 422),
+                                          ("ftp://" + "h" * 3000, 400),
+                                          ("http://127.0.0.1/" + "p" * 3000, 400),
+                                          ("../" * 1000 + "x.laz", 403)])
+def test_a_long_href_is_cut_in_messages(alice, href, status):
+    detail = problem(execute(alice, href, **SMALL), status)
+    assert f"... ({len(href)} characters)" in detail and len(detail) < 400, detail
+
+
 # -- discovery ------------------------------------------------------------------------------
 
 def test_discovery_documents_follow_ogc_api_processes(server, alice):

@@ -1,8 +1,11 @@
-"""``mrpca jobs``: the caller's jobs on a job server, newest first."""
+"""``mrpca jobs``: the caller's jobs on a job server, newest first, a page at a time
+(``--limit``, ``--offset``); when the server has more than the page shows, a last line
+on stderr says how many and the ``--offset`` of the next page."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 
 from .remote import add_server_arguments, client_from_args, print_status
 
@@ -15,13 +18,21 @@ HELP = "list your jobs on a job server"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--status", choices=("accepted", "running", "successful", "failed",
                                         "dismissed"), help="only jobs in this state")
-    p.add_argument("--limit", type=int, default=100, help="at most this many [default: 100]")
+    p.add_argument("--limit", type=int, default=100,
+                   help="at most this many (1-1000) [default: 100]")
+    p.add_argument("--offset", type=int, default=0,
+                   help="skip this many of the newest first [default: 0]")
     p.add_argument("--json", action="store_true", help="print each statusInfo as JSON")
     add_server_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     with client_from_args(args) as client:
-        for job in client.jobs(status=args.status, limit=args.limit):
+        page = client.jobs(status=args.status, limit=args.limit, offset=args.offset)
+        for job in page:
             print_status(job.last, as_json=args.json)
+    if page.more:
+        shown = f"{page.offset + 1}-{page.offset + len(page)}" if page else "none"
+        print(f"mrpca: {shown} of {page.total} jobs shown; the next ones: --offset "
+              f"{page.offset + len(page)}", file=sys.stderr)
     return 0

@@ -1,5 +1,8 @@
 """What the job-server commands (``submit``, ``jobs``, ``status``, ``result``,
-``dismiss``) share: the ``--server`` and ``--api-key`` options and printing a job."""
+``dismiss``) share: the ``--server`` and ``--api-key`` options and printing a job.
+
+A server's "an API key is required" (401) is said in the command line's terms: give
+``--api-key`` or set ``MRPCA_API_KEY``."""
 
 from __future__ import annotations
 
@@ -8,6 +11,7 @@ import json
 import os
 
 from ..client import Client, JobStatus
+from ..errors import AuthError
 
 __all__ = ["add_server_arguments", "client_from_args", "print_status"]
 
@@ -25,10 +29,31 @@ def add_server_arguments(p: argparse.ArgumentParser) -> None:
                    help="seconds for each request [default: 30]")
 
 
+class CommandClient(Client):
+    """A :class:`Client` whose auth errors name the command's options."""
+
+    def __init__(self, url: str, api_key: str | None, timeout: float, key_from: str):
+        super().__init__(url, api_key=api_key, timeout=timeout)
+        self.key_from = key_from
+
+    def __exit__(self, kind, exc, tb) -> None:
+        self.close()
+        if isinstance(exc, AuthError):
+            if self.key_from:
+                raise AuthError(f"the server does not accept the API key of {self.key_from}: "
+                                f"give a key it has with --api-key KEY or MRPCA_API_KEY "
+                                f"({exc})") from None
+            raise AuthError("an API key is required by this server: give --api-key KEY or "
+                            "set MRPCA_API_KEY") from None
+
+
 def client_from_args(args: argparse.Namespace) -> Client:
     url = args.server or os.environ.get("MRPCA_SERVER") or DEFAULT_SERVER
-    key = args.api_key or os.environ.get("MRPCA_API_KEY") or None
-    return Client(url, api_key=key, timeout=args.timeout)
+    key, key_from = args.api_key, "--api-key"
+    if not key:
+        key, key_from = os.environ.get("MRPCA_API_KEY") or None, "MRPCA_API_KEY"
+    return CommandClient(url, api_key=key, timeout=args.timeout,
+                         key_from=key_from if key else "")
 
 
 def print_status(st: JobStatus, as_json: bool = False) -> None:

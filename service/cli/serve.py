@@ -1,16 +1,22 @@
 """``mrpca serve``: run the OGC API - Processes job server (uvicorn).
 
 Every option is also an environment variable (:data:`mrpca.service.settings.SETTINGS`);
-the option wins. The store, the cluster and the resumed jobs are started before the
-server binds its port, so a server that cannot work (no scheduler, keys missing on a
-public address) stops at once with one line saying why.
+the option wins. The port is bound first, then the store, the cluster and the resumed
+jobs are started, then the server listens on that socket: a server that cannot work (a
+port in use, no scheduler, keys missing on a public address) stops at once with one
+line saying why, before any worker process is started for nothing.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
+import socket
 
+from mrpca.core.errors import InvalidParameters
+
+from ..errors import ServiceError
 from ..settings import SETTINGS, Settings
 
 __all__ = ["NAME", "HELP", "add_arguments", "run"]
@@ -47,15 +53,52 @@ def run(args: argparse.Namespace) -> int:
     logging.getLogger("distributed").setLevel(max(logging.WARNING,
                                                   logging.getLogger().level))
     service = app.state.service
-    service.start()
-    mode = "API keys" if service.auth.enabled else "no auth"
-    logging.getLogger("mrpca.service").info(
-        "data dir %s, %s, %s", settings.data_dir,
-        f"scheduler {settings.scheduler}" if settings.scheduler else "embedded LocalCluster",
-        mode)
+    sock = bind(settings.host, settings.port)
     try:
-        uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
-                    lifespan="on")
+        service.start()
+        mode = "API keys" if service.auth.enabled else "no auth"
+        logging.getLogger("mrpca.service").info(
+            "data dir %s, %s, %s", settings.data_dir,
+            f"scheduler {settings.scheduler}" if settings.scheduler
+            else "embedded LocalCluster", mode)
+        server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port,
+                                               log_level=args.log_level, lifespan="on"))
+        server.run(sockets=[sock])
+        if not server.started:
+            raise ServiceError(f"the server on {_address(settings.host, settings.port)} "
+                               f"stopped before it started (see the log above)")
     finally:
+        sock.close()
         service.close()
     return 0
+
+
+def _address(host: str, port: int) -> str:
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+
+def bind(host: str, port: int) -> socket.socket:
+    """A TCP socket bound to ``host:port`` (not listening yet, so that nothing answers
+    before the service has started); InvalidParameters saying why it cannot be."""
+    where = _address(host, port)
+    # the family uvicorn would bind: IPv6 for an address with a colon
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn does
+        sock.bind((host.strip("[]"), port))
+    except OSError as exc:
+        sock.close()
+        if isinstance(exc, socket.gaierror):
+            why = f"{host!r} is not an address of this machine ({exc.strerror or exc})"
+        elif exc.errno == errno.EADDRINUSE:
+            why = "the port is in use (another server?): choose another with --port or " \
+                  "MRPCA_PORT"
+        elif exc.errno == errno.EACCES:
+            why = "permission denied (ports below 1024 need privileges)"
+        elif exc.errno == errno.EADDRNOTAVAIL:
+            why = "not an address of this machine"
+        else:
+            why = exc.strerror or str(exc)
+        raise InvalidParameters(f"cannot serve on {where}: {why}") from None
+    return sock

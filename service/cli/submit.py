@@ -2,14 +2,20 @@
 
 The algorithm and output options are those of ``mrpca denoise`` (taken from its
 parser, validated the same way, before anything is sent); ``-o OUT`` waits for the job
-and downloads the result, in OUT's format.
+and downloads the result, in OUT's format. Without ``-o`` the result keeps IN's format,
+so IN is checked first (an unsupported format is named as IN), then the output options
+against that format.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 from pathlib import Path
+
+from mrpca.core.errors import UnsupportedFormat
+from mrpca.core.io import check_source, codec_for
 
 from . import denoise
 from .remote import add_server_arguments, client_from_args, print_status
@@ -37,10 +43,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     denoise.add_reporting_arguments(p)
 
 
+def _job(args: argparse.Namespace) -> denoise.DenoiseJob:
+    """``mrpca denoise``'s checks; without -o, of IN and of a stand-in output of IN's
+    name and format in a temporary folder (nothing is written where the user is)."""
+    if args.out is not None:
+        args.output = args.out
+        return denoise.job_from_args(args)
+    try:  # the result is in IN's format: say so in IN's name, not a stand-in's
+        codec_for(args.input) if args.on_server else check_source(args.input)
+    except UnsupportedFormat as exc:
+        reason = str(exc).partition(": ")[2] or str(exc)
+        raise UnsupportedFormat(f"{args.input}: {reason}") from None
+    with tempfile.TemporaryDirectory(prefix="mrpca-submit-") as tmp:
+        args.output = Path(tmp) / args.input.name
+        return denoise.job_from_args(args)
+
+
 def run(args: argparse.Namespace) -> int:
     """Validate like ``mrpca denoise``, submit, and with --wait or -o follow the job."""
-    args.output = args.out or Path(f"result{args.input.suffix}")
-    job = denoise.job_from_args(args)
+    job = _job(args)
     inputs = dict(job.params.to_dict(), normals=job.normals, outlier_score=job.outlier_score,
                   orient=job.orient,
                   viewpoint=list(job.viewpoint) if job.viewpoint is not None else None)

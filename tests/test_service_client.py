@@ -1,0 +1,236 @@
+"""The client and the job commands facing a server that misbehaves, and input they
+refuse before anything is sent: an answer that is not an mrpca server's is an
+InvalidResponse (never a JSONDecodeError), a wait that times out a JobTimeout, a bad
+URL, API key or job ID a one-line error naming what is wrong. The fake server is a
+real uvicorn server on 127.0.0.1, in a thread of the test. Also: the report's count of
+tile-stages per start of a job, through the job runner."""
+
+from __future__ import annotations
+
+import re
+import threading
+import time
+
+import pytest
+import uvicorn
+from mrpca.core.errors import InvalidParameters, MRPCAError, UnsupportedFormat
+from mrpca.service.cli import main
+from mrpca.service.client import Client, Job
+from mrpca.service.errors import InvalidResponse, JobNotFound, JobTimeout, ServiceError
+from starlette.applications import Starlette
+from starlette.responses import JSONResponse, PlainTextResponse
+from starlette.routing import Route
+from test_service_serve import free_port
+
+JOB = "0123456789abcdef0123456789abcdef"
+
+
+def _status(request):
+    job = request.path_params["job"]
+    if job == "badprogress":
+        return JSONResponse({"jobID": job, "status": "running", "progress": "abc"})
+    if job == "nostatus":
+        return JSONResponse({"jobID": job})
+    return JSONResponse({"jobID": job, "status": "running", "progress": 40,
+                         "message": "iteration 1 of 2"})
+
+
+FAKE = Starlette(routes=[
+    Route("/healthz", lambda r: PlainTextResponse("<html>a proxy's page</html>")),
+    Route("/processes/mrpca", lambda r: JSONResponse([1, 2, 3])),
+    Route("/jobs", lambda r: JSONResponse({"jobs": []})),
+    Route("/jobs/{job}", _status),
+])
+
+
+@pytest.fixture(scope="module")
+def fake():
+    """A server that answers 200 to everything, but not as an mrpca server does."""
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(FAKE, host="127.0.0.1", port=port,
+                                           log_level="warning", lifespan="off"))
+    t = threading.Thread(target=server.run, daemon=True)
+    t.start()
+    deadline = time.monotonic() + 30
+    while not server.started:
+        assert time.monotonic() < deadline and t.is_alive(), "the fake server did not start"
+        time.sleep(0.05)
+    yield f"http://127.0.0.1:{port}"
+    server.should_exit = True
+    t.join(30)
+
+
+def test_an_answer_that_is_not_an_mrpca_servers_is_an_invalid_response(fake):
+    with Client(fake) as c:
+        with pytest.raises(InvalidResponse, match="not what an mrpca server sends.*not JSON"):
+            c.health()
+        with pytest.raises(InvalidResponse, match="expected a JSON object, got a list"):
+            c.process()
+        with pytest.raises(InvalidResponse, match="progress must be an integer 0-100, got "
+                                                  "'abc'"):
+            c.job("badprogress")
+        with pytest.raises(InvalidResponse, match="status must be one of"):
+            c.job("nostatus")
+        with pytest.raises(InvalidResponse, match="numberMatched"):
+            c.jobs()
+    assert issubclass(InvalidResponse, ServiceError)
+
+
+def test_the_job_commands_say_the_answer_is_not_an_mrpca_servers(fake, capsys):
+    assert main(["status", "badprogress", "--server", fake]) == InvalidResponse.exit_code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not what an mrpca server sends" in err[0], err
+    assert "unexpected" not in err[0], err
+
+
+def test_a_wait_that_times_out_is_a_job_timeout_and_still_a_timeout_error(fake):
+    with Client(fake) as c:
+        job = c.job(JOB)
+        t0 = time.monotonic()
+        with pytest.raises(JobTimeout, match=f"job {JOB} is still running after 0.3 s") as e:
+            job.wait(poll=0.05, timeout=0.3)
+        assert time.monotonic() - t0 < 10
+    assert isinstance(e.value, TimeoutError) and isinstance(e.value, MRPCAError)
+    with Client(fake) as c, pytest.raises(TimeoutError):  # what older code catches
+        c.job(JOB).wait(poll=0.05, timeout=0.1)
+
+
+@pytest.mark.parametrize("key, what", [
+    ("alpha\n", "a newline"), ("al\tpha", "a tab"),
+    ("alpha\x00", "the character '\\x00'"), ("clé", "the character 'é'")])
+def test_an_api_key_that_cannot_be_a_header_is_invalid_parameters(fake, key, what):
+    with pytest.raises(InvalidParameters, match=re.escape("the API key holds " + what)) as e:
+        Client(fake, api_key=key)
+    assert key[:2] + key[3:] not in str(e.value), "the key is never repeated"
+
+
+def test_a_bad_key_in_the_command_line_is_exit_2_not_server_unreachable(fake, capsys,
+                                                                        monkeypatch):
+    monkeypatch.setenv("MRPCA_API_KEY", "alpha\n")
+    assert main(["jobs", "--server", fake]) == InvalidParameters.exit_code
+    err = capsys.readouterr().err
+    assert "the API key holds a newline" in err and "unreachable" not in err, err
+
+
+@pytest.mark.parametrize("url", ["localhost:8765", "127.0.0.1:8765", "ftp://127.0.0.1:1",
+                                 "http://", "8765"])
+def test_a_server_url_without_http_says_so(url, capsys):
+    with pytest.raises(InvalidParameters, match="the server URL needs http:// or https://"):
+        Client(url)
+    assert main(["jobs", "--server", url]) == InvalidParameters.exit_code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "needs http:// or https://" in err[0], err
+    assert "protocol" not in err[0], err
+
+
+@pytest.mark.parametrize("bad", ["x/results/report", "x/results", "../jobs", "x?y", "a b",
+                                 "x%2Fresults"])
+def test_a_job_id_with_a_character_no_id_has_is_refused_before_it_is_sent(fake, bad,
+                                                                        capsys):
+    with Client(fake) as c, pytest.raises(JobNotFound, match="IDs are letters, digits"):
+        Job(c, bad).status()
+    for cmd in ("status", "dismiss"):
+        assert main([cmd, bad, "--server", fake]) == JobNotFound.exit_code
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"mrpca: error: no job {bad}:"), err
+
+
+def test_a_download_into_a_folder_says_it_is_a_folder(fake, tmp_path):
+    with Client(fake) as c, pytest.raises(MRPCAError, match="it is a folder") as e:
+        Job(c, JOB).download(tmp_path)
+    assert e.value.exit_code == 1 and list(tmp_path.iterdir()) == []
+
+
+def test_submit_names_the_input_it_cannot_read(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    big = tmp_path / "big.bin"
+    big.write_bytes(b"\0" * 64)
+    url = "http://127.0.0.1:9"  # refused before anything is sent
+    assert main(["submit", str(big), "--server", url]) == UnsupportedFormat.exit_code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(
+        f"mrpca: error: {big}: unsupported file format (extension '.bin')"), err
+    assert "result" not in err[0], err
+    assert main(["submit", "/etc/passwd", "--on-server", "--server", url]) == 4
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0].startswith("mrpca: error: /etc/passwd: unsupported file format (no "
+                             "extension)"), err
+    assert list(tmp_path.iterdir()) == [big], "nothing is written where the user is"
+
+
+# -- the report's tile-stages per start ----------------------------------------------------
+
+class _Result:
+    def __init__(self, tiles: int, reused: int):
+        self.tiles, self.reused = tiles, reused
+
+    def to_dict(self) -> dict:
+        return {"src": "/server/path", "dst": "/server/out", "tiles": self.tiles,
+                "reused": self.reused}
+
+
+def _run(tmp_path, monkeypatch, job_id: str, events: list[tuple[int, int, bool]],
+         tiles: int):
+    """Run the job once through the JobRunner, its worker replaced by one that reports
+    ``events`` (stage, tile, reused); return the job's report."""
+    import mrpca.service.runner as runner_mod
+    from mrpca.service.runner import JobRunner
+    from mrpca.service.settings import Settings
+    from mrpca.service.store import JobStore
+
+    def fake_denoise(src, dst, params, *, progress, cancel, **kw):
+        for i, (stage, tile, reused) in enumerate(events):
+            progress(i + 1, len(events), {"stage": stage, "tile": tile, "reused": reused,
+                                          "rerun": False, "iterations": 2})
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.write_bytes(b"result")
+        return _Result(tiles, sum(r for _, _, r in events))
+
+    monkeypatch.setattr(runner_mod, "denoise_file", fake_denoise)
+    store = JobStore(tmp_path / "jobs.sqlite")
+    runner = JobRunner(store, Settings(data_dir=tmp_path), client=None)
+    try:
+        store.requeue(job_id, "resumed")
+        runner.submit(job_id)
+        deadline = time.monotonic() + 30
+        while (job := store.get_job(job_id)).state != "successful":
+            assert job.state in ("accepted", "running") and time.monotonic() < deadline, job
+            time.sleep(0.02)
+        return store.get_job(job_id).report
+    finally:
+        runner.close()
+        store.close()
+
+
+def test_tile_stages_by_start_counts_every_stage_of_the_result_once(tmp_path, monkeypatch):
+    from mrpca.service.store import JobRecord, JobStore
+
+    src = tmp_path / "in.xyz"
+    src.write_text("0 0 0\n")
+    store = JobStore(tmp_path / "jobs.sqlite")
+    store.add_job(JobRecord(id=JOB, owner="o", process="mrpca", params={}, options={
+        "format": "xyz", "normals": False, "outlier_score": False, "orient": "none"},
+        input_ref="in.xyz", input_path=str(src), input_name="in.xyz"))
+    # start 1 (10 tiles) computed stage 1 of tiles 0-5, then the server was killed;
+    # tile 6 finished in the stop and was never recorded
+    store.begin(JOB)
+    for tile in range(6):
+        store.record_stage(JOB, stage=1, tile=tile, reused=False, done=tile + 1, total=20,
+                           message="")
+    store.close()
+    # start 2 reuses what start 1 left (tile 6 too) and computes the rest
+    events = [(1, t, t <= 6) for t in range(10)] + [(2, t, False) for t in range(10)]
+    report = _run(tmp_path, monkeypatch, JOB, events, tiles=10)
+    assert report["tile_stages_by_start"] == {"1": 6, "2": 13}, report
+    assert report["tile_stages_unrecorded"] == 1, report
+    assert "src" not in report and "dst" not in report
+
+    # start 3, after a restart with another --tile-points (5 tiles): nothing is reused,
+    # and start 1's and 2's records of the old tiling count for nothing
+    store = JobStore(tmp_path / "jobs.sqlite")
+    assert store._update(JOB, ("successful",), state="accepted")  # run it once more
+    store.close()
+    events = [(k, t, False) for k in (1, 2) for t in range(5)]
+    report = _run(tmp_path, monkeypatch, JOB, events, tiles=5)
+    assert report["tile_stages_by_start"] == {"3": 10}, report
+    assert report["tile_stages_unrecorded"] == 0
