@@ -3,6 +3,7 @@ only the positions changed (to the core's result), normals and scores written on
 
 from __future__ import annotations
 
+import io
 import json
 import subprocess
 import sys
@@ -13,8 +14,8 @@ import pytest
 from conftest import shared_file
 from mrpca.core import Params, denoise
 from mrpca.core.io import read_cloud
+from mrpca.service.cli import build_parser, main
 from mrpca.service.cli import denoise as denoise_cmd
-from mrpca.service.cli import main
 from test_io_las import assert_las_round_trip
 from test_io_ply import _vertices, make_ply
 
@@ -126,6 +127,8 @@ def test_json_prints_per_iteration_stats(tmp_path, capsys):
                  "2", "--rpca-iters", "5", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["points"] == 1065 and len(doc["iterations"]) == 2
+    assert doc["params"]["engine"] in ("numba", "numpy")  # the one that ran, not 'auto'
+    assert (doc["reruns"], doc["reused"]) == (0, 0) and doc["phases"]["stages"] > 0
     assert doc["params"]["k"] == 6 and doc["iterations"][1]["iteration"] == 2
     assert all(it["mean_displacement"] > 0 for it in doc["iterations"])
 
@@ -145,8 +148,37 @@ def test_progress_bar_draws_once_per_tile_stage(tmp_path, capsys):
                  "3", "--rpca-iters", "5", "--progress", "-q"]) == 0
     captured = capsys.readouterr()
     assert captured.out == ""
-    assert [s[:40].count("#") for s in captured.err.split("\r")[1:]] == [10, 20, 30]
-    assert "3/3 tile-stages" in captured.err
+    # stderr is not a terminal here (a log): one plain line per step, no redraw codes
+    lines = captured.err.splitlines()
+    assert [s[:40].count("#") for s in lines] == [10, 20, 30]
+    assert "3/3 tile-stages" in lines[-1]
+    assert "\r" not in captured.err and "\x1b" not in captured.err
+
+
+def test_progress_bar_redraws_one_line_on_a_terminal():
+    from mrpca.service.cli.progress import ProgressBar
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    out = Terminal()
+    with ProgressBar("steps", stream=out) as bar:
+        for done in (1, 2):
+            bar.update(done, 2)
+    text = out.getvalue()
+    assert text.count("\r") == 2 and text.count("\x1b[K") == 2 and text.endswith("\n")
+    assert text.count("\n") == 1
+
+
+def test_version_and_a_commands_own_usage(capsys):
+    with pytest.raises(SystemExit) as stop:
+        build_parser().parse_args(["--version"])
+    assert stop.value.code == 0
+    assert capsys.readouterr().out.startswith("mrpca ")
+    assert main(["denoise", "a.las", "b.las", "--bogus"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: mrpca denoise") and "unrecognized arguments: --bogus" in err
 
 
 def test_no_progress_when_stderr_is_not_a_terminal(tmp_path, capsys):

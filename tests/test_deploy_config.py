@@ -89,7 +89,8 @@ def render_commands(parser: argparse.ArgumentParser) -> str:
     top = next(a for a in parser._actions if a.option_strings == ["--debug"])
     lines = ["## mrpca (every command)", "",
              f"`mrpca [--debug] COMMAND ...`: `--debug` ({_cell(top.help)}) is accepted "
-             "before or after the command.", ""]
+             "before or after the command; `mrpca --version` prints the installed version.",
+             ""]
     for name, p in _subcommands(parser).items():
         lines += [f"## mrpca {name}", "", f"{' '.join(p.description.split())}.", "",
                   "```", _usage(p), "```", ""]

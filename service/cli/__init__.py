@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="mrpca", description="Moving Robust PCA point-cloud denoising.")
     parser.add_argument("--debug", action="store_true",
                         help="show the full traceback of unexpected errors")
+    parser.add_argument("--version", action="version", version=f"mrpca {_version()}")
     # also accepted after the command; SUPPRESS keeps it from resetting the global one
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
@@ -40,8 +41,17 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(cmd.NAME, help=cmd.HELP, description=cmd.HELP,
                            parents=[common])
         cmd.add_arguments(p)
-        p.set_defaults(run=cmd.run)
+        p.set_defaults(run=cmd.run, command_parser=p)
     return parser
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mrpca")
+    except PackageNotFoundError:  # pragma: no cover - run from a source tree
+        return "(not installed)"
 
 
 def _one_line(exc: BaseException) -> str:
@@ -57,8 +67,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``mrpca`` command line; returns the exit status."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:  # --help (0) and usage errors (2)
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # with the command's own usage line, not the top-level one
+            args.command_parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    except SystemExit as exc:  # --help, --version (0) and usage errors (2)
         return int(exc.code or 0)
     with warnings.catch_warnings():
         warnings.simplefilter("always", FormatWarning)

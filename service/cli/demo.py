@@ -33,17 +33,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shape", choices=tuple(SHAPES), default="planes",
                    help="two planes at 150 degrees, or a cube [default: planes]")
     p.add_argument("--points", type=int, default=100_000,
-                   help="points in the cloud [default: 100000]")
+                   help="points in the cloud, at least 1000 [default: 100000]")
     p.add_argument("--noise", type=float, default=0.005,
                    help="noise sigma along the normals, as a fraction of the bounding-box "
-                        "diagonal [default: 0.005]")
+                        "diagonal, in (0, 0.2) [default: 0.005]")
     p.add_argument("--tiles", type=int, default=4,
-                   help="split the cloud into about this many tiles [default: 4]")
+                   help="split the cloud into about this many tiles, at least 1 "
+                        "[default: 4]")
     p.add_argument("--workers", type=int, default=None,
                    help="worker processes of the embedded cluster [default: one per core]")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="use this Dask scheduler instead of an embedded cluster")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the noise (an integer >= 0) [default: 0]")
     p.add_argument("--keep", type=Path, metavar="DIR",
                    help="keep the input and output PLY files in DIR")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,

@@ -22,6 +22,7 @@ from mrpca.core.errors import InvalidInput, InvalidParameters
 from mrpca.core.io import check_output, check_source, codec_for
 from mrpca.core.orient import METHODS
 from mrpca.core.params import PARAMETERS, PRESETS, TABLE1, ParamSpec
+from mrpca.core.rpca import numba_available
 
 from .progress import ProgressBar
 
@@ -231,9 +232,13 @@ def run(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     if args.json:
+        params = out.params.to_dict()
+        if params["engine"] == "auto":  # the engine that ran
+            params["engine"] = "numba" if numba_available() else "numpy"
         doc = dict(input=str(job.src), output=str(job.dst), points=out.count,
                    tiles=out.tiles, split=out.split, seconds=out.seconds, lam=out.lam,
-                   params=out.params.to_dict(), halo_overhead=out.halo_overhead,
+                   params=params, halo_overhead=out.halo_overhead,
+                   reruns=out.reruns, reused=out.reused, phases=out.phases,
                    iterations=[s.to_dict() for s in out.stats])
         print(json.dumps(doc, indent=2))
     elif not args.quiet:

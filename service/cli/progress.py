@@ -10,7 +10,9 @@ __all__ = ["ProgressBar"]
 
 
 class ProgressBar:
-    """Redraws one line on ``stream``: ``[#####-----] 2/5 label  detail  12.3 s``.
+    """Redraws one line on ``stream``: ``[#####-----] 2/5 label  detail  12.3 s``; on a
+    stream that is not a terminal (a log file) it writes that line once per step
+    instead, without the terminal's redraw codes.
 
     Parameters
     ----------
@@ -27,6 +29,9 @@ class ProgressBar:
         self.stream = stream if stream is not None else sys.stderr
         self.start = time.perf_counter()
         self.drawn = False
+        isatty = getattr(self.stream, "isatty", None)
+        self.tty = bool(isatty and isatty())
+        self.last = None
 
     def update(self, done: int, total: int, detail: str = "") -> None:
         """Draw the bar at ``done`` of ``total``."""
@@ -37,6 +42,12 @@ class ProgressBar:
         text = f"[{bar}] {done}/{total} {self.label}"
         if detail:
             text += f"  {detail}"
+        if not self.tty:
+            if (done, total) != self.last:
+                self.stream.write(f"{text}  {secs:.1f} s\n")
+                self.stream.flush()
+                self.last = (done, total)
+            return
         self.stream.write(f"\r{text}  {secs:.1f} s\x1b[K")
         self.stream.flush()
         self.drawn = True
