@@ -72,8 +72,9 @@ INNER_REACH = 0.8
 #: normal of the edge, pi R / (2 count), at most this many sigmas. Clouds of the accuracy
 #: table are at 0.02-0.63 where the step moves a point (the PU-Net camel at 10K points
 #: and 1% the highest); a cloud whose spacing is many noise widths (a few hundred points,
-#: sparse lidar) cannot tell a point carried past its edge from its outermost point, and
-#: moved its rim points by up to 0.45 of the cloud's extent
+#: sparse lidar) cannot tell a point carried past its edge from its outermost point: the
+#: step moved the rim points of 200 points on a unit square with 1% noise by up to 0.05
+#: in-plane, of 4-10 points by 0.36-0.45
 SPARSE_GAP = 1.0
 #: nor further than noise carries a point past the edge (this many sigmas; clouds of
 #: the table move at most 3.4)

@@ -36,7 +36,7 @@ from pathlib import Path
 
 from mrpca.core import Params
 from mrpca.core.errors import MRPCAError
-from mrpca.worker import Cancelled, denoise_file
+from mrpca.worker import Cancelled, RunBusy, denoise_file
 
 from .settings import Settings
 from .store import JobRecord, JobStore
@@ -162,6 +162,10 @@ class JobRunner:
             if self._closing and self.store.get_job(job_id).state != "dismissed":
                 self.store.requeue(job_id, "interrupted by a server shutdown; resumes at "
                                            "the next start")
+            return
+        except RunBusy as exc:
+            # another server on this data dir runs the job: its work files are not ours
+            self.store.fail(job_id, " ".join(str(exc).split()))
             return
         except MRPCAError as exc:
             self.store.fail(job_id, " ".join(str(exc).split()))

@@ -29,6 +29,9 @@ from .inputs import inspect_cloud, media_type, safe_name
 from .settings import Settings
 from .store import JobStore, UploadRecord
 
+#: formats whose files are text
+TEXT_FORMATS = ("xyz", "txt", "csv", "off")
+
 log = logging.getLogger("mrpca.service")
 
 __all__ = ["receive_upload", "remove_upload"]
@@ -69,13 +72,16 @@ async def receive_upload(request: Request, owner: str, settings: Settings,
         raise UnsupportedFormat(f"{shown(given)}: {reason}") from None
     name = safe_name(given)
     ext = Path(name).suffix.lower().lstrip(".")
-    accepted = ("application/octet-stream", media_type(ext))
+    # a text format may also come as text/plain (what clients send for .csv and .off)
+    accepted = tuple(dict.fromkeys(("application/octet-stream", media_type(ext),
+                                    *(("text/plain",) if ext in TEXT_FORMATS else ()))))
     ctype = request.headers.get("content-type", "application/octet-stream")
     ctype = ctype.split(";", 1)[0].strip().lower()
     if ctype not in accepted:
         raise UnsupportedMediaType(
             f"the body must be the file itself, as application/octet-stream or "
-            f"{accepted[1]} (the media type of .{ext}), not {shown(ctype or repr(ctype))}")
+            f"{' or '.join(accepted[1:])} (the media type of .{ext}), not "
+            f"{shown(ctype or repr(ctype))}")
     limit = settings.max_upload_bytes
     declared = _declared_length(request)
     if declared is not None and declared > limit:

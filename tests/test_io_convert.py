@@ -87,15 +87,16 @@ def test_text_intensity_of_any_case_is_the_las_dimension_and_rounding_warns(tmp_
         write_cloud(tmp_path / "o.las", cloud, cloud.points)
 
 
-def test_8_bit_ply_colours_are_scaled_for_las_and_come_back_as_uchar(tmp_path):
-    rgb = {c: ("uchar", [0, 7, 128, 255]) for c in ("red", "green", "blue")}
+@pytest.mark.parametrize("names", [("red", "green", "blue"), ("Red", "Green", "Blue")])
+def test_8_bit_ply_colours_are_scaled_for_las_and_come_back_as_uchar(tmp_path, names):
+    rgb = {c: ("uchar", [0, 7, 128, 255]) for c in names}
     cloud = read_cloud(_ply(tmp_path / "c.ply", {**_xyz(4), **rgb}))
     write_cloud(tmp_path / "c.las", cloud, cloud.points)
     las = laspy.read(tmp_path / "c.las")
     np.testing.assert_array_equal(las.red, np.array([0, 7, 128, 255]) * 257)
     write_cloud(tmp_path / "back.ply", read_cloud(tmp_path / "c.las"), cloud.points)
     back = read_cloud(tmp_path / "back.ply")
-    for c in rgb:
+    for c in ("red", "green", "blue"):  # LAS's names, whatever the PLY's case
         assert back.attributes[c].dtype == np.uint8
         np.testing.assert_array_equal(back.attributes[c], [0, 7, 128, 255])
 

@@ -74,8 +74,8 @@ def test_quoted_csv_header_names_are_found_and_written_back_as_they_were(tmp_pat
                                             "1,2.5,3.5,4.5"]
 
 
-@pytest.mark.parametrize("header, missing", [("id,east,north,elev", "x, y, z columns"),
-                                             ("x,y,height,id", "z column")])
+@pytest.mark.parametrize("header, missing", [("id,a,b,c", "x, y, z columns"),
+                                             ("x,y,depth,id", "z column")])
 def test_a_header_without_x_y_z_names_is_refused_naming_its_columns(header, missing,
                                                                     tmp_path):
     assert_unreadable(tmp_path / "in.csv", f"{header}\n0,1,2,3\n1,2,3,4\n".encode(),
@@ -210,3 +210,38 @@ def test_truncated_off_says_how_many_vertices_were_read(tmp_path):
     p.write_text("\n".join(text[:1002]) + "\n")
     with pytest.raises(CorruptInput, match="expected 4494 points but the file ends after 1000"):
         read_cloud(p)
+
+
+def test_a_long_table_keeps_its_tokens_across_blocks_and_streams_positions_only(tmp_path):
+    """More rows than one block of the token parse, ids with leading zeros and 64-bit
+    ones: every token comes back as written; reading positions in chunks (what the
+    worker's ingest does) gives the same coordinates."""
+    n = 70_000
+    ids = [f"{i:07d}" if i < 65_536 else f"{2**53 + i}" for i in range(n)]
+    xyz = np.random.default_rng(0).random((n, 3))
+    src = tmp_path / "long.csv"
+    src.write_text("x,y,z,id,w\n" + "".join(
+        f"{a!r},{b!r},{c!r},{t},0.{i % 7}00\n" for (a, b, c), t, i in
+        zip(xyz.tolist(), ids, range(n), strict=True)), encoding="utf-8")
+    cloud = read_cloud(src)
+    out = tmp_path / "out.csv"
+    write_cloud(out, cloud, cloud.points)
+    assert out.read_text(encoding="utf-8") == src.read_text(encoding="utf-8")
+    with open_reader(src) as r:
+        chunks = [p for _, p in r.iter_chunks(30_000)]
+    assert np.array_equal(np.concatenate(chunks), cloud.points)
+
+
+@pytest.mark.parametrize("head, order", [
+    ("Easting,Northing,Elevation,id", (0, 1, 2)),
+    ("id,lat,lon,height", (2, 1, 3)),
+    ("E;N;H;class", (0, 1, 2)),
+])
+def test_survey_and_gis_coordinate_names_are_read(tmp_path, head, order):
+    sep = ";" if ";" in head else ","
+    rows = np.arange(30.0).reshape(10, 3) + [[0.5, 1.25, 2.0]]
+    lines = [sep.join([*(f"{v:g}" for v in r), "7"]) if order == (0, 1, 2) else
+             sep.join(["7", f"{r[1]:g}", f"{r[0]:g}", f"{r[2]:g}"]) for r in rows]
+    src = tmp_path / "survey.csv"
+    src.write_text(head + "\n" + "\n".join(lines) + "\n")
+    np.testing.assert_array_equal(read_cloud(src).points, rows)

@@ -477,6 +477,11 @@ def test_an_upload_of_another_formats_media_type_is_415(alice, tmp_path):
     r = alice.post("/uploads", params={"filename": "p.xyz"}, content=rows,
                    headers={"Content-Type": "text/plain; charset=utf-8"})
     assert r.status_code == 201, r.text
+    csv = b"x,y,z\n" + rows.replace(b" ", b",")
+    for ctype in ("text/csv", "text/plain"):  # what clients send for a .csv
+        r = alice.post("/uploads", params={"filename": "p.csv"}, content=csv,
+                       headers={"Content-Type": ctype})
+        assert r.status_code == 201, (ctype, r.text)
 
 
 @pytest.mark.parametrize("name", [".xyz", "sub/.laz"])

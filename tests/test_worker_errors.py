@@ -232,3 +232,18 @@ def test_what_runs_and_watches_the_job_is_checked_first(options, match):
     with pytest.raises(InvalidParameters, match=match):
         denoise_tiled(synthetic.cube(2_000, seed=0).points, PARAMS, tile_points=500,
                       **options)
+
+
+def test_a_work_dir_without_file_locks_runs_unlocked_with_a_warning(tmp_path, monkeypatch):
+    import errno
+    import fcntl
+
+    from mrpca.worker.api import open_run
+
+    def no_locks(fd, op):
+        raise OSError(errno.ENOSYS, "Function not implemented")
+
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    with pytest.warns(RuntimeWarning, match="has no file locks"):
+        with open_run(tmp_path / "work", "job") as (run, _):
+            assert run.root.is_dir()

@@ -71,12 +71,15 @@ def probe_scheduler(address: str, timeout: float | None = None) -> None:
     ``distributed.Client`` far longer than its own timeout. ClusterUnavailable,
     naming the address, otherwise."""
     from distributed.comm import connect as comm_connect
+    from distributed.security import Security
 
     check_scheduler_address(address)
+    # TLS (tls://) from Dask's configuration, as distributed.Client takes it
+    security = Security().get_connection_args("client")
     timeout = connect_timeout() if timeout is None else timeout
 
     async def ask():
-        comm = await comm_connect(address, timeout=timeout)
+        comm = await comm_connect(address, timeout=timeout, **security)
         try:
             await comm.write({"op": "identity", "reply": True})
             return await comm.read()

@@ -31,6 +31,7 @@ of the same key at once would remove each other's files: the second is refused
 from __future__ import annotations
 
 import contextlib
+import errno
 import functools
 import hashlib
 import json
@@ -38,6 +39,7 @@ import os
 import pickle
 import shutil
 import uuid
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -234,6 +236,10 @@ def halo_key(h) -> str:
     return hashlib.sha1(w.tobytes()).hexdigest()[:16]
 
 
+#: what flock raises where the file system has no locks
+_NO_FLOCK = {errno.ENOSYS, errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL}
+
+
 class RunDir:
     """Paths of one run's work directory (see the module docstring)."""
 
@@ -316,7 +322,8 @@ class RunDir:
     def locked(self):
         """Hold this run's ``lock`` (an exclusive flock) for the block: RunBusy at once
         when another process holds it, InvalidParameters when the folder cannot be
-        written. Where flock is missing (not POSIX) the block runs unlocked."""
+        written. Where flock is missing (not POSIX, or a file system without locks:
+        ENOSYS, ENOLCK, EOPNOTSUPP) the block runs unlocked, with a warning."""
         try:
             import fcntl
         except ImportError:  # pragma: no cover - POSIX everywhere mrpca is tested
@@ -336,6 +343,17 @@ class RunDir:
                 raise RunBusy(f"another run of the same input and parameters is using "
                               f"{self.root}: wait for it to finish, or give another "
                               f"work_dir") from None
+            except OSError as exc:
+                # a file system without flock (Lustre without -o flock, some FUSE and
+                # CIFS mounts): run unlocked, as before there was a lock
+                os.close(fd)
+                if exc.errno not in _NO_FLOCK:
+                    raise
+                warnings.warn(f"work_dir {self.root}: its file system has no file locks "
+                              f"({exc.strerror}); two runs of one job there at once would "
+                              f"remove each other's files", RuntimeWarning, stacklevel=3)
+                yield
+                return
             try:
                 same = os.fstat(fd).st_ino == os.stat(path).st_ino
             except FileNotFoundError:

@@ -100,7 +100,8 @@ class Codec:
         """The factor taking this format's red/green/blue to 16 bits (LAS's colours):
         257 for 8-bit colours (PLY's uchar), None where they are 16-bit already or the
         format does not say."""
-        dtype = self.schema(header).get("red")
+        # named as the LAS writer matches names: in any case
+        dtype = next((t for n, t in self.schema(header).items() if n.lower() == "red"), None)
         return 257.0 if dtype is not None and np.dtype(dtype) == np.uint8 else None
 
     def check(self, opts: WriteOptions) -> None:

@@ -52,10 +52,26 @@ def _loadtxt(lines: list[str], dtype, delimiter, comments, ncols, text=None):
             return rows
         if not len(rows) or not text:
             return rows, np.empty((len(rows), len(text)), dtype=str)
-        # the same lines again, for the exact tokens of the columns kept as text
-        tokens = np.loadtxt(lines, dtype=str, delimiter=delimiter, comments=comments,
-                            ndmin=2, usecols=text)
-    return rows, np.char.strip(tokens) if delimiter else tokens
+        # the same lines again, for the exact tokens of the columns kept as text, in
+        # blocks, each held as bytes (1 byte a character, not 4) where it is ASCII
+        parts = []
+        for i in range(0, len(lines), _TOKEN_ROWS):
+            t = np.loadtxt(lines[i:i + _TOKEN_ROWS], dtype=str, delimiter=delimiter,
+                           comments=comments, ndmin=2, usecols=text)
+            if delimiter:
+                t = np.char.strip(t)
+            try:
+                t = t.astype("S")
+            except UnicodeEncodeError:
+                pass
+            parts.append(t)
+    if len(parts) > 1 and len({p.dtype.kind for p in parts}) > 1:
+        parts = [p if p.dtype.kind == "U" else np.char.decode(p, "ascii") for p in parts]
+    return rows, parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+#: lines per block of the token parse (its str array is 4 bytes a character)
+_TOKEN_ROWS = 1 << 16
 
 
 class RowReader:
@@ -105,10 +121,10 @@ class RowReader:
             self.eof = True
         return lines
 
-    def _parse(self, lines: list[str], first: int) -> np.ndarray:
+    def _parse(self, lines: list[str], first: int, text=None) -> np.ndarray:
         try:
             return _loadtxt(lines, self.dtype, self.delimiter, self.comments, self.ncols,
-                            self.text)
+                            text)
         except ValueError as exc:
             if len(lines) == 1:
                 if not lines[0].endswith("\n"):  # the last line, cut short
@@ -122,20 +138,22 @@ class RowReader:
                                    f"{str(exc).split(' at row')[0]}") from None
         # bisect to the first bad line: log2(block) parses, only on the error path
         half = len(lines) // 2
-        self._parse(lines[:half], first)
-        self._parse(lines[half:], first + half)
+        self._parse(lines[:half], first, text)
+        self._parse(lines[half:], first + half, text)
         raise AssertionError("unreachable")  # pragma: no cover
 
-    def read(self, m: int):
-        """The next ``m`` rows as an (m, ncols) array (and their tokens, with ``text``);
+    def read(self, m: int, tokens: bool = True):
+        """The next ``m`` rows as an (m, ncols) array (and their tokens, with ``text``,
+        unless ``tokens`` is False: a reader of positions only needs no second parse);
         fewer only at the end of the file."""
+        text = self.text if tokens else None
         blocks, have = [], 0
         while have < m and not self.eof:
             lines = self._lines(m - have)
             if not lines:
                 break
-            parsed = self._parse(lines, self.line)
-            rows = parsed if self.text is None else parsed[0]
+            parsed = self._parse(lines, self.line, text)
+            rows = parsed if text is None else parsed[0]
             self.line += len(lines)
             self.rows += len(rows)
             if len(rows):
@@ -143,11 +161,10 @@ class RowReader:
                 have += len(rows)
         if not blocks:
             rows = np.empty((0, self.ncols or 0), dtype=self.dtype)
-            return rows if self.text is None else \
-                (rows, np.empty((0, len(self.text)), dtype=str))
+            return rows if text is None else (rows, np.empty((0, len(text)), dtype=str))
         if len(blocks) == 1:
             return blocks[0]
-        if self.text is None:
+        if text is None:
             return np.concatenate(blocks)
         return tuple(np.concatenate(part) for part in zip(*blocks, strict=True))
 

@@ -1,8 +1,10 @@
 """XYZ / TXT / CSV text clouds: one point a line, whitespace, comma or semicolon separated.
 
 An optional first line of column names is recognised (it does not parse as numbers;
-quotes around the names are ignored); ``x``, ``y``, ``z`` (any case) are found by name, and
-a header that does not name all three is refused, naming the columns it has. Without a
+quotes around the names are ignored); ``x``, ``y``, ``z`` (any case) are found by name,
+or where a header has none of one, the names surveys and GIS exports use
+(:data:`AXIS_NAMES`: easting, northing, elevation, lon, lat, height, ...), and a header
+that names no column of an axis is refused, naming the columns it has. Without a
 header the coordinates are the first three columns. Lines starting with ``#`` are
 comments. Every other column is written back exactly as its input text (the header line,
 the comment lines and the separator too: a tab-separated file stays tab-separated), so
@@ -123,8 +125,22 @@ class TextReader(CloudReader):
                               expected=plural(count, "point") if fmt == "off" else None,
                               text=header.others if header.fast else None)
 
-    def _read(self, m: int) -> Rows:
-        rows = self.rows.read(m)
+    def iter_chunks(self, n: int):
+        """Positions only: a numeric table's other columns are not kept as text here
+        (the second parse that keeps them costs as much as the first)."""
+        if n < 1:
+            raise ValueError("chunk size must be >= 1")
+        while self.position < self.count:
+            start = self.position
+            m = min(n, self.count - start)
+            xyz = self._read(m, tokens=False).xyz
+            self.position += m
+            yield start, xyz
+
+    def _read(self, m: int, tokens: bool = True) -> Rows:
+        rows = self.rows.read(m, tokens=tokens)
+        if self.header.fast and not tokens:
+            rows = (rows, None)
         got = len(rows[0] if self.header.fast else rows)
         if got < m:
             raise CorruptInput(f"{self.name}: truncated: expected "
@@ -186,6 +202,21 @@ def _header_name(token: str) -> str:
     return name
 
 
+#: header names read as a coordinate where no column is named x, y or z (surveys' and
+#: GIS exports' names), in this order of preference
+AXIS_NAMES = {"x": ("x", "easting", "east", "e", "longitude", "lon"),
+              "y": ("y", "northing", "north", "n", "latitude", "lat"),
+              "z": ("z", "elevation", "elev", "height", "h", "altitude", "alt")}
+
+
+def _axis_column(low: list[str], axis: str) -> int | None:
+    """The column (of the lower-cased header names) that holds ``axis``."""
+    for name in AXIS_NAMES[axis]:
+        if name in low:
+            return low.index(name)
+    return None
+
+
 class TextCodec(Codec):
     name = "xyz"
     extensions = (".xyz", ".txt", ".csv")
@@ -208,13 +239,15 @@ class TextCodec(Codec):
             labels = tokens
             names = [_header_name(t) for t in tokens]
             low = [n.lower() for n in names]
-            missing = [a for a in "xyz" if a not in low]
+            at_axis = {a: _axis_column(low, a) for a in "xyz"}
+            missing = [a for a, i in at_axis.items() if i is None]
             if missing:
                 raise CorruptInput(
                     f"{path.name}: line {at + 1} is a header without "
                     f"{', '.join(missing)} column{'s' if len(missing) > 1 else ''} (found: "
-                    f"{', '.join(names)}); name the coordinate columns x, y and z")
-            xyz = (low.index("x"), low.index("y"), low.index("z"))
+                    f"{', '.join(names)}); name the coordinate columns x, y and z (or "
+                    f"easting, northing, elevation)")
+            xyz = (at_axis["x"], at_axis["y"], at_axis["z"])
             skip, rows = at + 1, rows - 1
             if len(found) < 2:
                 raise CorruptInput(f"{path.name}: no points in the file")
