@@ -54,6 +54,7 @@ def test_ply_classification_goes_to_las_unclipped(classes, version, fmt, tmp_pat
     _no_warnings(lambda: write_cloud(tmp_path / "c.las", cloud, cloud.points))
     out = laspy.read(tmp_path / "c.las")
     assert (str(out.header.version), out.header.point_format.id) == (version, fmt)
+    assert out.header.global_encoding.wkt == (fmt >= 6)  # LAS 1.4: required from format 6
     np.testing.assert_array_equal(out.classification, classes)
     assert list(out.point_format.extra_dimension_names) == []
     # the streaming writer (which re-reads the source for the classes) writes the same

@@ -318,6 +318,7 @@ class _LasWriter(FormatWriter):
                                          ranges[n][1] > limits[n][1] for n in scan):
             pf = (8 if "nir" in schema else 7) if rgb else 6
             h = laspy.LasHeader(version="1.4", point_format=pf)
+            h.global_encoding.wkt = True  # required with point formats 6-10 (no CRS here)
         standard = set(h.point_format.dimension_names) - set(_XYZ)
         self.standard = {n for n in schema if n in standard}
         extras, dropped = [], []
