@@ -168,3 +168,15 @@ def test_las_to_las_keeps_its_records_without_a_warning(tmp_path):
     _no_warnings(lambda: write_cloud(tmp_path / "o.laz", cloud, cloud.points))
     out = laspy.read(tmp_path / "o.laz")
     assert [v.user_id for v in out.header.evlrs] == ["acme_wave"]
+
+
+@pytest.mark.parametrize("values, dtype, want, clipped", [
+    ([300.0, -1.2, 7.5], "u1", [255, 0, 8], 2),
+    ([1e19, -1e19, 5.0], "i8", [2**63 - 1024, -2**63, 5], 2),   # not wrapped to -2**63
+    ([1e20, -3.0], "u8", [2**64 - 2048, 0], 2),                  # nor to 0
+])
+def test_integers_are_rounded_and_clipped_never_wrapped(values, dtype, want, clipped):
+    from mrpca.core.io.base import to_integers
+
+    got, n_clipped, _ = to_integers(np.array(values), dtype)
+    assert got.tolist() == want and n_clipped == clipped

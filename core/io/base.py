@@ -386,6 +386,11 @@ def to_integers(values, dtype, lo: float | None = None,
         r = np.rint(v)
         rounded = int(np.count_nonzero(r != v))
         v = r
+        # the float nearest a 64-bit bound may lie past it (2**63): clip to one inside
+        if float(hi) > hi:
+            hi = np.nextafter(float(hi), -np.inf)
+        if float(lo) < lo:
+            lo = np.nextafter(float(lo), np.inf)
     out_of_range = (v < lo) | (v > hi)
     clipped = int(np.count_nonzero(out_of_range))
     if clipped:
