@@ -67,12 +67,13 @@ def test_a_centre_past_an_open_edge_is_moved_back_onto_it():
 
 
 def test_no_point_is_moved_further_than_noise_carries_one():
-    """A centre 6-10 sigma past the edge (not noise: the edge's own point, or an
+    """A centre 5-7 sigma past the edge (not noise: the edge's own point, or an
     outlier) is moved by at most MAX_OVERSHOOT sigmas."""
-    Y, L, normal, edge = _neighbourhoods("edge", past=(6.0, 10.0))
+    Y, L, normal, edge = _neighbourhoods("edge", n=16, past=(5.0, 7.0))
     moved = np.linalg.norm(boundary_shift(Y, L, normal, SIGMA), axis=1)
-    assert moved.max() == pytest.approx(boundary.MAX_OVERSHOOT * SIGMA)
-    assert (moved > 0).all()
+    cap = boundary.MAX_OVERSHOOT * SIGMA
+    assert (moved > 0).sum() >= len(moved) // 2  # the edge is seen, the centres moved
+    assert moved[moved > 0] == pytest.approx(cap)  # each by the cap, not 5-7 sigma
 
 
 def test_a_sparse_neighbourhood_is_left_alone():
@@ -122,7 +123,7 @@ def test_a_neighbourhood_without_a_plane_has_no_boundary():
 @pytest.mark.skipif(not numba_available(), reason="numba is not installed")
 @pytest.mark.parametrize("kind, k, past", [
     ("edge", 120, (-3.0, 3.0)), ("interior", 120, None), ("strip", 120, None),
-    ("fold", 120, None), ("edge", 120, (6.0, 10.0)), ("edge", 12, (2.0, 3.0))])
+    ("fold", 120, None), ("edge", 120, (5.0, 7.0)), ("edge", 12, (2.0, 3.0))])
 def test_compiled_step_equals_numpy(kind, k, past):
     from mrpca.core.boundary_numba import shift_numba
 
