@@ -34,6 +34,8 @@ __all__ = [
     "check_output",
     "check_source",
     "codec_for",
+    "COLOURS",
+    "renamed_columns",
     "source_chunks",
     "to_integers",
     "open_reader",
@@ -270,6 +272,16 @@ class Cloud:
     def attributes(self) -> dict[str, np.ndarray]:
         """Every non-position attribute by name (LAS dimensions, PLY properties, columns)."""
         return self.codec.columns(self.header, self.records)
+
+
+#: the colour attributes (LAS's names; others' are matched to them in any case)
+COLOURS = ("red", "green", "blue")
+
+
+def renamed_columns(source, rec, rename: dict[str, str]) -> dict[str, np.ndarray]:
+    """``source``'s columns of the records ``rec`` under the names ``rename`` gives them
+    (a writer's names for a foreign source's attributes, :meth:`Codec.foreign`)."""
+    return {rename.get(k, k): v for k, v in source.columns(rec).items()}
 
 
 def source_chunks(source: Source, n: int = 1 << 20) -> Iterator[tuple[np.ndarray, Any]]:

@@ -34,12 +34,14 @@ from laspy.vlrs.vlrlist import VLRList
 
 from ..errors import CorruptInput, InvalidInput, MRPCAError
 from .base import (
+    COLOURS,
     CloudReader,
     Codec,
     FormatWarning,
     FormatWriter,
     WriteOptions,
     register,
+    renamed_columns,
     source_chunks,
     to_integers,
 )
@@ -55,7 +57,6 @@ _EXTRA_TYPES = {np.dtype(t) for t in ("u1", "i1", "u2", "i2", "u4", "i4", "u8", 
 _STANDARD = {n for pf in (3, 8) for n in laspy.PointFormat(pf).dimension_names} - set(_XYZ)
 #: standard dimensions that only the LAS 1.4 point formats (6+) have
 _ONLY_14 = set(laspy.PointFormat(8).dimension_names) - set(laspy.PointFormat(3).dimension_names)
-_COLOURS = ("red", "green", "blue")
 
 
 def _is_copc(vlr) -> bool:
@@ -181,7 +182,7 @@ def _survey(source, names: list[str], rename: dict[str, str]):
             lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
         if not names or not len(xyz):
             continue
-        cols = {rename.get(k, k): v for k, v in source.columns(rec).items()}
+        cols = renamed_columns(source, rec, rename)
         for n in names:
             v = np.asarray(cols[n], dtype=np.float64)
             if np.isnan(v).all():
@@ -299,7 +300,7 @@ class _LasWriter(FormatWriter):
         self.rename = {k: case.get(rename.get(k, k), rename.get(k, k))
                        for k in source.schema()}
         schema = {case.get(n, n): dt for n, dt in schema.items()}
-        rgb = set(_COLOURS) <= set(schema)
+        rgb = set(COLOURS) <= set(schema)
         gps = "gps_time" in schema
         pf = (3 if gps else 2) if rgb else (1 if gps else 0)
         h = laspy.LasHeader(version="1.2", point_format=pf)
@@ -341,7 +342,7 @@ class _LasWriter(FormatWriter):
         self.kept = self.standard | {e.name for e in extras}
         h.scales, h.offsets = _foreign_scale(bounds)
         scale = source.codec.colour_scale(source.header) if rgb else None
-        self.colour_scale = {n: scale for n in _COLOURS if scale and n in self.standard}
+        self.colour_scale = {n: scale for n in COLOURS if scale and n in self.standard}
         self.warned: set[str] = set()
         return h
 
@@ -368,7 +369,7 @@ class _LasWriter(FormatWriter):
             arr.view(np.uint8).reshape(m, -1)[:, :self.src_size] = \
                 src.view(np.uint8).reshape(m, -1)
         else:
-            cols = {self.rename.get(k, k): v for k, v in self.source.columns(rec).items()}
+            cols = renamed_columns(self.source, rec, self.rename)
             for n in sorted(self.kept & set(cols)):
                 v = cols[n]
                 if n in self.colour_scale:

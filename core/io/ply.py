@@ -22,12 +22,14 @@ import numpy as np
 
 from ..errors import CorruptInput, MRPCAError, UnsupportedFormat
 from .base import (
+    COLOURS,
     CloudReader,
     Codec,
     FormatWarning,
     FormatWriter,
     WriteOptions,
     register,
+    renamed_columns,
     source_chunks,
     to_integers,
 )
@@ -275,14 +277,13 @@ def _eight_bit_colours(source, schema, rename) -> dict[str, np.dtype]:
     """uchar for 16-bit red/green/blue of another format (LAS) when every value is an
     8-bit one times 257, as LAS stores 8-bit colours: PLY -> LAS -> PLY gives uchar
     colours back (one pass over the source; no value changes)."""
-    names = ("red", "green", "blue")
-    if not all(np.dtype(schema.get(n, np.float64)) == np.uint16 for n in names):
+    if not all(np.dtype(schema.get(n, np.float64)) == np.uint16 for n in COLOURS):
         return {}
     for _, rec in source_chunks(source):
-        cols = {rename.get(k, k): v for k, v in source.columns(rec).items()}
-        if any((cols[n] % 257).any() for n in names):
+        cols = renamed_columns(source, rec, rename)
+        if any((cols[n] % 257).any() for n in COLOURS):
             return {}
-    return {n: np.dtype(np.uint8) for n in names}
+    return {n: np.dtype(np.uint8) for n in COLOURS}
 
 
 class _PlyWriter(FormatWriter):

@@ -65,8 +65,7 @@ def _loadtxt(lines: list[str], dtype, delimiter, comments, ncols, text=None):
             except UnicodeEncodeError:
                 pass
             parts.append(t)
-    if len(parts) > 1 and len({p.dtype.kind for p in parts}) > 1:
-        parts = [p if p.dtype.kind == "U" else np.char.decode(p, "ascii") for p in parts]
+    # (bytes and str blocks concatenate to str)
     return rows, parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 

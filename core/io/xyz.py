@@ -23,7 +23,15 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import CorruptInput
-from .base import CloudReader, Codec, FormatWarning, FormatWriter, WriteOptions, register
+from .base import (
+    CloudReader,
+    Codec,
+    FormatWarning,
+    FormatWriter,
+    WriteOptions,
+    register,
+    renamed_columns,
+)
 from .tables import RowReader, as_text, first_bad_row, format_rows, plural
 
 __all__ = ["Rows", "TextCodec", "TextHeader", "TextReader", "TableWriter", "column_kinds"]
@@ -283,8 +291,8 @@ class TextCodec(Codec):
         return {names[i]: np.dtype(np.float64) for i in header.others if header.numeric[i]}
 
     def dropped(self, header) -> str | None:
-        text = [n for i, n in enumerate(header.column_names())
-                if i not in header.xyz and not header.numeric[i]]
+        names = header.column_names()
+        text = [names[i] for i in header.others if not header.numeric[i]]
         if not text:
             return None
         return f"text column{'s' if len(text) > 1 else ''} {', '.join(text)}"
@@ -354,7 +362,7 @@ class TableWriter(FormatWriter):
         new = self.codec.outputs(normals, score)
         cols = {}
         if self.foreign:
-            cols = {self.rename.get(k, k): v for k, v in self.source.columns(rec).items()}
+            cols = renamed_columns(self.source, rec, self.rename)
         out = []
         for kind, key in self.layout:
             if kind == "tok":
