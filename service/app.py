@@ -217,8 +217,6 @@ def _is_json(request: Request) -> bool:
     return ctype == "application/json" or ctype.endswith("+json")
 
 
-_shown = shown
-
 #: what a path with an escaped slash under each collection is not found as
 _COLLECTIONS = {"jobs": (JobNotFound, "job"), "uploads": (UploadNotFound, "upload"),
                 "processes": (ProcessNotFound, "process")}
@@ -269,10 +267,10 @@ def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         if exc.status_code == 404:
-            return _problem(NotFound(f"no route {_shown(request.url.path)}"))
+            return _problem(NotFound(f"no route {shown(request.url.path)}"))
         if exc.status_code == 405:
             return _problem(MethodNotAllowed(f"{request.method} is not allowed on "
-                                             f"{_shown(request.url.path)}"))
+                                             f"{shown(request.url.path)}"))
         kind = next((k for k in ERRORS if k.status == exc.status_code), None)
         err = kind.error(str(exc.detail)) if kind else ServiceError(str(exc.detail))
         doc = problem_of(err) | {"status": exc.status_code}
@@ -336,18 +334,18 @@ def create_app(settings: Settings) -> FastAPI:
     def own_job(job_id: str, who: str) -> JobRecord:
         job = svc.store.get_job(job_id, owner=who)
         if job is None:
-            raise JobNotFound(f"no job {_shown(job_id)}")
+            raise JobNotFound(f"no job {shown(job_id)}")
         return job
 
     def own_upload(upload_id: str, who: str) -> UploadRecord:
         up = svc.store.get_upload(upload_id, who)
         if up is None:
-            raise UploadNotFound(f"no upload {_shown(upload_id)}")
+            raise UploadNotFound(f"no upload {shown(upload_id)}")
         return up
 
     def check_process(process_id: str) -> None:
         if process_id != PROCESS_ID:
-            raise ProcessNotFound(f"no process {_shown(process_id)}; this server has {PROCESS_ID}")
+            raise ProcessNotFound(f"no process {shown(process_id)}; this server has {PROCESS_ID}")
 
     @app.get("/", response_model=LandingPage, tags=["discovery"])
     def landing_page(b: Base) -> LandingPage:
@@ -445,7 +443,7 @@ def create_app(settings: Settings) -> FastAPI:
 
     def finished(jobID: str, who: str) -> JobRecord:
         job = own_job(jobID, who)
-        name = _shown(job.id)
+        name = shown(job.id)
         if job.state == "failed":
             raise JobFailed(f"job {name} failed: {job.error}")
         if job.state == "dismissed":
@@ -458,7 +456,7 @@ def create_app(settings: Settings) -> FastAPI:
         try:  # an open file stays readable even if a dismiss removes it meanwhile
             f = open(job.result_path, "rb")  # noqa: SIM115 (closed by the generator)
         except OSError:
-            raise JobDismissed(f"job {_shown(job.id)}: its results were removed") from None
+            raise JobDismissed(f"job {shown(job.id)}: its results were removed") from None
         size = os.fstat(f.fileno()).st_size
 
         def chunks():

@@ -21,7 +21,6 @@ from mrpca.core.params import as_params
 from .cluster import (
     check_worker_count,
     check_workers,
-    connect_timeout,
     probe_scheduler,
     runner_for,
 )
@@ -78,7 +77,7 @@ def check_options(tile_points, split, halo, workers, scheduler=None) -> None:
     check_split(split)
     check_worker_count(workers)
     if scheduler is not None:
-        probe_scheduler(scheduler, connect_timeout())
+        probe_scheduler(scheduler)  # MRPCA_CONNECT_TIMEOUT and the address too
     if halo is not None and not (isinstance(halo, (int, float)) and halo > 0
                                  and np.isfinite(halo)):
         raise InvalidParameters(f"halo must be a finite number > 0 (a width in the cloud's units), "
