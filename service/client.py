@@ -299,10 +299,10 @@ class Client:
             doc = r.json()
         except ValueError:
             ctype = r.headers.get("content-type", "no Content-Type")
-            raise InvalidResponse(f"{where}: the server's answer is not what an mrpca server "
-                                  f"sends: HTTP {r.status_code} with a body that is not JSON "
-                                  f"({shown(ctype)}: {shown(repr(r.text[:200]))}); is "
-                                  f"{self.url} an mrpca server?") from None
+            reason = _malformed(f"HTTP {r.status_code} with a body that is not JSON "
+                                f"({shown(ctype)}: {shown(repr(r.text[:200]))}); is "
+                                f"{self.url} an mrpca server?")
+            raise InvalidResponse(f"{where}: {reason}") from None
         if parse is None:
             return doc
         try:
