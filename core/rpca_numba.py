@@ -227,8 +227,10 @@ def _mean_difference(Y, O, K):
 
 @nb.njit(**_opts)
 def _procrustes(Y, yo, O, S, U, lam, K, max_iter, tol, Lb, outb, normb, iters, b):
-    """Algorithm 1 as the paper writes it, from the start in U (one neighbourhood)."""
+    """Algorithm 1 as the paper writes it, from the start in U (one neighbourhood).
+    Returns the plane centre m of the last iteration (the one its L was built with)."""
     f_prev = 0.0
+    m0 = m1 = m2 = 0.0
     for it in range(1, max_iter + 1):
         m0, m1, m2 = _mean_difference(Y, O, K)
         for l in range(K):
@@ -320,6 +322,7 @@ def _procrustes(Y, yo, O, S, U, lam, K, max_iter, tol, Lb, outb, normb, iters, b
         if it > 1 and abs(f_prev - fsum) <= tol * abs(f_prev):
             break
         f_prev = fsum
+    return m0, m1, m2
 
 
 @nb.njit(**_opts)
@@ -500,9 +503,10 @@ def _kernel(points, centres, idx, prev_normals, have_normals, curved, inv_sig2, 
                 L[b, l, 2] = Y[l, 2] - d * n2
                 outlier[b, l] = abs(d) > lam[l]
         else:
-            _procrustes(Y, yo, O, S, U, lam, K, max_iter, tol, L[b], outlier[b], normal[b],
-                        iters, b)
-            m0, m1, m2 = _mean_difference(Y, O, K)
+            # the fit is measured about the centre L was built with, as numpy's engine
+            # does (O has moved on since: its last update follows L)
+            m0, m1, m2 = _procrustes(Y, yo, O, S, U, lam, K, max_iter, tol, L[b],
+                                     outlier[b], normal[b], iters, b)
             for l in range(K):
                 r0 = Y[l, 0] - L[b, l, 0]
                 r1 = Y[l, 1] - L[b, l, 1]

@@ -7,7 +7,9 @@ from functools import cache
 import numpy as np
 import pytest
 from mrpca.core import Params, denoise, synthetic
+from mrpca.core.rpca import solve_neighbourhoods
 from reference_mrpca import bbox_diagonal, sign_free_gap
+from scipy.spatial import cKDTree
 
 SOLVER_INITS = [("irls", "pca"), ("exact", "pca"), ("exact", "canonical"), ("procrustes", "pca"),
                 ("procrustes", "canonical")]
@@ -53,8 +55,9 @@ def test_numba_and_numpy_engines_agree(solver, init):
     # plane or not) and the curvature correction (a column flagged as an outlier or not
     # changes a K = 20 quadric) turn it into moves of a few 1e-3 on two or three points,
     # the fit tolerance into 1e-8, the crease step (a member assigned to one face or the
-    # other) likewise. test_default_steps_agree below, test_boundary.py and
-    # test_fit_weights.py compare the engines with them on.
+    # other) likewise. test_default_steps_agree below and test_boundary.py compare the
+    # engines with them on; the field-by-field test at the end compares the fit the
+    # fit-ratio weights are made from.
     a, b = _both_engines(pts, k=20, iterations=2, solver=solver, init=init, scale="bbox",
                          boundary_blur=0, fit_ratio=0, curvature_sigma=0, crease_k=0)
     assert np.abs(a.positions - b.positions).max() <= 1e-9 * bbox_diagonal(pts)
@@ -127,3 +130,34 @@ def test_engines_agree_on_a_duplicate_cluster_larger_than_k(solver, init):
     # normal is that near-needle's) inherits some of it (5e-7 measured).
     assert sign_free_gap(a.normals[1:500], b.normals[1:500]) <= 1e-6
     assert sign_free_gap(a.normals, b.normals) <= 1e-4
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+@pytest.mark.parametrize(("solver", "init"), SOLVER_INITS)
+def test_engines_return_the_same_solution_field_by_field(solver, init, weighted):
+    """Every field of one batch's solution, not only the positions it leads to: the fit
+    steers the best-fit normals and the fit_ratio weights of the next iteration, the
+    scale the 'mad' outlier rule (the compiled Procrustes path once measured its fit about
+    a centre its estimate was not built with: 1e-2 relative off numpy's)."""
+    pts = synthetic.two_planes(1500, 150.0, noise=0.01, outliers=0.02, seed=5).points
+    _, idx = cKDTree(pts).query(pts, 20)
+    c = idx[:, 0]
+    prev = None
+    if weighted:  # the weights of a second iteration, from the first's normals
+        prev = solve_neighbourhoods(pts, c, idx, None, 0.05, engine="numpy").normal[
+            np.argsort(c)]
+    kw = dict(solver=solver, init=init, similarity="curved" if weighted else "angle",
+              mad_cutoff=3.0 if weighted else None)
+    a, b = (solve_neighbourhoods(pts, c, idx, prev, 0.05, engine=e, **kw)
+            for e in ("numpy", "numba"))
+    d = bbox_diagonal(pts)
+    assert np.abs(a.L - b.L).max() <= 1e-10 * d
+    assert sign_free_gap(a.normal, b.normal) <= 1e-9
+    finite = np.isfinite(a.fit)
+    np.testing.assert_array_equal(finite, np.isfinite(b.fit))
+    np.testing.assert_allclose(b.fit[finite], a.fit[finite], rtol=1e-9, atol=0)
+    np.testing.assert_allclose(b.scale, a.scale, rtol=1e-12, atol=1e-15 * d)
+    np.testing.assert_allclose(b.w, a.w, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(a.iters, b.iters)
+    np.testing.assert_array_equal(a.outlier, b.outlier)
+    np.testing.assert_array_equal(a.flagged, b.flagged)
