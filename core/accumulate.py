@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .rpca import numba_available
+from .rpca import use_numba
 
 __all__ = ["Accumulator"]
 
@@ -36,7 +36,7 @@ class Accumulator:
             self.best_fit, self.best_gid, self.best_normal = _best_arrays(m)
         if self.inner > 0:
             self.inner_fit, self.inner_gid, self.inner_normal = _best_arrays(m)
-        self.compiled = engine == "numba" or (engine == "auto" and numba_available())
+        self.compiled = use_numba(engine)
         self.curv_sum = self.curv_n = None
 
     def add_curvature(self, idx, hn):

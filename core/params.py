@@ -17,9 +17,12 @@ Presets
     ``boundary_blur=0``, noise along the normals, the bias of kNN balls on curved surfaces
     is taken back instead; docs/algorithm.md has the measurements behind each choice).
 ``Params.paper()``
-    the paper's recommended values (K=30, r=5, t=50, tol=1e-6, lambda0=1, sigma_theta=15 deg,
-    tau=1e-6) and its lambda rule lambda0 * d / sqrt(N), with the invariant choices of the
-    default (local-PCA start, IRLS planes, d = sqrt(12) x RMS radius instead of the
+    the paper's recommended values (its Section 3.3: K=30, t=50, tol=1e-6 and sigma_theta=15
+    deg, the low ends of K in (30, 100), t in {50, 100}, tol in {1e-6, 1e-12} and sigma_theta
+    in (15, 30); tau=1e-6, 'in most of the results'; lambda0=1, Table 1's usual value; r=5,
+    ours: the paper recommends no r, only 'as small as possible', and 5 is Table 1's value
+    for four of its models) and its lambda rule lambda0 * d / sqrt(N), with the invariant
+    choices of the default (local-PCA start, IRLS planes, d = sqrt(12) x RMS radius instead of the
     axis-aligned diagonal, the weights' normals and similarity, the fit tolerance, the
     open-boundary step and the curvature-bias correction as the default has them).
 ``Params.faithful()``
@@ -160,8 +163,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "is 2K (at least 16) where the normals say the cloud is made of flat faces "
               "(as for K), else 0; 0, or any value under 16, turns it off",
               minimum=0, auto=True),
-    ParamSpec("engine", "", str, "auto", "RPCA kernel: 'numba' (compiled), 'numpy' (batched "
-              "arrays) or 'auto' (numba when installed)", choices=("auto", "numba", "numpy")),
+    ParamSpec("engine", "", str, "auto", "kernels of the RPCA solve, open-boundary step, "
+              "curvature and accumulation: 'numba' (compiled; an error where numba is not "
+              "installed), 'numpy' (batched arrays) or 'auto' (numba when installed); the "
+              "two agree to rounding", choices=("auto", "numba", "numpy")),
 )
 
 _SPECS = {p.name: p for p in PARAMETERS}

@@ -43,10 +43,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .boundary import boundary_shift
+from .errors import InvalidParameters
 from .weights import curved_weights, normal_weights
 
 __all__ = ["RPCAResult", "NeighbourhoodSolution", "solve_neighbourhoods", "solve_numpy",
-           "numba_available"]
+           "numba_available", "use_numba"]
 
 # M is treated as rank-deficient when sqrt(det(M^T M)) <= _RANK_EPS * trace(M^T M).
 _RANK_EPS = 1e-12
@@ -88,6 +89,16 @@ def numba_available() -> bool:
     except ImportError:
         return False
     return True
+
+
+def use_numba(engine: str) -> bool:
+    """Whether ``engine`` ('auto', 'numba', 'numpy') runs the compiled kernels: 'auto'
+    does where numba is installed; 'numba' where it is not is an InvalidParameters."""
+    if engine == "numba" and not numba_available():
+        raise InvalidParameters("engine='numba' needs the numba package, which is not "
+                                "installed here (pip install numba); engine='auto' "
+                                "runs the numpy engine without it")
+    return engine == "numba" or (engine == "auto" and numba_available())
 
 
 @dataclass
@@ -146,8 +157,7 @@ def solve_neighbourhoods(points, c, idx, prev_normals, lam, *, sigma_theta=15.0,
     NeighbourhoodSolution
         estimates L relative to each centre, normals, weights, flags, iteration counts.
     """
-    if engine == "auto":
-        engine = "numba" if numba_available() else "numpy"
+    engine = "numba" if use_numba(engine) else "numpy"
     kw = dict(sigma_theta=sigma_theta, curved=similarity == "curved", solver=solver,
               init=init, max_iter=max_iter, tol=tol,
               local_scale=local_scale, mad_cutoff=mad_cutoff)

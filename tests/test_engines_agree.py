@@ -161,3 +161,32 @@ def test_engines_return_the_same_solution_field_by_field(solver, init, weighted)
     np.testing.assert_array_equal(a.iters, b.iters)
     np.testing.assert_array_equal(a.outlier, b.outlier)
     np.testing.assert_array_equal(a.flagged, b.flagged)
+
+
+def test_without_numba_auto_runs_numpy_and_numba_is_refused_clearly():
+    """Where numba is not installed (a platform without its wheels) 'auto' runs the numpy
+    engine to the same points, and asking for 'numba' is an InvalidParameters that says
+    what is missing, not an ImportError from inside the run. A fresh interpreter: this
+    one has numba loaded already."""
+    import subprocess
+    import sys
+
+    code = """
+import sys
+sys.modules["numba"] = None  # import numba raises ImportError, as where it is absent
+import numpy as np
+from mrpca.core import InvalidParameters, Params, denoise, synthetic
+pts = synthetic.two_planes(800, 150.0, noise=0.01, seed=3).points
+a = denoise(pts, Params(k=15, iterations=2)).positions
+b = denoise(pts, Params(k=15, iterations=2, engine="numpy")).positions
+assert np.array_equal(a, b)
+try:
+    denoise(pts, Params(k=15, iterations=2, engine="numba"))
+except InvalidParameters as exc:
+    print("refused:", exc)
+assert "numba" not in sys.modules or sys.modules["numba"] is None
+"""
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "refused: engine='numba' needs the numba package" in run.stdout

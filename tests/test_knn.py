@@ -34,10 +34,15 @@ CLOUDS = {"noisy": _noisy_cloud, "dyadic-grid": _dyadic_grid_cloud,
           "las-quantised": _las_quantised_cloud}
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["numba-order", "numpy-order"])
 @pytest.mark.parametrize("cloud", CLOUDS)
-def test_neighbourhoods_equal_the_brute_force_order(cloud):
+def test_neighbourhoods_equal_the_brute_force_order(cloud, compiled):
+    """Either row ordering (the compiled one runs wherever numba is installed, whatever
+    the engine parameter: both are exact, so they give the same neighbourhoods)."""
     pts = CLOUDS[cloud]()
-    nbh = KnnIndex(pts).query(K)
+    index = KnnIndex(pts)
+    index.compiled = index.compiled and compiled
+    nbh = index.query(K)
     expected = brute_force_knn(pts, K)
     np.testing.assert_array_equal(nbh.idx, expected)
     assert (nbh.idx[:, 0] == np.arange(len(pts))).all()
