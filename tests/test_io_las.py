@@ -203,12 +203,29 @@ def test_corrupt_compressed_points_are_reported_not_raised_raw(tmp_path):
     data[start + 100:start + 4000] = bytes(3900)  # zero a stretch of compressed points
     bad = tmp_path / "bad.laz"
     bad.write_bytes(bytes(data))
-    try:
-        cloud = read_cloud(bad)
-    except CorruptInput as exc:
-        assert "bad.laz" in str(exc)
-    else:  # the decoder may decode garbage without noticing; then it is at least whole
-        assert len(cloud) == 1065
+    # lazrs decodes this stretch without an error, to coordinates 2e7 off: the reader
+    # tells them by the header's bounds
+    with pytest.raises(CorruptInput, match=r"bad.laz: corrupt compressed point data after "
+                                           r"point 0: . = .* far outside the header's"):
+        read_cloud(bad)
+
+
+def test_laz_points_a_little_outside_stale_header_bounds_are_read(tmp_path):
+    """A header whose bounds a tool left stale (here: shrunk by a tenth of the extent) is
+    not corruption: the points read as they are."""
+    import struct
+
+    src = shared_file("las/simple.laz")
+    ref = read_cloud(src)
+    data = bytearray(src.read_bytes())
+    h = laspy.open(src).header
+    ext = np.asarray(h.maxs) - np.asarray(h.mins)
+    # LAS header: max x, min x, max y, min y, max z, min z as doubles from byte 179
+    data[179:227] = struct.pack("<6d", *[v for d in range(3) for v in
+                                         (h.maxs[d] - 0.1 * ext[d], h.mins[d] + 0.1 * ext[d])])
+    stale = tmp_path / "stale.laz"
+    stale.write_bytes(bytes(data))
+    np.testing.assert_array_equal(read_cloud(stale).points, ref.points)
 
 
 def test_reader_streams_las_in_file_order(tmp_path):

@@ -81,10 +81,34 @@ class _LasReader(CloudReader):
             raise CorruptInput(f"{self.name}: truncated: the header says "
                                f"{plural(self.count, 'point')} but the file ends after "
                                f"{self.position + len(rec)}")
+        if self.format == "laz" and (far := _far_outside(self.header, rec)) is not None:
+            raise CorruptInput(f"{self.name}: corrupt compressed point data after point "
+                               f"{self.position}: {far} (LAZ has no checksums; a decoder "
+                               f"fed damaged bytes returns such values)")
         return rec
 
     def close(self) -> None:
         self._fh.close()
+
+
+def _far_outside(header: laspy.LasHeader, rec) -> str | None:
+    """What of ``rec`` lies further outside the header's bounds than the bounds' own
+    largest side (at least 1000 quanta), if anything: more than a stale header explains.
+    None where the header has no usable bounds (all zero, or max < min)."""
+    lo, hi = np.asarray(header.mins, float), np.asarray(header.maxs, float)
+    if not len(rec) or (hi < lo).any() or not (lo.any() or hi.any()):
+        return None
+    scales, offsets = np.asarray(rec.scales), np.asarray(rec.offsets)
+    margin = np.maximum((hi - lo).max(), 1000 * scales)
+    for d, dim in enumerate(_XYZ):
+        raw = rec.array[dim]
+        v0, v1 = (float(raw.min()) * scales[d] + offsets[d],
+                  float(raw.max()) * scales[d] + offsets[d])
+        for v in (v0, v1):
+            if not lo[d] - margin[d] <= v <= hi[d] + margin[d]:
+                return (f"{dim.lower()} = {v:.6g} decoded, far outside the header's "
+                        f"{lo[d]:.6g} .. {hi[d]:.6g}")
+    return None
 
 
 def _check_size(name: str, fh, header: laspy.LasHeader, size: int) -> None:
