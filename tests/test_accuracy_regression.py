@@ -58,7 +58,6 @@ def test_default_beats_iterated_pca_projection_on_planes_150_at_1_percent():
     pca, setting = _best_pca_projection(cloud)
 
     assert pca < 0.0015, f"the PCA projection sweep itself regressed: {pca:.2e} at {setting}"
-    assert mrpca <= 1.0e-3, f"default MRPCA RMSE {mrpca * 1e3:.2f}e-3 d_bb > 1.0e-3 d_bb"
     # the facet gain (wider K, 8 iterations on flat faces) took it 0.69 -> 0.57
     assert mrpca <= 0.65e-3, f"default MRPCA RMSE {mrpca * 1e3:.2f}e-3 d_bb > 0.65e-3 d_bb"
     assert mrpca <= 0.9 * pca, (

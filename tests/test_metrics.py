@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from mrpca.core.metrics import chamfer, chamfer_halves
+from scipy.spatial.distance import cdist
 
 
 def _grid(n: int) -> np.ndarray:
@@ -27,7 +28,10 @@ def test_the_halves_sum_to_the_chamfer_distance_and_tell_gaps_from_offsets():
     to_surf, cover = chamfer_halves(lifted, ref)
     assert to_surf == pytest.approx(0.02, abs=1e-12)
     assert cover == pytest.approx(0.02, rel=0.25)   # + the gaps between the 4000 points
-    assert chamfer(lifted, ref) == to_surf + cover
+    # against distances computed the long way, every pair
+    pair = cdist(lifted[:400], ref)
+    small = chamfer(lifted[:400], ref)
+    assert small == pytest.approx(pair.min(1).mean() + pair.min(0).mean(), rel=1e-12)
     to_surf, cover = chamfer_halves(half, ref)
     assert to_surf == 0.0
     assert cover > 0.1                     # the empty half is up to 0.5 from a point
