@@ -92,8 +92,12 @@ class Truth:
 
     @cached_property
     def fingerprint(self) -> str:
-        """Hash of the noisy input: cached results are valid only for the same bits."""
-        return hashlib.sha1(np.ascontiguousarray(self.cloud.points).tobytes()).hexdigest()[:12]
+        """Hash of the noisy input rounded to float32: cached results are valid only for
+        the same cloud, and a cloud made on another CPU (numpy's SIMD paths differ in the
+        last bit between AVX2 and AVX-512 machines; baseline figures on the two agreed to
+        1e-15) is the same cloud."""
+        pts = np.ascontiguousarray(self.cloud.points, dtype=np.float32)
+        return hashlib.sha1(pts.tobytes()).hexdigest()[:12]
 
 
 def prepare(case: Case) -> Truth:
