@@ -45,6 +45,7 @@ from .noise import (
 )
 from .params import Params, as_params
 from .rpca import solve_neighbourhoods
+from .spread import spread
 from .weights import fit_weights
 
 #: the 'mad' outlier rule flags residuals beyond this many robust scales (Iglewicz and
@@ -639,6 +640,11 @@ def _outer_loop(pts: np.ndarray, params: Params, frame: CloudFrame, workers: int
             rpca_iters_max=int(res.rpca_iters.max()),
             outlier_fraction=float(res.outlier_score.mean()),
             seconds=time.perf_counter() - t0))
+        if it == params.iterations and params.spread_iterations:
+            # after the last iteration: the points evened out along the surface
+            # (mrpca.core.spread; the iteration's figures are MRPCA's own)
+            current = spread(current, res.own_normals, params.spread_iterations,
+                             workers=workers).positions
         yield current, res, stats, score
 
 

@@ -15,7 +15,8 @@ Presets
     and sigma_theta 20 instead of 15, on curved surfaces, planes that fit far worse than a
     point's best down-weighted, open boundaries put back (isotropic noise assumed; with
     ``boundary_blur=0``, noise along the normals, the bias of kNN balls on curved surfaces
-    is taken back instead; docs/algorithm.md has the measurements behind each choice).
+    is taken back instead), and the points spread evenly within the surface after the
+    last iteration (docs/algorithm.md has the measurements behind each choice).
 ``Params.paper()``
     the paper's recommended values (its Section 3.3: K=30, t=50, tol=1e-6 and sigma_theta=15
     deg, the low ends of K in (30, 100), t in {50, 100}, tol in {1e-6, 1e-12} and sigma_theta
@@ -24,7 +25,8 @@ Presets
     for four of its models) and its lambda rule lambda0 * d / sqrt(N), with the invariant
     choices of the default (local-PCA start, IRLS planes, d = sqrt(12) x RMS radius instead of the
     axis-aligned diagonal, the weights' normals and similarity, the fit tolerance, the
-    open-boundary step and the curvature-bias correction as the default has them).
+    open-boundary step, the curvature-bias correction and the spreading as the default has
+    them).
 ``Params.faithful()``
     Algorithm 1 and 2 exactly as written in the paper: U initialised to [e1, e2], one
     Procrustes step per RPCA iteration, lambda = lambda0 * d_bb / sqrt(N) with the axis-aligned
@@ -80,6 +82,8 @@ class ParamSpec:
 # request for a billion iterations would hold a service's job slot and worker for good.
 MAX_ITERATIONS = 100
 MAX_RPCA_ITERS = 1000
+#: tangential spreading moves after the last iteration (each is one kNN query of the cloud)
+MAX_SPREAD_ITERATIONS = 20
 
 PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("k", "K", int, "auto", "neighbourhood size: points in each local RPCA fit, the "
@@ -163,6 +167,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "is 2K (at least 16) where the normals say the cloud is made of flat faces "
               "(as for K), else 0; 0, or any value under 16, turns it off",
               minimum=0, auto=True),
+    ParamSpec("spread_iterations", "", int, 5, "tangential spreading (a departure from the "
+              "paper): after the last iteration each point moves within its tangent plane "
+              "away from its 10 nearest neighbours, this many times, evening out the "
+              "spacing that projection leaves clumped (not next to creases, nor on an open "
+              "rim); 0 turns it off (the paper); at most 20",
+              minimum=0, maximum=MAX_SPREAD_ITERATIONS),
     ParamSpec("engine", "", str, "auto", "kernels of the RPCA solve, open-boundary step, "
               "curvature and accumulation: 'numba' (compiled; an error where numba is not "
               "installed), 'numpy' (batched arrays) or 'auto' (numba when installed); the "
@@ -175,7 +185,8 @@ _PAPER = dict(k=30, iterations=5, rpca_iters=50, tol=1e-6, lambda0=1.0, sigma_th
               tau=1e-6, scale="rms")
 _FAITHFUL_ALGO = dict(init="canonical", solver="procrustes", scale="bbox",
                       normal_source="centre", outlier_rule="lambda", boundary_blur=0.0,
-                      fit_ratio=0.0, curvature_sigma=0.0, similarity="angle", crease_k=0)
+                      fit_ratio=0.0, curvature_sigma=0.0, similarity="angle", crease_k=0,
+                      spread_iterations=0)
 
 #: The paper's Table 1: K, lambda0, r, t, tol, sigma_theta, tau per model.
 TABLE1: dict[str, dict[str, float]] = {
@@ -283,6 +294,7 @@ class Params:
     boundary_blur: float = _SPECS["boundary_blur"].default
     curvature_sigma: float = _SPECS["curvature_sigma"].default
     crease_k: int = _SPECS["crease_k"].default
+    spread_iterations: int = _SPECS["spread_iterations"].default
     engine: str = field(default=_SPECS["engine"].default, compare=False)
 
     def __post_init__(self) -> None:

@@ -37,6 +37,7 @@ from pathlib import Path
 from mrpca.core import Params
 from mrpca.core.errors import MRPCAError
 from mrpca.worker import Cancelled, RunBusy, denoise_file
+from mrpca.worker.graph import stage_name
 
 from .settings import Settings
 from .store import JobRecord, JobStore
@@ -147,8 +148,7 @@ class JobRunner:
             self.store.record_stage(
                 job_id, stage=stage, tile=int(info["tile"]), reused=bool(info["reused"]),
                 done=done, total=total,
-                message=f"iteration {stage} of {info['iterations']}: {done}/{total} "
-                        "tile-stages")
+                message=f"{stage_name(info)}: {done}/{total} tile-stages")
 
         dst = self.result_path(job)
         try:

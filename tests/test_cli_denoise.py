@@ -150,8 +150,10 @@ def test_progress_bar_draws_once_per_tile_stage(tmp_path, capsys):
     assert captured.out == ""
     # stderr is not a terminal here (a log): one plain line per step, no redraw codes
     lines = captured.err.splitlines()
-    assert [s[:40].count("#") for s in lines] == [10, 20, 30]
-    assert "3/3 tile-stages" in lines[-1]
+    # three iterations, then the spreading step, each one tile-stage of the one tile
+    assert [s[:40].count("#") for s in lines] == [8, 15, 22, 30]
+    assert "4/4 tile-stages" in lines[-1] and "spreading" in lines[-1]
+    assert "iteration 3 of 3" in lines[-2]
     assert "\r" not in captured.err and "\x1b" not in captured.err
 
 

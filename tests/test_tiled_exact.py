@@ -13,7 +13,8 @@ from mrpca.worker import denoise_tiled, local_client
 
 # every step of the default (the cube's flat faces turn the crease step on), and the
 # curvature correction (off by default: isotropic noise is assumed) given a noise figure,
-# so that its last-stage quadrics and two-plane fits cross tiles too
+# so that its last-stage quadrics and two-plane fits cross tiles too; the spreading step
+# after the last iteration (on by default) crosses them with its own, wider reach
 PARAMS = Params(k=20, iterations=3, curvature_sigma=0.015)
 
 
@@ -55,6 +56,7 @@ def test_tiled_result_equals_untiled(client, split):
     assert many.tiles >= 9
     assert ref.params.crease_k > 0 and many.params.crease_k == ref.params.crease_k
     assert min(many.halo_overhead) > 0, "the tiles exchanged no halo"
+    assert len(many.halo_overhead) == 4  # three iterations, then the spreading stage
     assert_same_result(many, one, pts)
     assert_same_result(many, ref, pts)
     assert [s.iteration for s in many.stats] == [1, 2, 3]
@@ -66,7 +68,9 @@ def test_one_tile_cloud_runs_in_process_without_a_cluster():
     got, seen = one_tile()
     assert got.tiles == 1
     assert_same_result(got, ref, pts)
-    assert [(d, t, i["stage"]) for d, t, i in seen] == [(1, 3, 1), (2, 3, 2), (3, 3, 3)]
+    # three outer iterations, then the spreading step (a stage of its own, named so)
+    assert [(d, t, i["stage"], i["spreading"]) for d, t, i in seen] == \
+        [(1, 4, 1, False), (2, 4, 2, False), (3, 4, 3, False), (4, 4, 4, True)]
 
 
 def test_too_narrow_initial_halo_grows_and_result_stays_exact(client):

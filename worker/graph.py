@@ -41,11 +41,21 @@ from .errors import Cancelled, WorkerLost
 from .stages import PrepareSpec, StageSpec, prepare_tile, run_stage
 from .storage import RunDir, halo_key, read_json, save_array, write_json
 
-__all__ = ["InlineRunner", "DaskRunner", "Outcome", "drive"]
+__all__ = ["InlineRunner", "DaskRunner", "Outcome", "drive", "stage_name"]
 
-#: progress(done, total, info): info has ``tile``, ``stage``, ``reused``, ``rerun`` and
-#: ``iterations`` (the run's outer iteration count, resolved: the job's may be 'auto')
+#: progress(done, total, info): info has ``tile``, ``stage``, ``reused``, ``rerun``,
+#: ``iterations`` (the run's outer iteration count, resolved: the job's may be 'auto') and
+#: ``spreading`` (the stage is the spreading step after the last iteration, stage
+#: ``iterations`` + 1)
 ProgressFn = Callable[[int, int, dict], None]
+
+
+def stage_name(info: dict) -> str:
+    """What a progress report's stage is, for people: 'iteration 3 of 6', or 'spreading'
+    (the step after the last iteration)."""
+    if info.get("spreading"):
+        return "spreading"
+    return f"iteration {info.get('stage')} of {info.get('iterations')}"
 
 _POLL = 0.1  # seconds between checks of the cancel event while waiting
 #: seconds a stopped run waits for its tasks that are still executing on the workers
@@ -211,8 +221,13 @@ class _Driver:
     inflight: dict = field(default_factory=dict)  # future -> tile
 
     @property
+    def stages(self) -> int:
+        """The outer iterations, and the spreading step after them when it is on."""
+        return self.params.iterations + (1 if self.params.spread_iterations else 0)
+
+    @property
     def total(self) -> int:
-        return self.n_tiles * self.params.iterations
+        return self.n_tiles * self.stages
 
     # -- submitting, waiting and reporting -------------------------------------------------
     @property
@@ -266,7 +281,8 @@ class _Driver:
         if self.progress is not None:
             self.progress(self.done_count, self.total,
                           {"tile": tile, "stage": stage, "reused": reused, "rerun": rerun,
-                           "iterations": int(self.params.iterations)})
+                           "iterations": int(self.params.iterations),
+                           "spreading": stage > self.params.iterations})
 
     # -- preparation --------------------------------------------------------------------
     def prepare(self) -> dict[int, dict]:
@@ -430,7 +446,7 @@ class _Driver:
     # -- the whole run -------------------------------------------------------------------
     def resume_point(self) -> tuple[int, dict | None]:
         """The last stage recorded done whose outputs are all still on disk."""
-        for k in range(self.params.iterations, 0, -1):
+        for k in range(self.stages, 0, -1):
             rec = read_json(self.run.done(k))
             if rec is None:
                 continue
@@ -439,7 +455,7 @@ class _Driver:
                    for f in ("out", "rim")):
                 return k, rec
             break
-        for k in range(1, self.params.iterations + 1):  # inconsistent: start afresh
+        for k in range(1, self.stages + 1):  # inconsistent: start afresh
             self.run.drop_stage(k)
             self.run.done(k).unlink(missing_ok=True)
         return 0, None
@@ -464,7 +480,8 @@ class _Driver:
                 self._report(t, k, reused=True, first=True, rerun=False)
             if r is None:  # an earlier stage's record was removed: its figures are lost
                 continue
-            stats.append(IterationStats(**r["stats"]))
+            if k <= self.params.iterations:  # the spreading step is no outer iteration
+                stats.append(IterationStats(**r["stats"]))
             overhead.append(r["halo_overhead"])
             widths.append(r["halo_width"])
         if k0 == 0:
@@ -473,7 +490,7 @@ class _Driver:
         else:
             prev = {int(t): s for t, s in rec["chosen"].items()}
             h = {int(t): np.asarray(v) for t, v in rec["h_next"].items()}
-        for k in range(k0 + 1, self.params.iterations + 1):
+        for k in range(k0 + 1, self.stages + 1):
             chosen, need, seconds = self.stage(k, prev, h)
             st = self.stats_of(k, chosen, seconds)
             over = sum(s["n_halo"] for s in chosen.values()) / self.n_points
@@ -488,7 +505,8 @@ class _Driver:
                 "halo_width": width})
             self.run.drop_attempts(k, {s["out"] for s in chosen.values()})
             self.run.drop_stage(k - 1)
-            stats.append(IterationStats(**st))
+            if k <= self.params.iterations:
+                stats.append(IterationStats(**st))
             overhead.append(over)
             widths.append(width)
             prev = chosen

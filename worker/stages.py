@@ -5,7 +5,9 @@ distances near its borders that size the first halo) and writes its border strip
 :func:`run_stage` is one outer MRPCA iteration of one tile: it gathers the owned points
 and, from the neighbours' previous stage, the points that lie in the tile plus halo,
 calls :func:`mrpca.core.iterate` on them, and writes the owned points' new positions,
-normals and outlier scores with the exactness figures of :mod:`.halo`.
+normals and outlier scores with the exactness figures of :mod:`.halo`. The stage after
+the last iteration (when ``spread_iterations`` is not 0) gathers the same way and runs
+:func:`mrpca.core.spread.spread` instead: its check (b) is each owned point's reach.
 
 A task reads only files that no task rewrites (see :mod:`.storage`) and writes only
 files named by its inputs, so running it twice (a worker killed, a resumed run) gives
@@ -23,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from mrpca.core import iterate
 from mrpca.core.knn import KnnIndex
+from mrpca.core.spread import spread
 
 from . import halo
 from .bounds import Bounds, grow, intersecting, of_points, union
@@ -196,7 +199,8 @@ def _needs_of_others(spec: StageSpec, boxes: np.ndarray, me: Bounds, pos_o: np.n
 
 
 def run_stage(spec: StageSpec) -> dict:
-    """Stage ``spec.stage`` (one outer MRPCA iteration) of tile ``spec.tile``.
+    """Stage ``spec.stage`` (one outer MRPCA iteration, or the spreading step after the
+    last) of tile ``spec.tile``.
 
     Writes the owned points' new positions, normals and outlier scores, the border
     strip of the new positions, and a summary; returns the summary: the halo this tile
@@ -212,6 +216,9 @@ def run_stage(spec: StageSpec) -> dict:
     _limit_threads(threads)
     box = Bounds.from_list(spec.box)
     ids_o, original, pos_o, score_o, ids, pos, nrm, fit, targets = _gather(spec, run, box)
+    if spec.stage > spec.params.iterations:
+        return _spread_stage(spec, run, box, t0, started, threads,
+                             ids_o, pos_o, score_o, ids, pos, nrm, fit, targets)
 
     def centre_filter(cand: np.ndarray, radius: np.ndarray) -> np.ndarray:
         return halo.reaches(box, pos[cand], radius, spec.eps)
@@ -242,23 +249,51 @@ def run_stage(spec: StageSpec) -> dict:
     out["id"], out["xyz"], out["score"] = ids_o, res.positions, score
     out["normal"] = res.own_normals if last else res.normals
     out["fit"] = np.inf if res.best_fit is None else res.best_fit
-    new_box = of_points(res.positions)
+    return _finish(spec, run, t0, started, out, pos_o, len(ids) - len(ids_o), len(cand),
+                   int(res.n_solved), need_own, need_fit, need_of, res.rpca_iters,
+                   res.outlier_score)
+
+
+def _finish(spec: StageSpec, run: RunDir, t0: float, started: float, out: np.ndarray,
+            pos_o: np.ndarray, n_halo: int, n_queried: int, n_solved: int,
+            need_own: np.ndarray, need_fit: np.ndarray, need_of: dict,
+            iters: np.ndarray, outlier_score: np.ndarray) -> dict:
+    """Write a stage's output, its border strip and its summary; return the summary."""
+    positions = out["xyz"]
+    new_box = of_points(positions)
     summary_path, out_path, rim_path = run.output(spec.stage, spec.tile, spec.h)
     save_array(out_path, out, parents=False)  # the driver made the stage's folder
-    save_array(rim_path, out[halo.rim_mask(new_box, spec.rim_w, res.positions)],
-               parents=False)
-    disp = np.linalg.norm(res.positions - pos_o, axis=1)
+    save_array(rim_path, out[halo.rim_mask(new_box, spec.rim_w, positions)], parents=False)
+    disp = np.linalg.norm(positions - pos_o, axis=1)
     summary = {
-        "tile": spec.tile, "stage": spec.stage, "h": list(spec.h), "n": int(len(ids_o)),
-        "n_halo": int(len(ids) - len(ids_o)), "n_queried": int(len(cand)),
-        "n_solved": int(res.n_solved),
+        "tile": spec.tile, "stage": spec.stage, "h": list(spec.h), "n": int(len(out)),
+        "n_halo": int(n_halo), "n_queried": int(n_queried), "n_solved": int(n_solved),
         "need_own": need_own.tolist(), "need_fit": need_fit.tolist(), "need_of": need_of,
         "box_next": new_box.to_list(),
         "rim_w": spec.rim_w, "out": run.rel(out_path), "rim": run.rel(rim_path),
         "disp_sum": float(disp.sum()), "disp_max": float(disp.max()),
-        "iters_sum": int(res.rpca_iters.sum()), "iters_max": int(res.rpca_iters.max()),
-        "score_sum": float(res.outlier_score.sum()),
+        "iters_sum": int(iters.sum()), "iters_max": int(iters.max(initial=0)),
+        "score_sum": float(outlier_score.sum()),
         "seconds": time.perf_counter() - t0, "started": started, "finished": time.time(),
     }
     write_json(summary_path, summary, parents=False)
     return summary
+
+
+def _spread_stage(spec: StageSpec, run: RunDir, box: Bounds, t0: float, started: float,
+                  threads: int, ids_o, pos_o, score_o, ids, pos, nrm, fit, targets) -> dict:
+    """The stage after the last outer iteration: :func:`mrpca.core.spread.spread` of
+    the owned points, on the last stage's positions and normals of the tile and its halo.
+    Each point's move depends only on points within its reach (check (b)); none of it is
+    scattered onto other points, so no other tile needs this one's (check (a))."""
+    res = spread(pos, nrm, spec.params.spread_iterations, ids=ids, targets=targets,
+                 workers=threads)
+    boxes = load_array(run.root / spec.boxes, mmap=False)
+    cloud = union(Bounds.from_list(b) for b in boxes)
+    need_own = halo.halo_needed_own(box, pos[targets], res.reach, spec.eps, cloud)
+    need_fit = halo.halo_needed_own(box, pos[targets], res.reach, spec.eps)
+    out = np.zeros(len(ids_o), OUT_DTYPE)
+    out["id"], out["xyz"], out["score"] = ids_o, res.positions[targets], score_o
+    out["normal"], out["fit"] = nrm[targets], fit[targets]
+    return _finish(spec, run, t0, started, out, pos_o, len(ids) - len(ids_o), len(targets),
+                   0, need_own, need_fit, {}, np.zeros(0, dtype=np.int64), score_o)

@@ -221,10 +221,11 @@ def run(args: argparse.Namespace) -> int:
     job = job_from_args(args)
     show = args.progress if args.progress is not None else sys.stderr.isatty()
     bar = ProgressBar("tile-stages") if show else None
+    from mrpca.worker.graph import stage_name  # the worker loads with the run, not the CLI
 
     def progress(done: int, total: int, info: dict) -> None:
         if bar is not None:
-            bar.update(done, total, f"iteration {info.get('stage')}")
+            bar.update(done, total, stage_name(info))
 
     try:
         out = execute(job, progress)
