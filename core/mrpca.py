@@ -45,7 +45,7 @@ from .noise import (
 )
 from .params import Params, as_params
 from .rpca import solve_neighbourhoods
-from .spread import spread
+from .spread import auto_spread_iterations, spread
 from .weights import fit_weights
 
 #: the 'mad' outlier rule flags residuals beyond this many robust scales (Iglewicz and
@@ -229,6 +229,8 @@ class CloudFrame:
             # from these params' in-plane noise, not the one the frame was built with
             blur = changes.get("boundary_blur", params.boundary_blur)
             changes["curvature_sigma"] = _normal_excess(self.noise, float(blur))
+        if params.spread_iterations == "auto":
+            changes["spread_iterations"] = auto_spread_iterations(self.noise.ratio)
         return params.replace(**changes) if changes else params
 
     @staticmethod
@@ -290,7 +292,7 @@ class CloudFrame:
 
 #: the parameters whose 'auto' the cloud's noise estimate decides (CloudFrame.resolve)
 AUTOMATIC = ("k", "iterations", "sigma_theta", "similarity", "normal_source",
-             "boundary_blur", "curvature_sigma", "crease_k")
+             "boundary_blur", "curvature_sigma", "crease_k", "spread_iterations")
 
 
 def automatic(params: Params) -> list[str]:
@@ -644,7 +646,7 @@ def _outer_loop(pts: np.ndarray, params: Params, frame: CloudFrame, workers: int
             # after the last iteration: the points evened out along the surface
             # (mrpca.core.spread; the iteration's figures are MRPCA's own)
             current = spread(current, res.own_normals, params.spread_iterations,
-                             workers=workers).positions
+                             workers=workers)
         yield current, res, stats, score
 
 

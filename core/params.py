@@ -167,12 +167,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "is 2K (at least 16) where the normals say the cloud is made of flat faces "
               "(as for K), else 0; 0, or any value under 16, turns it off",
               minimum=0, auto=True),
-    ParamSpec("spread_iterations", "", int, 5, "tangential spreading (a departure from the "
-              "paper): after the last iteration each point moves within its tangent plane "
-              "away from its 10 nearest neighbours, this many times, evening out the "
-              "spacing that projection leaves clumped (not next to creases, nor on an open "
-              "rim); 0 turns it off (the paper); at most 20",
-              minimum=0, maximum=MAX_SPREAD_ITERATIONS),
+    ParamSpec("spread_iterations", "", int, "auto", "tangential spreading (a departure "
+              "from the paper): after the last iteration each point moves within its "
+              "tangent plane away from its 10 nearest neighbours, this many times, evening "
+              "out the spacing that projection leaves clumped (not next to creases, nor on "
+              "an open rim); 'auto' is 5 where the measured noise is at least half the "
+              "point spacing, else 0 (the input's in-plane positions are still the "
+              "samples'); 0 turns it off (the paper); at most 20",
+              minimum=0, maximum=MAX_SPREAD_ITERATIONS, auto=True),
     ParamSpec("engine", "", str, "auto", "kernels of the RPCA solve, open-boundary step, "
               "curvature and accumulation: 'numba' (compiled; an error where numba is not "
               "installed), 'numpy' (batched arrays) or 'auto' (numba when installed); the "

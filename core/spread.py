@@ -8,7 +8,12 @@ one whose points are spread evenly, and looks worse.
 
 After the last outer iteration this step moves each point within its tangent plane,
 away from its nearest neighbours, a few times (``Params.spread_iterations``; 0 turns it
-off, as in the paper's presets). Per iteration, with the point's ``SPREAD_K`` nearest
+off, as in the faithful presets). Where the noise is small against the spacing (measured
+ratio under ``AUTO_RATIO``) the input's in-plane positions are still close to the points'
+true samples, and the output inherits them; evening them out then moves points off them
+(on the PU-Net icosahedron at 10K points and 1%, sigma/h 0.3, the PU-Net Chamfer
+distance, which compares with the noise-free samples, went from 2.61 to 3.64), so 'auto'
+spreads only from that ratio up. Per iteration, with the point's ``SPREAD_K`` nearest
 other points at distances r_j and the K-th one's distance s as its local spacing:
 
 1. the repulsion f = sum_j w_j u_j / sum_j w_j, u_j the unit vector from neighbour j to
@@ -23,22 +28,26 @@ other points at distances r_j and the K-th one's distance s as its local spacing
    would open such an angle (the row just inside a rim would be pushed past it).
 
 The neighbourhoods are :class:`mrpca.core.knn.KnnIndex`'s (ordered by distance, then
-global id), and every sum runs over them in that order, so the result is a function of
-the positions, normals and ids alone: a tile with enough halo computes its points' moves
-bit for bit as the whole cloud does. :func:`spread` returns, for that halo, each target's
-reach: the distance within which the points it depends on lay at the start.
+global id), and every sum runs over them in that order, so one iteration's move of a point
+is a function of the positions, normals and ids of the points within its K-th
+neighbour's distance alone: :func:`spread_once` returns that distance, and a tile whose
+halo holds every such ball of its points computes their moves bit for bit as the whole
+cloud does (a tiled run makes each iteration a stage of its own, docs/worker.md).
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
 from .knn import KnnIndex
 
-__all__ = ["SPREAD_K", "SpreadResult", "spread"]
+__all__ = ["SPREAD_K", "auto_spread_iterations", "spread", "spread_once"]
 
+#: 'auto': this many moves where the measured noise-to-spacing ratio is AUTO_RATIO or more
+AUTO_ITERATIONS = 5
+#: below it the noise left the input's in-plane positions within half a spacing of the
+#: points' true samples, and evening them out moves points off them (module docstring)
+AUTO_RATIO = 0.5
 #: neighbours (besides the point) whose repulsion moves it
 SPREAD_K = 10
 #: width of the repulsion kernel, in units of the local spacing s
@@ -55,51 +64,50 @@ THETA0 = np.deg2rad(20.0)
 RIM_GAP = np.deg2rad(150.0)
 
 
-@dataclass
-class SpreadResult:
-    """Positions after the spreading iterations (every row given; exact for the targets
-    only when the points reach lists were all present) and each target's reach."""
-
-    positions: np.ndarray   # (M, 3)
-    reach: np.ndarray       # (T,) distance, in the input positions, of all a target depends on
+def auto_spread_iterations(ratio: float) -> int:
+    """``spread_iterations='auto'`` for a cloud whose measured noise is ``ratio`` times
+    its mean point spacing."""
+    return AUTO_ITERATIONS if ratio >= AUTO_RATIO else 0
 
 
 def spread(points: np.ndarray, normals: np.ndarray, iterations: int, *,
-           ids: np.ndarray | None = None, targets: np.ndarray | None = None,
-           workers: int = -1) -> SpreadResult:
-    """``iterations`` spreading moves of ``points`` (M, 3) with unit ``normals`` (M, 3).
-
-    ``ids`` break distance ties (see :class:`KnnIndex`); ``targets`` are the rows whose
-    results must be exact (default all): their reach is returned.
-    """
+           ids: np.ndarray | None = None, workers: int = -1) -> np.ndarray:
+    """``iterations`` spreading moves of ``points`` (M, 3) with unit ``normals`` (M, 3)
+    (non-finite where unknown: such a point, and any whose neighbours include one, stays);
+    ``ids`` break distance ties (see :class:`KnnIndex`). Returns the new positions."""
     pos = np.array(points, dtype=np.float64, copy=True)
+    for _ in range(iterations):
+        pos, _radius = spread_once(pos, normals, ids=ids, workers=workers)
+    return pos
+
+
+def spread_once(points: np.ndarray, normals: np.ndarray, *, ids: np.ndarray | None = None,
+                targets: np.ndarray | None = None, workers: int = -1
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """One spreading move of every point: (new positions (M, 3), and for the rows
+    ``targets`` (default all) the distance to their ``SPREAD_K``-th nearest other point,
+    which bounds every point their move depends on; inf where there are fewer than
+    ``SPREAD_K`` others, since the cloud around may hold more)."""
+    pos = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
     m = len(pos)
     targets = np.arange(m) if targets is None else np.asarray(targets, dtype=np.intp)
-    reach = np.zeros(m)
-    k = min(SPREAD_K + 1, m)
-    if iterations <= 0 or k < 3:
-        return SpreadResult(pos, reach[targets])
+    if m < SPREAD_K + 1:
+        return pos.copy(), np.full(len(targets), np.inf)
     ok_normal = np.isfinite(nrm).all(axis=1)
     n = np.where(ok_normal[:, None], nrm, 0.0)
-    moved = 0.0  # the largest move so far: the cone is measured in the input positions
-    for _ in range(iterations):
-        nb = KnnIndex(pos, ids=ids, workers=workers).query(k)
-        others = nb.idx[:, 1:]
-        step = np.empty_like(pos)
-        for lo in range(0, m, CHUNK):  # (rows, k, 3) temporaries: bounded memory
-            rows = slice(lo, min(lo + CHUNK, m))
-            step[rows] = _moves(pos, n, ok_normal, rows, others[rows], nb.radius[rows])
-        big = float(np.sqrt(np.einsum("mj,mj->m", step, step)).max(initial=0.0))
-        # the cone: this iteration's neighbours (within s) and their own reach, widened
-        # by what any point moved before (distances measured at the start)
-        reach = nb.radius + 2.0 * moved + reach[others].max(axis=1)
-        moved += big
-        pos += step
-    return SpreadResult(pos, reach[targets])
+    index = KnnIndex(pos, ids=ids, workers=workers)
+    step = np.empty_like(pos)
+    radius = np.empty(m)
+    for lo in range(0, m, CHUNK):  # (rows, k, 3) temporaries and queries: bounded memory
+        rows = np.arange(lo, min(lo + CHUNK, m))
+        nb = index.query(SPREAD_K + 1, rows)
+        radius[rows] = nb.radius
+        step[rows] = _moves(pos, n, ok_normal, rows, nb.idx[:, 1:], nb.radius)
+    return pos + step, radius[targets]
 
 
-def _moves(pos: np.ndarray, n: np.ndarray, ok_normal: np.ndarray, rows: slice,
+def _moves(pos: np.ndarray, n: np.ndarray, ok_normal: np.ndarray, rows: np.ndarray,
            others: np.ndarray, s: np.ndarray) -> np.ndarray:
     """The moves of the points ``rows`` (steps 1-4 of the module's docstring), from
     their neighbours ``others`` (rows x k) and local spacings ``s``."""
@@ -136,8 +144,14 @@ def _largest_gap(d: np.ndarray, n: np.ndarray) -> np.ndarray:
                   [1.0, 0.0, 0.0])
     e2 = np.cross(n, e1)
     e2[norm == 0] = [0.0, 1.0, 0.0]
-    ang = np.sort(np.arctan2(-np.einsum("mkj,mj->mk", d, e2),
-                             -np.einsum("mkj,mj->mk", d, e1)), axis=1)
-    gaps = np.diff(ang, axis=1)
-    wrap = 2 * np.pi - (ang[:, -1] - ang[:, 0])
+    ang = np.arctan2(-np.einsum("mkj,mj->mk", d, e2), -np.einsum("mkj,mj->mk", d, e1))
+    # a neighbour at the point itself (a duplicate) has no direction: it closes no gap
+    seen = np.einsum("mkj,mkj->mk", d, d) > 0
+    ang = np.sort(np.where(seen, ang, np.inf), axis=1)
+    c = seen.sum(axis=1)
+    with np.errstate(invalid="ignore"):  # inf - inf past the last seen neighbour
+        gaps = np.diff(ang, axis=1)
+        gaps[~np.isfinite(gaps)] = 0.0
+        last = ang[np.arange(len(ang)), np.maximum(c - 1, 0)]
+        wrap = np.where(c > 0, 2 * np.pi - (last - ang[:, 0]), 2 * np.pi)
     return np.maximum(gaps.max(axis=1, initial=0.0), wrap)

@@ -57,8 +57,11 @@ def test_las_and_laz_round_trip_through_mrpca_denoise(rel, tmp_path, results, ca
     # the crease step's fits: 2K, raised to its floor of 16 (mrpca.core.crease), on
     # flat-face clouds; 0 on curved ones
     assert res.params.crease_k == (16 if res.params.normal_source == "best" else 0)
+    # the spreading moves by the measured noise-to-spacing ratio (mrpca.core.spread)
+    assert res.params.spread_iterations == (5 if res.frame.noise.ratio >= 0.5 else 0)
     assert res.params.replace(boundary_blur="auto", curvature_sigma="auto", sigma_theta="auto",
-                              similarity="auto", normal_source="auto", crease_k="auto") == \
+                              similarity="auto", normal_source="auto", crease_k="auto",
+                              spread_iterations="auto") == \
         Params(k=6, iterations=1, rpca_iters=5)
     assert_las_round_trip(src, dst, res.positions)
     assert "denoised" in capsys.readouterr().out
@@ -145,15 +148,17 @@ def test_json_reports_the_k_that_auto_picked(tmp_path, capsys, results):
 def test_progress_bar_draws_once_per_tile_stage(tmp_path, capsys):
     src = shared_file("las/simple.las")
     assert main(["denoise", str(src), str(tmp_path / "o.las"), "--k", "6", "--iterations",
-                 "3", "--rpca-iters", "5", "--progress", "-q"]) == 0
+                 "3", "--rpca-iters", "5", "--spread-iterations", "2", "--progress",
+                 "-q"]) == 0
     captured = capsys.readouterr()
     assert captured.out == ""
     # stderr is not a terminal here (a log): one plain line per step, no redraw codes
     lines = captured.err.splitlines()
-    # three iterations, then the spreading step, each one tile-stage of the one tile
-    assert [s[:40].count("#") for s in lines] == [8, 15, 22, 30]
-    assert "4/4 tile-stages" in lines[-1] and "spreading" in lines[-1]
-    assert "iteration 3 of 3" in lines[-2]
+    # three iterations, then the spreading moves, each one tile-stage of the one tile
+    n = 3 + 2
+    assert [s[:40].count("#") for s in lines] == [round(30 * k / n) for k in range(1, n + 1)]
+    assert f"{n}/{n} tile-stages" in lines[-1]
+    assert f"spreading {n - 3} of {n - 3}" in lines[-1] and "iteration 3 of 3" in lines[2]
     assert "\r" not in captured.err and "\x1b" not in captured.err
 
 

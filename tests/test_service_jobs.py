@@ -196,7 +196,7 @@ def big_job(http, iterations: int) -> str:
 
 
 def test_progress_reaches_the_job_record_while_it_runs(http):
-    job_id = big_job(http, iterations=3)  # 22 tiles x (3 iterations + the spreading step)
+    job_id = big_job(http, iterations=3)  # 22 tiles x (3 iterations + the spreading moves)
     seen = []
     not_ready = None
     deadline = time.monotonic() + 300

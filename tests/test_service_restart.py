@@ -71,7 +71,8 @@ def test_server_killed_in_the_middle_of_a_job_finishes_it_after_a_restart(cluste
     finally:
         srv.stop()
     assert resumed.content == undisturbed.content, "the resumed job's result differs"
-    total = report["tiles"] * (ITERATIONS + 1)  # and the spreading stage
+    # the outer iterations, then the default's spreading moves, a stage each
+    total = report["tiles"] * (ITERATIONS + report["params"]["spread_iterations"])
     assert report["tiles"] >= 4
     assert report["reused"] >= done_before > 0, (report["reused"], done_before)
     by_start = report["tile_stages_by_start"]

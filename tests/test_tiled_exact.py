@@ -13,8 +13,8 @@ from mrpca.worker import denoise_tiled, local_client
 
 # every step of the default (the cube's flat faces turn the crease step on), and the
 # curvature correction (off by default: isotropic noise is assumed) given a noise figure,
-# so that its last-stage quadrics and two-plane fits cross tiles too; the spreading step
-# after the last iteration (on by default) crosses them with its own, wider reach
+# so that its last-stage quadrics and two-plane fits cross tiles too; the spreading moves
+# after the last iteration (on by default) cross them too, a stage each
 PARAMS = Params(k=20, iterations=3, curvature_sigma=0.015)
 
 
@@ -56,7 +56,9 @@ def test_tiled_result_equals_untiled(client, split):
     assert many.tiles >= 9
     assert ref.params.crease_k > 0 and many.params.crease_k == ref.params.crease_k
     assert min(many.halo_overhead) > 0, "the tiles exchanged no halo"
-    assert len(many.halo_overhead) == 4  # three iterations, then the spreading stage
+    # three iterations, then the spreading moves' stages ('auto' chose them here)
+    assert ref.params.spread_iterations > 0
+    assert len(many.halo_overhead) == 3 + ref.params.spread_iterations
     assert_same_result(many, one, pts)
     assert_same_result(many, ref, pts)
     assert [s.iteration for s in many.stats] == [1, 2, 3]
@@ -68,9 +70,10 @@ def test_one_tile_cloud_runs_in_process_without_a_cluster():
     got, seen = one_tile()
     assert got.tiles == 1
     assert_same_result(got, ref, pts)
-    # three outer iterations, then the spreading step (a stage of its own, named so)
+    # three outer iterations, then a stage per spreading move, named so
+    n = 3 + got.params.spread_iterations
     assert [(d, t, i["stage"], i["spreading"]) for d, t, i in seen] == \
-        [(1, 4, 1, False), (2, 4, 2, False), (3, 4, 3, False), (4, 4, 4, True)]
+        [(k, n, k, k > 3) for k in range(1, n + 1)]
 
 
 def test_too_narrow_initial_halo_grows_and_result_stays_exact(client):
@@ -145,4 +148,20 @@ def test_crease_fits_wider_than_k_widen_the_last_halo(client):
     got = denoise_tiled(pts, params, client, tile_points=1_000, split="2d")
     assert got.params.crease_k == 600 and got.tiles >= 8
     assert got.reruns >= 1
+    assert_same_result(got, ref, pts)
+
+
+def test_a_tile_with_too_few_points_for_a_spreading_neighbourhood_widens_its_halo(client):
+    """A clump of six points alone in a hole of a sheet, tiles of six points: a tile
+    and its K-halo (K = 5) hold fewer than the 11 points a spreading move looks at, so
+    the move's neighbourhood is unknown there; the halo grows until it is known."""
+    rng = np.random.default_rng(0)
+    sheet = rng.uniform(0, 1, (400, 2))
+    sheet = sheet[np.linalg.norm(sheet - 0.5, axis=1) > 0.2][:200]
+    clump = 0.5 + rng.normal(0, 0.003, (6, 2))
+    pts = np.c_[np.vstack([sheet, clump]), rng.normal(0, 0.002, 206)]
+    params = Params(k=5, iterations=1)
+    ref = denoise(pts, params)
+    got = denoise_tiled(pts, params, client, tile_points=6)
+    assert got.tiles >= 30 and got.reruns > 0
     assert_same_result(got, ref, pts)

@@ -75,7 +75,7 @@ def test_cancelled_run_resumes_from_its_work_directory(client, tmp_path):
                         progress=lambda done, total, info: seen.append(info))
     reused = [i for i in seen if i["reused"]]
     assert len(reused) >= 12 and got.reused == len(reused)
-    stages = PARAMS.iterations + 1  # the outer iterations, then the spreading step
+    stages = PARAMS.iterations + got.params.spread_iterations  # then the spreading moves
     assert len(reused) < got.tiles * stages, "nothing was left to compute"
     assert {(i["tile"], i["stage"]) for i in seen} == {
         (t, k) for t in range(got.tiles) for k in range(1, stages + 1)}

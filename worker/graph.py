@@ -44,17 +44,18 @@ from .storage import RunDir, halo_key, read_json, save_array, write_json
 __all__ = ["InlineRunner", "DaskRunner", "Outcome", "drive", "stage_name"]
 
 #: progress(done, total, info): info has ``tile``, ``stage``, ``reused``, ``rerun``,
-#: ``iterations`` (the run's outer iteration count, resolved: the job's may be 'auto') and
-#: ``spreading`` (the stage is the spreading step after the last iteration, stage
-#: ``iterations`` + 1)
+#: ``iterations`` (the run's outer iteration count, resolved: the job's may be 'auto'),
+#: ``spreading`` (the stage is one of the spreading moves after the last iteration,
+#: stages ``iterations`` + 1 ...) and ``spread_iterations`` (how many there are)
 ProgressFn = Callable[[int, int, dict], None]
 
 
 def stage_name(info: dict) -> str:
-    """What a progress report's stage is, for people: 'iteration 3 of 6', or 'spreading'
-    (the step after the last iteration)."""
+    """What a progress report's stage is, for people: 'iteration 3 of 6', or 'spreading
+    2 of 5' (the moves after the last iteration)."""
     if info.get("spreading"):
-        return "spreading"
+        return (f"spreading {int(info['stage']) - int(info['iterations'])} of "
+                f"{info.get('spread_iterations')}")
     return f"iteration {info.get('stage')} of {info.get('iterations')}"
 
 _POLL = 0.1  # seconds between checks of the cancel event while waiting
@@ -222,8 +223,8 @@ class _Driver:
 
     @property
     def stages(self) -> int:
-        """The outer iterations, and the spreading step after them when it is on."""
-        return self.params.iterations + (1 if self.params.spread_iterations else 0)
+        """The outer iterations, then one stage per spreading move."""
+        return self.params.iterations + self.params.spread_iterations
 
     @property
     def total(self) -> int:
@@ -282,7 +283,8 @@ class _Driver:
             self.progress(self.done_count, self.total,
                           {"tile": tile, "stage": stage, "reused": reused, "rerun": rerun,
                            "iterations": int(self.params.iterations),
-                           "spreading": stage > self.params.iterations})
+                           "spreading": stage > self.params.iterations,
+                           "spread_iterations": int(self.params.spread_iterations)})
 
     # -- preparation --------------------------------------------------------------------
     def prepare(self) -> dict[int, dict]:

@@ -5,9 +5,9 @@ distances near its borders that size the first halo) and writes its border strip
 :func:`run_stage` is one outer MRPCA iteration of one tile: it gathers the owned points
 and, from the neighbours' previous stage, the points that lie in the tile plus halo,
 calls :func:`mrpca.core.iterate` on them, and writes the owned points' new positions,
-normals and outlier scores with the exactness figures of :mod:`.halo`. The stage after
-the last iteration (when ``spread_iterations`` is not 0) gathers the same way and runs
-:func:`mrpca.core.spread.spread` instead: its check (b) is each owned point's reach.
+normals and outlier scores with the exactness figures of :mod:`.halo`. The stages after
+the last iteration (``spread_iterations`` of them, one per spreading move) gather the
+same way and run :func:`mrpca.core.spread.spread_once` instead.
 
 A task reads only files that no task rewrites (see :mod:`.storage`) and writes only
 files named by its inputs, so running it twice (a worker killed, a resumed run) gives
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from mrpca.core import iterate
 from mrpca.core.knn import KnnIndex
-from mrpca.core.spread import spread
+from mrpca.core.spread import spread_once
 
 from . import halo
 from .bounds import Bounds, grow, intersecting, of_points, union
@@ -282,18 +282,22 @@ def _finish(spec: StageSpec, run: RunDir, t0: float, started: float, out: np.nda
 
 def _spread_stage(spec: StageSpec, run: RunDir, box: Bounds, t0: float, started: float,
                   threads: int, ids_o, pos_o, score_o, ids, pos, nrm, fit, targets) -> dict:
-    """The stage after the last outer iteration: :func:`mrpca.core.spread.spread` of
-    the owned points, on the last stage's positions and normals of the tile and its halo.
-    Each point's move depends only on points within its reach (check (b)); none of it is
-    scattered onto other points, so no other tile needs this one's (check (a))."""
-    res = spread(pos, nrm, spec.params.spread_iterations, ids=ids, targets=targets,
-                 workers=threads)
+    """A stage after the last outer iteration: one move of
+    :func:`mrpca.core.spread.spread_once` of the owned points, from the previous stage's
+    positions and normals of the tile and its halo. A move depends only on the points
+    within the point's 10-NN ball (check (b): the balls inside the halo); it gathers
+    from its neighbours and scatters nothing onto them, so no other tile needs this
+    one's points for it (no check (a))."""
+    moved, radius = spread_once(pos, nrm, ids=ids, targets=targets, workers=threads)
     boxes = load_array(run.root / spec.boxes, mmap=False)
     cloud = union(Bounds.from_list(b) for b in boxes)
-    need_own = halo.halo_needed_own(box, pos[targets], res.reach, spec.eps, cloud)
-    need_fit = halo.halo_needed_own(box, pos[targets], res.reach, spec.eps)
+    # a tile and halo of under 11 points: the balls may reach anywhere in the cloud
+    radius = np.where(np.isfinite(radius), radius,
+                      float(np.linalg.norm(cloud.hi_array - cloud.lo_array)))
+    need_own = halo.halo_needed_own(box, pos[targets], radius, spec.eps, cloud)
+    need_fit = halo.halo_needed_own(box, pos[targets], radius, spec.eps)
     out = np.zeros(len(ids_o), OUT_DTYPE)
-    out["id"], out["xyz"], out["score"] = ids_o, res.positions[targets], score_o
+    out["id"], out["xyz"], out["score"] = ids_o, moved[targets], score_o
     out["normal"], out["fit"] = nrm[targets], fit[targets]
     return _finish(spec, run, t0, started, out, pos_o, len(ids) - len(ids_o), len(targets),
                    0, need_own, need_fit, {}, np.zeros(0, dtype=np.int64), score_o)
