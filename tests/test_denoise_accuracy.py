@@ -56,7 +56,8 @@ def test_the_iterations_one_at_a_time_are_the_run_itself():
     # denoise_steps yields the cloud after each outer iteration (to watch a long run, or
     # to score each iteration: benchmarks/iterations.py); its last is denoise's result,
     # and with the last iteration's own steps off (the curvature correction, off by
-    # default, and the crease step) its k-th is a k-iteration run's
+    # default, the crease step and the spreading moves after it) its k-th is a
+    # k-iteration run's
     from mrpca.core import denoise_steps
 
     cloud = synthetic.two_planes(3000, 150.0, noise=0.01, seed=2)
@@ -67,10 +68,11 @@ def test_the_iterations_one_at_a_time_are_the_run_itself():
     np.testing.assert_array_equal(steps[-1].normals, whole.normals)
     assert steps[-1].params == whole.params
     assert whole.params.crease_k > 0
-    plain = list(denoise_steps(cloud.points, Params(iterations=4, crease_k=0)))
-    two = denoise(cloud.points, Params(iterations=2, crease_k=0))
+    plain = list(denoise_steps(cloud.points, Params(iterations=4, crease_k=0,
+                                                    spread_iterations=0)))
+    two = denoise(cloud.points, Params(iterations=2, crease_k=0, spread_iterations=0))
     np.testing.assert_array_equal(plain[1].positions, two.positions)
-    # the crease step moves the last iteration's points only
+    # the crease step (and the spreading) move the last iteration's points only
     np.testing.assert_array_equal(plain[2].positions, steps[2].positions)
     assert not np.array_equal(plain[3].positions, steps[3].positions)
     # each step is the cloud of its own iteration, not a view of one that moves on

@@ -160,7 +160,7 @@ def test_a_tile_with_too_few_points_for_a_spreading_neighbourhood_widens_its_hal
     sheet = sheet[np.linalg.norm(sheet - 0.5, axis=1) > 0.2][:200]
     clump = 0.5 + rng.normal(0, 0.003, (6, 2))
     pts = np.c_[np.vstack([sheet, clump]), rng.normal(0, 0.002, 206)]
-    params = Params(k=5, iterations=1)
+    params = Params(k=5, iterations=1, spread_iterations=2)  # 'auto' reads too little noise
     ref = denoise(pts, params)
     got = denoise_tiled(pts, params, client, tile_points=6)
     assert got.tiles >= 30 and got.reruns > 0
