@@ -185,6 +185,12 @@ def _gather(spec: StageSpec, run: RunDir, box: Bounds):
     return ids_o, original, pos_o, score_o, ids, pos, nrm, fit, targets
 
 
+def _boxes(spec: StageSpec, run: RunDir) -> tuple[np.ndarray, Bounds]:
+    """Every tile's box at this stage, and the whole cloud's (their union)."""
+    boxes = load_array(run.root / spec.boxes, mmap=False)
+    return boxes, union(Bounds.from_list(b) for b in boxes)
+
+
 def _needs_of_others(spec: StageSpec, boxes: np.ndarray, me: Bounds, pos_o: np.ndarray,
                      radius_o: np.ndarray) -> dict[str, list[float]]:
     """Check (a) for the other tiles: the halo each needs for this tile's points."""
@@ -199,8 +205,8 @@ def _needs_of_others(spec: StageSpec, boxes: np.ndarray, me: Bounds, pos_o: np.n
 
 
 def run_stage(spec: StageSpec) -> dict:
-    """Stage ``spec.stage`` (one outer MRPCA iteration, or the spreading step after the
-    last) of tile ``spec.tile``.
+    """Stage ``spec.stage`` (one outer MRPCA iteration, or one of the spreading moves
+    after the last) of tile ``spec.tile``.
 
     Writes the owned points' new positions, normals and outlier scores, the border
     strip of the new positions, and a summary; returns the summary: the halo this tile
@@ -227,8 +233,7 @@ def run_stage(spec: StageSpec) -> dict:
     res = iterate(pos, original, nrm, spec.lam, spec.params, ids=ids, targets=targets,
                   centre_filter=centre_filter, candidates=cand, workers=threads,
                   iteration=spec.stage, prev_fit=fit)
-    boxes = load_array(run.root / spec.boxes, mmap=False)
-    cloud = union(Bounds.from_list(b) for b in boxes)
+    boxes, cloud = _boxes(spec, run)
     solved = halo.reaches(box, pos, res.radius, spec.eps)
     need_own = halo.halo_needed_own(box, pos[solved], res.radius[solved], spec.eps, cloud)
     # what the balls need regardless of the cloud's edge: steadier from stage to stage
@@ -289,8 +294,7 @@ def _spread_stage(spec: StageSpec, run: RunDir, box: Bounds, t0: float, started:
     from its neighbours and scatters nothing onto them, so no other tile needs this
     one's points for it (no check (a))."""
     moved, radius = spread_once(pos, nrm, ids=ids, targets=targets, workers=threads)
-    boxes = load_array(run.root / spec.boxes, mmap=False)
-    cloud = union(Bounds.from_list(b) for b in boxes)
+    _, cloud = _boxes(spec, run)
     # a tile and halo of under 11 points: the balls may reach anywhere in the cloud
     radius = np.where(np.isfinite(radius), radius,
                       float(np.linalg.norm(cloud.hi_array - cloud.lo_array)))
