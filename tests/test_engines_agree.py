@@ -78,7 +78,7 @@ def test_default_steps_agree(shape):
     without exact ties: the engines' rounding stays rounding (1.6e-15 of d_bb measured)."""
     pts = {"cube": lambda: synthetic.cube(3000, noise=0.01, seed=2),
            "sphere": lambda: synthetic.sphere(3000, noise=0.01, seed=2),
-           "roof with outliers": lambda: synthetic.two_planes(3000, 150.0, noise=0.01,
+           "roof with outliers": lambda: synthetic.two_planes(2000, 150.0, noise=0.01,
                                                               outliers=0.02, seed=5),
            }[shape]().points
     d = bbox_diagonal(pts)

@@ -26,7 +26,7 @@ def client():
 
 @cache
 def cube():
-    pts = synthetic.cube(50_000, noise=0.01, seed=0).points
+    pts = synthetic.cube(30_000, noise=0.01, seed=0).points
     return pts, denoise(pts, PARAMS)
 
 
@@ -52,7 +52,7 @@ def assert_same_result(got, ref, points) -> None:
 def test_tiled_result_equals_untiled(client, split):
     pts, ref = cube()
     one, _ = one_tile()
-    many = denoise_tiled(pts, PARAMS, client, tile_points=5_000, split=split)
+    many = denoise_tiled(pts, PARAMS, client, tile_points=3_000, split=split)
     assert many.tiles >= 9
     assert ref.params.crease_k > 0 and many.params.crease_k == ref.params.crease_k
     assert min(many.halo_overhead) > 0, "the tiles exchanged no halo"
@@ -114,11 +114,13 @@ def test_neighbour_balls_reaching_across_a_gap_widen_the_halo(client, first_halo
 
 
 def test_automatic_k_is_chosen_once_for_the_whole_cloud(client):
-    pts = synthetic.two_planes(20_000, 150.0, noise=0.01, seed=4).points
+    pts = synthetic.two_planes(12_000, 150.0, noise=0.01, seed=4).points
     params = Params(iterations=2)  # k="auto": picked from the whole cloud's noise
     ref = denoise(pts, params)
-    got = denoise_tiled(pts, params, client, tile_points=2_500)
+    got = denoise_tiled(pts, params, client, tile_points=1_500)
     assert got.tiles >= 8 and got.params.k == ref.params.k != "auto"
+    # so are the spreading moves (the noise reads over half the spacing here)
+    assert got.params.spread_iterations == ref.params.spread_iterations > 0
     assert_same_result(got, ref, pts)
 
 
