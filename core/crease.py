@@ -163,16 +163,24 @@ def _line(ca, na, cb, nb):
     return l0, d, ok
 
 
-def crease_models(X: np.ndarray, normals: np.ndarray, centre_normal: np.ndarray
-                  ) -> CreaseModels:
+def crease_models(X: np.ndarray, normals: np.ndarray, centre_normal: np.ndarray,
+                  compiled: bool = False) -> CreaseModels:
     """Two-face models of the neighbourhoods ``X`` (M, k, 3), with their members' normals
     ``normals`` (M, k, 3) and the centres' ``centre_normal`` (M, 3); only the rows that
-    are candidates and pass the gates are returned (module docstring)."""
+    are candidates and pass the gates are returned (module docstring). ``compiled``: the
+    numba kernel (:mod:`.crease_numba`) instead of numpy."""
     M, k = X.shape[:2]
     empty = np.zeros((0, 3))
     none = CreaseModels(np.zeros(0, np.intp), *([empty] * 8))
     if M == 0 or k < MIN_MEMBERS:
         return none
+    if compiled:
+        from .crease_numba import crease_rows
+
+        ok, out = crease_rows(*(np.ascontiguousarray(a, dtype=np.float64)
+                                for a in (X, normals, centre_normal)))
+        rows = np.flatnonzero(ok)
+        return CreaseModels(rows, *(out[rows, i] for i in range(8)))
     cos = np.abs(np.einsum("mkj,mj->mk", normals, centre_normal))
     rows = np.flatnonzero(cos.min(1) < np.cos(np.radians(CANDIDATE_DEG)))
     if not len(rows):

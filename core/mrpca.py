@@ -501,7 +501,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
                 else:
                     near = idx[rows, :crease_k]
                 models = crease_models(current[near], prev_normals[near],
-                                       prev_normals[c[rows]])
+                                       prev_normals[c[rows]], compiled=acc.compiled)
                 creased.append((target_row[c[rows]][models.rows], models))
             far = None  # the wide query's members, before the next chunk's
         normals[c] = res.normal
