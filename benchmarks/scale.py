@@ -96,7 +96,9 @@ def run_once(src: Path, dst: Path, params: Params, workers: int, tile_points: in
         worker_peaks = sorted(client.run(_peak).values())
     return {"n": res.count, "workers": workers, "tiles": res.tiles, "seconds": seconds,
             "k": res.params.k, "iterations": res.params.iterations,
-            "halo": statistics.fmean(res.halo_overhead), "reruns": res.reruns,
+            # the outer iterations' halos (a spreading move's, 10-NN balls, are narrower)
+            "halo": statistics.fmean(res.halo_overhead[:res.params.iterations]),
+            "reruns": res.reruns,
             "phases": res.phases,
             "driver_peak": _peak(), "worker_peaks": worker_peaks}
 
