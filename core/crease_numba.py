@@ -134,6 +134,8 @@ def _row(X, N, cn, out):
     cmin, jmin = np.inf, 0
     for j in range(k):
         cj = abs(N[j, 0] * cn[0] + N[j, 1] * cn[1] + N[j, 2] * cn[2])
+        if cj != cj:
+            return False  # an unknown normal: numpy's minimum is nan, no candidate
         if cj < cmin:
             cmin, jmin = cj, j
     if not cmin < _COS_CANDIDATE:

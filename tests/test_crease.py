@@ -203,6 +203,9 @@ def test_the_compiled_kernel_builds_the_numpy_models():
     a, b = crease_models(X, N, C), crease_models(X, N, C, compiled=True)
     assert a.rows.tolist() == [0, 1, 5]  # the roofs; not a face, a corner or a bend
     _assert_same_models(a, b, X[a.rows, 5] + [0.0, 0.0, -0.03], 1e-12)
+    N[0, 5] = np.nan  # a member whose normal is unknown: no candidate in either
+    assert crease_models(X, N, C).rows.tolist() == [1, 5]
+    assert crease_models(X, N, C, compiled=True).rows.tolist() == [1, 5]
     # the neighbourhoods of a noisy cube after two iterations, creases and corners
     from mrpca.core.knn import KnnIndex
 
