@@ -112,6 +112,13 @@ FACET_MIN_CENTRES = 300
 #: facet gain applies (flat faces and creases keep gaining from further iterations where
 #: curved surfaces lose shape to them; docs/algorithm.md, step 7)
 ITERATIONS, FACET_ITERATIONS = 6, 8
+#: ... and THIN_ITERATIONS on a cloud without the facet gain whose neighbourhoods turn
+#: into needles past some scale (``needle_k``: thin parts, legs and slats a few noise
+#: widths across), where each further iteration pulls the two sides of a part towards
+#: its mid-surface (docs/algorithm.md, step 7); only where the facet statistic read a
+#: surface (a cloud of needles alone, a wire, or one too small for the statistic keeps
+#: ITERATIONS)
+THIN_ITERATIONS = 4
 
 # The flat noisy plane, h = 1: points uniform on a plane (200K, density 1), Gaussian noise
 # of the ratio's sigma along the normal; medians over 8000 centres away from the border of
@@ -252,8 +259,11 @@ def auto_k(est: NoiseEstimate, n: int) -> int:
 
 def auto_iterations(est: NoiseEstimate) -> int:
     """The outer iteration count: :data:`FACET_ITERATIONS` where :func:`facet_gain`
-    widens K, else :data:`ITERATIONS`."""
-    return FACET_ITERATIONS if facet_gain(est.facet_density) > 1.0 else ITERATIONS
+    widens K, else :data:`THIN_ITERATIONS` where the cloud has thin parts (a needle
+    scale), else :data:`ITERATIONS`."""
+    if facet_gain(est.facet_density) > 1.0:
+        return FACET_ITERATIONS
+    return THIN_ITERATIONS if est.needle_k and est.facet_density > 0 else ITERATIONS
 
 
 def curved_surface(est: NoiseEstimate) -> bool:

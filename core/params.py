@@ -9,7 +9,8 @@ Presets
 ``Params()``
     the project's default: rotation- and translation-invariant, adapted to the cloud: K
     from the measured noise-to-spacing ratio (wider, and 8 outer iterations instead of 6,
-    where the normals say the cloud is made of flat faces), lambda in units of each
+    where the normals say the cloud is made of flat faces; 4 on a curved cloud with thin
+    parts), lambda in units of each
     neighbourhood's robust residual scale, IRLS planes, best-fit normals on flat
     faces and eq. (2) measured against a fitted normal field, with the points' own normals
     and sigma_theta 20 instead of 15, on curved surfaces, planes that fit far worse than a
@@ -93,8 +94,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "16 on sparse clouds with thin parts; at most the cloud's point count)",
               minimum=3, auto=True),
     ParamSpec("iterations", "r", int, "auto", "outer MRPCA iterations (Algorithm 2); 'auto' "
-              "is 6, or 8 where the normals say the cloud is made of flat faces (as for K); at "
-              "most 100", minimum=1, maximum=MAX_ITERATIONS, auto=True),
+              "is 6, or 8 where the normals say the cloud is made of flat faces (as for K), or 4 "
+              "where thin parts turn its neighbourhoods into needles; at most 100", minimum=1,
+              maximum=MAX_ITERATIONS, auto=True),
     ParamSpec("rpca_iters", "t", int, 50, "maximum RPCA iterations per neighbourhood "
               "(Algorithm 1; at most 1000)", minimum=1, maximum=MAX_RPCA_ITERS),
     ParamSpec("tol", "tol", float, 1e-6, "RPCA stop: relative change of the objective (P5) "

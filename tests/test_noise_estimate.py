@@ -93,6 +93,7 @@ def test_a_sparse_cloud_with_thin_parts_gets_a_small_k_and_is_cleaned():
     assert est.model_sigma == pytest.approx(cloud.sigma, rel=0.5)
     assert 0 < est.crossing_k < 100
     assert res.params.k == N.THIN_K_MIN
+    assert est.needle_k > 0 and res.params.iterations == N.THIN_ITERATIONS
     assert after < 0.7 * before, f"RMSE {after:.4g} vs input {before:.4g}"
 
 
@@ -201,6 +202,11 @@ def test_flat_faces_get_more_outer_iterations_and_curved_surfaces_keep_six():
         return _estimate(facet_density=density)
     assert N.auto_iterations(est(1.2)) == N.auto_iterations(est(N.FACET_LOW)) == 6
     assert N.auto_iterations(est(1.01 * N.FACET_LOW)) == N.auto_iterations(est(80.0)) == 8
+    # thin parts (a needle scale) on a curved cloud: 4, each further iteration pulling the
+    # two sides of a slat together (the PU-Net chair 10K at 1%, PU-Net Chamfer over the
+    # best filter 1.026 at six, 0.971 at four); flat faces keep their 8
+    assert N.auto_iterations(_estimate(facet_density=1.2, needle_k=80)) == 4
+    assert N.auto_iterations(_estimate(facet_density=80.0, needle_k=80)) == 8
     from mrpca.core import synthetic
     for cloud, want in ((synthetic.two_planes(20_000, noise=0.01, seed=2), 8),
                         (synthetic.sphere(20_000, noise=0.01, seed=2), 6)):
