@@ -167,3 +167,18 @@ def test_a_tile_with_too_few_points_for_a_spreading_neighbourhood_widens_its_hal
     got = denoise_tiled(pts, params, client, tile_points=6)
     assert got.tiles >= 30 and got.reruns > 0
     assert_same_result(got, ref, pts)
+
+
+def test_tiles_smaller_than_k_and_the_crease_fits_widen_their_halos(client):
+    """Tiles of 20 points with K = 30 and crease fits of 100: a tile holds fewer points
+    than one neighbourhood, so most of every tile's neighbourhoods, and of its crease
+    fits, come from the halo; the result is the untiled one."""
+    pts = synthetic.two_planes(1_000, 150.0, noise=0.005, seed=3).points
+    params = Params(k=30, iterations=2, crease_k=100, spread_iterations=0)
+    ref = denoise(pts, params)
+    assert not np.array_equal(ref.positions,
+                              denoise(pts, params.replace(crease_k=0)).positions), \
+        "the crease step moved nothing here"
+    got = denoise_tiled(pts, params, client, tile_points=20)
+    assert got.tiles >= 40
+    assert_same_result(got, ref, pts)
