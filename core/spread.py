@@ -84,10 +84,11 @@ def spread(points: np.ndarray, normals: np.ndarray, iterations: int, *,
 def spread_once(points: np.ndarray, normals: np.ndarray, *, ids: np.ndarray | None = None,
                 targets: np.ndarray | None = None, workers: int = -1
                 ) -> tuple[np.ndarray, np.ndarray]:
-    """One spreading move of every point: (new positions (M, 3), and for the rows
-    ``targets`` (default all) the distance to their ``SPREAD_K``-th nearest other point,
-    which bounds every point their move depends on; inf where there are fewer than
-    ``SPREAD_K`` others, since the cloud around may hold more)."""
+    """One spreading move of the rows ``targets`` (default all; the other rows, a tile's
+    halo, are only neighbours and stay where they are): (new positions (M, 3), and for
+    the targets the distance to their ``SPREAD_K``-th nearest other point, which bounds
+    every point their move depends on; inf where there are fewer than ``SPREAD_K``
+    others, since the cloud around may hold more)."""
     pos = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
     m = len(pos)
@@ -97,14 +98,14 @@ def spread_once(points: np.ndarray, normals: np.ndarray, *, ids: np.ndarray | No
     ok_normal = np.isfinite(nrm).all(axis=1)
     n = np.where(ok_normal[:, None], nrm, 0.0)
     index = KnnIndex(pos, ids=ids, workers=workers)
-    step = np.empty_like(pos)
-    radius = np.empty(m)
-    for lo in range(0, m, CHUNK):  # (rows, k, 3) temporaries and queries: bounded memory
-        rows = np.arange(lo, min(lo + CHUNK, m))
+    step = np.zeros_like(pos)
+    radius = np.empty(len(targets))
+    for lo in range(0, len(targets), CHUNK):  # (rows, k, 3) temporaries: bounded memory
+        rows = targets[lo:lo + CHUNK]
         nb = index.query(SPREAD_K + 1, rows)
-        radius[rows] = nb.radius
+        radius[lo:lo + len(rows)] = nb.radius
         step[rows] = _moves(pos, n, ok_normal, rows, nb.idx[:, 1:], nb.radius)
-    return pos + step, radius[targets]
+    return pos + step, radius
 
 
 def _moves(pos: np.ndarray, n: np.ndarray, ok_normal: np.ndarray, rows: np.ndarray,
