@@ -1,0 +1,37 @@
+"""The re-centring study (benchmarks/recentre.py, quoted in docs/benchmarks/README.md):
+with noise along the normals the default's output sits inside a sphere, and re-centring
+it in the input's noise band takes that bias out, gross outliers left out."""
+
+import numpy as np
+from mrpca.core import Params, denoise, synthetic
+
+from benchmarks.recentre import recentre
+
+
+def _radial(cloud, pos):
+    rho = np.linalg.norm(cloud.clean[~cloud.is_outlier], axis=1).mean()
+    return (np.linalg.norm(pos[~cloud.is_outlier], axis=1) - rho) / cloud.d_bb
+
+
+def test_recentring_takes_out_the_default_s_inward_bias():
+    cloud = synthetic.sphere(6000, noise=0.02, seed=3)             # noise along the normals
+    res = denoise(cloud.points, Params())
+    sigma = res.frame.noise.measured_sigma
+    before = _radial(cloud, res.positions).mean()
+    moved = recentre(cloud.points, res.positions, res.normals, res.outlier_score > 0.5, sigma)
+    after = _radial(cloud, moved).mean()
+    assert before < -0.5e-3                       # inside the sphere by sigma^2 / rho or so
+    assert abs(after) < 0.25 * abs(before)
+
+
+def test_gross_outliers_do_not_pull_the_surface():
+    """Most of the outliers' residuals are far over 3 sigma: they give nothing, whether
+    or not the run's score flags them (RMSE 0.95 of the default's here; with every
+    residual counted 1.02)."""
+    cloud = synthetic.sphere(6000, noise=0.01, outliers=0.05, seed=5)
+    res = denoise(cloud.points, Params())
+    sigma = res.frame.noise.measured_sigma
+    moved = recentre(cloud.points, res.positions, res.normals, res.outlier_score > 0.5, sigma)
+    keep = ~cloud.is_outlier
+    rmse = lambda x: np.sqrt((cloud.surface.distance(x[keep]) ** 2).mean())  # noqa: E731
+    assert rmse(moved) <= 0.99 * rmse(res.positions)
