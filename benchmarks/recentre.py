@@ -70,13 +70,34 @@ def recentre(noisy: np.ndarray, out: np.ndarray, normals: np.ndarray,
     return out + (vec * normals).sum(1)[:, None] * normals
 
 
-def _margins(row: dict, base: list[dict]) -> dict:
+def margins(row: dict, base: list[dict]) -> dict:
+    """Each figure of ``row`` over the best of the ``base`` rows' (< 1: ahead of all)."""
     got = {}
     for f in FIGS:
         vals = [b[f] for b in base if b.get(f) is not None]
         if row.get(f) is not None and vals:
             got[f] = row[f] / min(vals)
     return got
+
+
+def table_cases(labels: list[str]):
+    """(case key, label, the best baselines' rows) of the accuracy table's rows named by
+    ``labels``, or of every row the default reads as curved where there are none."""
+    by: dict[str, dict] = {}
+    for r in json.loads(TABLE.read_text())["rows"]:
+        by.setdefault(r["case"], {})[r["method"]] = r
+    for key, m in by.items():
+        label = m["mrpca"]["label"]
+        if labels and label not in labels:
+            continue
+        if not labels and m["mrpca"]["resolved"].get("surface") != "curved":
+            continue
+        yield key, label, [m[b] for b in BASELINES if b in m and "error" not in m[b]]
+
+
+def fmt(mg: dict) -> str:
+    """Margins as the studies print them, a star where behind."""
+    return " ".join(f"{f} {v:.3f}{'*' if v > 1 else ''}" for f, v in mg.items())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -87,23 +108,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scales", default="1", help="comma-separated fractions of the move "
                     "to score (1: the whole residual taken out)")
     args = ap.parse_args(argv)
-    rows = json.loads(TABLE.read_text())["rows"]
-    by: dict[str, dict] = {}
-    for r in rows:
-        by.setdefault(r["case"], {})[r["method"]] = r
     want = [c.strip() for c in args.cases.split(",") if c.strip()]
     params = Params.from_dict(json.loads(args.mrpca_params))
     scales = [float(x) for x in args.scales.split(",")]
     names = ["default", *(f"x{a:g}" for a in scales)]
     tally = {n: {"behind": 0, "log": dict.fromkeys(FIGS, 0.0), "n": dict.fromkeys(FIGS, 0)}
              for n in names}
-    for key, m in by.items():
-        label = m["mrpca"]["label"]
-        if want and label not in want:
-            continue
-        if not want and m["mrpca"]["resolved"].get("surface") != "curved":
-            continue
-        base = [m[b] for b in BASELINES if b in m and "error" not in m[b]]
+    for key, label, base in table_cases(want):
         truth = prepare(case_from(key))
         res = denoise(truth.cloud.points, params)
         moved = recentre(truth.cloud.points, res.positions, res.normals,
@@ -112,15 +123,14 @@ def main(argv: list[str] | None = None) -> int:
         outputs = [res.positions, *(res.positions + a * (moved - res.positions)
                                     for a in scales)]
         for name, pos in zip(names, outputs, strict=True):
-            mg = _margins(score(truth, Output(pos, res.normals, np.arange(len(pos))), 0.0),
-                          base)
+            mg = margins(score(truth, Output(pos, res.normals, np.arange(len(pos))), 0.0),
+                         base)
             t = tally[name]
             t["behind"] += any(v > 1 for v in mg.values())
             for f, v in mg.items():
                 t["log"][f] += math.log(v)
                 t["n"][f] += 1
-            line += f" | {name}: " + " ".join(
-                f"{f} {v:.3f}{'*' if v > 1 else ''}" for f, v in mg.items())
+            line += f" | {name}: {fmt(mg)}"
         print(line, flush=True)
     for name, t in tally.items():
         geo = {f: round(math.exp(t["log"][f] / t["n"][f]), 3) for f in FIGS if t["n"][f]}

@@ -1,10 +1,13 @@
-"""The re-centring study (benchmarks/recentre.py, quoted in docs/benchmarks/README.md):
-with noise along the normals the default's output sits inside a sphere, and re-centring
-it in the input's noise band takes that bias out, gross outliers left out."""
+"""The studies that docs/benchmarks/README.md quotes. benchmarks/recentre.py: with noise
+along the normals the default's output sits inside a sphere, and re-centring it in the
+input's noise band takes that bias out, gross outliers left out. benchmarks/oracle_k.py:
+the bend it ranks points by is |H| r_K of the noise-free surface."""
 
 import numpy as np
+import pytest
 from mrpca.core import Params, denoise, synthetic
 
+from benchmarks.oracle_k import bend
 from benchmarks.recentre import recentre
 
 
@@ -35,3 +38,14 @@ def test_gross_outliers_do_not_pull_the_surface():
     keep = ~cloud.is_outlier
     rmse = lambda x: np.sqrt((cloud.surface.distance(x[keep]) ** 2).mean())  # noqa: E731
     assert rmse(moved) <= 0.99 * rmse(res.positions)
+
+
+def test_the_oracle_reads_a_sphere_s_bend_as_r_k_over_its_radius():
+    cloud = synthetic.sphere(6000, noise=0.0, seed=2)
+    rho = np.linalg.norm(cloud.clean, axis=1).mean()
+    q = bend(cloud.clean, cloud.normals, 40)
+    r_k = np.median(np.sort(np.linalg.norm(cloud.clean[:200, None] - cloud.clean[None], axis=2),
+                            axis=1)[:, 40])
+    assert np.median(q) == pytest.approx(r_k / rho, rel=0.1)
+    plane = synthetic.two_planes(6000, 180.0, noise=0.0, seed=2)
+    assert np.median(bend(plane.clean, plane.normals, 40)) < 1e-6
