@@ -44,7 +44,7 @@ K2, PASSES = 200, 6
 #: neighbours whose normal is further than this from the point's give nothing
 GATE_DEG = 20.0
 #: a residual over this many measured sigmas is an outlier's (gross outliers the run's
-#: score leaves unflagged: 707 of the 1000 of the sphere's row at 5%)
+#: score leaves unflagged: 721 of the 1000 of the sphere's row at 5%)
 CLIP = 3.0
 FIGS = ("rmse", "chamfer", "edge_rmse", "punet_cd", "punet_p2m")
 BASELINES = ("pca_projection", "cgal_jet", "cgal_bilateral", "cgal_wlop", "o3d_mls",
