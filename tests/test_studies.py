@@ -1,13 +1,14 @@
 """The studies that docs/benchmarks/README.md quotes. benchmarks/recentre.py: with noise
 along the normals the default's output sits inside a sphere, and re-centring it in the
-input's noise band takes that bias out, gross outliers left out. benchmarks/oracle_k.py:
-the bend it ranks points by is |H| r_K of the noise-free surface."""
+input's noise band takes that bias out, gross outliers left out. benchmarks/oracles.py:
+the bend it ranks points by is |H| r_K of the noise-free surface, and the thickness is
+the distance to the other side of a part."""
 
 import numpy as np
 import pytest
 from mrpca.core import Params, denoise, synthetic
 
-from benchmarks.oracle_k import bend
+from benchmarks.oracles import bend, thickness
 from benchmarks.recentre import recentre
 
 
@@ -49,3 +50,14 @@ def test_the_oracle_reads_a_sphere_s_bend_as_r_k_over_its_radius():
     assert np.median(q) == pytest.approx(r_k / rho, rel=0.1)
     plane = synthetic.two_planes(6000, 180.0, noise=0.0, seed=2)
     assert np.median(bend(plane.clean, plane.normals, 40)) < 1e-6
+
+
+def test_the_oracle_reads_a_slab_s_thickness_and_no_other_side_on_a_plane():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 1, (4000, 2))
+    top = np.c_[xy[:2000], np.full(2000, 0.05)]
+    bottom = np.c_[xy[2000:], np.zeros(2000)]
+    n = np.r_[np.tile([0, 0, 1.0], (2000, 1)), np.tile([0, 0, -1.0], (2000, 1))]
+    t = thickness(np.r_[top, bottom], n)
+    assert np.median(t) == pytest.approx(0.05, rel=0.1)       # the gap, plus in-plane reach
+    assert np.isinf(thickness(bottom, n[2000:])).all()

@@ -1,0 +1,116 @@
+"""Studies with an oracle: what a per-point choice could give if the true surface told it.
+
+    python -m benchmarks.oracles k        # K / 2 where the surface bends most
+    python -m benchmarks.oracles stop     # an earlier iteration where the part is thin
+    python -m benchmarks.oracles k --cases "spot nrm 1.0%,stanford-bunny nrm 1.0%"
+
+The notes (docs/benchmarks/README.md) had named a per-point K chosen from the local
+curvature against the noise, and a per-point stop at thin parts, as the leads for the
+organic and thin rows. Each study bounds one of them with the noise-free surface:
+
+* ``k``: the default is run once with its K and once with K / 2, and each point takes
+  the second run's position where |H| r_K (the mean curvature of the noise-free surface
+  at its clean position, from a quadric fitted to its 30 nearest clean points, times the
+  distance to its K-th nearest) is above the cloud's 50th, 70th, 85th or 95th percentile;
+* ``stop``: the default's positions after iteration 1, 2 or 3 (before the spreading
+  step, which runs after the last) where the point's part is thinner than 2, 3 or 4
+  sigma (the distance from its clean position to the nearest clean point whose normal
+  is over 134 deg from its own), the default's output elsewhere.
+
+Printed: each figure over the best baseline (< 1 ahead), a star where behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from mrpca.core import Params, denoise, denoise_steps  # noqa: E402
+from mrpca.core.curvature import mean_curvature  # noqa: E402
+
+from benchmarks.accuracy import case_from  # noqa: E402
+from benchmarks.recentre import fmt, margins, table_cases  # noqa: E402
+from benchmarks.scoring import Output, prepare, score  # noqa: E402
+
+CASES = {
+    "k": ("punet_camel iso 1.0%", "spot nrm 1.0%", "punet_camel nrm 1.0%",
+          "punet_camel 10K iso 2.0%r", "stanford-bunny nrm 1.0%", "fandisk nrm 1.0%"),
+    "stop": ("punet_chair nrm 1.0%", "punet_chair 10K iso 2.0%r", "punet_camel nrm 2.0%"),
+}
+PERCENTILES = (50, 70, 85, 95)
+THIN_SIGMAS = (2, 3, 4)
+#: a clean point whose normal is this far from a point's lies on the other side of its part
+OPPOSITE_COS = -0.7
+
+
+def bend(clean: np.ndarray, normals: np.ndarray, k: int) -> np.ndarray:
+    """|H| x r_K at each clean point: how far its K-ball bends off a plane, in units of
+    its own radius."""
+    tree = cKDTree(clean)
+    _, idx = tree.query(clean, 30, workers=-1)
+    n = np.nan_to_num(normals)
+    H = np.abs(np.nan_to_num(mean_curvature(clean[idx], n, np.ones(idx.shape, bool))))
+    return H * tree.query(clean, [k], workers=-1)[0][:, 0]
+
+
+def thickness(clean: np.ndarray, normals: np.ndarray, reach: int = 200) -> np.ndarray:
+    """Distance from each clean point to the other side of its part (the nearest of its
+    ``reach`` nearest whose normal faces the other way; inf where none does)."""
+    d, j = cKDTree(clean).query(clean, reach, workers=-1)
+    n = np.nan_to_num(normals)
+    other = np.einsum("ij,ikj->ik", n, n[j]) < OPPOSITE_COS
+    return np.where(other, d, np.inf).min(axis=1)
+
+
+def _k_study(truth, ev) -> None:
+    pts = truth.cloud.points
+    full = denoise(pts, Params())
+    k = full.params.k
+    half = denoise(pts, Params(k=max(8, k // 2)))
+    q = bend(truth.cloud.clean, truth.cloud.normals, k)
+    print(f"{truth.case.label} K {k} | K: {ev(full.positions)} | K/2: {ev(half.positions)}")
+    for p in PERCENTILES:
+        mix = np.where((q > np.percentile(q, p))[:, None], half.positions, full.positions)
+        print(f"    K/2 on the {100 - p}% that bend most: {ev(mix)}", flush=True)
+
+
+def _stop_study(truth, ev) -> None:
+    steps = [r.positions for r in denoise_steps(truth.cloud.points, Params())]
+    th = thickness(truth.cloud.clean, truth.cloud.normals) / truth.cloud.sigma
+    print(f"{truth.case.label} iterations {len(steps)} | default: {ev(steps[-1])}")
+    for it in (1, 2, 3):
+        print(f"    all after iteration {it}: {ev(steps[it - 1])}")
+        for t in THIN_SIGMAS:
+            thin = th < t
+            mix = np.where(thin[:, None], steps[it - 1], steps[-1])
+            print(f"    after {it} where thinner than {t} sigma ({thin.mean():.2f} of "
+                  f"points): {ev(mix)}", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("study", choices=sorted(CASES))
+    ap.add_argument("--cases", default="", help="comma-separated labels (default: the "
+                    "study's rows behind and a few ahead)")
+    args = ap.parse_args(argv)
+    labels = [c.strip() for c in args.cases.split(",") if c.strip()] or list(CASES[args.study])
+    for key, _label, base in table_cases(labels):
+        truth = prepare(case_from(key))
+
+        def ev(pos, truth=truth, base=base):
+            return fmt(margins(score(truth, Output(pos, None, np.arange(len(pos))), 0.0),
+                               base))
+
+        (_k_study if args.study == "k" else _stop_study)(truth, ev)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
