@@ -79,6 +79,9 @@ MRPCA_PRESETS = {
     "mrpca_faithful": Params.faithful,
 }
 FIGURES = ("rmse", "chamfer", "edge_rmse", "normal_deg", "seconds")
+#: the figures mrpca is held against the baselines on (the scorecard's rows); the first
+#: three are the verdict's and evaluate_candidate's
+SCORED = ("rmse", "chamfer", "edge_rmse", "punet_cd", "punet_p2m")
 SWEEP_DATASETS = (*D.SYNTHETIC, "fandisk")
 
 
@@ -409,14 +412,17 @@ def evaluate_candidate(params_dict: dict, cases: Sequence[D.Case | dict | str] |
         base = [r for b in _available(baselines or BASELINES, log)
                 if (r := ctx.best(case, b)) is not None and "error" not in r]
         cand = run_mrpca(truth, params, "mrpca_candidate")
-        cand["beats"], cand["margin"] = _compare(cand, base)
+        cand["beats"], cand["margin"] = compare(cand, base)
         rows += [cand, run_input(truth), *base]
     return rows
 
 
-def _compare(row: dict, others: Sequence[dict]) -> tuple[dict, dict]:
+def compare(row: dict, others: Sequence[dict],
+            figures: Sequence[str] = SCORED[:3]) -> tuple[dict, dict]:
+    """Per figure of ``figures`` that ``row`` and some of ``others`` have: whether the row's
+    is below all of theirs, and its ratio to their least (< 1: ahead of all)."""
     beats, margin = {}, {}
-    for fig in ("rmse", "chamfer", "edge_rmse"):
+    for fig in figures:
         vals = [o[fig] for o in others if o.get(fig) is not None]
         if row.get(fig) is None or not vals:
             continue
@@ -511,7 +517,7 @@ def _verdict(rows: Sequence[dict], method: str) -> str:
         base = [r for r in rs if r["method"] in BASELINES and "error" not in r]
         if mine is None or not base:
             continue
-        beats, margin = _compare(mine, base)
+        beats, margin = compare(mine, base)
         lost = [f"{f} ({margin[f]:.2f}x the best baseline)" for f, ok in beats.items()
                 if not ok]
         if lost:
@@ -531,7 +537,7 @@ def scorecard(rows: Sequence[dict], method: str = "mrpca") -> str:
     head = ["figure", "ahead of all", "vs best: geo-mean", "vs best: worst",
             *(f"ahead of {b}" for b in names)]
     lines = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 1)]
-    for fig in ("rmse", "chamfer", "edge_rmse", "punet_cd", "punet_p2m"):
+    for fig in SCORED:
         n = wins = 0
         logs: list[float] = []
         each = dict.fromkeys(names, 0)

@@ -36,7 +36,8 @@ if __package__ in (None, ""):
 
 from mrpca.core import Params, denoise  # noqa: E402
 
-from benchmarks.accuracy import case_from  # noqa: E402
+from benchmarks.accuracy import OUT_DIR, SCORED, case_from, compare  # noqa: E402
+from benchmarks.baselines import BASELINES  # noqa: E402
 from benchmarks.scoring import Output, prepare, score  # noqa: E402
 
 #: output neighbours averaged, and how many times
@@ -46,10 +47,7 @@ GATE_DEG = 20.0
 #: a residual over this many measured sigmas is an outlier's (gross outliers the run's
 #: score leaves unflagged: 721 of the 1000 of the sphere's row at 5%)
 CLIP = 3.0
-FIGS = ("rmse", "chamfer", "edge_rmse", "punet_cd", "punet_p2m")
-BASELINES = ("pca_projection", "cgal_jet", "cgal_bilateral", "cgal_wlop", "o3d_mls",
-             "o3d_laplacian", "o3d_taubin")
-TABLE = Path(__file__).resolve().parents[1] / "docs" / "benchmarks" / "accuracy.json"
+TABLE = OUT_DIR / "accuracy.json"
 
 
 def recentre(noisy: np.ndarray, out: np.ndarray, normals: np.ndarray,
@@ -71,13 +69,8 @@ def recentre(noisy: np.ndarray, out: np.ndarray, normals: np.ndarray,
 
 
 def margins(row: dict, base: list[dict]) -> dict:
-    """Each figure of ``row`` over the best of the ``base`` rows' (< 1: ahead of all)."""
-    got = {}
-    for f in FIGS:
-        vals = [b[f] for b in base if b.get(f) is not None]
-        if row.get(f) is not None and vals:
-            got[f] = row[f] / min(vals)
-    return got
+    """Each scored figure of ``row`` over the best of the ``base`` rows' (< 1: ahead)."""
+    return compare(row, base, SCORED)[1]
 
 
 def table_cases(labels: list[str]):
@@ -92,7 +85,8 @@ def table_cases(labels: list[str]):
             continue
         if not labels and m["mrpca"]["resolved"].get("surface") != "curved":
             continue
-        yield key, label, [m[b] for b in BASELINES if b in m and "error" not in m[b]]
+        yield key, label, [r for name, r in m.items()
+                           if name in BASELINES and "error" not in r]
 
 
 def fmt(mg: dict) -> str:
@@ -112,8 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     params = Params.from_dict(json.loads(args.mrpca_params))
     scales = [float(x) for x in args.scales.split(",")]
     names = ["default", *(f"x{a:g}" for a in scales)]
-    tally = {n: {"behind": 0, "log": dict.fromkeys(FIGS, 0.0), "n": dict.fromkeys(FIGS, 0)}
-             for n in names}
+    tally = {n: {"behind": 0, "log": dict.fromkeys(SCORED, 0.0),
+                 "n": dict.fromkeys(SCORED, 0)} for n in names}
     for key, label, base in table_cases(want):
         truth = prepare(case_from(key))
         res = denoise(truth.cloud.points, params)
@@ -133,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
             line += f" | {name}: {fmt(mg)}"
         print(line, flush=True)
     for name, t in tally.items():
-        geo = {f: round(math.exp(t["log"][f] / t["n"][f]), 3) for f in FIGS if t["n"][f]}
+        geo = {f: round(math.exp(t["log"][f] / t["n"][f]), 3) for f in SCORED if t["n"][f]}
         print(f"{name}: rows behind on some figure {t['behind']}; geometric means over the "
               f"best baseline {geo}")
     return 0
