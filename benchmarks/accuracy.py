@@ -21,9 +21,10 @@ MRPCA runs at its single setting; every baseline at its best setting by RMSE:
   area).
 
 Baseline results are cached in ``docs/benchmarks/baseline_cache.json``, keyed by case,
-input fingerprint, scoring code version, method, setting and the method's code/library
-version, so a re-run with a new MRPCA setting costs only the MRPCA runs. For the tuning
-loop, :func:`evaluate_candidate` compares one MRPCA setting with the cached best baselines.
+the case's fingerprint (its input and its ground truth, :attr:`scoring.Truth.fingerprint`),
+scoring code version, method, setting and the method's code/library version, so a re-run
+with a new MRPCA setting costs only the MRPCA runs. For the tuning loop,
+:func:`evaluate_candidate` compares one MRPCA setting with the cached best baselines.
 """
 
 from __future__ import annotations
@@ -522,6 +523,13 @@ def _verdict(rows: Sequence[dict], method: str) -> str:
                 if not ok]
         if lost:
             lines.append(f"- {label}: behind on " + ", ".join(lost))
+        # a figure no baseline row has is left out of the comparison: say so, so that a
+        # missing figure (a stale cached row) cannot pass for a row ahead
+        unscored = [f for f in SCORED if mine.get(f) is not None
+                    and all(b.get(f) is None for b in base)]
+        if unscored:
+            lines.append(f"- {label}: not compared on {', '.join(unscored)} (no baseline "
+                         "row has the figure)")
     return "\n".join(lines) if lines else f"- {method} is ahead of every baseline in every row"
 
 

@@ -92,12 +92,31 @@ class Truth:
 
     @cached_property
     def fingerprint(self) -> str:
-        """Hash of the noisy input rounded to float32: cached results are valid only for
-        the same cloud, and a cloud made on another CPU (numpy's SIMD paths differ in the
-        last bit between AVX2 and AVX-512 machines; baseline figures on the two agreed to
-        1e-15) is the same cloud."""
-        pts = np.ascontiguousarray(self.cloud.points, dtype=np.float32)
-        return hashlib.sha1(pts.tobytes()).hexdigest()[:12]
+        """Hash of everything a figure depends on besides the output: the noisy input, the
+        clean positions, the outlier mask, the sharp creases (the edge band), sigma and
+        the true surface (which the reference samples come from). Cached results are valid
+        only for the same case; the creases are in it because a crease fix once left the
+        cube's cached baseline rows without an edge figure while its key stayed the same.
+
+        Arrays are rounded to float32: a cloud made on another CPU (numpy's SIMD paths
+        differ in the last bit between AVX2 and AVX-512 machines; baseline figures on the
+        two agreed to 1e-15) is the same cloud.
+        """
+        c = self.cloud
+        surf = c.surface
+        parts = [c.points, c.clean, c.creases, np.array([c.sigma])]
+        if isinstance(surf, metrics.TriangleSurface):
+            parts += [surf.vertices, surf.faces.astype(np.int64)]
+        else:
+            parts += [np.asarray(surf.centre), np.array([surf.radius])]
+        h = hashlib.sha1()
+        for a in parts:
+            a = np.asarray(a)
+            h.update(str(a.shape).encode())
+            h.update(np.ascontiguousarray(
+                a if a.dtype.kind in "iu" else a.astype(np.float32)).tobytes())
+        h.update(np.packbits(c.is_outlier).tobytes())
+        return h.hexdigest()[:12]
 
 
 def prepare(case: Case) -> Truth:

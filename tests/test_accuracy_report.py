@@ -49,6 +49,13 @@ def test_scorecard_counts_rows_ahead_and_ratios_to_the_best_baseline():
     assert _cells(table, "edge_rmse")[1:3] == ["0/1", "2.000"]
 
 
+def test_the_verdict_names_a_figure_that_no_baseline_row_has():
+    rows = [_row("c", "mrpca", 1.0, 2.0), _row("c", "cgal_jet", 2.0)]
+    verdict = A._verdict(rows, "mrpca")
+    assert "- c: not compared on edge_rmse (no baseline row has the figure)" in verdict
+    assert "not compared" not in A._verdict(ROWS, "mrpca")
+
+
 def test_render_rewrites_the_markdown_and_keeps_the_json(tmp_path, monkeypatch):
     monkeypatch.setattr(A, "OUT_DIR", tmp_path)
     meta = dict(command="python -m benchmarks.accuracy --quick", generated="2000-01-01")
@@ -86,3 +93,27 @@ def test_a_default_row_says_what_each_automatic_parameter_became(dataset, surfac
     # an explicit value is no choice of the cloud's
     explicit = A.run_mrpca(truth, Params(k=20, iterations=2))["resolved"]
     assert "k" not in explicit and "iterations" not in explicit
+
+
+def test_a_cached_baseline_row_is_not_reused_once_the_case_s_ground_truth_changes(tmp_path):
+    """The cache key holds the ground truth, not only the input: the cube's creases were
+    once found late, and its cached rows (without an edge figure) kept being served."""
+    import dataclasses
+
+    from mrpca.core import synthetic
+
+    from benchmarks.datasets import Case
+    from benchmarks.scoring import Truth
+
+    case = Case("cube", n=1500)
+    cloud = synthetic.cube(1500, noise=0.01, seed=3)
+    same = synthetic.cube(1500, noise=0.01, seed=3)
+    no_creases = dataclasses.replace(cloud, creases=cloud.creases[:0])
+    other_surface = dataclasses.replace(cloud, surface=synthetic.octahedron(10).surface)
+    baseline = A.BASELINES["pca_projection"]
+    cache = A.BaselineCache(tmp_path / "cache.json")
+    cache.put(Truth(case, cloud), baseline, {"k": 20}, {"rmse": 1.0, "edge_rmse": 2.0})
+    assert cache.get(Truth(case, same), baseline, {"k": 20}) == {"rmse": 1.0, "edge_rmse": 2.0}
+    for changed in (no_creases, other_surface):
+        assert Truth(case, changed).fingerprint != Truth(case, cloud).fingerprint
+        assert cache.get(Truth(case, changed), baseline, {"k": 20}) is None
