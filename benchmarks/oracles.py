@@ -36,8 +36,8 @@ from mrpca.core import Params, denoise, denoise_steps  # noqa: E402
 from mrpca.core.curvature import mean_curvature  # noqa: E402
 
 from benchmarks.accuracy import case_from  # noqa: E402
-from benchmarks.recentre import fmt, margins, table_cases  # noqa: E402
 from benchmarks.scoring import Output, prepare, score  # noqa: E402
+from benchmarks.table import fmt, margins, table_cases  # noqa: E402
 
 CASES = {
     "k": ("punet_camel iso 1.0%", "spot nrm 1.0%", "punet_camel nrm 1.0%",

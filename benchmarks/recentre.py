@@ -36,9 +36,9 @@ if __package__ in (None, ""):
 
 from mrpca.core import Params, denoise  # noqa: E402
 
-from benchmarks.accuracy import OUT_DIR, SCORED, case_from, compare  # noqa: E402
-from benchmarks.baselines import BASELINES  # noqa: E402
+from benchmarks.accuracy import SCORED, case_from  # noqa: E402
 from benchmarks.scoring import Output, prepare, score  # noqa: E402
+from benchmarks.table import fmt, margins, table_cases  # noqa: E402
 
 #: output neighbours averaged, and how many times
 K2, PASSES = 200, 6
@@ -47,7 +47,6 @@ GATE_DEG = 20.0
 #: a residual over this many measured sigmas is an outlier's (gross outliers the run's
 #: score leaves unflagged: 721 of the 1000 of the sphere's row at 5%)
 CLIP = 3.0
-TABLE = OUT_DIR / "accuracy.json"
 
 
 def recentre(noisy: np.ndarray, out: np.ndarray, normals: np.ndarray,
@@ -66,32 +65,6 @@ def recentre(noisy: np.ndarray, out: np.ndarray, normals: np.ndarray,
     for _ in range(passes):
         vec = np.einsum("nk,nkj->nj", w.astype(float), vec[idx]) / wsum
     return out + (vec * normals).sum(1)[:, None] * normals
-
-
-def margins(row: dict, base: list[dict]) -> dict:
-    """Each scored figure of ``row`` over the best of the ``base`` rows' (< 1: ahead)."""
-    return compare(row, base, SCORED)[1]
-
-
-def table_cases(labels: list[str]):
-    """(case key, label, the best baselines' rows) of the accuracy table's rows named by
-    ``labels``, or of every row the default reads as curved where there are none."""
-    by: dict[str, dict] = {}
-    for r in json.loads(TABLE.read_text())["rows"]:
-        by.setdefault(r["case"], {})[r["method"]] = r
-    for key, m in by.items():
-        label = m["mrpca"]["label"]
-        if labels and label not in labels:
-            continue
-        if not labels and m["mrpca"]["resolved"].get("surface") != "curved":
-            continue
-        yield key, label, [r for name, r in m.items()
-                           if name in BASELINES and "error" not in r]
-
-
-def fmt(mg: dict) -> str:
-    """Margins as the studies print them, a star where behind."""
-    return " ".join(f"{f} {v:.3f}{'*' if v > 1 else ''}" for f, v in mg.items())
 
 
 def main(argv: list[str] | None = None) -> int:

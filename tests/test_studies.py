@@ -2,14 +2,20 @@
 along the normals the default's output sits inside a sphere, and re-centring it in the
 input's noise band takes that bias out, gross outliers left out. benchmarks/oracles.py:
 the bend it ranks points by is |H| r_K of the noise-free surface, and the thickness is
-the distance to the other side of a part."""
+the distance to the other side of a part. benchmarks/seeds.py: which rows and baselines it
+re-runs on other draws, and why seed 1 is not one."""
 
 import numpy as np
 import pytest
 from mrpca.core import Params, denoise, synthetic
 
+from benchmarks import seeds
+from benchmarks.accuracy import case_from
+from benchmarks.datasets import mesh_available
 from benchmarks.oracles import bend, thickness
 from benchmarks.recentre import recentre
+from benchmarks.scoring import prepare
+from benchmarks.table import baseline_rows, margins, table_rows
 
 
 def _radial(cloud, pos):
@@ -61,3 +67,64 @@ def test_the_oracle_reads_a_slab_s_thickness_and_no_other_side_on_a_plane():
     t = thickness(np.r_[top, bottom], n)
     assert np.median(t) == pytest.approx(0.05, rel=0.1)       # the gap, plus in-plane reach
     assert np.isinf(thickness(bottom, n[2000:])).all()
+
+
+def test_the_seed_study_re_runs_every_row_behind_and_those_within_near_of_it():
+    by = table_rows()
+    behind = {m["mrpca"]["label"] for m in by.values()
+              if max(margins(m["mrpca"], baseline_rows(m)).values()) > 1}
+    picked = {label: max(margins(m0, base).values())
+              for _key, label, m0, base in seeds.close_rows()}
+    assert behind and behind <= set(picked)
+    assert all(v > 1 - seeds.NEAR for v in picked.values())
+    assert len(picked) < len(by)                   # the far-ahead rows are not re-run
+
+
+def test_the_seed_study_keeps_each_figure_s_best_baseline_and_drops_the_far_ones():
+    row = lambda name, **f: dict(method=name, **f)  # noqa: E731
+    base = [row("a", rmse=1.0, chamfer=2.0), row("b", rmse=1.2, chamfer=1.0),
+            row("c", rmse=1.3, chamfer=2.4), row("d", rmse=2.0, chamfer=3.0)]
+    kept = [r["method"] for r in seeds.rivals(base, rival=1.25)]
+    assert kept == ["a", "b"]                      # c is 1.3x and 2.4x, d further
+    assert [r["method"] for r in seeds.rivals(base, rival=1.35)] == ["a", "b", "c"]
+
+
+def test_the_seed_study_refuses_the_table_s_draw_and_the_reference_seed(capsys):
+    for bad in ("0", "1", "2,1"):
+        with pytest.raises(SystemExit) as exc:
+            seeds.main(["--seeds", bad])
+        assert exc.value.code == 2
+    assert "reference" in capsys.readouterr().err
+
+
+def test_seed_1_s_clean_sample_is_the_chamfer_reference():
+    """Why the study refuses seed 1: a mesh case drawn with it samples its clean points
+    with the reference's own draws, so every output's Chamfer reads low."""
+    why = mesh_available("fandisk")
+    if why:
+        pytest.skip(why)
+    key = "dbb/fandisk/n20000/normal/s0.01/o0/seed"
+    one, two = prepare(case_from(key + "1")), prepare(case_from(key + "2"))
+    assert np.array_equal(one.cloud.clean, one.reference)
+    ref = set(map(tuple, two.reference))
+    assert not any(tuple(p) in ref for p in two.cloud.clean)
+
+
+@pytest.mark.parametrize(("mine", "run"), [(0.9, ["a", "b", "far"]), (1.1, ["a", "b"])])
+def test_a_draw_ahead_of_the_rivals_is_checked_against_every_baseline(monkeypatch, mine, run):
+    """Only the rivals run first; where the default is ahead of them all, the far
+    baselines run too, so that a draw read as ahead is ahead of every baseline."""
+    figs = {"a": 1.0, "b": 1.1, "far": 3.0}
+    ran = []
+
+    def fake_rows(truth, baseline, settings, cache):
+        ran.append(settings[0]["name"])
+        return [dict(method=settings[0]["name"], rmse=figs[settings[0]["name"]])]
+
+    monkeypatch.setattr(seeds, "prepare", lambda case: case)
+    monkeypatch.setattr(seeds, "BASELINES", dict.fromkeys(figs))
+    monkeypatch.setattr(seeds, "_baseline_rows", fake_rows)
+    monkeypatch.setattr(seeds, "run_mrpca", lambda truth, params: dict(rmse=mine))
+    base = [dict(method=n, setting={"name": n}, rmse=v) for n, v in figs.items()]
+    _, rows = seeds.rerun("dbb/cube/n20000/normal/s0.01/o0/seed0", 2, base, None, None)
+    assert ran == run and [r["method"] for r in rows] == run
