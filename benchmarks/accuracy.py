@@ -523,13 +523,16 @@ def _verdict(rows: Sequence[dict], method: str) -> str:
                 if not ok]
         if lost:
             lines.append(f"- {label}: behind on " + ", ".join(lost))
-        # a figure no baseline row has is left out of the comparison: say so, so that a
+        # a figure a baseline row lacks is left out of the comparison: say so, so that a
         # missing figure (a stale cached row) cannot pass for a row ahead
-        unscored = [f for f in SCORED if mine.get(f) is not None
-                    and all(b.get(f) is None for b in base)]
-        if unscored:
-            lines.append(f"- {label}: not compared on {', '.join(unscored)} (no baseline "
-                         "row has the figure)")
+        for f in SCORED:
+            lack = [b["method"] for b in base if b.get(f) is None]
+            if mine.get(f) is None or not lack:
+                continue
+            lines.append(f"- {label}: not compared on {f} (no baseline row has the figure)"
+                         if len(lack) == len(base) else
+                         f"- {label}: not compared with {', '.join(lack)} on {f} (their "
+                         "rows lack the figure)")
     return "\n".join(lines) if lines else f"- {method} is ahead of every baseline in every row"
 
 

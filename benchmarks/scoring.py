@@ -94,7 +94,8 @@ class Truth:
     def fingerprint(self) -> str:
         """Hash of everything a figure depends on besides the output: the noisy input, the
         clean positions, the outlier mask, the sharp creases (the edge band), sigma and
-        the true surface (which the reference samples come from). Cached results are valid
+        the true surface (which the reference samples come from; the true normals of the
+        normal error follow from it and the clean positions). Cached results are valid
         only for the same case; the creases are in it because a crease fix once left the
         cube's cached baseline rows without an edge figure while its key stayed the same.
 

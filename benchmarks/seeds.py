@@ -20,11 +20,11 @@ that reference itself and every Chamfer there reads low (rocker-arm 1%: CGAL bil
 9.88 at seed 0, 7.20 at seed 1; the default 8.75 and 7.56).
 
 Printed per row: each seed's figures over the best of the baselines run (< 1 ahead, a star
-where behind; where a draw is behind, a figure's ratio may be over the rivals alone); then,
-per figure, the ratio's geometric mean and range over the draws (seed 0 the table's) and
-on how many the default is behind. At the end: the rows behind on some figure in every
-draw, in some draws, in none. docs/benchmarks/README.md quotes it (the item "One draw per
-row").
+where behind; where a draw is behind, its figures' ratios, and so the counts below, may be
+over the rivals alone); then, per figure, the ratio's geometric mean and range over the
+draws (seed 0 the table's) and on how many the default is behind. At the end: the rows
+behind on some figure in all of the draws, in some, in none. docs/benchmarks/README.md
+quotes it (the item "One draw per row").
 """
 
 from __future__ import annotations
@@ -93,6 +93,10 @@ def rerun(key: str, seed: int, base: list[dict], params: Params,
     def run(rows: list[dict]) -> list[dict]:
         got = [_baseline_rows(truth, BASELINES[b["method"]], [b["setting"]], cache)[0]
                for b in rows]
+        for g in got:
+            if "error" in g:
+                print(f"  seed {seed}: {g['method']} failed, left out: {g['error']}",
+                      flush=True)
         return [g for g in got if "error" not in g]
 
     rows = run(near)
@@ -115,8 +119,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--seeds: 0 is the table's own draw and {REFERENCE_SEED} the Chamfer "
                  "reference's seed (its clean sample is the reference); pick others")
     params = Params.from_dict(json.loads(args.mrpca_params))
+    known = {m["mrpca"]["label"] for m in table_rows().values()}
+    if set(want) - known:
+        ap.error(f"--cases: no row of the table is labelled {', '.join(sorted(set(want) - known))}")
     cache = BaselineCache(CACHE)
-    tally = {"every": [], "some": [], "none": []}
+    tally = {"all": [], "some": [], "none": []}
     for key, label, m0, base0 in close_rows(want):
         by_seed = {0: margins(m0, base0)}
         print(f"{label}: seed 0 (table) {fmt(by_seed[0])}", flush=True)
@@ -134,13 +141,13 @@ def main(argv: list[str] | None = None) -> int:
                            f"behind {n_behind}/{len(vals)}")
         for mg in by_seed.values():
             behind_any.append(any(v > 1 for v in mg.values()))
-        kind = "every" if all(behind_any) else "some" if any(behind_any) else "none"
+        kind = "all" if all(behind_any) else "some" if any(behind_any) else "none"
         tally[kind].append(label)
         print(f"  over {len(by_seed)} draws: " + "; ".join(summary) +
               f" | behind on some figure in {sum(behind_any)}/{len(behind_any)}", flush=True)
     cache.save()
     for kind, labels in tally.items():
-        print(f"behind on some figure in {kind} draw(s): {len(labels)}"
+        print(f"behind on some figure in {kind} of the draws: {len(labels)}"
               + (f": {', '.join(labels)}" if labels else ""))
     return 0
 

@@ -53,6 +53,9 @@ def test_the_verdict_names_a_figure_that_no_baseline_row_has():
     rows = [_row("c", "mrpca", 1.0, 2.0), _row("c", "cgal_jet", 2.0)]
     verdict = A._verdict(rows, "mrpca")
     assert "- c: not compared on edge_rmse (no baseline row has the figure)" in verdict
+    rows.append(_row("c", "o3d_taubin", 3.0, 2.5))
+    assert ("- c: not compared with cgal_jet on edge_rmse (their rows lack the figure)"
+            in A._verdict(rows, "mrpca"))
     assert "not compared" not in A._verdict(ROWS, "mrpca")
 
 
@@ -110,10 +113,18 @@ def test_a_cached_baseline_row_is_not_reused_once_the_case_s_ground_truth_change
     same = synthetic.cube(1500, noise=0.01, seed=3)
     no_creases = dataclasses.replace(cloud, creases=cloud.creases[:0])
     other_surface = dataclasses.replace(cloud, surface=synthetic.octahedron(10).surface)
+    moved = dataclasses.replace(cloud, clean=cloud.clean + 1e-3)
+    flagged = dataclasses.replace(cloud, is_outlier=~cloud.is_outlier)
+    noisier = dataclasses.replace(cloud, sigma=2 * cloud.sigma)
     baseline = A.BASELINES["pca_projection"]
     cache = A.BaselineCache(tmp_path / "cache.json")
     cache.put(Truth(case, cloud), baseline, {"k": 20}, {"rmse": 1.0, "edge_rmse": 2.0})
     assert cache.get(Truth(case, same), baseline, {"k": 20}) == {"rmse": 1.0, "edge_rmse": 2.0}
-    for changed in (no_creases, other_surface):
+    for changed in (no_creases, other_surface, moved, flagged, noisier):
         assert Truth(case, changed).fingerprint != Truth(case, cloud).fingerprint
         assert cache.get(Truth(case, changed), baseline, {"k": 20}) is None
+    ball = synthetic.sphere(800, noise=0.01, seed=1)
+    bigger = dataclasses.replace(ball, surface=synthetic.Sphere(ball.surface.centre, 1.5))
+    assert Truth(case, ball).fingerprint == Truth(case, synthetic.sphere(800, noise=0.01,
+                                                                         seed=1)).fingerprint
+    assert Truth(case, bigger).fingerprint != Truth(case, ball).fingerprint

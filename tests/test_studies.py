@@ -77,6 +77,7 @@ def test_the_seed_study_re_runs_every_row_behind_and_those_within_near_of_it():
               for _key, label, m0, base in seeds.close_rows()}
     assert behind and behind <= set(picked)
     assert all(v > 1 - seeds.NEAR for v in picked.values())
+    assert "cube nrm 0.5%" in picked and picked["cube nrm 0.5%"] < 1   # near, ahead
     assert len(picked) < len(by)                   # the far-ahead rows are not re-run
 
 
@@ -89,12 +90,14 @@ def test_the_seed_study_keeps_each_figure_s_best_baseline_and_drops_the_far_ones
     assert [r["method"] for r in seeds.rivals(base, rival=1.35)] == ["a", "b", "c"]
 
 
-def test_the_seed_study_refuses_the_table_s_draw_and_the_reference_seed(capsys):
-    for bad in ("0", "1", "2,1"):
+def test_the_seed_study_refuses_the_table_s_draw_the_reference_seed_and_unknown_rows(capsys):
+    for args in (["--seeds", "0"], ["--seeds", "1"], ["--seeds", "2,1"],
+                 ["--cases", "cube nrm 0.7%"]):
         with pytest.raises(SystemExit) as exc:
-            seeds.main(["--seeds", bad])
+            seeds.main(args)
         assert exc.value.code == 2
-    assert "reference" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "reference" in err and "no row of the table is labelled cube nrm 0.7%" in err
 
 
 def test_seed_1_s_clean_sample_is_the_chamfer_reference():
