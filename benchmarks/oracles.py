@@ -36,8 +36,8 @@ from mrpca.core import Params, denoise, denoise_steps  # noqa: E402
 from mrpca.core.curvature import mean_curvature  # noqa: E402
 
 from benchmarks.accuracy import case_from  # noqa: E402
-from benchmarks.scoring import Output, prepare, score  # noqa: E402
-from benchmarks.table import fmt, margins, table_cases  # noqa: E402
+from benchmarks.scoring import prepare  # noqa: E402
+from benchmarks.table import fmt, output_margins, table_cases  # noqa: E402
 
 CASES = {
     "k": ("punet_camel iso 1.0%", "spot nrm 1.0%", "punet_camel nrm 1.0%",
@@ -105,8 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         truth = prepare(case_from(key))
 
         def ev(pos, truth=truth, base=base):
-            return fmt(margins(score(truth, Output(pos, None, np.arange(len(pos))), 0.0),
-                               base))
+            return fmt(output_margins(truth, pos, base))
 
         (_k_study if args.study == "k" else _stop_study)(truth, ev)
     return 0

@@ -37,8 +37,8 @@ if __package__ in (None, ""):
 from mrpca.core import Params, denoise  # noqa: E402
 
 from benchmarks.accuracy import SCORED, case_from  # noqa: E402
-from benchmarks.scoring import Output, prepare, score  # noqa: E402
-from benchmarks.table import fmt, margins, table_cases  # noqa: E402
+from benchmarks.scoring import prepare  # noqa: E402
+from benchmarks.table import fmt, output_margins, table_cases  # noqa: E402
 
 #: output neighbours averaged, and how many times
 K2, PASSES = 200, 6
@@ -90,8 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         outputs = [res.positions, *(res.positions + a * (moved - res.positions)
                                     for a in scales)]
         for name, pos in zip(names, outputs, strict=True):
-            mg = margins(score(truth, Output(pos, res.normals, np.arange(len(pos))), 0.0),
-                         base)
+            mg = output_margins(truth, pos, base, res.normals)
             t = tally[name]
             t["behind"] += any(v > 1 for v in mg.values())
             for f, v in mg.items():

@@ -57,10 +57,12 @@ REFERENCE_SEED = 1
 CACHE = REPO / ".work" / "seeds_cache.json"
 
 
-def close_rows(labels: list[str] | None = None, near: float = NEAR):
+def close_rows(labels: list[str] | None = None, near: float = NEAR,
+               table: dict[str, dict[str, dict]] | None = None):
     """(key, label, the default's seed-0 row, the baselines' seed-0 rows) of the rows named
-    by ``labels``, or of those whose largest margin is above ``1 - near``."""
-    for key, m in table_rows().items():
+    by ``labels``, or of those whose largest margin is above ``1 - near``; ``table``:
+    :func:`benchmarks.table.table_rows` if already read."""
+    for key, m in (table or table_rows()).items():
         base = baseline_rows(m)
         mg = margins(m["mrpca"], base)
         label = m["mrpca"]["label"]
@@ -82,13 +84,13 @@ def rivals(base: list[dict], rival: float = RIVAL) -> list[dict]:
 
 
 def rerun(key: str, seed: int, base: list[dict], params: Params,
-          cache: BaselineCache) -> tuple[dict, list[dict]]:
+          cache: BaselineCache, near: list[dict] | None = None) -> tuple[dict, list[dict]]:
     """The default's row and the baselines' rows (at their seed-0 settings) on ``seed``'s
-    cloud of the case ``key``: the rivals of ``base`` first, and the others too where the
-    default is ahead of every rival on every figure."""
+    cloud of the case ``key``: the rivals of ``base`` (``near``, default :func:`rivals`)
+    first, and the others too where the default is ahead of every rival on every figure."""
     truth = prepare(dataclasses.replace(case_from(key), seed=seed))
     mine = run_mrpca(truth, params)
-    near = rivals(base)
+    near = rivals(base) if near is None else near
 
     def run(rows: list[dict]) -> list[dict]:
         got = [_baseline_rows(truth, BASELINES[b["method"]], [b["setting"]], cache)[0]
@@ -119,16 +121,18 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--seeds: 0 is the table's own draw and {REFERENCE_SEED} the Chamfer "
                  "reference's seed (its clean sample is the reference); pick others")
     params = Params.from_dict(json.loads(args.mrpca_params))
-    known = {m["mrpca"]["label"] for m in table_rows().values()}
+    table = table_rows()
+    known = {m["mrpca"]["label"] for m in table.values()}
     if set(want) - known:
         ap.error(f"--cases: no row of the table is labelled {', '.join(sorted(set(want) - known))}")
     cache = BaselineCache(CACHE)
     tally = {"all": [], "some": [], "none": []}
-    for key, label, m0, base0 in close_rows(want):
+    for key, label, m0, base0 in close_rows(want, table=table):
+        near = rivals(base0)
         by_seed = {0: margins(m0, base0)}
         print(f"{label}: seed 0 (table) {fmt(by_seed[0])}", flush=True)
         for seed in seeds:
-            m, rows = rerun(key, seed, base0, params, cache)
+            m, rows = rerun(key, seed, base0, params, cache, near)
             by_seed[seed] = margins(m, rows)
             print(f"  seed {seed}: {fmt(by_seed[seed])}", flush=True)
         summary = []

@@ -10,8 +10,11 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator, Sequence
 
+import numpy as np
+
 from benchmarks.accuracy import OUT_DIR, SCORED, compare
 from benchmarks.baselines import BASELINES
+from benchmarks.scoring import Output, Truth, score
 
 TABLE = OUT_DIR / "accuracy.json"
 
@@ -32,6 +35,14 @@ def baseline_rows(methods: dict[str, dict]) -> list[dict]:
 def margins(row: dict, base: Sequence[dict]) -> dict:
     """Each scored figure of ``row`` over the best of the ``base`` rows' (< 1: ahead)."""
     return compare(row, base, SCORED)[1]
+
+
+def output_margins(truth: Truth, positions: np.ndarray, base: Sequence[dict],
+                   normals: np.ndarray | None = None) -> dict:
+    """:func:`margins` of an output that keeps the input's rows in order, scored on
+    ``truth`` like a table row."""
+    return margins(score(truth, Output(positions, normals, np.arange(len(positions))), 0.0),
+                   base)
 
 
 def table_cases(labels: Sequence[str]) -> Iterator[tuple[str, str, list[dict]]]:
