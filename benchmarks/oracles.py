@@ -1,12 +1,14 @@
-"""Studies with an oracle: what a per-point choice could give if the true surface told it.
+"""Studies with an oracle: what a choice could give if the true surface or noise told it.
 
     python -m benchmarks.oracles k        # K / 2 where the surface bends most
     python -m benchmarks.oracles stop     # an earlier iteration where the part is thin
+    python -m benchmarks.oracles sigma    # the true noise in place of the measured one
     python -m benchmarks.oracles k --cases "spot nrm 1.0%,stanford-bunny nrm 1.0%"
 
 The notes (docs/benchmarks/README.md) had named a per-point K chosen from the local
 curvature against the noise, and a per-point stop at thin parts, as the leads for the
-organic and thin rows. Each study bounds one of them with the noise-free surface:
+organic and thin rows, and the noise estimate reads high on those clouds. Each study
+bounds one of these with the ground truth (the noise-free surface, the true sigma):
 
 * ``k``: the default is run once with its K and once with K / 2, and each point takes
   the second run's position where |H| r_K (the mean curvature of the noise-free surface
@@ -15,7 +17,12 @@ organic and thin rows. Each study bounds one of them with the noise-free surface
 * ``stop``: the default's positions after iteration 1, 2 or 3 (before the spreading
   step, which runs after the last) where the point's part is thinner than 2, 3 or 4
   sigma (the distance from its clean position to the nearest clean point whose normal
-  is over 134 deg from its own), the default's output elsewhere.
+  is over 134 deg from its own), the default's output elsewhere;
+* ``sigma``: the default, then the default with ``boundary_blur`` (the in-plane noise,
+  whose 'auto' is the measured sigma) set to the case's true sigma, then to 0 (told the
+  noise lies along the normals, which also turns the curvature correction fully on):
+  on curved clouds with thin parts or tight bends the estimate reads 1.1-1.4x the true
+  noise; this bounds what a better estimate of it would give.
 
 Printed: each figure over the best baseline (< 1 ahead), a star where behind.
 """
@@ -43,6 +50,10 @@ CASES = {
     "k": ("punet_camel iso 1.0%", "spot nrm 1.0%", "punet_camel nrm 1.0%",
           "punet_camel 10K iso 2.0%r", "stanford-bunny nrm 1.0%", "fandisk nrm 1.0%"),
     "stop": ("punet_chair nrm 1.0%", "punet_chair 10K iso 2.0%r", "punet_camel nrm 2.0%"),
+    "sigma": ("rocker-arm nrm 1.0%", "rocker-arm nrm 2.0%", "rocker-arm iso 1.0%",
+              "punet_chair nrm 1.0%", "punet_chair iso 1.0%", "punet_chair 10K iso 2.0%r",
+              "fertility nrm 1.0%", "fertility iso 1.0%", "fandisk iso 2.0%",
+              "spot nrm 1.0%", "punet_camel iso 1.0%"),
 }
 PERCENTILES = (50, 70, 85, 95)
 THIN_SIGMAS = (2, 3, 4)
@@ -94,6 +105,21 @@ def _stop_study(truth, ev) -> None:
                   f"points): {ev(mix)}", flush=True)
 
 
+def _sigma_study(truth, ev) -> None:
+    pts, sigma = truth.cloud.points, truth.cloud.sigma
+    default = denoise(pts, Params())
+    measured = default.frame.noise.measured_sigma / sigma
+    print(f"{truth.case.label} measured sigma {measured:.2f} x true | default: "
+          f"{ev(default.positions)}")
+    print(f"    boundary_blur = true sigma: "
+          f"{ev(denoise(pts, Params(boundary_blur=sigma)).positions)}")
+    print(f"    boundary_blur = 0: {ev(denoise(pts, Params(boundary_blur=0.0)).positions)}",
+          flush=True)
+
+
+STUDIES = {"k": _k_study, "stop": _stop_study, "sigma": _sigma_study}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("study", choices=sorted(CASES))
@@ -107,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         def ev(pos, truth=truth, base=base):
             return fmt(output_margins(truth, pos, base))
 
-        (_k_study if args.study == "k" else _stop_study)(truth, ev)
+        STUDIES[args.study](truth, ev)
     return 0
 
 
