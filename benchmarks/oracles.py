@@ -21,8 +21,8 @@ bounds one of these with the ground truth (the noise-free surface, the true sigm
 * ``sigma``: the default, then the default with ``boundary_blur`` (the in-plane noise,
   whose 'auto' is the measured sigma) set to the case's true sigma, then to 0 (told the
   noise lies along the normals, which also turns the curvature correction fully on):
-  on curved clouds with thin parts or tight bends the estimate reads 1.1-1.4x the true
-  noise; this bounds what a better estimate of it would give.
+  on curved clouds with thin parts or tight bends the estimate reads up to 1.4x the
+  true noise; this bounds what a better estimate of it would give.
 
 Printed: each figure over the best baseline (< 1 ahead), a star where behind.
 """
