@@ -7,7 +7,7 @@
 
 The notes (docs/benchmarks/README.md) had named a per-point K chosen from the local
 curvature against the noise, and a per-point stop at thin parts, as the leads for the
-organic and thin rows, and the noise estimate reads high on those clouds. Each study
+organic and thin rows, and the noise estimate reads high on most of those clouds. Each study
 bounds one of these with the ground truth (the noise-free surface, the true sigma):
 
 * ``k``: the default is run once with its K and once with K / 2, and each point takes
@@ -18,11 +18,14 @@ bounds one of these with the ground truth (the noise-free surface, the true sigm
   step, which runs after the last) where the point's part is thinner than 2, 3 or 4
   sigma (the distance from its clean position to the nearest clean point whose normal
   is over 134 deg from its own), the default's output elsewhere;
-* ``sigma``: the default, then the default with ``boundary_blur`` (the in-plane noise,
-  whose 'auto' is the measured sigma) set to the case's true sigma, then to 0 (told the
-  noise lies along the normals, which also turns the curvature correction fully on):
-  on curved clouds with thin parts or tight bends the estimate reads up to 1.4x the
-  true noise; this bounds what a better estimate of it would give.
+* ``sigma``: the default, then the default as a perfect noise estimate would resolve
+  it, ``boundary_blur`` (the in-plane noise, whose 'auto' is the measured sigma) the
+  case's true sigma and ``curvature_sigma`` 0 (its 'auto' is the measured noise beyond
+  the blur, which the true blur alone would leave on where the estimate reads high),
+  then ``boundary_blur`` 0 (told the noise lies along the normals, which turns the
+  curvature correction fully on): on curved clouds with thin parts or tight bends the
+  estimate reads up to 1.4x the true noise; this bounds what a truer estimate would
+  give.
 
 Printed: each figure over the best baseline (< 1 ahead), a star where behind.
 """
@@ -111,8 +114,9 @@ def _sigma_study(truth, ev) -> None:
     measured = default.frame.noise.measured_sigma / sigma
     print(f"{truth.case.label} measured sigma {measured:.2f} x true | default: "
           f"{ev(default.positions)}")
-    print(f"    boundary_blur = true sigma: "
-          f"{ev(denoise(pts, Params(boundary_blur=sigma)).positions)}")
+    exact = Params(boundary_blur=sigma, curvature_sigma=0.0)
+    print(f"    boundary_blur = true sigma, curvature_sigma = 0: "
+          f"{ev(denoise(pts, exact).positions)}")
     print(f"    boundary_blur = 0: {ev(denoise(pts, Params(boundary_blur=0.0)).positions)}",
           flush=True)
 
@@ -122,7 +126,7 @@ STUDIES = {"k": _k_study, "stop": _stop_study, "sigma": _sigma_study}
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("study", choices=sorted(CASES))
+    ap.add_argument("study", choices=sorted(STUDIES))
     ap.add_argument("--cases", default="", help="comma-separated labels (default: the "
                     "study's rows behind and a few ahead)")
     args = ap.parse_args(argv)
