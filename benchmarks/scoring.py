@@ -58,6 +58,7 @@ UNIT = 1e-3            # distances reported in units of 1e-3 * d_bb
 NORMAL_K = 30          # k of the PCA normals for methods without their own
 EDGE_SIGMAS = 2.0      # edge points: clean position within 2 sigma of a crease
 P2M_SAMPLE = 100_000   # dense mesh sample for the PU-Net P2M surface -> cloud term
+REFERENCE_SEED = 1     # seed of the Chamfer reference sample (Truth.reference)
 
 
 
@@ -88,7 +89,8 @@ class Truth:
 
     @cached_property
     def reference(self) -> np.ndarray:
-        return surface_sample(self.cloud, max(len(self.inliers), 20_000), seed=1)
+        return surface_sample(self.cloud, max(len(self.inliers), 20_000),
+                              seed=REFERENCE_SEED)
 
     @cached_property
     def fingerprint(self) -> str:

@@ -43,7 +43,7 @@ from mrpca.core import Params  # noqa: E402
 
 from benchmarks.accuracy import REPO, BaselineCache, _baseline_rows, case_from, run_mrpca  # noqa: E402
 from benchmarks.baselines import BASELINES  # noqa: E402
-from benchmarks.scoring import prepare  # noqa: E402
+from benchmarks.scoring import REFERENCE_SEED, prepare  # noqa: E402
 from benchmarks.table import baseline_rows, fmt, margins, table_rows  # noqa: E402
 
 #: rows within this of behind on some figure (max margin above 1 - NEAR) are re-run
@@ -52,8 +52,6 @@ NEAR = 0.05
 #: run first on every draw (the others only where the default is ahead of all of them)
 RIVAL = 1.25
 SEEDS = (2, 3, 4, 5)
-#: the reference sample's seed (benchmarks.scoring.Truth.reference): not a fair draw
-REFERENCE_SEED = 1
 CACHE = REPO / ".work" / "seeds_cache.json"
 
 
