@@ -80,8 +80,8 @@ MRPCA_PRESETS = {
     "mrpca_faithful": Params.faithful,
 }
 FIGURES = ("rmse", "chamfer", "edge_rmse", "normal_deg", "seconds")
-#: the figures mrpca is held against the baselines on (the scorecard's rows); the first
-#: three are the verdict's and evaluate_candidate's
+#: the figures mrpca is held against the baselines on (the scorecard's rows and the
+#: verdict's); the first three are evaluate_candidate's ``beats``
 SCORED = ("rmse", "chamfer", "edge_rmse", "punet_cd", "punet_p2m")
 SWEEP_DATASETS = (*D.SYNTHETIC, "fandisk")
 
@@ -508,7 +508,14 @@ def grids_table() -> str:
     return "\n".join(lines)
 
 
+def _leader(rows: Sequence[dict], fig: str) -> str:
+    """The method of the row with the least ``fig`` (the first of a tie)."""
+    return min((r for r in rows if r.get(fig) is not None), key=lambda r: r[fig])["method"]
+
+
 def _verdict(rows: Sequence[dict], method: str) -> str:
+    """One line per row where ``method`` is not below every baseline on some scored
+    figure: each such figure over the best baseline's, and which baseline that is."""
     lines = []
     by_case: dict[str, list[dict]] = {}
     for r in rows:
@@ -518,8 +525,8 @@ def _verdict(rows: Sequence[dict], method: str) -> str:
         base = [r for r in rs if r["method"] in BASELINES and "error" not in r]
         if mine is None or not base:
             continue
-        beats, margin = compare(mine, base)
-        lost = [f"{f} ({margin[f]:.2f}x the best baseline)" for f, ok in beats.items()
+        beats, margin = compare(mine, base, SCORED)
+        lost = [f"{f} ({margin[f]:.2f}x {_leader(base, f)})" for f, ok in beats.items()
                 if not ok]
         if lost:
             lines.append(f"- {label}: behind on " + ", ".join(lost))

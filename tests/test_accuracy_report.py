@@ -59,6 +59,17 @@ def test_the_verdict_names_a_figure_that_no_baseline_row_has():
     assert "not compared" not in A._verdict(ROWS, "mrpca")
 
 
+def test_the_verdict_names_the_leading_baseline_and_counts_the_punet_figures():
+    # mrpca ahead on the three distance figures, behind o3d_mls on the PU-Net Chamfer
+    # alone: the row is behind, and the line says on what and against whom
+    rows = [dict(_row("p", "mrpca", 1.0, 1.0), punet_cd=3.3, punet_p2m=1.0),
+            dict(_row("p", "cgal_jet", 2.0, 2.0), punet_cd=3.5, punet_p2m=2.0),
+            dict(_row("p", "o3d_mls", 1.5, 1.5), punet_cd=3.0, punet_p2m=2.5)]
+    assert A._verdict(rows, "mrpca") == "- p: behind on punet_cd (1.10x o3d_mls)"
+    rows[0]["punet_cd"] = 2.9
+    assert A._verdict(rows, "mrpca") == "- mrpca is ahead of every baseline in every row"
+
+
 def test_render_rewrites_the_markdown_and_keeps_the_json(tmp_path, monkeypatch):
     monkeypatch.setattr(A, "OUT_DIR", tmp_path)
     meta = dict(command="python -m benchmarks.accuracy --quick", generated="2000-01-01")
@@ -68,7 +79,7 @@ def test_render_rewrites_the_markdown_and_keeps_the_json(tmp_path, monkeypatch):
     assert saved["meta"] == meta
     md = (tmp_path / "accuracy-quick.md").read_text()
     assert "## Scorecard of mrpca (default)" in md
-    assert "- b: behind on rmse (2.00x the best baseline)" in md
+    assert "- b: behind on rmse (2.00x cgal_jet), chamfer (2.00x cgal_jet)" in md
 
 
 @pytest.mark.parametrize(("dataset", "surface", "similarity"),
