@@ -508,9 +508,17 @@ def grids_table() -> str:
     return "\n".join(lines)
 
 
-def _leader(rows: Sequence[dict], fig: str) -> str:
+def leader(rows: Sequence[dict], fig: str) -> str:
     """The method of the row with the least ``fig`` (the first of a tie)."""
     return min((r for r in rows if r.get(fig) is not None), key=lambda r: r[fig])["method"]
+
+
+def behind(row: dict, others: Sequence[dict],
+           figures: Sequence[str] = SCORED) -> dict[str, tuple[float, str]]:
+    """Each figure of ``figures`` on which ``row`` is not below every one of ``others``:
+    its ratio to the least of theirs, and whose that is."""
+    beats, margin = compare(row, others, figures)
+    return {f: (margin[f], leader(others, f)) for f, ok in beats.items() if not ok}
 
 
 def _verdict(rows: Sequence[dict], method: str) -> str:
@@ -525,9 +533,7 @@ def _verdict(rows: Sequence[dict], method: str) -> str:
         base = [r for r in rs if r["method"] in BASELINES and "error" not in r]
         if mine is None or not base:
             continue
-        beats, margin = compare(mine, base, SCORED)
-        lost = [f"{f} ({margin[f]:.2f}x {_leader(base, f)})" for f, ok in beats.items()
-                if not ok]
+        lost = [f"{f} ({r:.2f}x {who})" for f, (r, who) in behind(mine, base).items()]
         if lost:
             lines.append(f"- {label}: behind on " + ", ".join(lost))
         # a figure a baseline row lacks is left out of the comparison: say so, so that a

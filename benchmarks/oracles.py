@@ -46,7 +46,7 @@ from mrpca.core import Params, denoise, denoise_steps  # noqa: E402
 from mrpca.core.curvature import mean_curvature  # noqa: E402
 
 from benchmarks.accuracy import case_from  # noqa: E402
-from benchmarks.scoring import prepare  # noqa: E402
+from benchmarks.scoring import prepare, thickness  # noqa: E402
 from benchmarks.table import fmt, output_margins, table_cases  # noqa: E402
 
 CASES = {
@@ -60,8 +60,6 @@ CASES = {
 }
 PERCENTILES = (50, 70, 85, 95)
 THIN_SIGMAS = (2, 3, 4)
-#: a clean point whose normal is this far from a point's lies on the other side of its part
-OPPOSITE_COS = -0.7
 
 
 def bend(clean: np.ndarray, normals: np.ndarray, k: int) -> np.ndarray:
@@ -72,15 +70,6 @@ def bend(clean: np.ndarray, normals: np.ndarray, k: int) -> np.ndarray:
     n = np.nan_to_num(normals)
     H = np.abs(np.nan_to_num(mean_curvature(clean[idx], n, np.ones(idx.shape, bool))))
     return H * tree.query(clean, [k], workers=-1)[0][:, 0]
-
-
-def thickness(clean: np.ndarray, normals: np.ndarray, reach: int = 200) -> np.ndarray:
-    """Distance from each clean point to the other side of its part (the nearest of its
-    ``reach`` nearest whose normal faces the other way; inf where none does)."""
-    d, j = cKDTree(clean).query(clean, reach, workers=-1)
-    n = np.nan_to_num(normals)
-    other = np.einsum("ij,ikj->ik", n, n[j]) < OPPOSITE_COS
-    return np.where(other, d, np.inf).min(axis=1)
 
 
 def _k_study(truth, ev) -> None:

@@ -52,13 +52,17 @@ from scipy.spatial import cKDTree
 from benchmarks.baselines import Output, pca_normals
 from benchmarks.datasets import Case, make_cloud, surface_sample
 
-__all__ = ["NORMAL_K", "UNIT", "Truth", "prepare", "score", "SCORING_VERSION"]
+__all__ = ["NORMAL_K", "UNIT", "Truth", "prepare", "score", "thickness",
+           "SCORING_VERSION"]
 
 UNIT = 1e-3            # distances reported in units of 1e-3 * d_bb
 NORMAL_K = 30          # k of the PCA normals for methods without their own
 EDGE_SIGMAS = 2.0      # edge points: clean position within 2 sigma of a crease
 P2M_SAMPLE = 100_000   # dense mesh sample for the PU-Net P2M surface -> cloud term
 REFERENCE_SEED = 1     # seed of the Chamfer reference sample (Truth.reference)
+THIN_SIGMAS = 3.0      # Truth.thin: a part thinner than this many sigma
+#: a clean point whose normal is this far from a point's lies on the other side of its part
+OPPOSITE_COS = -0.7
 
 
 
@@ -86,6 +90,16 @@ class Truth:
         d = synthetic.crease_distance(self.cloud.clean[self.inliers], self.cloud.creases)
         mask = d <= EDGE_SIGMAS * self.cloud.sigma
         return mask if mask.any() else None
+
+    @cached_property
+    def thin(self) -> np.ndarray:
+        """Boolean mask over the inliers: the clean position lies within
+        :data:`THIN_SIGMAS` sigma of a part of the surface facing the other way (a thin
+        part: its two sides fall inside one another's noise). Not a figure of any method;
+        the table's reading of how hard a case is (``python -m benchmarks.table``)."""
+        c, inl = self.cloud, self.inliers
+        return thickness(c.clean[inl], c.normals[inl],
+                         within=THIN_SIGMAS * c.sigma) < THIN_SIGMAS * c.sigma
 
     @cached_property
     def reference(self) -> np.ndarray:
@@ -120,6 +134,34 @@ class Truth:
                 a if a.dtype.kind in "iu" else a.astype(np.float32)).tobytes())
         h.update(np.packbits(c.is_outlier).tobytes())
         return h.hexdigest()[:12]
+
+
+def thickness(clean: np.ndarray, normals: np.ndarray, reach: int = 200,
+              within: float | None = None) -> np.ndarray:
+    """Distance from each clean point to the other side of its part: the nearest clean
+    point whose normal faces the other way (more than ``OPPOSITE_COS`` apart; the
+    normals must be oriented, as a closed mesh's are); inf where none is found.
+
+    Without ``within``, among each point's ``reach`` nearest. With it, exact up to that
+    distance: a point whose search finds no other side while its farthest neighbour is
+    still nearer than ``within`` searches again with twice the neighbours.
+    """
+    tree = cKDTree(clean)
+    n = np.nan_to_num(normals)
+    out = np.full(len(clean), np.inf)
+    todo, k = np.arange(len(clean)), min(reach, len(clean))
+    while len(todo):
+        d, j = tree.query(clean[todo], k, workers=-1,
+                          distance_upper_bound=np.inf if within is None else within)
+        found = np.isfinite(d)
+        other = found & (np.einsum("ij,ikj->ik", n[todo], n[np.where(found, j, 0)])
+                         < OPPOSITE_COS)
+        out[todo] = np.where(other, d, np.inf).min(axis=1)
+        if within is None or k >= len(clean):
+            break
+        todo = todo[~other.any(axis=1) & found[:, -1]]
+        k = min(2 * k, len(clean))
+    return out
 
 
 def prepare(case: Case) -> Truth:

@@ -3,18 +3,32 @@
 ``docs/benchmarks/accuracy.json`` holds every method's row of every case; the studies
 (benchmarks/recentre.py, oracles.py, seeds.py) score their own outputs against the best
 baselines' rows there, with the same comparison as the reports' scorecard.
+
+Run as a module, it prints the rows where the default is behind, with what the ground
+truth says of each case: the share of its surface on thin parts (within
+``scoring.THIN_SIGMAS`` sigma of a part facing the other way), over the whole cloud and
+over the edge band that edge RMSE scores::
+
+    python -m benchmarks.table          # the rows behind on some figure
+    python -m benchmarks.table --all    # every row, and behind / rows by thin share
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import sys
 from collections.abc import Iterator, Sequence
+from pathlib import Path
 
 import numpy as np
 
-from benchmarks.accuracy import OUT_DIR, SCORED, compare
-from benchmarks.baselines import BASELINES
-from benchmarks.scoring import Output, Truth, score
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.accuracy import OUT_DIR, SCORED, behind, case_from, compare  # noqa: E402
+from benchmarks.baselines import BASELINES  # noqa: E402
+from benchmarks.scoring import Output, Truth, prepare, score  # noqa: E402
 
 TABLE = OUT_DIR / "accuracy.json"
 
@@ -60,3 +74,41 @@ def table_cases(labels: Sequence[str]) -> Iterator[tuple[str, str, list[dict]]]:
 def fmt(mg: dict) -> str:
     """Margins as the studies print them, a star where behind."""
     return " ".join(f"{f} {v:.3f}{'*' if v > 1 else ''}" for f, v in mg.items())
+
+
+#: the bands of thin share that ``--all`` counts the rows behind in
+THIN_BANDS = (0.0, 0.01, 0.1, 0.3, 0.6, 1.0)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m benchmarks.table",
+        description="The rows of docs/benchmarks/accuracy.json where the default is behind, "
+        "each with the share of its surface on thin parts (whole cloud, edge band).")
+    ap.add_argument("--all", action="store_true", help="every row, not only those behind")
+    args = ap.parse_args(argv)
+    bands = [[0, 0] for _ in THIN_BANDS[1:]]         # per band: rows, rows behind
+    for key, m in table_rows().items():
+        mine, base = m["mrpca"], baseline_rows(m)
+        lost = behind(mine, base)
+        if not (lost or args.all):
+            continue
+        truth = prepare(case_from(key))
+        thin = float(truth.thin.mean())
+        edge = ("-" if truth.edge is None else f"{truth.thin[truth.edge].mean():.2f}")
+        band = bands[min(int(np.searchsorted(THIN_BANDS, thin, "right")) - 1,
+                         len(bands) - 1)]
+        band[0] += 1
+        band[1] += bool(lost)
+        what = ", ".join(f"{f} {r:.2f}x {who}" for f, (r, who) in lost.items())
+        print(f"{mine['label']:34s} thin {thin:.2f}  edge band {edge:>4s}  "
+              f"{what or 'ahead'}", flush=True)
+    if args.all:
+        print("\nthin share    rows behind")
+        for lo, hi, (n, late) in zip(THIN_BANDS[:-1], THIN_BANDS[1:], bands, strict=True):
+            print(f"{lo:.2f}-{hi:.2f}    {late:2d} of {n:2d}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -3,7 +3,8 @@ along the normals the default's output sits inside a sphere, and re-centring it 
 input's noise band takes that bias out, gross outliers left out. benchmarks/oracles.py:
 the bend it ranks points by is |H| r_K of the noise-free surface, and the thickness is
 the distance to the other side of a part. benchmarks/seeds.py: which rows and baselines it
-re-runs on other draws, and why seed 1 is not one."""
+re-runs on other draws, and why seed 1 is not one. benchmarks/table.py: the rows behind,
+each with the share of its surface on thin parts."""
 
 import numpy as np
 import pytest
@@ -11,10 +12,10 @@ from mrpca.core import Params, denoise, synthetic
 
 from benchmarks import seeds
 from benchmarks.accuracy import case_from
-from benchmarks.datasets import mesh_available
-from benchmarks.oracles import bend, thickness
+from benchmarks.datasets import Case, mesh_available
+from benchmarks.oracles import bend
 from benchmarks.recentre import recentre
-from benchmarks.scoring import prepare
+from benchmarks.scoring import Truth, prepare, thickness
 from benchmarks.table import baseline_rows, margins, table_rows
 
 
@@ -67,6 +68,53 @@ def test_the_oracle_reads_a_slab_s_thickness_and_no_other_side_on_a_plane():
     t = thickness(np.r_[top, bottom], n)
     assert np.median(t) == pytest.approx(0.05, rel=0.1)       # the gap, plus in-plane reach
     assert np.isinf(thickness(bottom, n[2000:])).all()
+    # a reach of 8 holds one side only; bounded by a distance, the search widens until it
+    # finds the other side or passes the bound
+    assert np.isinf(thickness(np.r_[top, bottom], n, reach=8)).mean() > 0.9
+    wide = thickness(np.r_[top, bottom], n, reach=8, within=0.1)
+    np.testing.assert_allclose(wide, t, rtol=1e-12)
+    assert np.isinf(thickness(np.r_[top, bottom], n, reach=8, within=0.04)).all()
+
+
+def _slab(sigma):
+    """A slab 0.05 thick, its two faces sampled without noise, at a stated sigma."""
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(0, 1, (6000, 2))
+    clean = np.c_[xy, np.where(np.arange(6000) < 3000, 0.05, 0.0)]
+    normals = np.zeros_like(clean)
+    normals[:, 2] = np.where(np.arange(6000) < 3000, 1.0, -1.0)
+    cloud = synthetic.SyntheticCloud(clean, clean, normals, None, np.empty((0, 2, 3)),
+                                     np.zeros(6000, bool), sigma)
+    return Truth(Case("probe", sigma=sigma), cloud)
+
+
+@pytest.mark.parametrize(("sigma", "share"), [(0.02, 1.0), (0.01, 0.0)])
+def test_a_slab_is_thin_where_its_gap_is_under_three_sigma(sigma, share):
+    """Truth.thin, the table's reading of a thin part: a slab 0.05 thick is thin at
+    sigma 0.02 (3 sigma 0.06) and not at 0.01 (0.03)."""
+    assert _slab(sigma).thin.mean() == pytest.approx(share, abs=0.01)
+
+
+def test_the_table_command_lists_the_rows_behind_with_their_thin_share(monkeypatch, capsys):
+    from benchmarks import table
+
+    def rows(label, mine, jet, taubin):
+        return {"mrpca": dict(label=label, method="mrpca", rmse=mine),
+                "cgal_jet": dict(method="cgal_jet", rmse=jet),
+                "o3d_taubin": dict(method="o3d_taubin", rmse=taubin)}
+
+    fake = {"dbb/thin/n6000/normal/s0.02/o0/seed0": rows("thin", 1.2, 1.0, 1.1),
+            "dbb/thick/n6000/normal/s0.01/o0/seed0": rows("thick", 0.9, 1.0, 1.1)}
+    monkeypatch.setattr(table, "table_rows", lambda: fake)
+    monkeypatch.setattr(table, "prepare", lambda case: _slab(case.sigma))
+    assert table.main([]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 1 and out[0].split() == ["thin", "thin", "1.00", "edge", "band", "-",
+                                                "rmse", "1.20x", "cgal_jet"]
+    table.main(["--all"])
+    out = capsys.readouterr().out
+    assert "thick" in out and "ahead" in out
+    assert "0.00-0.01     0 of  1" in out and "0.60-1.00     1 of  1" in out
 
 
 def test_the_seed_study_re_runs_every_row_behind_and_those_within_near_of_it():
