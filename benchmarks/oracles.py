@@ -16,8 +16,10 @@ bounds one of these with the ground truth (the noise-free surface, the true sigm
   distance to its K-th nearest) is above the cloud's 50th, 70th, 85th or 95th percentile;
 * ``stop``: the default's positions after iteration 1, 2 or 3 (before the spreading
   step, which runs after the last) where the point's part is thinner than 2, 3 or 4
-  sigma (the distance from its clean position to the nearest clean point whose normal
-  is over 134 deg from its own), the default's output elsewhere;
+  sigma (the distance from its clean position to the nearest of its 200 nearest clean
+  points whose normal is over 134 deg from its own: at 2% noise a part's other side can
+  lie past them, the camel 2% reads 32% of its surface thinner than 3 sigma where the
+  exact ``Truth.thin`` reads 49%), the default's output elsewhere;
 * ``sigma``: the default, then the default as a perfect noise estimate would resolve
   it, ``boundary_blur`` (the in-plane noise, whose 'auto' is the measured sigma) the
   case's true sigma and ``curvature_sigma`` 0 (its 'auto' is the measured noise beyond

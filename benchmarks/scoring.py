@@ -153,6 +153,7 @@ def thickness(clean: np.ndarray, normals: np.ndarray, reach: int = 200,
     while len(todo):
         d, j = tree.query(clean[todo], k, workers=-1,
                           distance_upper_bound=np.inf if within is None else within)
+        d, j = d.reshape(len(todo), -1), j.reshape(len(todo), -1)   # k = 1 gives 1-D
         found = np.isfinite(d)
         other = found & (np.einsum("ij,ikj->ik", n[todo], n[np.where(found, j, 0)])
                          < OPPOSITE_COS)

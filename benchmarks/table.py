@@ -89,19 +89,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     bands = [[0, 0] for _ in THIN_BANDS[1:]]         # per band: rows, rows behind
     for key, m in table_rows().items():
-        mine, base = m["mrpca"], baseline_rows(m)
+        mine, base = m.get("mrpca"), baseline_rows(m)
+        if mine is None or "error" in mine or not base:   # as the report's verdict skips
+            continue
         lost = behind(mine, base)
         if not (lost or args.all):
             continue
         truth = prepare(case_from(key))
         thin = float(truth.thin.mean())
-        edge = ("-" if truth.edge is None else f"{truth.thin[truth.edge].mean():.2f}")
+        edge = ("-" if truth.edge is None else f"{truth.thin[truth.edge].mean():.3f}")
         band = bands[min(int(np.searchsorted(THIN_BANDS, thin, "right")) - 1,
                          len(bands) - 1)]
         band[0] += 1
         band[1] += bool(lost)
         what = ", ".join(f"{f} {r:.2f}x {who}" for f, (r, who) in lost.items())
-        print(f"{mine['label']:34s} thin {thin:.2f}  edge band {edge:>4s}  "
+        print(f"{mine['label']:34s} thin {thin:.3f}  edge band {edge:>5s}  "
               f"{what or 'ahead'}", flush=True)
     if args.all:
         print("\nthin share    rows behind")

@@ -74,6 +74,9 @@ def test_the_oracle_reads_a_slab_s_thickness_and_no_other_side_on_a_plane():
     wide = thickness(np.r_[top, bottom], n, reach=8, within=0.1)
     np.testing.assert_allclose(wide, t, rtol=1e-12)
     assert np.isinf(thickness(np.r_[top, bottom], n, reach=8, within=0.04)).all()
+    # one neighbour (the point itself) finds no other side; widened, the same gap
+    assert np.isinf(thickness(top, n[:2000], reach=1)).all()
+    np.testing.assert_allclose(thickness(np.r_[top, bottom], n, reach=1, within=0.1), t)
 
 
 def _slab(sigma):
@@ -103,17 +106,20 @@ def test_the_table_command_lists_the_rows_behind_with_their_thin_share(monkeypat
                 "cgal_jet": dict(method="cgal_jet", rmse=jet),
                 "o3d_taubin": dict(method="o3d_taubin", rmse=taubin)}
 
+    failed = rows("failed", 9.0, 1.0, 1.1)
+    failed["mrpca"]["error"] = "MemoryError"       # a failed run: no verdict, as in the report
     fake = {"dbb/thin/n6000/normal/s0.02/o0/seed0": rows("thin", 1.2, 1.0, 1.1),
-            "dbb/thick/n6000/normal/s0.01/o0/seed0": rows("thick", 0.9, 1.0, 1.1)}
+            "dbb/thick/n6000/normal/s0.01/o0/seed0": rows("thick", 0.9, 1.0, 1.1),
+            "dbb/failed/n6000/normal/s0.01/o0/seed0": failed}
     monkeypatch.setattr(table, "table_rows", lambda: fake)
     monkeypatch.setattr(table, "prepare", lambda case: _slab(case.sigma))
     assert table.main([]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert len(out) == 1 and out[0].split() == ["thin", "thin", "1.00", "edge", "band", "-",
+    assert len(out) == 1 and out[0].split() == ["thin", "thin", "1.000", "edge", "band", "-",
                                                 "rmse", "1.20x", "cgal_jet"]
     table.main(["--all"])
     out = capsys.readouterr().out
-    assert "thick" in out and "ahead" in out
+    assert "thick" in out and "ahead" in out and "failed" not in out
     assert "0.00-0.01     0 of  1" in out and "0.60-1.00     1 of  1" in out
 
 
