@@ -159,6 +159,22 @@ def test_missing_input_file(tmp_path, capsys):
           "missing.laz: no such file")
 
 
+@pytest.mark.parametrize("command", ["denoise", "submit"])
+def test_an_output_that_is_the_input_is_refused_before_any_work(command, tmp_path, capsys):
+    """Writing the result over the input would destroy it: refused by name, the file
+    kept, and for submit before any server is asked (none listens on port 9)."""
+    src = tmp_path / "in.xyz"
+    src.write_text("".join(f"{i % 7} {i // 7} {i % 3}\n" for i in range(60)))
+    before = src.read_bytes()
+    (tmp_path / "link.xyz").symlink_to(src)
+    server = ["--server", "http://127.0.0.1:9"] if command == "submit" else []
+    for out in ("in.xyz", "link.xyz", "./in.xyz"):
+        argv = [command, str(src), *(["-o"] if command == "submit" else []),
+                str(tmp_path / out), *server]
+        fails(argv, capsys, InvalidParameters.exit_code, "is the input: choose another path")
+    assert src.read_bytes() == before
+
+
 @pytest.mark.parametrize("name", ["scans", "scans.ply"])
 def test_a_folder_as_input_is_named_a_folder(name, tmp_path, capsys):
     (tmp_path / name).mkdir()

@@ -305,9 +305,8 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     count = check_input(src, params, scan=False).count
     n_tiles_planned = max(1, -(-count // int(tile_points)))
     _check_orient(orient, viewpoint, n_tiles_planned)
-    if dst.exists() and dst.resolve() == src.resolve():
-        raise InvalidParameters(f"the output {dst} is the input: choose another path")
-    check_output(dst, normals=normals, outlier_score=outlier_score)  # not after the work
+    # not after the work
+    check_output(dst, normals=normals, outlier_score=outlier_score, source=src)
     with tiled_job(file_identity(src),
                    lambda run: ingest_file(run, src, params, int(tile_points), split),
                    params, tile_points=tile_points, split=split, work_dir=work_dir,

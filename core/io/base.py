@@ -529,12 +529,16 @@ class CloudWriter:
 
 
 def check_output(dst: str | os.PathLike, *, normals: bool = False,
-                 outlier_score: bool = False) -> None:
+                 outlier_score: bool = False,
+                 source: str | os.PathLike | None = None) -> None:
     """Raise now what writing ``dst`` with these outputs would raise (an unsupported
     extension, a format that cannot hold the outlier score, a folder that is not
     there, a folder where no file can be made: tried by making and removing a temporary
-    file in it), before any work is done."""
+    file in it), before any work is done; with ``source``, also a ``dst`` that is that
+    file (under another name or through a link), which writing would destroy."""
     dst = Path(dst)
+    if source is not None and dst.exists() and dst.resolve() == Path(source).resolve():
+        raise InvalidParameters(f"the output {dst} is the input: choose another path")
     codec_for(dst).check(WriteOptions(dst, normals=normals, outlier_score=outlier_score))
     if dst.is_dir():
         raise MRPCAError(f"cannot write {dst}: it is a folder")

@@ -197,8 +197,10 @@ def job_from_args(args: argparse.Namespace) -> DenoiseJob:
         raise InvalidParameters(f"--orient {orient} orients the written normals; it "
                                 "cannot go with --no-normals")
     # what cannot be read or written fails now, not after the work
-    check_output(args.output, normals=normals, outlier_score=args.outlier_score)
-    if getattr(args, "on_server", False):
+    on_server = getattr(args, "on_server", False)   # submit: IN is the server's, not here
+    check_output(args.output, normals=normals, outlier_score=args.outlier_score,
+                 source=None if on_server else args.input)
+    if on_server:
         codec_for(args.input)  # a path on the server: only its name can be checked here
     else:
         check_source(args.input)
