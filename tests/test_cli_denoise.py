@@ -185,7 +185,8 @@ def test_version_and_a_commands_own_usage(capsys):
     assert capsys.readouterr().out.startswith("mrpca ")
     assert main(["denoise", "a.las", "b.las", "--bogus"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("usage: mrpca denoise") and "unrecognized arguments: --bogus" in err
+    assert err.strip() == ("mrpca: error: unrecognized arguments: --bogus (see: mrpca denoise "
+                           "--help)")
 
 
 def test_no_progress_when_stderr_is_not_a_terminal(tmp_path, capsys):

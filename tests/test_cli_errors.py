@@ -186,8 +186,33 @@ def test_a_folder_as_input_is_named_a_folder(name, tmp_path, capsys):
                                   ["denoise", "a.las", "b.las", "--tau", "big"],
                                   ["frobnicate"], []])
 def test_usage_errors_exit_2(argv, capsys):
+    """One line, like every other error, pointing at the help (not the usage block)."""
     assert main(argv) == 2
-    assert "usage:" in capsys.readouterr().err
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mrpca: error: "), lines
+    assert lines[0].endswith("--help)") and "usage:" not in lines[0]
+
+
+@pytest.mark.parametrize("args", [["--solver", "IRLS"], ["--k", "AUTO"],
+                                  ["--preset", "Fandisk"], ["--orient", "Up"],
+                                  ["--split", "2D"]])
+def test_words_are_case_insensitive_as_on_the_server(args):
+    from mrpca.service.cli import build_parser
+    ns = build_parser().parse_args(["denoise", "a.las", "b.las", *args])
+    dest = args[0].lstrip("-")
+    assert getattr(ns, dest) == args[1].lower()
+
+
+@pytest.mark.parametrize(("args", "match"), [
+    (["--limit", "0"], "argument --limit: expected a whole number 1-1000, got '0'"),
+    (["--limit", "5000"], "argument --limit: expected a whole number 1-1000, got '5000'"),
+    (["--offset", "-1"], "argument --offset: expected a whole number 0 or more, got '-1'"),
+])
+def test_a_page_out_of_range_is_refused_here_not_by_the_server(args, match, capsys):
+    # port 9: nothing listens, so a request sent would fail with exit 12 instead
+    assert main(["jobs", *args, "--server", "http://127.0.0.1:9"]) == 2
+    err = capsys.readouterr().err
+    assert match in err and len(err.strip().splitlines()) == 1
 
 
 def test_a_count_option_says_what_it_wants_not_a_function_name(capsys):

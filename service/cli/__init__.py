@@ -3,8 +3,9 @@
 Every command module has ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args)
 -> int``. Errors are reported here, in one place: an :class:`~mrpca.core.MRPCAError`
 becomes one line ``mrpca: error: <message>`` on stderr and the error's exit code;
-argparse errors exit 2; Ctrl-C exits 130; anything unexpected prints one line and
-suggests ``--debug``, which re-raises it with its traceback.
+a usage error (an unknown option, a value of the wrong kind) is one such line too, with
+the command's ``--help`` to see, and exits 2; Ctrl-C exits 130; anything unexpected
+prints one line and suggests ``--debug``, which re-raises it with its traceback.
 """
 
 from __future__ import annotations
@@ -25,15 +26,23 @@ __all__ = ["COMMANDS", "build_parser", "main"]
 COMMANDS = (denoise, evaluate, demo, serve, submit, jobs, status, result, dismiss)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line, like every other error (the usage
+    itself is what ``--help`` shows); its sub-parsers are of this class too."""
+
+    def error(self, message: str):
+        self.exit(2, f"mrpca: error: {' '.join(message.split())} (see: {self.prog} "
+                     "--help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every command."""
-    parser = argparse.ArgumentParser(
-        prog="mrpca", description="Moving Robust PCA point-cloud denoising.")
+    parser = _Parser(prog="mrpca", description="Moving Robust PCA point-cloud denoising.")
     parser.add_argument("--debug", action="store_true",
                         help="show the full traceback of unexpected errors")
     parser.add_argument("--version", action="version", version=f"mrpca {_version()}")
     # also accepted after the command; SUPPRESS keeps it from resetting the global one
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                         help="show the full traceback of unexpected errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)

@@ -80,8 +80,8 @@ def _converter(spec: ParamSpec) -> Callable[[str], object]:
     the range itself is checked by :class:`Params`, with its own message."""
 
     def convert(text: str) -> object:
-        if getattr(spec, "auto", False) and text == "auto":
-            return text
+        if getattr(spec, "auto", False) and text.strip().lower() == "auto":
+            return "auto"
         try:
             return spec.type(text)
         except ValueError:
@@ -90,6 +90,12 @@ def _converter(spec: ParamSpec) -> Callable[[str], object]:
 
     convert.__name__ = spec.type.__name__
     return convert
+
+
+def _word(text: str) -> str:
+    """A choice's text as the choices are spelled: words are case-insensitive, as the
+    job server takes them (``--solver IRLS``, ``--preset Fandisk``)."""
+    return text.strip().lower()
 
 
 def _viewpoint(text: str) -> tuple[float, float, float]:
@@ -120,13 +126,14 @@ def add_algorithm_arguments(p: argparse.ArgumentParser) -> None:
         kw: dict = dict(dest=spec.name, default=None,
                         help=f"{spec.help} [{symbol}default: {spec.default}]")
         if spec.choices:
-            kw["choices"] = spec.choices
+            kw["choices"], kw["type"] = spec.choices, _word
         else:
             kw["type"] = _converter(spec)
             kw["metavar"] = spec.symbol.upper() if spec.symbol.isascii() and spec.symbol \
                 else spec.name.upper()
         g.add_argument(_flag(spec.name), **kw)
-    g.add_argument("--preset", choices=PRESETS, default="default", metavar="PRESET",
+    g.add_argument("--preset", choices=PRESETS, type=_word, default="default",
+                   metavar="PRESET",
                    help="starting values: 'default', 'paper' (the paper's recommended "
                         "values), 'faithful' (the paper's algorithm exactly) or a Table 1 "
                         f"model ({', '.join(TABLE1)}) [default: default]")
@@ -136,7 +143,7 @@ def add_algorithm_arguments(p: argparse.ArgumentParser) -> None:
     o.add_argument("--normals", action=argparse.BooleanOptionalAction, default=None,
                    help="write the normals as extra attributes (normal_x/y/z in LAS, "
                         "nx/ny/nz elsewhere) [default: only with --orient]")
-    o.add_argument("--orient", choices=METHODS, default=None,
+    o.add_argument("--orient", choices=METHODS, type=_word, default=None,
                    help="orient the written normals: 'mst' (propagation, closed "
                         "objects), 'up' (n_z >= 0, aerial scans), 'viewpoint' (toward "
                         "--viewpoint) or 'none' [default: none]")
@@ -158,7 +165,7 @@ def add_execution_arguments(p: argparse.ArgumentParser) -> None:
                    help="worker processes of the embedded cluster [default: one per core]")
     x.add_argument("--tile-points", type=int, metavar="N",
                    help="target points per tile [default: 1000000]")
-    x.add_argument("--split", choices=("auto", "2d", "3d"), default="auto",
+    x.add_argument("--split", choices=("auto", "2d", "3d"), type=_word, default="auto",
                    help="tiles split x/y only ('2d', aerial scans), in 3-D, or 'auto' (2-D "
                         "when the cloud is flat) [default: auto]")
     x.add_argument("--work-dir", type=Path, metavar="DIR",

@@ -15,12 +15,28 @@ NAME = "jobs"
 HELP = "list your jobs on a job server"
 
 
+def _count(low: int, high: int | None):
+    """argparse type: a whole number in [low, high] (the server's own bounds, checked
+    before it is asked)."""
+    def convert(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            n = None
+        if n is None or n < low or (high is not None and n > high):
+            bounds = f"{low}-{high}" if high is not None else f"{low} or more"
+            raise argparse.ArgumentTypeError(f"expected a whole number {bounds}, "
+                                             f"got {text!r}")
+        return n
+    return convert
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--status", choices=("accepted", "running", "successful", "failed",
                                         "dismissed"), help="only jobs in this state")
-    p.add_argument("--limit", type=int, default=100,
+    p.add_argument("--limit", type=_count(1, 1000), default=100,
                    help="at most this many (1-1000) [default: 100]")
-    p.add_argument("--offset", type=int, default=0,
+    p.add_argument("--offset", type=_count(0, None), default=0,
                    help="skip this many of the newest first [default: 0]")
     p.add_argument("--json", action="store_true", help="print each statusInfo as JSON")
     add_server_arguments(p)
