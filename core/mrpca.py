@@ -334,6 +334,16 @@ def keeps_first_score(params: Params) -> bool:
     return params.outlier_rule != "lambda"
 
 
+def check_finite(xyz: np.ndarray, what: str = "point(s)") -> None:
+    """InvalidInput naming how many rows of ``xyz`` have a NaN or infinite coordinate,
+    and the first of them."""
+    bad = ~np.isfinite(xyz).all(axis=1)
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise InvalidInput(f"{int(bad.sum())} {what} have NaN or infinite coordinates "
+                           f"(first at index {first})")
+
+
 def validate_points(points, params: Params) -> np.ndarray:
     """Check a cloud can be denoised with ``params``; return it as (N, 3) float64."""
     try:
@@ -343,11 +353,7 @@ def validate_points(points, params: Params) -> np.ndarray:
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise InvalidInput(f"points must be an (N, 3) array, got shape {pts.shape}")
     n = len(pts)
-    bad = ~np.isfinite(pts).all(axis=1)
-    if bad.any():
-        first = int(np.flatnonzero(bad)[0])
-        raise InvalidInput(f"{int(bad.sum())} point(s) have NaN or infinite coordinates "
-                           f"(first at index {first})")
+    check_finite(pts)
     check_point_count(n, params)
     if (pts.max(axis=0) == pts.min(axis=0)).all():
         raise InvalidInput("all points are identical: there is no surface to fit")

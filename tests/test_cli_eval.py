@@ -82,6 +82,19 @@ def test_bad_truth_is_a_one_line_error(truth, code, match, tmp_path, capsys):
           match)
 
 
+@pytest.mark.parametrize("name, text, match", [
+    ("t.xyz", "0 0 0\n1 0 0\n0 1 0\ninf 2 2\n1 1 1\n",
+     "t.xyz: 1 point(s) have NaN or infinite coordinates (first at index 3)"),
+    ("t.obj", "v 0 0 0\nv 1 0 0\nv nan 1 0\nf 1 2 3\n",
+     "t.obj: 1 vertex(es) have NaN or infinite coordinates (first at index 2)"),
+])
+def test_a_truth_with_one_bad_vertex_says_which(name, text, match, tmp_path, capsys):
+    _write_xyz(tmp_path / "c.xyz", np.eye(3))
+    (tmp_path / name).write_text(text)
+    fails(["eval", str(tmp_path / "c.xyz"), "--truth", str(tmp_path / name)], capsys,
+          InvalidInput.exit_code, match)
+
+
 def test_nan_in_the_evaluated_cloud_is_rejected(tmp_path, capsys):
     (tmp_path / "c.xyz").write_text("0 0 0\nnan 1 1\n")
     fails(["eval", str(tmp_path / "c.xyz"), "--truth", str(shared_file("meshes/spot.obj"))],

@@ -15,6 +15,7 @@ import numpy as np
 from mrpca.core.errors import InvalidInput
 from mrpca.core.io import open_reader, read_truth
 from mrpca.core.metrics import TriangleSurface, evaluate
+from mrpca.core.mrpca import check_finite
 
 __all__ = ["NAME", "HELP", "add_arguments", "run", "accuracy"]
 
@@ -36,8 +37,10 @@ def _points(path: Path) -> np.ndarray:
         pts = r.xyz(r.read(r.count))
     if not len(pts):
         raise InvalidInput(f"{path.name}: the cloud is empty")
-    if not np.isfinite(pts).all():
-        raise InvalidInput(f"{path.name}: the cloud has NaN or infinite coordinates")
+    try:
+        check_finite(pts)
+    except InvalidInput as exc:
+        raise InvalidInput(f"{path.name}: {exc}") from None
     return pts
 
 
@@ -46,8 +49,12 @@ def accuracy(cloud: Path, truth: Path) -> dict:
     bounding-box diagonal)."""
     pts = _points(cloud)
     verts, faces = read_truth(truth)
-    if not len(verts) or not np.isfinite(verts).all():
-        raise InvalidInput(f"{truth.name}: the truth has no usable vertices")
+    if not len(verts):
+        raise InvalidInput(f"{truth.name}: the truth has no vertices")
+    try:
+        check_finite(verts, "vertex(es)" if faces is not None else "point(s)")
+    except InvalidInput as exc:
+        raise InvalidInput(f"{truth.name}: {exc}") from None
     d = float(np.linalg.norm(verts.max(axis=0) - verts.min(axis=0)))
     if not d > 0:
         raise InvalidInput(f"{truth.name}: the truth is a single point (its bounding box "
