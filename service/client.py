@@ -31,6 +31,7 @@ from urllib.parse import quote, urlsplit
 
 import httpx
 from mrpca.core.errors import InvalidInput, InvalidParameters, MRPCAError
+from mrpca.core.io import check_output
 from mrpca.core.io.atomic import AtomicFile
 
 from .errors import (
@@ -228,6 +229,7 @@ class Job:
         if dest.is_dir():  # as the writers say it (check_output)
             raise MRPCAError(f"cannot write {dest}: it is a folder; give a file name, such "
                              f"as {dest / 'result.laz'}")
+        check_output(dest)  # a missing folder, a format mrpca cannot write: before asking
         with self.client._stream("GET", self._path("/results/cloud")) as r:
             _check_extension(dest, r.headers.get("content-disposition", ""))
             out = AtomicFile(dest)  # the writers' all-or-nothing file: "cannot write ..."

@@ -73,11 +73,13 @@ def test_human_readable_report_names_each_figure(tmp_path, capsys):
     ("missing.obj", InvalidInput.exit_code, "missing.obj: no such file"),
     ("t.stl", UnsupportedFormat.exit_code, "unsupported truth format"),
     ("bad.obj", CorruptInput.exit_code, "no 'v' vertex lines"),
+    ("scans", InvalidInput.exit_code, "scans: is a folder"),
 ])
 def test_bad_truth_is_a_one_line_error(truth, code, match, tmp_path, capsys):
     _write_xyz(tmp_path / "c.xyz", np.eye(3))
     (tmp_path / "t.stl").write_text("solid x\n")
     (tmp_path / "bad.obj").write_text("# nothing here\n")
+    (tmp_path / "scans").mkdir()
     fails(["eval", str(tmp_path / "c.xyz"), "--truth", str(tmp_path / truth)], capsys, code,
           match)
 

@@ -141,6 +141,14 @@ def test_a_download_into_a_folder_says_it_is_a_folder(fake, tmp_path):
     assert e.value.exit_code == 1 and list(tmp_path.iterdir()) == []
 
 
+def test_a_download_into_a_missing_folder_is_refused_as_the_writers_refuse_it(fake, tmp_path,
+                                                                           capsys):
+    assert main(["result", JOB, str(tmp_path / "nodir" / "r.xyz"), "--server", fake]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"mrpca: error: cannot write {tmp_path / 'nodir' / 'r.xyz'}: "
+                   f"{tmp_path / 'nodir'}: no such folder"], err
+
+
 def test_submit_names_the_input_it_cannot_read(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     big = tmp_path / "big.bin"

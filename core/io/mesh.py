@@ -36,13 +36,13 @@ def read_truth(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray | None]:
         triangles (polygons fan-triangulated); None for a point cloud.
     """
     p = Path(path)
+    _exists(p)  # a folder is named a folder, whatever its name
     ext = p.suffix.lower()
     if ext != ".obj" and ext not in _REGISTRY:
         what = f"extension {p.suffix!r}" if p.suffix else "no extension"
         raise UnsupportedFormat(f"{p.name}: unsupported truth format ({what}); supported: "
                                 f"{', '.join(sorted([*_REGISTRY, '.obj']))}")
     if ext == ".obj":
-        _exists(p)
         verts, faces = _read_obj(p)
     else:
         with open_reader(p) as r:
