@@ -4,7 +4,7 @@
 
     MRPCAError              base of everything mrpca raises on purpose
     ├── InvalidParameters   a parameter outside its range (names it, its value, the range)
-    ├── InvalidInput        the points cannot be denoised (too few, NaN, all identical)
+    ├── InvalidInput        the points cannot be denoised (too few, NaN, on one line)
     ├── UnsupportedFormat   a file extension or format variant mrpca cannot read or write
     └── CorruptInput        a file that claims a format but cannot be read (truncated...)
 
@@ -39,7 +39,8 @@ class InvalidParameters(MRPCAError, ValueError):
 
 
 class InvalidInput(MRPCAError, ValueError):
-    """The point cloud itself cannot be denoised (too few points, NaN/Inf, all identical)."""
+    """The point cloud itself cannot be denoised (too few points, NaN/Inf, all identical or
+    on one line)."""
 
     exit_code = 3
 

@@ -67,11 +67,16 @@ class ExactSum:
 class CloudMoments:
     """The sum of a cloud's coordinates and of their squared norms, exactly (see
     :class:`ExactSum`), fed with (M, 3) chunks in any split: what
-    :meth:`mrpca.core.CloudFrame.from_moments` takes as ``sum_`` and ``sumsq``."""
+    :meth:`mrpca.core.CloudFrame.from_moments` takes as ``sum_`` and ``sumsq``. Also
+    the sum of the coordinates' outer products, in plain floating point (its last bits
+    depend on the split; it feeds no figure of the run, only :meth:`covariance`'s test
+    of whether the cloud has a surface at all)."""
 
     def __init__(self) -> None:
         self._axes = [ExactSum() for _ in range(3)]
         self._sq = ExactSum()
+        self._outer = np.zeros((3, 3))
+        self._n = 0
 
     def add(self, local) -> CloudMoments:
         xyz = np.asarray(local, dtype=np.float64)
@@ -81,7 +86,16 @@ class CloudMoments:
             acc.add(col)
             sq += col * col  # x*x + y*y + z*z in this order, point by point
         self._sq.add(sq)
+        self._outer += xyz.T @ xyz
+        self._n += len(xyz)
         return self
+
+    def covariance(self) -> np.ndarray:
+        """The (3, 3) covariance of every point added (the coordinates should be near
+        the cloud's centre, as a local frame's are, so that it is not lost to
+        cancellation)."""
+        mean = self.sum_ / max(self._n, 1)
+        return self._outer / max(self._n, 1) - np.outer(mean, mean)
 
     @property
     def sum_(self) -> np.ndarray:

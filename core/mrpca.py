@@ -357,7 +357,22 @@ def validate_points(points, params: Params) -> np.ndarray:
     check_point_count(n, params)
     if (pts.max(axis=0) == pts.min(axis=0)).all():
         raise InvalidInput("all points are identical: there is no surface to fit")
+    check_spread(np.cov(pts, rowvar=False))
     return pts
+
+
+#: a cloud whose second principal spread is below this fraction of its first is a line
+LINE_RATIO = 1e-7
+
+
+def check_spread(covariance: np.ndarray) -> None:
+    """InvalidInput where a cloud's points lie on one line (or at two places): its
+    second principal standard deviation under :data:`LINE_RATIO` of its first, beyond
+    what float coordinates resolve; planes fitted to it would be any plane through the
+    line, and the output the input unchanged."""
+    ev = np.linalg.eigvalsh(covariance)   # ascending
+    if ev[1] <= LINE_RATIO ** 2 * ev[2]:
+        raise InvalidInput("the points lie on one line: there is no surface to fit")
 
 
 def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray | None,

@@ -128,6 +128,27 @@ def test_all_points_identical(tmp_path, capsys):
           "all points are identical")
 
 
+@pytest.mark.parametrize("tiled", [[], ["--tile-points", "100", "--workers", "1"]])
+@pytest.mark.parametrize("kind", ["line", "two places"])
+def test_points_on_one_line_are_refused(kind, tiled, tmp_path, capsys):
+    """No surface to fit: every plane through the line fits it, and the output would be
+    the input unchanged. In one process and through the tiles (the file streamed)."""
+    t = np.linspace(0.0, 1.0, 300)[:, None]
+    pts = (np.c_[t, 2 * t, 3 * t + 1] if kind == "line"
+           else np.repeat([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], 150, axis=0))
+    np.savetxt(tmp_path / "l.xyz", pts)
+    fails(_denoise(tmp_path, tmp_path / "l.xyz", *tiled, out="o.xyz"), capsys,
+          InvalidInput.exit_code, "l.xyz: the points lie on one line: there is no surface")
+    assert not (tmp_path / "o.xyz").exists()
+
+
+def test_a_strip_a_millionth_as_wide_as_long_is_a_surface(tmp_path):
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(0, 1000, 400), rng.uniform(0, 1e-3, 400), np.zeros(400)]
+    np.savetxt(tmp_path / "s.xyz", pts)
+    assert main(_denoise(tmp_path, tmp_path / "s.xyz", "-q", out="o.xyz")) == 0
+
+
 def test_duplicate_points_are_legal(tmp_path, capsys):
     rng = np.random.default_rng(0)
     pts = np.repeat(rng.normal(size=(60, 3)), 3, axis=0)

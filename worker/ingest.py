@@ -27,7 +27,7 @@ import numpy as np
 from mrpca.core import CloudFrame
 from mrpca.core.errors import CorruptInput, InvalidInput
 from mrpca.core.moments import CloudMoments
-from mrpca.core.mrpca import check_point_count
+from mrpca.core.mrpca import check_point_count, check_spread
 from mrpca.core.noise import sample_stride
 
 from .bounds import Bounds
@@ -253,6 +253,10 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
                                  lambda t, recs: append_raw(partial / run.tile(t).name, recs))
     if counts.sum() != n or (counts == 0).any():
         raise CorruptInput(f"{src.name}: the file changed while it was being read")
+    try:
+        check_spread(moments.covariance())
+    except InvalidInput as exc:
+        raise InvalidInput(f"{src.name}: {exc}") from None
     shutil.rmtree(run.tiles_dir, ignore_errors=True)
     os.replace(partial, run.tiles_dir)
     frame = CloudFrame.from_moments(n, lo, hi, moments.sum_, moments.sumsq, params,
