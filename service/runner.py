@@ -168,7 +168,8 @@ class JobRunner:
             self.store.fail(job_id, " ".join(str(exc).split()))
             return
         except MRPCAError as exc:
-            self.store.fail(job_id, " ".join(str(exc).split()))
+            self.store.fail(job_id, _named(" ".join(str(exc).split()), src.name,
+                                           job.input_name))
             self._drop_work(job)
             return
         except Exception as exc:  # a bug, not the user's input: keep the traceback in the log
@@ -241,3 +242,12 @@ def _report(result, counts: tuple[dict[int, int], int]) -> dict:
     d["tile_stages_by_start"] = {str(k): v for k, v in sorted(by_start.items())}
     d["tile_stages_unrecorded"] = unrecorded
     return _jsonable(d)
+
+
+def _named(message: str, held: str, given: str) -> str:
+    """A failure's message in the caller's words: an upload runs from the job's own link
+    (``input.xyz``), so a message that opens with that name opens with the name the
+    caller gave the file instead."""
+    if held != given and message.startswith(f"{held}:"):
+        return given + message[len(held):]
+    return message

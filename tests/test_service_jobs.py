@@ -130,8 +130,8 @@ def test_client_submit_wait_download_equals_mrpca_denoise(server, local_referenc
 
         (tmp_path / "flat.xyz").write_text("1 2 3\n" * 100)
         bad = c.submit(tmp_path / "flat.xyz", k=10, iterations=1)
-        with pytest.raises(JobFailed, match="all points are identical"):
-            bad.wait(poll=0.1)
+        with pytest.raises(JobFailed, match="failed: flat.xyz: all points are identical"):
+            bad.wait(poll=0.1)              # the caller's name, not the job's input.xyz
         with pytest.raises(JobFailed):
             bad.download(tmp_path / "never.xyz")
         assert not (tmp_path / "never.xyz").exists()
