@@ -155,6 +155,52 @@ def _las_with_records(path: Path) -> Path:
     return path
 
 
+def _las_with_extra(path: Path, extra: dict[str, np.ndarray]) -> Path:
+    las = laspy.LasData(laspy.LasHeader(version="1.4", point_format=6))
+    for name, values in extra.items():
+        las.add_extra_dim(laspy.ExtraBytesParams(name=name, type=values.dtype))
+    n = len(next(iter(extra.values())))
+    las.x, las.y, las.z = np.arange(n, dtype=float), np.zeros(n), np.ones(n)
+    for name, values in extra.items():
+        las[name] = values
+    las.write(path)
+    return path
+
+
+@pytest.mark.parametrize("ext, renamed", [
+    (".txt", {"Amplitude dB": "Amplitude_dB", "a,b": "a_b"}),
+    (".csv", {"Amplitude dB": "Amplitude_dB", "a,b": "a_b"}),
+    (".ply", {"Amplitude dB": "Amplitude_dB", "a,b": "a,b"}),
+])
+def test_a_name_the_target_header_cannot_hold_is_renamed_and_reads_back(ext, renamed,
+                                                                       tmp_path):
+    """LAS names may hold spaces and commas; a text header or a PLY property line,
+    split into words, cannot: such a name gets '_' for it, with a warning, and the file
+    written reads back with every value under the new name."""
+    values = {"Amplitude dB": np.array([1.5, 2.5, 3.5], np.float32),
+              "a,b": np.array([7, 8, 9], np.uint8)}
+    cloud = read_cloud(_las_with_extra(tmp_path / "in.las", values))
+    with pytest.warns(FormatWarning, match="renamed for the .* header, whose names are "
+                                           "single words: 'Amplitude dB' -> 'Amplitude_dB'"):
+        write_cloud(tmp_path / f"o{ext}", cloud, cloud.points)
+    back = read_cloud(tmp_path / f"o{ext}")
+    for old, new in renamed.items():
+        np.testing.assert_array_equal(back.attributes[new], values[old])
+
+
+def test_64_bit_integers_written_to_ply_warn_that_they_become_doubles(tmp_path):
+    big = np.array([2**63 + 1, 5, 2**53 + 1], np.uint64)
+    cloud = read_cloud(_las_with_extra(tmp_path / "in.las", {"e_u64": big}))
+    with pytest.warns(FormatWarning, match="PLY has no 64-bit integers: e_u64 stored as "
+                                           "double, which rounds their values beyond "
+                                           "2\\*\\*53"):
+        write_cloud(tmp_path / "o.ply", cloud, cloud.points)
+    small = read_cloud(_las_with_extra(tmp_path / "s.las", {"e_u64": big % 1000}))
+    _no_warnings(lambda: write_cloud(tmp_path / "s.ply", small, small.points))
+    np.testing.assert_array_equal(read_cloud(tmp_path / "s.ply").attributes["e_u64"],
+                                  big % 1000)      # as doubles, but every value exact
+
+
 @pytest.mark.parametrize("ext", [".ply", ".xyz", ".off"])
 def test_las_crs_vlrs_and_evlrs_dropped_by_a_conversion_are_named(ext, tmp_path):
     cloud = read_cloud(_las_with_records(tmp_path / "in.las"))

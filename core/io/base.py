@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import io
 import os
+import re
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -75,6 +77,9 @@ class Codec:
     extensions: tuple[str, ...] = ()
     #: names the format gives the three normal components
     normal_names: tuple[str, str, str] = ("nx", "ny", "nz")
+    #: a regular expression of the characters an attribute's name cannot hold in this
+    #: format (a header of words); another format's names that have them are renamed
+    name_forbidden = ""
 
     def open(self, path: Path) -> CloudReader:
         raise NotImplementedError
@@ -115,8 +120,28 @@ class Codec:
     # -- shared by the writers ---------------------------------------------------------
     def foreign(self, source: Source) -> tuple[dict[str, np.dtype], dict[str, str]]:
         """The schema of another format's source under this format's names (normals are
-        renamed so that they are recognised as normals), and the renaming itself."""
+        renamed so that they are recognised as normals; a name with a character the
+        format cannot hold, :attr:`name_forbidden`, gets ``_`` for it, with a
+        FormatWarning), and the renaming itself."""
         rename = dict(zip(source.codec.normal_names, self.normal_names, strict=True))
+        names = list(source.schema())
+        if self.name_forbidden:
+            taken = {rename.get(k, k) for k in names}
+            changed = []
+            for k in names:
+                if k in rename or not re.search(self.name_forbidden, k):
+                    continue
+                new = base = re.sub(self.name_forbidden, "_", k)
+                i = 2
+                while new in taken:
+                    new, i = f"{base}_{i}", i + 1
+                taken.add(new)
+                rename[k] = new
+                changed.append(f"{k!r} -> {new!r}")
+            if changed:
+                warnings.warn(f"{source.name}: renamed for the {self.name.upper()} header, "
+                              f"whose names are single words: {', '.join(changed)}",
+                              FormatWarning, stacklevel=4)
         schema = {rename.get(k, k): v for k, v in source.schema().items()}
         return schema, rename
 

@@ -250,6 +250,7 @@ def _ply_type(dtype: np.dtype) -> str | None:
 class PlyCodec(Codec):
     name = "ply"
     extensions = (".ply",)
+    name_forbidden = r"\s"   # a property line is whitespace-separated words
 
     def open(self, path: Path) -> CloudReader:
         return _PlyReader(self, path)
@@ -271,6 +272,22 @@ class PlyCodec(Codec):
 
     def writer(self, path: Path, source, opts: WriteOptions) -> FormatWriter:
         return _PlyWriter(self, path, source, opts)
+
+
+def _inexact_as_double(source, schema, rename) -> list[str]:
+    """The 64-bit integer attributes of another format (LAS extra bytes, text columns)
+    with a value that a double, PLY's widest type, cannot hold exactly (beyond 2**53;
+    one pass over the source where there are any)."""
+    wide = [n for n, dt in schema.items()
+            if np.dtype(dt).kind in "iu" and np.dtype(dt).itemsize == 8]
+    if not wide:
+        return []
+    lost: set[str] = set()
+    for _, rec in source_chunks(source):
+        cols = renamed_columns(source, rec, rename)
+        lost.update(n for n in wide if n not in lost and len(cols[n])
+                    and (np.abs(cols[n].astype(np.float64)) > 2.0 ** 53).any())
+    return [n for n in wide if n in lost]
 
 
 def _eight_bit_colours(source, schema, rename) -> dict[str, np.dtype]:
@@ -305,6 +322,11 @@ class _PlyWriter(FormatWriter):
             schema.update(_eight_bit_colours(source, schema, self.rename))
             props = [(n, "double", None) for n in ("x", "y", "z")]
             dropped = [n for n, dt in schema.items() if _ply_type(dt) is None]
+            wide = _inexact_as_double(source, schema, self.rename)
+            if wide:
+                warnings.warn(f"{opts.dst.name}: PLY has no 64-bit integers: "
+                              f"{', '.join(wide)} stored as double, which rounds their "
+                              "values beyond 2**53", FormatWarning, stacklevel=3)
             props += [(n, _ply_type(dt), None) for n, dt in schema.items()
                       if _ply_type(dt) is not None]
             lost = source.codec.dropped(source.header)

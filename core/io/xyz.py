@@ -228,6 +228,8 @@ def _axis_column(low: list[str], axis: str) -> int | None:
 class TextCodec(Codec):
     name = "xyz"
     extensions = (".xyz", ".txt", ".csv")
+    #: a header's words are split at whitespace or commas; quotes and '#' open comments
+    name_forbidden = r"[\s,;#\"']"
 
     def open(self, path: Path) -> CloudReader:
         if path.stat().st_size == 0:
