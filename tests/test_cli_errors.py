@@ -252,6 +252,38 @@ def test_ctrl_c_exits_130_without_traceback(tmp_path, capsys, monkeypatch):
     assert err == "mrpca: interrupted\n"
 
 
+def test_sigterm_cleans_up_like_ctrl_c_and_exits_143(tmp_path):
+    """A container stop or a batch time limit sends SIGTERM: the run stops with one line,
+    exit 128 + 15, and leaves no temporary work folder behind (a tiled run's shards)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from mrpca.core import synthetic
+    cloud = synthetic.two_planes(6000, 150.0, noise=0.01, seed=0)
+    np.savetxt(tmp_path / "in.xyz", cloud.points)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    cmd = [sys.executable, "-m", "mrpca.service.cli", "denoise", str(tmp_path / "in.xyz"),
+           str(tmp_path / "out.xyz"), "--tile-points", "1500", "--workers", "1",
+           "--iterations", "30"]
+    proc = subprocess.Popen(cmd, env=dict(os.environ, TMPDIR=str(tmp)), text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while not any(tmp.glob("mrpca-*")) and proc.poll() is None:  # the work has begun
+        assert time.monotonic() < deadline, "no work folder appeared"
+        time.sleep(0.1)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert err.strip().splitlines()[-1] == "mrpca: terminated", err
+    assert not list(tmp.glob("mrpca-*")), "the work folder was left behind"
+    assert not (tmp_path / "out.xyz").exists()
+
+
 def test_unexpected_error_is_one_line_unless_debug(tmp_path, capsys, monkeypatch):
     def broken(job, progress=None):
         raise ZeroDivisionError("float division by zero")

@@ -11,6 +11,7 @@ prints one line and suggests ``--debug``, which re-raises it with its traceback.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import warnings
 from collections.abc import Sequence
@@ -84,11 +85,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("always", FormatWarning)
         warnings.showwarning = _show_warning
+        restore = _on_sigterm() if args.command != "serve" else None  # serve has its own
         try:
             return int(args.run(args) or 0)
         except MRPCAError as exc:
             print(f"mrpca: error: {_one_line(exc)}", file=sys.stderr)
             return exc.exit_code
+        except Terminated:
+            print("mrpca: terminated", file=sys.stderr)
+            return 128 + signal.SIGTERM
         except KeyboardInterrupt:
             print("mrpca: interrupted", file=sys.stderr)
             return 130
@@ -98,3 +103,27 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"mrpca: error: unexpected {type(exc).__name__}: {_one_line(exc)} "
                   "(run with --debug for the traceback)", file=sys.stderr)
             return 1
+        finally:
+            if restore is not None:
+                restore()
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a container stopping, a batch scheduler's time limit), raised where
+    Ctrl-C's KeyboardInterrupt would be, so that the same clean-up runs: temporary work
+    folders removed, the cluster closed, a --work-dir kept for a resume."""
+
+
+def _on_sigterm():
+    """Turn SIGTERM into :class:`Terminated` for one command; returns what puts the
+    handler before it back (None off the main thread, where signals cannot be caught)."""
+    def handler(signum, frame):
+        raise Terminated()
+
+    before = signal.getsignal(signal.SIGTERM)
+    try:
+        signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread (the CLI called from a thread)
+        return None
+    return lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL if before is None
+                                 else before)
