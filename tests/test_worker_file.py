@@ -73,6 +73,18 @@ def test_mst_orientation_across_tiles_is_refused_with_reason(tmp_path):
     assert not (tmp_path / "o.laz").exists()
 
 
+def test_orient_writes_normals_unless_told_not_to_which_is_refused(tmp_path):
+    """orient signs the written normals: given alone it writes them (as the CLI and
+    the server do), and with normals=False it is refused, never silently a no-op."""
+    src = shared_file("las/simple.las")
+    denoise_file(src, tmp_path / "o.las", PARAMS, orient="up")
+    out = laspy.read(tmp_path / "o.las")
+    assert (np.asarray(out.normal_z) >= 0).all()
+    with pytest.raises(InvalidParameters, match="cannot go with normals=False"):
+        denoise_file(src, tmp_path / "p.las", PARAMS, orient="up", normals=False)
+    assert not (tmp_path / "p.las").exists()
+
+
 def test_interrupted_file_job_resumes_and_writes_the_same_file(client, tmp_path):
     src = shared_file("las/autzen_trim.laz")
     params = Params(k=10, iterations=2)

@@ -250,7 +250,7 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
                  client=None, scheduler: str | None = None, workers: int | None = None,
                  tile_points: int = DEFAULT_TILE_POINTS, split: str = "auto",
                  work_dir: str | Path | None = None, progress: ProgressFn | None = None,
-                 cancel=None, normals: bool = False, outlier_score: bool = False,
+                 cancel=None, normals: bool | None = None, outlier_score: bool = False,
                  orient: str = "none", viewpoint=None, halo: float | None = None,
                  keep_work: bool = False) -> FileResult:
     """Denoise a point-cloud file of any size into ``dst``, tile by tile.
@@ -283,7 +283,9 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     cancel : threading.Event, optional
         set it to stop the run (raises :class:`mrpca.worker.Cancelled`).
     normals, outlier_score : bool
-        add the normal (and outlier-score) dimensions to the output.
+        add the normal (and outlier-score) dimensions to the output; ``normals``
+        defaults to whether ``orient`` is given (as ``mrpca denoise`` and the job server
+        take it), and False with an ``orient`` is refused.
     orient : {'none', 'up', 'viewpoint', 'mst'}
         sign of the written normals; 'mst' only for a one-tile cloud.
     viewpoint : (3,) float, optional
@@ -305,6 +307,11 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     count = check_input(src, params, scan=False).count
     n_tiles_planned = max(1, -(-count // int(tile_points)))
     _check_orient(orient, viewpoint, n_tiles_planned)
+    if normals is None:
+        normals = orient != "none"
+    elif orient != "none" and not normals:
+        raise InvalidParameters(f"orient {orient!r} orients the written normals; it cannot "
+                                "go with normals=False")
     # not after the work
     check_output(dst, normals=normals, outlier_score=outlier_score, source=src)
     with tiled_job(file_identity(src),
