@@ -78,6 +78,26 @@ def test_an_output_that_cannot_be_written_is_refused_before_any_work(command, ou
     assert line.endswith(why), line
 
 
+def test_a_ply_whose_vertices_are_not_its_first_element_is_refused_before_any_work(
+        tmp_path, capsys, monkeypatch):
+    """The PLY writer cannot keep such a file's elements: said before the denoising,
+    not after it (the reader takes the file)."""
+    rows = "".join(f"{i % 5} {i // 5} {(i * 7) % 3}\n" for i in range(40))
+    (tmp_path / "cam.ply").write_text("ply\nformat ascii 1.0\nelement camera 1\n"
+                                      "property float f\nelement vertex 40\nproperty float x\n"
+                                      "property float y\nproperty float z\nend_header\n1.0\n"
+                                      + rows)
+
+    def work(job, progress=None):
+        raise AssertionError("the work started")
+
+    monkeypatch.setattr(denoise_cmd, "execute", work)
+    fails(_denoise(tmp_path, tmp_path / "cam.ply"), capsys, UnsupportedFormat.exit_code,
+          "cam.ply: writing PLY files whose vertex element is not the first")
+    monkeypatch.undo()
+    assert main(_denoise(tmp_path, tmp_path / "cam.ply", "-q", out="o.xyz")) == 0
+
+
 def test_outlier_score_into_off_is_refused_before_any_work(tmp_path, capsys):
     fails(_denoise(tmp_path, tmp_path / "missing.xyz", "--outlier-score", out="o.off"),
           capsys, UnsupportedFormat.exit_code, "OFF has no place for the outlier score")

@@ -114,6 +114,10 @@ class Codec:
     def check(self, opts: WriteOptions) -> None:
         """Refuse, before anything is written, outputs the format cannot hold."""
 
+    def check_from(self, source: Path) -> None:
+        """Refuse, before any work, a ``source`` file this format's writer would refuse
+        to write from (only its header is read)."""
+
     def writer(self, path: Path, source: Source, opts: WriteOptions) -> FormatWriter:
         raise NotImplementedError
 
@@ -560,11 +564,15 @@ def check_output(dst: str | os.PathLike, *, normals: bool = False,
     extension, a format that cannot hold the outlier score, a folder that is not
     there, a folder where no file can be made: tried by making and removing a temporary
     file in it), before any work is done; with ``source``, also a ``dst`` that is that
-    file (under another name or through a link), which writing would destroy."""
+    file (under another name or through a link), which writing would destroy, and a
+    source the format cannot be written from (:meth:`Codec.check_from`)."""
     dst = Path(dst)
     if source is not None and dst.exists() and dst.resolve() == Path(source).resolve():
         raise InvalidParameters(f"the output {dst} is the input: choose another path")
-    codec_for(dst).check(WriteOptions(dst, normals=normals, outlier_score=outlier_score))
+    codec = codec_for(dst)
+    codec.check(WriteOptions(dst, normals=normals, outlier_score=outlier_score))
+    if source is not None and Path(source).is_file():
+        codec.check_from(Path(source))
     if dst.is_dir():
         raise MRPCAError(f"cannot write {dst}: it is a folder")
     folder = dst.parent

@@ -273,6 +273,19 @@ class PlyCodec(Codec):
     def writer(self, path: Path, source, opts: WriteOptions) -> FormatWriter:
         return _PlyWriter(self, path, source, opts)
 
+    def check_from(self, source: Path) -> None:
+        if source.suffix.lower() in self.extensions:
+            with open(source, "rb") as fh:
+                _vertex_first(read_header(fh, source.name), source.name)
+
+
+def _vertex_first(header: PlyHeader, name: str) -> None:
+    """The PLY writer keeps a PLY source's elements around its vertices only where the
+    vertex element comes first."""
+    if header.vertex:
+        raise UnsupportedFormat(f"{name}: writing PLY files whose vertex element is not "
+                                "the first is not supported")
+
 
 def _inexact_as_double(source, schema, rename) -> list[str]:
     """The 64-bit integer attributes of another format (LAS extra bytes, text columns)
@@ -309,9 +322,7 @@ class _PlyWriter(FormatWriter):
         self.same = source.codec is codec
         if self.same:
             src = source.header
-            if src.vertex:
-                raise UnsupportedFormat(f"{source.name}: writing PLY files whose vertex "
-                                        "element is not the first is not supported")
+            _vertex_first(src, source.name)
             vert = replace(src.vertices, props=list(src.vertices.props))
             self.rename: dict[str, str] = {}
             existing = {p[0] for p in vert.props}
