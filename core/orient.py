@@ -17,9 +17,24 @@ from scipy.sparse.csgraph import breadth_first_order, connected_components, mini
 from .errors import InvalidInput, InvalidParameters
 from .knn import KnnIndex
 
-__all__ = ["METHODS", "orient_normals"]
+__all__ = ["METHODS", "orient_normals", "written_normals"]
 
 METHODS = ("none", "up", "viewpoint", "mst")
+
+
+def written_normals(orient: str, normals: bool | None, orient_said: str,
+                    false_said: str) -> bool:
+    """Whether an output gets its normals: as asked, and by default when they are
+    oriented (``orient`` other than 'none'); asked not to with an orientation is an
+    InvalidParameters, in the caller's words for the two (``--orient up`` and
+    ``--no-normals`` on the command line, ``orient 'up'`` and ``normals=False`` in
+    Python)."""
+    if normals is None:
+        return orient != "none"
+    if orient != "none" and not normals:
+        raise InvalidParameters(f"{orient_said} orients the written normals; it cannot go "
+                                f"with {false_said}")
+    return bool(normals)
 
 
 def _check(points, normals) -> tuple[np.ndarray, np.ndarray]:

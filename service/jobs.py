@@ -26,7 +26,7 @@ from mrpca.core import Params
 from mrpca.core.errors import InvalidParameters, UnsupportedFormat
 from mrpca.core.io import codec_for
 from mrpca.core.io.base import WriteOptions
-from mrpca.core.orient import METHODS
+from mrpca.core.orient import METHODS, written_normals
 from mrpca.core.params import PARAMETERS
 from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema, create_model
 
@@ -207,11 +207,7 @@ def parse(req: ExecuteRequest) -> Execution:
         raise InvalidParameters(f"viewpoint goes with orient 'viewpoint', not {orient!r}")
     if orient == "viewpoint" and viewpoint is None:
         raise InvalidParameters("orient 'viewpoint' needs viewpoint [X, Y, Z]")
-    if normals is None:
-        normals = orient != "none"
-    if orient != "none" and not normals:
-        raise InvalidParameters(f"orient {orient!r} orients the written normals; it cannot "
-                                f"go with normals false")
+    normals = written_normals(orient, normals, f"orient {orient!r}", "normals false")
     unknown = set(given) - set(_PARAM_NAMES)
     if unknown:
         raise InvalidParameters(f"unknown input(s) {', '.join(sorted(unknown))}; the inputs "

@@ -15,7 +15,7 @@ from mrpca.core import CloudFrame, DenoiseResult, IterationStats, Params
 from mrpca.core.errors import InvalidParameters
 from mrpca.core.io import check_output, make_folder
 from mrpca.core.mrpca import validate_points
-from mrpca.core.orient import orient_normals
+from mrpca.core.orient import orient_normals, written_normals
 from mrpca.core.params import as_params
 
 from .cluster import (
@@ -307,11 +307,7 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     count = check_input(src, params, scan=False).count
     n_tiles_planned = max(1, -(-count // int(tile_points)))
     _check_orient(orient, viewpoint, n_tiles_planned)
-    if normals is None:
-        normals = orient != "none"
-    elif orient != "none" and not normals:
-        raise InvalidParameters(f"orient {orient!r} orients the written normals; it cannot "
-                                "go with normals=False")
+    normals = written_normals(orient, normals, f"orient {orient!r}", "normals=False")
     # not after the work
     check_output(dst, normals=normals, outlier_score=outlier_score, source=src)
     with tiled_job(file_identity(src),

@@ -20,7 +20,7 @@ import numpy as np
 from mrpca.core import Params
 from mrpca.core.errors import InvalidInput, InvalidParameters
 from mrpca.core.io import check_output, check_source, codec_for
-from mrpca.core.orient import METHODS
+from mrpca.core.orient import METHODS, written_normals
 from mrpca.core.params import PARAMETERS, PRESETS, TABLE1, ParamSpec
 from mrpca.core.rpca import numba_available
 
@@ -199,10 +199,7 @@ def job_from_args(args: argparse.Namespace) -> DenoiseJob:
         raise InvalidParameters(f"--viewpoint goes with --orient viewpoint, not {orient}")
     if orient == "viewpoint" and args.viewpoint is None:
         raise InvalidParameters("--orient viewpoint needs --viewpoint X,Y,Z")
-    normals = args.normals if args.normals is not None else orient != "none"
-    if orient != "none" and not normals:
-        raise InvalidParameters(f"--orient {orient} orients the written normals; it "
-                                "cannot go with --no-normals")
+    normals = written_normals(orient, args.normals, f"--orient {orient}", "--no-normals")
     # what cannot be read or written fails now, not after the work
     on_server = getattr(args, "on_server", False)   # submit: IN is the server's, not here
     check_output(args.output, normals=normals, outlier_score=args.outlier_score,
