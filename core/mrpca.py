@@ -334,14 +334,19 @@ def keeps_first_score(params: Params) -> bool:
     return params.outlier_rule != "lambda"
 
 
-def check_finite(xyz: np.ndarray, what: str = "point(s)") -> None:
+def _named(name: str | None) -> str:
+    """The opening of a message about the file ``name`` ('' for no file)."""
+    return f"{name}: " if name else ""
+
+
+def check_finite(xyz: np.ndarray, what: str = "point(s)", name: str | None = None) -> None:
     """InvalidInput naming how many rows of ``xyz`` have a NaN or infinite coordinate,
-    and the first of them."""
+    and the first of them (after the file's ``name``, where there is one)."""
     bad = ~np.isfinite(xyz).all(axis=1)
     if bad.any():
         first = int(np.flatnonzero(bad)[0])
-        raise InvalidInput(f"{int(bad.sum())} {what} have NaN or infinite coordinates "
-                           f"(first at index {first})")
+        raise InvalidInput(f"{_named(name)}{int(bad.sum())} {what} have NaN or infinite "
+                           f"coordinates (first at index {first})")
 
 
 def validate_points(points, params: Params) -> np.ndarray:
@@ -365,14 +370,15 @@ def validate_points(points, params: Params) -> np.ndarray:
 LINE_RATIO = 1e-7
 
 
-def check_spread(covariance: np.ndarray) -> None:
+def check_spread(covariance: np.ndarray, name: str | None = None) -> None:
     """InvalidInput where a cloud's points lie on one line (or at two places): its
     second principal standard deviation under :data:`LINE_RATIO` of its first, beyond
     what float coordinates resolve; planes fitted to it would be any plane through the
-    line, and the output the input unchanged."""
+    line, and the output the input unchanged (the file's ``name`` opens the message)."""
     ev = np.linalg.eigvalsh(covariance)   # ascending
     if ev[1] <= LINE_RATIO ** 2 * ev[2]:
-        raise InvalidInput("the points lie on one line: there is no surface to fit")
+        raise InvalidInput(f"{_named(name)}the points lie on one line: there is no "
+                           "surface to fit")
 
 
 def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray | None,

@@ -253,10 +253,7 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
                                  lambda t, recs: append_raw(partial / run.tile(t).name, recs))
     if counts.sum() != n or (counts == 0).any():
         raise CorruptInput(f"{src.name}: the file changed while it was being read")
-    try:
-        check_spread(moments.covariance())
-    except InvalidInput as exc:
-        raise InvalidInput(f"{src.name}: {exc}") from None
+    check_spread(moments.covariance(), src.name)
     shutil.rmtree(run.tiles_dir, ignore_errors=True)
     os.replace(partial, run.tiles_dir)
     frame = CloudFrame.from_moments(n, lo, hi, moments.sum_, moments.sumsq, params,

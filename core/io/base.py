@@ -128,11 +128,11 @@ class Codec:
         format cannot hold, :attr:`name_forbidden`, gets ``_`` for it, with a
         FormatWarning), and the renaming itself."""
         rename = dict(zip(source.codec.normal_names, self.normal_names, strict=True))
-        names = list(source.schema())
+        theirs = source.schema()
         if self.name_forbidden:
-            taken = {rename.get(k, k) for k in names}
+            taken = {rename.get(k, k) for k in theirs}
             changed = []
-            for k in names:
+            for k in theirs:
                 if k in rename or not re.search(self.name_forbidden, k):
                     continue
                 new = base = re.sub(self.name_forbidden, "_", k)
@@ -146,7 +146,7 @@ class Codec:
                 warnings.warn(f"{source.name}: renamed for the {self.name.upper()} header, "
                               f"whose names are single words: {', '.join(changed)}",
                               FormatWarning, stacklevel=4)
-        schema = {rename.get(k, k): v for k, v in source.schema().items()}
+        schema = {rename.get(k, k): v for k, v in theirs.items()}
         return schema, rename
 
     def added(self, existing, opts: WriteOptions) -> list[str]:

@@ -37,10 +37,7 @@ def _points(path: Path) -> np.ndarray:
         pts = r.xyz(r.read(r.count))
     if not len(pts):
         raise InvalidInput(f"{path.name}: the cloud is empty")
-    try:
-        check_finite(pts)
-    except InvalidInput as exc:
-        raise InvalidInput(f"{path.name}: {exc}") from None
+    check_finite(pts, name=path.name)
     return pts
 
 
@@ -51,10 +48,7 @@ def accuracy(cloud: Path, truth: Path) -> dict:
     verts, faces = read_truth(truth)
     if not len(verts):
         raise InvalidInput(f"{truth.name}: the truth has no vertices")
-    try:
-        check_finite(verts, "vertex(es)" if faces is not None else "point(s)")
-    except InvalidInput as exc:
-        raise InvalidInput(f"{truth.name}: {exc}") from None
+    check_finite(verts, "vertex(es)" if faces is not None else "point(s)", truth.name)
     d = float(np.linalg.norm(verts.max(axis=0) - verts.min(axis=0)))
     if not d > 0:
         raise InvalidInput(f"{truth.name}: the truth is a single point (its bounding box "
