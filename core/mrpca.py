@@ -45,6 +45,7 @@ from .noise import (
 )
 from .params import Params, as_params
 from .rpca import solve_neighbourhoods
+from .sides import auto_side_gate, side_members, side_width
 from .spread import auto_spread_iterations, spread
 from .weights import fit_weights
 
@@ -165,10 +166,13 @@ class IterationResult:
     #                            None when neither fit_ratio nor normal_source='best' asks)
     outlier_score: np.ndarray  # (T,)
     rpca_iters: np.ndarray     # (T,) RPCA iterations of the targets' own neighbourhoods
-    radius: np.ndarray         # (M,) K-th-neighbour distance of every candidate (nan if none)
+    radius: np.ndarray         # (M,) distance of every candidate to the farthest point its
+    #                            neighbourhood was chosen from (nan if none): the K-th, or
+    #                            with side_gate the SIDE_WIDTH x K-th (mrpca.core.sides)
     crease_radius: np.ndarray | None  # (T,) the crease step's Kc-th-neighbour distance,
     #                            where its fits reach past the K nearest (Kc > K), else None
     n_solved: int              # neighbourhoods solved (targets and context)
+    n_one_side: int = 0        # of them, those that kept their centre's side only
 
 
 @dataclass(frozen=True)
@@ -229,6 +233,8 @@ class CloudFrame:
             # from these params' in-plane noise, not the one the frame was built with
             blur = changes.get("boundary_blur", params.boundary_blur)
             changes["curvature_sigma"] = _normal_excess(self.noise, float(blur))
+        if params.side_gate == "auto":
+            changes["side_gate"] = auto_side_gate(self.noise)
         if params.spread_iterations == "auto":
             changes["spread_iterations"] = auto_spread_iterations(self.noise.ratio)
         return params.replace(**changes) if changes else params
@@ -292,7 +298,7 @@ class CloudFrame:
 
 #: the parameters whose 'auto' the cloud's noise estimate decides (CloudFrame.resolve)
 AUTOMATIC = ("k", "iterations", "sigma_theta", "similarity", "normal_source",
-             "boundary_blur", "curvature_sigma", "crease_k", "spread_iterations")
+             "boundary_blur", "curvature_sigma", "crease_k", "side_gate", "spread_iterations")
 
 
 def automatic(params: Params) -> list[str]:
@@ -447,10 +453,13 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
                                            and prev_normals is not None) else 0
     if crease_k < CREASE_MIN_MEMBERS:
         crease_k = 0  # too few members for the step (nor a query wider than K for it)
-    # fits wider than the K nearest need their own query (and a halo that holds it): the
-    # targets' crease_k nearest, whose first K are their K-neighbourhoods bit for bit
-    # (mrpca.core.knn orders by a total order), so it replaces their K query
-    wide = crease_k > k
+    # the two-sides test reads each centre's SIDE_WIDTH x K nearest (mrpca.core.sides):
+    # they are the query, and their ball is the neighbourhood's for the tiled halos
+    width = max(k, side_width(k, params.side_gate, m))
+    # fits wider than that need their own query (and a halo that holds it): the
+    # targets' crease_k nearest, whose first `width` are their width-nearest bit for bit
+    # (mrpca.core.knn orders by a total order), so it replaces their query
+    wide = crease_k > width
     # about 1.5M members per chunk (fewer than 256 rows only for a very wide crease_k;
     # a caller's chunk too is held to that in the wide query)
     chunk = chunk or max(256, 1_500_000 // k)
@@ -470,7 +479,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     radius = np.full(m, np.nan)
     own_fit = np.full(m, np.inf)
     shift = np.zeros((m, 3)) if boundary > 0 else None
-    solved = 0
+    solved = one_side = 0
     creased = []  # (target positions, models) of the crease step
     crease_radius = None
     if crease_k:
@@ -484,23 +493,28 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         cand = centres[start:start + chunk]
         if wide:
             own = target_row[cand] >= 0
-            far = index.query(crease_k, cand[own], inner=k)
+            far = index.query(crease_k, cand[own], inner=width)
             in_far = np.cumsum(own) - 1  # a target's row of far
-            nbh = Neighbourhoods(np.empty((len(cand), k), np.intp), np.empty(len(cand)))
-            nbh.idx[own], nbh.radius[own] = far.idx[:, :k], far.inner_radius
+            nbh = Neighbourhoods(np.empty((len(cand), width), np.intp), np.empty(len(cand)))
+            nbh.idx[own], nbh.radius[own] = far.idx[:, :width], far.inner_radius
             if not own.all():
-                rest = index.query(k, cand[~own])
+                rest = index.query(width, cand[~own])
                 nbh.idx[~own], nbh.radius[~own] = rest.idx, rest.radius
         else:
-            nbh = index.query(k, cand)
+            nbh = index.query(width, cand)
         radius[cand] = nbh.radius
-        c, idx, at = cand, nbh.idx, np.arange(len(cand))
+        c, near_idx, at = cand, nbh.idx, np.arange(len(cand))
         if centre_filter is not None:
             keep = np.asarray(centre_filter(cand, nbh.radius), dtype=bool)
-            c, idx, at = cand[keep], idx[keep], at[keep]
+            c, near_idx, at = cand[keep], near_idx[keep], at[keep]
         if not len(c):
             continue
         solved += len(c)
+        if width > k:
+            idx, kept = side_members(current, near_idx, k, params.side_gate)
+            one_side += kept
+        else:
+            idx = near_idx
         res = solve_neighbourhoods(
             current, c, idx, prev_normals, lam, sigma_theta=params.sigma_theta,
             similarity=params.similarity,
@@ -526,7 +540,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
                     near = far.idx[f]
                     crease_radius[target_row[c[rows]]] = far.radius[f]
                 else:
-                    near = idx[rows, :crease_k]
+                    near = near_idx[rows, :crease_k]  # the nearest, whatever side
                 models = crease_models(current[near], prev_normals[near],
                                        prev_normals[c[rows]], compiled=acc.compiled)
                 creased.append((target_row[c[rows]][models.rows], models))
@@ -567,7 +581,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     return IterationResult(positions=pos, normals=normals[t], own_normals=own,
                            best_fit=acc.best_fit[t] if acc.best else None,
                            outlier_score=score,
-                           rpca_iters=iters[t], radius=radius, n_solved=solved,
+                           rpca_iters=iters[t], radius=radius, n_solved=solved, n_one_side=one_side,
                            crease_radius=crease_radius)
 
 

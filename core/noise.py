@@ -45,7 +45,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 __all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "auto_k", "auto_iterations",
-           "facet_gain", "facet_density", "curved_surface", "flat_profile", "MAX_SAMPLE"]
+           "facet_gain", "facet_density", "curved_surface", "flat_profile", "thin_parts",
+           "MAX_SAMPLE"]
 
 #: at most this many points are used for the estimate. The subsample must stay dense:
 #: its smallest scale (16 sample points) covers 16 x stride points of the cloud, and once
@@ -263,7 +264,16 @@ def auto_iterations(est: NoiseEstimate) -> int:
     scale), else :data:`ITERATIONS`."""
     if facet_gain(est.facet_density) > 1.0:
         return FACET_ITERATIONS
-    return THIN_ITERATIONS if est.needle_k and est.facet_density > 0 else ITERATIONS
+    return THIN_ITERATIONS if thin_parts(est) else ITERATIONS
+
+
+def thin_parts(est: NoiseEstimate) -> bool:
+    """Whether the cloud has thin parts: a needle scale (``needle_k``) on a cloud whose
+    facet statistic does not widen K (legs and slats a few noise widths thick; it sets
+    the iteration count, :func:`auto_iterations`, and turns the two-sides test on,
+    :func:`mrpca.core.sides.auto_side_gate`)."""
+    return (bool(est.needle_k) and est.facet_density > 0
+            and not facet_gain(est.facet_density) > 1.0)
 
 
 def curved_surface(est: NoiseEstimate) -> bool:

@@ -16,8 +16,10 @@ Presets
     and sigma_theta 20 instead of 15, on curved surfaces, planes that fit far worse than a
     point's best down-weighted, open boundaries put back (isotropic noise assumed; with
     ``boundary_blur=0``, noise along the normals, the bias of kNN balls on curved surfaces
-    is taken back instead), and the points spread evenly within the surface after the
-    last iteration (docs/algorithm.md has the measurements behind each choice).
+    is taken back instead), a neighbourhood that holds two sheets (a thin part's two
+    sides) solved on its centre's sheet only, and the points spread evenly within the
+    surface after the last iteration (docs/algorithm.md has the measurements behind each
+    choice).
 ``Params.paper()``
     the paper's recommended values (its Section 3.3: K=30, t=50, tol=1e-6 and sigma_theta=15
     deg, the low ends of K in (30, 100), t in {50, 100}, tol in {1e-6, 1e-12} and sigma_theta
@@ -27,7 +29,7 @@ Presets
     choices of the default (local-PCA start, IRLS planes, d = sqrt(12) x RMS radius instead of the
     axis-aligned diagonal, the weights' normals and similarity, the fit tolerance, the
     open-boundary step, the curvature-bias correction and the spreading as the default has
-    them).
+    them; its neighbourhoods are Algorithm 2's K nearest, without the two-sides test).
 ``Params.faithful()``
     Algorithm 1 and 2 exactly as written in the paper: U initialised to [e1, e2], one
     Procrustes step per RPCA iteration, lambda = lambda0 * d_bb / sqrt(N) with the axis-aligned
@@ -169,6 +171,16 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "is 2K (at least 16) where the normals say the cloud is made of flat faces "
               "(as for K), else 0; 0, or any value under 16, turns it off",
               minimum=0, auto=True),
+    ParamSpec("side_gate", "", float, "auto", "two sides of a thin part (a departure from "
+              "the paper): where the heights of a centre's 3K nearest over their plane split "
+              "in two groups more than this many of their pooled deviations apart (one noisy "
+              "sheet: about 2.7) that cover the same patch of the plane (two sheets one "
+              "above the other, not a crease or a cap), the neighbourhood solved is the K "
+              "nearest on the centre's side, so the two sides of a part a few noise widths "
+              "thick are not fitted by one plane; 'auto' is 3 where the noise estimate sees "
+              "thin parts (legs, slats: needles), else 0; 3 for a cloud of thin sheets that "
+              "are not needles (walls, plates); 0 turns it off (the paper)", minimum=0.0,
+              auto=True),
     ParamSpec("spread_iterations", "", int, "auto", "tangential spreading (a departure "
               "from the paper): after the last iteration each point moves within its "
               "tangent plane away from its 10 nearest neighbours, this many times, evening "
@@ -186,11 +198,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
 _SPECS = {p.name: p for p in PARAMETERS}
 
 _PAPER = dict(k=30, iterations=5, rpca_iters=50, tol=1e-6, lambda0=1.0, sigma_theta=15.0,
-              tau=1e-6, scale="rms")
+              tau=1e-6, scale="rms", side_gate=0.0)
 _FAITHFUL_ALGO = dict(init="canonical", solver="procrustes", scale="bbox",
                       normal_source="centre", outlier_rule="lambda", boundary_blur=0.0,
                       fit_ratio=0.0, curvature_sigma=0.0, similarity="angle", crease_k=0,
-                      spread_iterations=0)
+                      spread_iterations=0, side_gate=0.0)
 
 #: The paper's Table 1: K, lambda0, r, t, tol, sigma_theta, tau per model.
 TABLE1: dict[str, dict[str, float]] = {
@@ -298,6 +310,7 @@ class Params:
     boundary_blur: float = _SPECS["boundary_blur"].default
     curvature_sigma: float = _SPECS["curvature_sigma"].default
     crease_k: int = _SPECS["crease_k"].default
+    side_gate: float = _SPECS["side_gate"].default
     spread_iterations: int = _SPECS["spread_iterations"].default
     engine: str = field(default=_SPECS["engine"].default, compare=False)
 

@@ -14,6 +14,7 @@ import pytest
 from conftest import shared_file
 from mrpca.core import Params, denoise
 from mrpca.core.io import read_cloud
+from mrpca.core.sides import auto_side_gate
 from mrpca.service.cli import build_parser, main
 from mrpca.service.cli import denoise as denoise_cmd
 from test_io_las import assert_las_round_trip
@@ -59,9 +60,11 @@ def test_las_and_laz_round_trip_through_mrpca_denoise(rel, tmp_path, results, ca
     assert res.params.crease_k == (16 if res.params.normal_source == "best" else 0)
     # the spreading moves by the measured noise-to-spacing ratio (mrpca.core.spread)
     assert res.params.spread_iterations == (5 if res.frame.noise.ratio >= 0.5 else 0)
+    # the two-sides test where the noise estimate sees thin parts (mrpca.core.sides)
+    assert res.params.side_gate == auto_side_gate(res.frame.noise)
     assert res.params.replace(boundary_blur="auto", curvature_sigma="auto", sigma_theta="auto",
                               similarity="auto", normal_source="auto", crease_k="auto",
-                              spread_iterations="auto") == \
+                              side_gate="auto", spread_iterations="auto") == \
         Params(k=6, iterations=1, rpca_iters=5)
     assert_las_round_trip(src, dst, res.positions)
     assert "denoised" in capsys.readouterr().out

@@ -21,6 +21,7 @@ from conftest import REPO
 from mrpca.core import Params, denoise, metrics
 from mrpca.core import noise as N
 from mrpca.core.noise import auto_k, estimate_noise, sample_stride
+from mrpca.core.sides import SIDE_GATE, auto_side_gate
 
 sys.path.insert(0, str(REPO))  # the benchmarks folder is not an installed package
 
@@ -94,6 +95,8 @@ def test_a_sparse_cloud_with_thin_parts_gets_a_small_k_and_is_cleaned():
     assert 0 < est.crossing_k < 100
     assert res.params.k == N.THIN_K_MIN
     assert est.needle_k > 0 and res.params.iterations == N.THIN_ITERATIONS
+    # thin parts: the two-sides test on (mrpca.core.sides)
+    assert res.params.side_gate == SIDE_GATE > 0
     assert after < 0.7 * before, f"RMSE {after:.4g} vs input {before:.4g}"
 
 
@@ -101,7 +104,8 @@ def test_thin_parts_are_seen_as_needles_and_cap_k():
     # a noisy square plate: no neighbourhood is a needle at any scale, so no cap
     rng = np.random.default_rng(5)
     plate = np.column_stack([rng.uniform(0, 1, (20_000, 2)), rng.normal(0, 0.004, 20_000)])
-    assert estimate_noise(plate - plate.mean(axis=0), len(plate)).needle_k == 0
+    flat = estimate_noise(plate - plate.mean(axis=0), len(plate))
+    assert flat.needle_k == 0 and not N.thin_parts(flat) and auto_side_gate(flat) == 0
     # the same plate on four legs (rods 0.02 across, 0.6 long, a fifth of the points):
     # past the legs' width their neighbourhoods are needles, and K stays below that scale
     t = rng.uniform(0, 0.6, 5_000)
@@ -114,6 +118,12 @@ def test_thin_parts_are_seen_as_needles_and_cap_k():
     # (here the feature scale caps K first; on the PU-Net chair below the needles do)
     est = _estimate(needle_k=100)
     assert auto_k(est, 10_000) == round(N.NEEDLE_FRACTION * 100)
+    # on a curved cloud a needle scale is thin parts (4 iterations, the two-sides test);
+    # where the facet statistic widens K (flat faces) it is not
+    curved = _estimate(needle_k=100, facet_density=1.5)
+    assert N.thin_parts(curved) and auto_side_gate(curved) == SIDE_GATE
+    faces = _estimate(needle_k=100, facet_density=10.0)
+    assert N.facet_gain(10.0) > 1 and not N.thin_parts(faces) and auto_side_gate(faces) == 0
     # between the scales measured, the share is interpolated in log scale
     assert N._needle_scale([16, 32, 64], [0.0, 0.03, 0.07]) == pytest.approx(32 * 2 ** 0.5)
     assert N._needle_scale([16, 32, 64], [0.2, 0.01, 0.01]) == 0.0  # the smallest is noise

@@ -192,7 +192,7 @@ def test_one_iteration_asks_for_resolved_parameters_by_name():
 
     pts = synthetic.two_planes(600, angle=150, noise=0.01, seed=0).points
     local = pts - pts.mean(axis=0)
-    with pytest.raises(ValueError, match="boundary_blur, curvature_sigma, crease_k, "
+    with pytest.raises(ValueError, match="boundary_blur, curvature_sigma, crease_k, side_gate, "
                                          "spread_iterations .*"
                                          "CloudFrame.resolve"):
         iterate(local, local, None, 1.0, Params(k=20))
@@ -215,11 +215,12 @@ def test_a_frame_keeps_an_explicit_k_and_refuses_an_auto_it_cannot_resolve():
     assert fixed.k == 25 and fixed.resolve(Params()) == frame.resolve(Params())
     bare = CloudFrame.of(pts, Params(k=20, iterations=6, sigma_theta=15, similarity="angle",
                                      normal_source="best", boundary_blur=0, curvature_sigma=0,
-                                     crease_k=0, spread_iterations=0))
+                                     crease_k=0, side_gate=0, spread_iterations=0))
     assert bare.noise is None
     with pytest.raises(ValueError, match="k, iterations, sigma_theta, similarity, "
                                          "normal_source, boundary_blur, curvature_sigma, "
-                                         "crease_k, spread_iterations='auto' needs"):
+                                         "crease_k, side_gate, spread_iterations='auto' "
+                                         "needs"):
         bare.resolve(Params())
 
 

@@ -145,7 +145,9 @@ def test_crease_fits_wider_than_k_widen_the_last_halo(client):
     the tiles' faces came out up to 8e-4 d_bb off the untiled result (with two
     iterations instead of three, none: the step then moves no point the halo misses)."""
     pts = synthetic.two_planes(8_000, 150.0, noise=0.005, seed=1).points
-    params = Params(k=30, iterations=3, crease_k=600)
+    # the two-sides test off ('auto' is off here too): its 3K-balls would size the first
+    # halo wide enough for these fits from the start
+    params = Params(k=30, iterations=3, crease_k=600, side_gate=0.0)
     ref = denoise(pts, params)
     got = denoise_tiled(pts, params, client, tile_points=1_000, split="2d")
     assert got.params.crease_k == 600 and got.tiles >= 8
@@ -181,4 +183,21 @@ def test_tiles_smaller_than_k_and_the_crease_fits_widen_their_halos(client):
         "the crease step moved nothing here"
     got = denoise_tiled(pts, params, client, tile_points=20)
     assert got.tiles >= 40
+    assert_same_result(got, ref, pts)
+
+
+def test_neighbourhoods_that_keep_one_side_of_a_thin_slab_are_the_same_in_tiles(client):
+    """The two-sides test reads each centre's 3K nearest (mrpca.core.sides): that wider
+    ball is what the halos must hold, so a slab whose faces are told apart in every
+    neighbourhood comes out of the tiles as out of one process."""
+    rng = np.random.default_rng(7)
+    n = 8_000
+    side = np.where(rng.random(n) < 0.5, -0.015, 0.015)
+    pts = np.c_[rng.random((n, 2)), side + 0.01 * rng.standard_normal(n)]
+    params = Params(k=30, iterations=3, side_gate=3.0)  # 'auto' sees no thin parts here
+    ref = denoise(pts, params)
+    assert not np.array_equal(ref.positions,
+                              denoise(pts, params.replace(side_gate=0.0)).positions)
+    got = denoise_tiled(pts, params, client, tile_points=1_000, split="2d")
+    assert got.tiles >= 8
     assert_same_result(got, ref, pts)

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from mrpca.core import IterationStats
 from mrpca.core.mrpca import keeps_first_score
+from mrpca.core.sides import side_width
 
 from . import halo
 from .bounds import Bounds, grow, intersecting
@@ -296,7 +297,9 @@ class _Driver:
             if s is not None and rim_path.exists():
                 found[t] = s
             else:
-                spec = PrepareSpec(root=str(self.run.root), tile=t, k=self.params.k,
+                # the halo is sized by the balls the neighbourhoods are chosen from
+                k = side_width(self.params.k, self.params.side_gate)
+                spec = PrepareSpec(root=str(self.run.root), tile=t, k=k,
                                    eps=self.eps, cloud=self.cloud, axes=self.axes)
                 self._submit(prepare_tile, spec, f"prep-t{t}", t)
         while self.inflight:
