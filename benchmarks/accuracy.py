@@ -657,8 +657,9 @@ def write_reports(rows: Sequence[dict], stem: str, command: str,
                   "weighting it picks (flat faces above 2.3: eq. (2), sigma_theta 15, "
                   "best-fit normals; curved surfaces: the curved similarity, 20, own "
                   "normals), K, the outer iterations, the in-plane blur and normal "
-                  "excess of steps 9 and 11 in units of the case's sigma, and the crease "
-                  "step's neighbourhood of step 13 (0: off).", "",
+                  "excess of steps 9 and 11 in units of the case's sigma, the crease "
+                  "step's neighbourhood of step 13 (0: off) and the two-sides gate of "
+                  "step 15 (0: off).", "",
                   choices_table(rows), ""]
     parts += ["## Chosen baseline settings", "", settings_table(rows), "",
               "## Sweep grids", "", "(o3d_laplacian and o3d_taubin grids are unions of "
