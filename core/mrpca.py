@@ -394,7 +394,8 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             candidates: np.ndarray | None = None,
             chunk: int | None = None, workers: int = -1,
             iteration: int | None = None,
-            prev_fit: np.ndarray | None = None) -> IterationResult:
+            prev_fit: np.ndarray | None = None,
+            n_total: int | None = None) -> IterationResult:
     """One outer MRPCA iteration over ``current`` (M points, local frame).
 
     Parameters
@@ -413,7 +414,8 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         indices of the points to update (default all). Each target's own neighbourhood
         must be solved (the filter must keep it).
     centre_filter : callable(indices, radius) -> bool mask, optional
-        which candidate neighbourhoods to solve, from their K-th-neighbour radius; the
+        which candidate neighbourhoods to solve, from their radius (the K-th neighbour's,
+        the 3K-th's with the two-sides test: the ball it is chosen from); the
         worker uses it to solve only neighbourhoods that reach its tile. Default: all.
     candidates : (C,) intp, ascending, optional
         the points that may be centres (default all): only these are queried for their
@@ -427,6 +429,10 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         the previous iteration's ``best_fit`` of every available point: the reference of
         the ``fit_ratio`` weights (:func:`mrpca.core.weights.fit_weights`); without it, or
         without ``prev_normals``, no neighbourhood is down-weighted for its fit.
+    n_total : int, optional
+        the whole cloud's point count, where ``current`` is a tile and its halo (default
+        M): the two-sides test reads min(3K, n_total) nearest, so a tile must hold that
+        many (else ValueError, not a neighbourhood chosen from fewer than the untiled).
     """
     current = np.ascontiguousarray(current, dtype=np.float64)
     m = len(current)
@@ -455,14 +461,17 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         crease_k = 0  # too few members for the step (nor a query wider than K for it)
     # the two-sides test reads each centre's SIDE_WIDTH x K nearest (mrpca.core.sides):
     # they are the query, and their ball is the neighbourhood's for the tiled halos
-    width = max(k, side_width(k, params.side_gate, m))
+    width = max(k, side_width(k, params.side_gate, n_total or m))
+    if width > m:
+        raise ValueError(f"iterate(): the two-sides test reads each centre's {width} "
+                         f"nearest points, and only {m} are available")
     # fits wider than that need their own query (and a halo that holds it): the
     # targets' crease_k nearest, whose first `width` are their width-nearest bit for bit
     # (mrpca.core.knn orders by a total order), so it replaces their query
     wide = crease_k > width
     # about 1.5M members per chunk (fewer than 256 rows only for a very wide crease_k;
     # a caller's chunk too is held to that in the wide query)
-    chunk = chunk or max(256, 1_500_000 // k)
+    chunk = chunk or max(256, 1_500_000 // width)
     if wide:
         chunk = min(chunk, max(1, 1_500_000 // crease_k))
     index = KnnIndex(current, ids=ids, workers=workers)

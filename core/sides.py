@@ -13,8 +13,10 @@ each neighbourhood to be solved, at its centre's :data:`SIDE_WIDTH` x K nearest 
 2. the heights' best split in two (the one that leaves the least squared deviation from
    the two groups' means; each group at least :data:`SIDE_SHARE` of the members);
 3. two sheets if the groups' means lie more than ``side_gate`` pooled deviations apart
-   (one noisy sheet splits at about 2.7: the means of a Gaussian's halves are 1.6 of
-   their deviations, 0.6, apart) *and* both groups cover the same patch of the plane,
+   (one noisy sheet splits at about 2.7 with many members: the means of a Gaussian's
+   halves are 1.6 of their deviations, 0.6, apart; with few, chance passes 3 more
+   often: on one Gaussian sheet 2.5 % of the neighbourhoods at K = 50, 7 % at 33, 22 %
+   at 16, `tests/test_sides.py`) *and* both groups cover the same patch of the plane,
    their mean squared distances from the members' centroid within the plane within
    :data:`SIDE_FOOTPRINT` of each other: two sheets one above the other, not a crease
    (whose low group is the strip along the line and high group the faces beyond it) nor
@@ -94,7 +96,9 @@ def two_sheets(points: np.ndarray, idx: np.ndarray, gate: float
     upper = h > hs[r, best][:, None]
     flat = d - h[..., None] * normal[:, None, :]
     rho2 = (flat * flat).sum(-1)
-    ratio = (rho2 * upper).sum(1) / upper.sum(1) / ((rho2 * ~upper).sum(1) / (~upper).sum(1))
+    with np.errstate(invalid="ignore", divide="ignore"):  # all heights equal: no split
+        ratio = (rho2 * upper).sum(1) / upper.sum(1) / ((rho2 * ~upper).sum(1)
+                                                        / (~upper).sum(1))
     fire = (stat > gate) & (ratio < SIDE_FOOTPRINT) & (ratio > 1 / SIDE_FOOTPRINT)
     return fire, upper == upper[:, :1]
 

@@ -34,7 +34,7 @@ def off_the_faces(points: np.ndarray, thickness: float) -> np.ndarray:
 @cache
 def slab_runs(thickness_sigmas: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     t = thickness_sigmas * SIGMA
-    pts = slab(10_000, t)
+    pts = slab(5_000, t)
     return (pts, denoise(pts, ON).positions, denoise(pts, Params(side_gate=0.0)).positions)
 
 
@@ -63,14 +63,18 @@ def test_faces_closer_than_the_noise_can_tell_apart_are_left_as_without_the_step
     assert rms(off_the_faces(sides, t)) <= 1.02 * rms(off_the_faces(one_plane, t))
 
 
-def test_one_noisy_sheet_is_not_split():
-    """The first iteration on a plane with Gaussian noise: its heights' best split is
-    about 2.7 pooled deviations apart, under the gate of 3, so (almost) every
-    neighbourhood stays the K nearest."""
+@pytest.mark.parametrize("k, most", [("auto", 0.005), (50, 0.04), (16, 0.3)])
+def test_one_noisy_sheet_is_rarely_split(k, most):
+    """The first iteration on a plane with Gaussian noise: with many members its
+    heights' best split is about 2.7 pooled deviations apart, under the gate of 3, so
+    every neighbourhood stays the K nearest at the K the default picks here (165); with
+    few members chance passes the gate more often (48 at K = 16: a fifth of them,
+    docs/algorithm.md step 15)."""
     pts = slab(20_000, 0.0, seed=2)
     frame = CloudFrame.of(pts, Params())
-    res = iterate(pts, pts, None, frame.lam, frame.resolve(ON))
-    assert res.n_one_side < 0.02 * res.n_solved
+    params = frame.resolve(ON)
+    res = iterate(pts, pts, None, frame.lam, params if k == "auto" else params.replace(k=k))
+    assert res.n_one_side <= most * res.n_solved
 
 
 def test_a_crease_and_a_cap_are_not_two_sheets():
@@ -115,3 +119,17 @@ def test_off_is_the_k_nearest():
     off = iterate(pts, pts, None, frame.lam, frame.resolve(Params(side_gate=0.0)))
     assert on.n_one_side > 0.3 * on.n_solved and off.n_one_side == 0
     assert not np.array_equal(on.positions, off.positions)
+
+
+def test_a_tile_that_cannot_hold_the_3k_nearest_is_refused_not_answered_from_fewer():
+    """A tile and its halo with fewer points than the test reads (3K, capped at the
+    whole cloud's count) would choose its neighbourhoods from fewer points than the
+    untiled run: iterate() refuses instead of returning a result that differs."""
+    pts = slab(1_000, 3 * SIGMA)
+    frame = CloudFrame.of(pts, Params())
+    params = frame.resolve(ON).replace(k=30)
+    part = pts[:60]
+    with pytest.raises(ValueError, match="reads each centre's 90 nearest points, and only 60"):
+        iterate(part, part, None, frame.lam, params, n_total=len(pts))
+    # the whole cloud of 60 points: 60 is all there is, the same as untiled
+    assert iterate(part, part, None, frame.lam, params).positions.shape == part.shape

@@ -395,7 +395,8 @@ class _Driver:
                              sources=self._sources(t, np.asarray(hh), prev, boxes, full),
                              boxes=self.run.rel(boxes_path), rim_w=rim_w[t], lam=self.lam,
                              params=self.params, eps=self.eps,
-                             keep_score=keeps_first_score(self.params))
+                             keep_score=keeps_first_score(self.params),
+                             n_points=self.n_points)
             self._submit(run_stage, spec, f"s{k}-t{t}-{halo_key(hh)}", t)
             busy.add(t)
 

@@ -48,6 +48,7 @@ GROWTH = 1.2
 NEXT_MIN = 1.5
 NEXT_MAX = 3.0
 #: initial halo = INITIAL_FACTOR x the largest K-th-neighbour distance near tile borders
+#: (3K-th with the two-sides test, mrpca.core.sides)
 #: (a ball reaching the tile reaches at most 2 r past its face)
 INITIAL_FACTOR = 2.2
 #: centres are sought within this share of each face's halo width (see the docstring)

@@ -147,6 +147,7 @@ class StageSpec:
     params: object               # mrpca.core.Params, passed through
     eps: float
     keep_score: bool = False     # report the first stage's outlier score, not this one's
+    n_points: int = 0            # the whole cloud's point count (0: the tile's own)
 
 
 def _gather(spec: StageSpec, run: RunDir, box: Bounds):
@@ -232,7 +233,7 @@ def run_stage(spec: StageSpec) -> dict:
     cand = halo.centre_candidates(box, spec.h, pos)  # the rest of the halo is context
     res = iterate(pos, original, nrm, spec.lam, spec.params, ids=ids, targets=targets,
                   centre_filter=centre_filter, candidates=cand, workers=threads,
-                  iteration=spec.stage, prev_fit=fit)
+                  iteration=spec.stage, prev_fit=fit, n_total=spec.n_points or None)
     boxes, cloud = _boxes(spec, run)
     solved = halo.reaches(box, pos, res.radius, spec.eps)
     need_own = halo.halo_needed_own(box, pos[solved], res.radius[solved], spec.eps, cloud)
