@@ -133,3 +133,21 @@ def test_a_tile_that_cannot_hold_the_3k_nearest_is_refused_not_answered_from_few
         iterate(part, part, None, frame.lam, params, n_total=len(pts))
     # the whole cloud of 60 points: 60 is all there is, the same as untiled
     assert iterate(part, part, None, frame.lam, params).positions.shape == part.shape
+
+
+def test_the_radius_a_tiled_halo_must_hold_is_the_3k_th_neighbours():
+    """iterate() reports, per centre, the ball its neighbourhood was chosen from: with
+    the test on, the 3K-th nearest's distance, bit for bit as a 3K query gives it, also
+    where the crease step's wider query supplies the members."""
+    from mrpca.core.knn import KnnIndex
+
+    pts = slab(2_000, 3 * SIGMA)
+    frame = CloudFrame.of(pts, Params())
+    params = frame.resolve(ON).replace(k=20)
+    want = KnnIndex(pts).query(60).radius
+    plain = iterate(pts, pts, None, frame.lam, params)
+    np.testing.assert_array_equal(plain.radius, want)
+    wide = iterate(pts, pts, plain.normals, frame.lam,
+                   params.replace(iterations=2, crease_k=100), iteration=2)
+    np.testing.assert_array_equal(wide.radius, want)
+    assert wide.crease_radius is not None

@@ -201,3 +201,17 @@ def test_neighbourhoods_that_keep_one_side_of_a_thin_slab_are_the_same_in_tiles(
     got = denoise_tiled(pts, params, client, tile_points=1_000, split="2d")
     assert got.tiles >= 8
     assert_same_result(got, ref, pts)
+
+
+def test_the_two_sides_test_with_crease_fits_wider_than_its_query_is_exact_in_tiles(client):
+    """crease_k (100) past the test's 3K (60): the last stage's members come from the
+    crease step's wider query, its first 3K the test's; tiles give the untiled bits."""
+    rng = np.random.default_rng(8)
+    n = 6_000
+    side = np.where(rng.random(n) < 0.5, -0.015, 0.015)
+    pts = np.c_[rng.random((n, 2)), side + 0.01 * rng.standard_normal(n)]
+    params = Params(k=20, iterations=3, side_gate=3.0, crease_k=100)
+    ref = denoise(pts, params)
+    got = denoise_tiled(pts, params, client, tile_points=1_000, split="2d")
+    assert got.tiles >= 6 and got.params.crease_k == 100
+    assert_same_result(got, ref, pts)
