@@ -462,7 +462,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     # the two-sides test reads each centre's SIDE_WIDTH x K nearest (mrpca.core.sides):
     # they are the query, and their ball is the neighbourhood's for the tiled halos
     width = max(k, side_width(k, params.side_gate, n_total or m))
-    if width > m:
+    if width > max(k, m):  # K itself past m: the kNN query's own error, as without it
         raise ValueError(f"iterate(): the two-sides test reads each centre's {width} "
                          f"nearest points, and only {m} are available")
     # fits wider than that need their own query (and a halo that holds it): the

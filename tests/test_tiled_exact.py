@@ -186,14 +186,19 @@ def test_tiles_smaller_than_k_and_the_crease_fits_widen_their_halos(client):
     assert_same_result(got, ref, pts)
 
 
+def slab(n: int, seed: int) -> np.ndarray:
+    """A unit square's two faces 0.03 apart, noise 0.01 along their normal: every
+    neighbourhood's heights split into the two faces."""
+    rng = np.random.default_rng(seed)
+    side = np.where(rng.random(n) < 0.5, -0.015, 0.015)
+    return np.c_[rng.random((n, 2)), side + 0.01 * rng.standard_normal(n)]
+
+
 def test_neighbourhoods_that_keep_one_side_of_a_thin_slab_are_the_same_in_tiles(client):
     """The two-sides test reads each centre's 3K nearest (mrpca.core.sides): that wider
     ball is what the halos must hold, so a slab whose faces are told apart in every
     neighbourhood comes out of the tiles as out of one process."""
-    rng = np.random.default_rng(7)
-    n = 8_000
-    side = np.where(rng.random(n) < 0.5, -0.015, 0.015)
-    pts = np.c_[rng.random((n, 2)), side + 0.01 * rng.standard_normal(n)]
+    pts = slab(8_000, seed=7)
     params = Params(k=30, iterations=3, side_gate=3.0)  # 'auto' sees no thin parts here
     ref = denoise(pts, params)
     assert not np.array_equal(ref.positions,
@@ -206,10 +211,7 @@ def test_neighbourhoods_that_keep_one_side_of_a_thin_slab_are_the_same_in_tiles(
 def test_the_two_sides_test_with_crease_fits_wider_than_its_query_is_exact_in_tiles(client):
     """crease_k (100) past the test's 3K (60): the last stage's members come from the
     crease step's wider query, its first 3K the test's; tiles give the untiled bits."""
-    rng = np.random.default_rng(8)
-    n = 6_000
-    side = np.where(rng.random(n) < 0.5, -0.015, 0.015)
-    pts = np.c_[rng.random((n, 2)), side + 0.01 * rng.standard_normal(n)]
+    pts = slab(6_000, seed=8)
     params = Params(k=20, iterations=3, side_gate=3.0, crease_k=100)
     ref = denoise(pts, params)
     got = denoise_tiled(pts, params, client, tile_points=1_000, split="2d")
