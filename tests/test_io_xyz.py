@@ -127,6 +127,25 @@ def test_positions_are_written_to_full_double_precision(tmp_path):
     np.testing.assert_array_equal(read_cloud(tmp_path / "o.xyz").points, pts)
 
 
+def test_quoted_numbers_of_a_spreadsheet_csv_are_read_as_numbers(tmp_path):
+    src = tmp_path / "sheet.csv"
+    src.write_text('"x","y","z","i","tag"\n"1.5","2","-3e2","7","a b"\n"4",\'5\',"6","8","c"\n')
+    cloud = read_cloud(src)
+    np.testing.assert_array_equal(cloud.points, [[1.5, 2, -300], [4, 5, 6]])
+    np.testing.assert_array_equal(cloud.attributes["i"], [7, 8])
+    # written back as text, the other columns keep their tokens, quotes and all
+    write_cloud(tmp_path / "o.csv", cloud, cloud.points + 1)
+    lines = (tmp_path / "o.csv").read_text().splitlines()
+    assert lines[0] == '"x","y","z","i","tag"'
+    assert lines[1].split(",")[3:] == ['"7"', '"a b"']
+    np.testing.assert_array_equal(read_cloud(tmp_path / "o.csv").points,
+                                  cloud.points + 1)
+    # without a header the quoted first row is data, not names
+    bare = tmp_path / "bare.csv"
+    bare.write_text('"1","2","3"\n"4","5","6"\n')
+    np.testing.assert_array_equal(read_cloud(bare).points, [[1, 2, 3], [4, 5, 6]])
+
+
 def test_text_reader_streams_in_order_past_comments(tmp_path):
     src = tmp_path / "in.xyz"
     rows = [f"{i} {i % 7} {i % 3}" for i in range(1000)]
@@ -149,6 +168,7 @@ def test_text_reader_streams_in_order_past_comments(tmp_path):
     ("1 2 3\n4 5 6\n7 8\n9 9 9\n", "line 3: cannot read '7 8'"),
     ("1 2 3\n4 5 six\n", "line 2: cannot read '4 5 six'"),
     ("x y z c\n1 2 3 a\n4 5 six b\n", "point 2: coordinates '4 5 six' are not numbers"),
+    ("x,y,z,i\n1,2,3,4\n5,6,7,\n", "line 3: cannot read '5,6,7,': a field is empty"),
     ("1 2 3\n4 5 6\n7 8", "truncated: the file ends in the middle of line 3"),
 ])
 def test_malformed_text_is_corrupt_input_naming_the_line(text, match, tmp_path):

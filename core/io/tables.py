@@ -133,8 +133,11 @@ class RowReader:
                         f"the file ends in the middle of line {first}"
                     raise CorruptInput(f"{self.name}: truncated: {what}") from None
                 text = lines[0].strip()[:80]
+                reason = str(exc).split(" at row")[0]
+                if "string ''" in reason:  # numpy's words for "1,2,,4"
+                    reason = "a field is empty"
                 raise CorruptInput(f"{self.name}: line {first}: cannot read {text!r}: "
-                                   f"{str(exc).split(' at row')[0]}") from None
+                                   f"{reason}") from None
         # bisect to the first bad line: log2(block) parses, only on the error path
         half = len(lines) // 2
         self._parse(lines[:half], first, text)

@@ -5,7 +5,8 @@ quotes around the names are ignored); ``x``, ``y``, ``z`` (any case) are found b
 or where a header has none of one, the names surveys and GIS exports use
 (:data:`AXIS_NAMES`: easting, northing, elevation, lon, lat, height, ...), and a header
 that names no column of an axis is refused, naming the columns it has. Without a
-header the coordinates are the first three columns. Lines starting with ``#`` are
+header the coordinates are the first three columns. Numbers in quotes (``"1.5"``, as
+spreadsheets write CSV) are read as numbers. Lines starting with ``#`` are
 comments. Every other column is written back exactly as its input text (the header line,
 the comment lines and the separator too: a tab-separated file stays tab-separated), so
 IDs keep their leading zeros and big integers every digit; their values as numbers are
@@ -40,9 +41,19 @@ _DATA_LINE = re.compile(rb"^[ \t]*[^\s#]", re.M)
 _INTEGER = re.compile(r"^[+-]?\d+$")
 
 
+def _quoted(token: str) -> bool:
+    """Whether a token is in quotes (``"1.5"`` of a spreadsheet's CSV)."""
+    return len(token) >= 2 and token[0] == token[-1] and token[0] in "\"'"
+
+
+def _unquote(token: str) -> str:
+    """A token without the quotes around it."""
+    return token[1:-1].strip() if _quoted(token) else token
+
+
 def _is_number(token: str) -> bool:
     try:
-        float(token)
+        float(_unquote(token))
     except ValueError:
         return False
     return True
@@ -62,6 +73,7 @@ class TextHeader:
     intlike: tuple[bool, ...] = ()      # which columns hold integers (from the first row)
     blank: str = " "                    # the whitespace between columns ("\t" if tabs)
     labels: list[str] | None = None     # the header line's names as written (quotes...)
+    quoted: bool = False                # the first data row has quoted tokens
 
     def column_names(self) -> list[str]:
         return self.names or [f"col{i}" for i in range(self.ncols)]
@@ -74,8 +86,8 @@ class TextHeader:
     @property
     def fast(self) -> bool:
         """Every column is numeric: rows are parsed as numbers (the others also kept as
-        their tokens), not as text."""
-        return all(self.numeric)
+        their tokens), not as text (a quoted number is read as text and unquoted)."""
+        return all(self.numeric) and not self.quoted
 
     @property
     def sep(self) -> str:
@@ -161,6 +173,8 @@ class TextReader(CloudReader):
         if self.header.delimiter:
             rows = np.char.strip(rows)
         coords = rows[:, xyz]
+        if self.header.quoted:
+            coords = np.char.strip(coords, "\"'")
         try:
             pos = coords.astype(np.float64)
         except ValueError:
@@ -197,17 +211,14 @@ def _first_lines(path: Path) -> tuple[list[str], list[tuple[int, str]]]:
 
 
 def column_kinds(tokens: list[str]) -> tuple[tuple[bool, ...], tuple[bool, ...]]:
-    """Which tokens are numbers, and which integers."""
+    """Which tokens are numbers, and which integers (quoted or not)."""
     return (tuple(_is_number(t) for t in tokens),
-            tuple(bool(_INTEGER.match(t)) for t in tokens))
+            tuple(bool(_INTEGER.match(_unquote(t))) for t in tokens))
 
 
 def _header_name(token: str) -> str:
     """A header token without comment marks (``//X`` of CloudCompare) or quotes."""
-    name = token.strip().lstrip("/#").strip()
-    if len(name) >= 2 and name[0] == name[-1] and name[0] in "\"'":
-        name = name[1:-1].strip()
-    return name
+    return _unquote(token.strip().lstrip("/#").strip())
 
 
 #: header names read as a coordinate where no column is named x, y or z (surveys' and
@@ -266,7 +277,7 @@ class TextCodec(Codec):
         numeric, intlike = column_kinds(data)
         blank = "\t" if delimiter is None and "\t" in first.strip() else " "
         header = TextHeader(path.name, len(tokens), xyz, names, delimiter, numeric,
-                            preamble, intlike, blank, labels)
+                            preamble, intlike, blank, labels, any(map(_quoted, data)))
         return TextReader(self, path, header, rows, skip, "xyz")
 
     def xyz(self, header, rec: Rows) -> np.ndarray:
@@ -281,8 +292,10 @@ class TextCodec(Codec):
             if rec.numbers is not None:
                 out[names[i]] = rec.numbers[:, j]
                 continue
+            text = rec.text[:, j]
             try:
-                out[names[i]] = rec.text[:, j].astype(np.float64)
+                out[names[i]] = (np.char.strip(text, "\"'") if header.quoted
+                                 else text).astype(np.float64)
             except ValueError:
                 raise CorruptInput(f"{header.name}: column {names[i]!r} is not numeric in "
                                    "every row") from None
