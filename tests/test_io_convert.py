@@ -11,8 +11,10 @@ from pathlib import Path
 import laspy
 import numpy as np
 import pytest
+from conftest import shared_file
 from laspy.vlrs.known import WktCoordinateSystemVlr
 from laspy.vlrs.vlrlist import VLRList
+from mrpca.core.errors import CorruptInput
 from mrpca.core.io import FormatWarning, open_reader, open_writer, read_cloud, write_cloud
 
 _NUMPY = {"uchar": "u1", "ushort": "<u2", "float": "<f4", "int": "<i4"}
@@ -140,6 +142,60 @@ def test_ply_faces_dropped_by_a_conversion_to_las_are_named(faces, what, tmp_pat
     cloud = read_cloud(_ply(tmp_path / "m.ply", _xyz(3), faces))
     with pytest.warns(FormatWarning, match=f"not representable in LAS, dropped: {what}"):
         write_cloud(tmp_path / "o.las", cloud, cloud.points)
+
+
+def _ply_faces(path: Path) -> tuple[list[int], list[int]]:
+    """A binary PLY's face element (``list uchar int``): each face's count, and all the
+    indices, read byte by byte from what follows the vertices."""
+    cloud = read_cloud(path)
+    assert "element face" in path.read_bytes().split(b"end_header")[0].decode()
+    rest, counts, idx, at = cloud.trailer, [], [], 0
+    while at < len(rest):
+        n = rest[at]
+        counts.append(n)
+        idx += np.frombuffer(rest[at + 1:at + 1 + 4 * n], "<i4").tolist()
+        at += 1 + 4 * n
+    return counts, idx
+
+
+def test_off_mesh_faces_become_a_ply_face_element(tmp_path):
+    src = shared_file("meshes/punet_camel.off")
+    mesh = read_cloud(src)
+    out = tmp_path / "camel.ply"
+    _no_warnings(lambda: write_cloud(out, mesh, mesh.points + 1.0))
+    lines = src.read_text().splitlines()
+    want = np.loadtxt(lines[2 + len(mesh.points):], dtype=np.int64)
+    counts, idx = _ply_faces(out)
+    assert counts == want[:, 0].tolist() and len(counts) == 5000
+    assert idx == want[:, 1:].ravel().tolist()
+    np.testing.assert_array_equal(read_cloud(out).points, mesh.points + 1.0)
+
+
+def test_off_polygons_of_mixed_sizes_with_colours_and_comments_keep_their_vertices(
+        tmp_path):
+    src = tmp_path / "m.off"
+    src.write_text("OFF\n5 3 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n2 2 0\n"
+                   "4  0 1\t2 3   # a quad\n\n3 1 4 2 255 0 0\n# a comment line\n"
+                   "5 0 1 4 2 3 0.5 0.5 0.5 1\n")
+    cloud = read_cloud(src)
+    _no_warnings(lambda: write_cloud(tmp_path / "m.ply", cloud, cloud.points))
+    assert _ply_faces(tmp_path / "m.ply") == ([4, 3, 5], [0, 1, 2, 3, 1, 4, 2, 0, 1, 4, 2, 3])
+
+
+@pytest.mark.parametrize("faces, match", [
+    ("3 0 1 2\n3 0 1 9\n", "face 2: '3 0 1 9' names a vertex that is not one of the 3"),
+    ("3 0 1 2\n4 0 1 2\n", "face 2: '4 0 1 2' does not list as many vertices"),
+    ("3 0 1 2\n", "truncated: the header says 2 faces but the file has 1"),
+    ("3 0 1 2\n3 0 x 2\n", "face 2: '3 0 x 2' is not numbers"),
+    ("3 0 1 2\n3 0 1.5 2\n", "face 2: .* names a vertex that is not one"),
+])
+def test_bad_off_faces_going_to_ply_are_named_and_leave_no_file(faces, match, tmp_path):
+    src = tmp_path / "m.off"
+    src.write_text("OFF\n3 2 0\n0 0 0\n1 0 0\n0 1 0\n" + faces)
+    cloud = read_cloud(src)
+    with pytest.raises(CorruptInput, match=match):
+        write_cloud(tmp_path / "m.ply", cloud, cloud.points)
+    assert not (tmp_path / "m.ply").exists()
 
 
 def _las_with_records(path: Path) -> Path:

@@ -103,6 +103,17 @@ class Codec:
         """What besides the points a conversion to another format loses (e.g. faces)."""
         return None
 
+    def face_count(self, header: Any) -> int:
+        """How many faces a source of this format can hand to a format that holds them
+        (:meth:`faces`; OFF's, for PLY): none by default."""
+        return 0
+
+    def faces(self, header: Any, rest: bytes) -> tuple[np.ndarray, np.ndarray]:
+        """The :meth:`face_count` faces in ``rest`` (what follows the points,
+        :meth:`CloudReader.copy_rest`): each face's vertex count, and every face's
+        vertex indices one after the other."""
+        raise NotImplementedError
+
     def colour_scale(self, header: Any) -> float | None:
         """The factor taking this format's red/green/blue to 16 bits (LAS's colours):
         257 for 8-bit colours (PLY's uchar), None where they are 16-bit already or the

@@ -2,8 +2,9 @@
 
 The vertices are the points; per-vertex normals (``N``), colours (``C``) and texture
 coordinates (``ST``) are kept as named columns (``nx ny nz``, ``red green blue [alpha]``,
-``s t``), and the faces are copied verbatim. Normals, when asked for, are written as the
-``N`` columns (the file becomes NOFF). OFF has no place for an outlier score.
+``s t``), and the faces are copied verbatim (to PLY, as its face element). Normals, when
+asked for, are written as the ``N`` columns (the file becomes NOFF). OFF has no place
+for an outlier score.
 """
 
 from __future__ import annotations
@@ -12,14 +13,18 @@ import re
 import warnings
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import CorruptInput, UnsupportedFormat
 from .base import CloudReader, FormatWarning, FormatWriter, WriteOptions, register
 from .tables import plural
-from .xyz import TableWriter, TextCodec, TextHeader, TextReader, column_kinds
+from .xyz import TableWriter, TextCodec, TextHeader, TextReader, column_kinds, is_number
 
 __all__ = ["OffCodec", "OffHeader", "read_off_header"]
 
 _KEYWORD = re.compile(r"^(ST)?(C)?(N)?(4)?(n)?OFF$")
+_COMMENT = re.compile(r"#[^\n]*")
+_BLANKS = re.compile(r"[ \t\r\f\v]+")
 
 
 class OffHeader(TextHeader):
@@ -103,10 +108,52 @@ class OffCodec(TextCodec):
         h = read_off_header(path)
         return TextReader(self, path, h, h.nv, h.lines, "off")
 
-    def dropped(self, header) -> str | None:
-        lost = [plural(header.nf, "face")] if header.nf else []
+    def dropped(self, header, faces: bool = True) -> str | None:
+        """What a conversion loses: the faces (unless ``faces`` is False: the target
+        takes them, :meth:`faces`) and the text columns."""
+        lost = [plural(header.nf, "face")] if header.nf and faces else []
         text = super().dropped(header)
         return ", ".join(lost + ([text] if text else [])) or None
+
+    def face_count(self, header) -> int:
+        return header.nf
+
+    def faces(self, header, rest: bytes) -> tuple[np.ndarray, np.ndarray]:
+        """The faces of the lines after the vertices: each line's first number is the
+        face's vertex count n, the next n its vertex indices (0-based); what follows on
+        the line (a face colour) is not read."""
+        name, nf, nv = header.name, header.nf, header.nv
+        text = _COMMENT.sub("", rest.decode("utf-8"))
+        lines = np.char.strip(np.array(_BLANKS.sub(" ", text).split("\n")))
+        lines = lines[lines != ""][:nf]
+        if len(lines) < nf:
+            raise CorruptInput(f"{name}: truncated: the header says "
+                               f"{plural(nf, 'face')} but the file has {len(lines)}")
+        width = np.char.count(lines, " ") + 1
+        try:
+            flat = np.array(" ".join(lines).split(), dtype=np.float64)
+        except ValueError:  # the error path only: the first line that is not numbers
+            bad = next(i for i, line in enumerate(lines)
+                       if not all(map(is_number, line.split())))
+            raise CorruptInput(f"{name}: face {bad + 1}: {lines[bad][:80]!r} is not "
+                               "numbers") from None
+        start = np.cumsum(width) - width
+        n = flat[start]
+        short = np.flatnonzero((n < 1) | (n != np.round(n)) | (n > width - 1))
+        if len(short):
+            f = short[0]
+            raise CorruptInput(f"{name}: face {f + 1}: {lines[f][:80]!r} does not list "
+                               "as many vertices as its count says")
+        n = n.astype(np.int64)
+        first = np.cumsum(n) - n
+        at = np.repeat(start + 1 - first, n) + np.arange(n.sum())
+        idx = flat[at]
+        bad = np.flatnonzero((idx < 0) | (idx >= nv) | (idx != np.round(idx)))
+        if len(bad):
+            f = int(np.searchsorted(first, bad[0], side="right") - 1)
+            raise CorruptInput(f"{name}: face {f + 1}: {lines[f][:80]!r} names a vertex "
+                               f"that is not one of the {plural(nv, 'vertex', 'vertices')}")
+        return n, idx.astype(np.int64)
 
     def colour_scale(self, header) -> float | None:
         if not header.c:

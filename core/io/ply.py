@@ -6,11 +6,13 @@ input's encoding. Positions are stored in the type the file declares for x, y, z
 (integer types rounded to the nearest value; one outside the type's range is clipped
 with a :class:`~mrpca.core.io.FormatWarning`). Files made from another format are binary
 little-endian with double x, y, z; 16-bit colours (LAS) that are all 8-bit values times
-257 become uchar again, others stay ushort.
+257 become uchar again, others stay ushort; an OFF mesh's faces become a face element
+(``list uchar int vertex_indices``).
 """
 
 from __future__ import annotations
 
+import io
 import shutil
 import warnings
 from collections import deque
@@ -316,10 +318,26 @@ def _eight_bit_colours(source, schema, rename) -> dict[str, np.dtype]:
     return {n: np.dtype(np.uint8) for n in COLOURS}
 
 
+def _face_lists(n: np.ndarray, idx: np.ndarray, name: str) -> bytes:
+    """Binary little-endian ``list uchar int`` rows: each face's vertex count ``n`` and
+    then its indices (``idx``, every face's one after the other)."""
+    if len(n) and n.max() > 255:
+        raise UnsupportedFormat(f"{name}: a face of {n.max()} vertices; the PLY face "
+                                "list written here holds at most 255")
+    at = np.arange(len(n)) + 4 * (np.cumsum(n) - n)  # each count's byte
+    out = np.empty(len(n) + 4 * len(idx), np.uint8)
+    index = np.ones(len(out), bool)
+    index[at] = False
+    out[at] = n
+    out[index] = idx.astype("<i4").view(np.uint8)
+    return out.tobytes()
+
+
 class _PlyWriter(FormatWriter):
     def __init__(self, codec: PlyCodec, path: Path, source, opts: WriteOptions):
         self.codec, self.source = codec, source
         self.same = source.codec is codec
+        self.faces = 0
         if self.same:
             src = source.header
             _vertex_first(src, source.name)
@@ -340,14 +358,20 @@ class _PlyWriter(FormatWriter):
                               "values beyond 2**53", FormatWarning, stacklevel=3)
             props += [(n, _ply_type(dt), None) for n, dt in schema.items()
                       if _ply_type(dt) is not None]
-            lost = source.codec.dropped(source.header)
+            # OFF's faces become a face element (the vertices keep their order)
+            self.faces = source.codec.face_count(source.header)
+            lost = source.codec.dropped(source.header, faces=False) if self.faces \
+                else source.codec.dropped(source.header)
             if dropped or lost:
                 what = ", ".join(dropped + ([lost] if lost else []))
                 warnings.warn(f"{opts.dst.name}: not representable in PLY, dropped: {what}",
                               FormatWarning, stacklevel=3)
             existing = {p[0] for p in props}
             vert = PlyElement("vertex", source.count, props)
-            header = PlyHeader("binary_little_endian", [], [vert], 0, 0)
+            elements = [vert] + ([PlyElement("face", self.faces,
+                                             [("vertex_indices", "int", "uchar")])]
+                                 if self.faces else [])
+            header = PlyHeader("binary_little_endian", [], elements, 0, 0)
         vert.props += [(n, "float", None) for n in codec.added(existing, opts)]
         self.header = header
         self.dtype = vert.dtype(header.encoding)
@@ -387,6 +411,11 @@ class _PlyWriter(FormatWriter):
     def finish(self, source) -> None:
         if self.same:
             source.copy_rest(self._fh)
+        elif self.faces:
+            rest = io.BytesIO()
+            source.copy_rest(rest)
+            self._fh.write(_face_lists(*source.codec.faces(source.header, rest.getvalue()),
+                                       self.name))
         self._fh.close()
 
     def abort(self) -> None:

@@ -51,7 +51,7 @@ def _unquote(token: str) -> str:
     return token[1:-1].strip() if _quoted(token) else token
 
 
-def _is_number(token: str) -> bool:
+def is_number(token: str) -> bool:
     try:
         float(_unquote(token))
     except ValueError:
@@ -212,7 +212,7 @@ def _first_lines(path: Path) -> tuple[list[str], list[tuple[int, str]]]:
 
 def column_kinds(tokens: list[str]) -> tuple[tuple[bool, ...], tuple[bool, ...]]:
     """Which tokens are numbers, and which integers (quoted or not)."""
-    return (tuple(_is_number(t) for t in tokens),
+    return (tuple(is_number(t) for t in tokens),
             tuple(bool(_INTEGER.match(_unquote(t))) for t in tokens))
 
 
