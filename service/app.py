@@ -26,7 +26,7 @@ from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
-from urllib.parse import unquote, urlencode
+from urllib.parse import quote, unquote, urlencode
 
 from fastapi import Depends, FastAPI, Query, Request, Response
 from fastapi.exceptions import RequestValidationError
@@ -53,7 +53,7 @@ from .errors import (
     problem_of,
     shown,
 )
-from .inputs import formats, media_type
+from .inputs import formats, media_type, safe_name
 from .jobs import ExecuteRequest, create_job
 from .ogc import (
     CONFORMANCE,
@@ -466,7 +466,14 @@ def create_app(settings: Settings) -> FastAPI:
 
         fmt = job.options["format"]
         name = f"{Path(job.input_name).stem}-denoised.{fmt}"
-        headers = {"Content-Disposition": f'attachment; filename="{name}"',
+        # a header is Latin-1 and a quoted string ends at '"': the name as ASCII letters,
+        # digits and ._- (what an upload's name is made), and where that changes it, the
+        # name itself in RFC 6266's filename* (a data-root file may be called anything)
+        plain = safe_name(name)
+        disposition = f'attachment; filename="{plain}"'
+        if plain != name:
+            disposition += f"; filename*=UTF-8''{quote(name, safe='')}"
+        headers = {"Content-Disposition": disposition,
                    "Link": f'</jobs/{job.id}/results/report>; rel="describedby"',
                    "Content-Length": str(size)}
         return StreamingResponse(chunks(), media_type=media_type(fmt), headers=headers)

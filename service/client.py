@@ -19,6 +19,7 @@ a URL without http(s)://, an API key with a control character and the like are
 from __future__ import annotations
 
 import contextlib
+import email.message
 import math
 import os
 import re
@@ -222,14 +223,18 @@ class Job:
             raise JobDismissed(f"job {self.id} was dismissed")
         return st
 
-    def download(self, dest: str | os.PathLike) -> Path:
+    def download(self, dest: str | os.PathLike, *, wait: bool = False,
+                 timeout: float | None = None) -> Path:
         """Stream the denoised cloud to ``dest`` (written to a temporary name, then
-        renamed); return its path."""
+        renamed); return its path. With ``wait``, wait for the job first (:meth:`wait`,
+        ``timeout``), once ``dest`` is known to be writable."""
         dest = Path(dest)
         if dest.is_dir():  # as the writers say it (check_output)
-            raise MRPCAError(f"cannot write {dest}: it is a folder; give a file name, such "
-                             f"as {dest / 'result.laz'}")
+            raise MRPCAError(f"cannot write {dest}: it is a folder; give a file name in it, "
+                             "with the extension of the format the job writes")
         check_output(dest)  # a missing folder, a format mrpca cannot write: before asking
+        if wait:
+            self.wait(timeout=timeout)
         with self.client._stream("GET", self._path("/results/cloud")) as r:
             _check_extension(dest, r.headers.get("content-disposition", ""))
             out = AtomicFile(dest)  # the writers' all-or-nothing file: "cannot write ..."
@@ -270,7 +275,7 @@ class Client:
         if not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout > 0):
             raise InvalidParameters(f"the timeout must be a positive number of seconds, got "
                                     f"{timeout!r}")
-        self.url = _check_url(url)
+        self.url, self.timeout = _check_url(url), float(timeout)
         headers = {"Authorization": f"Bearer {_check_key(api_key)}"} if api_key else {}
         self._http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout)
 
@@ -288,9 +293,19 @@ class Client:
         try:
             r = self._http.request(method, path, **kw)
         except httpx.TransportError as exc:
-            raise ServerUnavailable(f"cannot reach {self.url}: {exc}") from None
+            raise self._unavailable(exc) from None
         _raise_for(r)
         return r
+
+    def _unavailable(self, exc: httpx.TransportError) -> ServerUnavailable:
+        """The error of a request that got no answer: the server not reached, or reached
+        and not answering (sending or reading) within the timeout."""
+        if isinstance(exc, httpx.TimeoutException) and \
+                not isinstance(exc, httpx.ConnectTimeout):
+            return ServerUnavailable(
+                f"{self.url} took longer than the timeout ({self.timeout:g} s) to take or "
+                f"answer a request ({exc}); a large upload needs a longer one (--timeout)")
+        return ServerUnavailable(f"cannot reach {self.url}: {exc}")
 
     def _json(self, method: str, path: str, parse=None, **kw) -> Any:
         """The JSON document of a 2xx answer, through ``parse`` when given; an answer
@@ -321,7 +336,7 @@ class Client:
                     _raise_for(r)
                 yield r
         except httpx.TransportError as exc:
-            raise ServerUnavailable(f"cannot reach {self.url}: {exc}") from None
+            raise self._unavailable(exc) from None
 
     # -- the API --------------------------------------------------------------------------
     def health(self) -> dict[str, Any]:
@@ -359,6 +374,7 @@ class Client:
         deleted: the job keeps its own copy), or with ``on_server=True`` a path under
         the server's data root.
         """
+        given = {k: _json_input(k, v) for k, v in inputs.items() if v is not None}
         temporary = None
         if isinstance(source, Upload):
             href = source.href
@@ -367,8 +383,7 @@ class Client:
         else:
             temporary = self.upload(source)
             href = temporary.href
-        body = {"inputs": {"cloud": {"href": href},
-                           **{k: v for k, v in inputs.items() if v is not None}}}
+        body = {"inputs": {"cloud": {"href": href}, **given}}
         try:
             st = self._json("POST", "/processes/mrpca/execution", json=body,
                             parse=JobStatus.from_doc)
@@ -405,6 +420,24 @@ class Client:
         return self._json("GET", "/jobs", params=params, parse=page)
 
 
+def _json_input(name: str, value: Any) -> Any:
+    """An input as JSON sends it: numpy scalars and arrays as numbers and lists, a
+    tuple as a list; a NaN or infinite number, or a value JSON has no form for, is
+    InvalidParameters naming the input (before anything is uploaded)."""
+    if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):
+        value = value.tolist()  # numpy: np.int64(20), np.array([0, 0, 10.0])
+    if isinstance(value, (list, tuple)):
+        return [_json_input(name, v) for v in value]
+    if isinstance(value, dict):  # {"value": ...}, as OGC inputs may be written
+        return {str(k): _json_input(name, v) for k, v in value.items()}
+    if isinstance(value, float) and not math.isfinite(value):
+        raise InvalidParameters(f"{name}: {value} is not a finite number")
+    if value is None or isinstance(value, (str, bool, int, float)):
+        return value
+    raise InvalidParameters(f"{name}: a {type(value).__name__} is not a value JSON can "
+                            "send (give a number, a string, a boolean or a list)")
+
+
 def _object(doc: Any) -> dict[str, Any]:
     if not isinstance(doc, dict):
         raise _malformed(f"expected a JSON object, got {_kind(doc)}")
@@ -439,8 +472,10 @@ def _check_key(key: Any) -> str:
 def _check_extension(dest: Path, disposition: str) -> None:
     """Refuse to write a cloud under an extension of another format (the server sends
     the job's own file name, whose extension is the format it wrote)."""
-    sent = re.search(r'filename="([^"]*)"', disposition)
-    ext = Path(sent.group(1)).suffix.lower() if sent else ""
+    msg = email.message.Message()  # RFC 6266: filename="..." and filename*=UTF-8''...
+    msg["content-disposition"] = disposition
+    sent = msg.get_filename() if disposition else None
+    ext = Path(sent).suffix.lower() if sent else ""
     same = {".xyz": ".txt", ".txt": ".xyz"}
     mine = dest.suffix.lower()
     if ext and mine != ext and same.get(mine) != ext:
@@ -479,6 +514,15 @@ def _raise_for(r: httpx.Response) -> None:
                            f"{r.request.method} {r.request.url.path}")
     try:
         doc = r.json()
-    except ValueError:
-        doc = {"detail": r.text[:200]}
+    except ValueError:  # an mrpca server's errors are JSON problem documents
+        code, ctype = r.status_code, r.headers.get("content-type", "no Content-Type")
+        where = f"{r.request.method} {r.request.url}: HTTP {code} with a body that is not " \
+            f"JSON ({shown(ctype)}: {shown(repr(r.text[:200]))})"
+        if code in (502, 503, 504):
+            raise ServerUnavailable(f"{where}: the server, or a proxy in front of it, "
+                                    "cannot answer now") from None
+        if code == 500:
+            raise ServiceError(f"{where}: the server failed on the request") from None
+        raise InvalidResponse(f"{where}; is {r.request.url.scheme}://"
+                              f"{r.request.url.netloc.decode()} an mrpca server?") from None
     raise error_from_problem(r.status_code, doc)

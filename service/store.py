@@ -274,11 +274,18 @@ class JobStore:
         return self._update(job_id, UNFINISHED, state="accepted", message=message)
 
     def dismiss(self, job_id: str) -> bool:
-        """Mark the job dismissed (from any other state); False if it already was."""
-        now = time.time()
-        return self._update(job_id, ("accepted", "running", "successful", "failed"),
-                            state="dismissed", finished=now, updated=now, result_path=None,
-                            message="dismissed")
+        """Mark the job dismissed (from any other state); False if it already was. A job
+        that had finished keeps its finishing time, a failed one its reason in the
+        message ("dismissed; it had failed: ...")."""
+        with self._tx() as db:
+            cur = db.execute(
+                "UPDATE jobs SET state = 'dismissed', updated = :now, result_path = NULL, "
+                "finished = CASE WHEN state IN ('successful', 'failed') AND finished "
+                "IS NOT NULL THEN finished ELSE :now END, "
+                "message = CASE WHEN state = 'failed' THEN 'dismissed; it had failed: ' "
+                "|| COALESCE(message, '') ELSE 'dismissed' END "
+                "WHERE id = :id AND state != 'dismissed'", {"now": time.time(), "id": job_id})
+            return cur.rowcount > 0
 
     # -- uploads ---------------------------------------------------------------------------
     def add_upload(self, up: UploadRecord) -> None:

@@ -342,6 +342,46 @@ def test_a_job_that_fails_says_why_and_has_no_results(alice, root):
     for path in ("results", "results/cloud", "results/report"):
         problem(alice.get(f"/jobs/{job_id}/{path}"), 409, "failed", "identical")
     assert not (root.parent / "data" / "jobs" / job_id / "work").exists(), "work files kept"
+    # dismissed afterwards, it keeps its reason and its finishing time
+    gone = alice.delete(f"/jobs/{job_id}").json()
+    assert gone["status"] == "dismissed", gone
+    assert gone["message"] == f"dismissed; it had failed: {done['message']}", gone
+    assert gone["finished"] == done["finished"], (gone, done)
+
+
+def test_a_data_root_file_of_any_name_can_be_downloaded_in_its_format(server, alice, root,
+                                                                      tmp_path):
+    from mrpca.core.errors import InvalidInput
+    from mrpca.service.client import Client
+
+    odd = 'sub/雪 "a".laz'  # not Latin-1, and a quote that would end a quoted filename
+    shutil.copy(shared_file("las/simple.laz"), root / odd)
+    r = execute(alice, odd, **SMALL)
+    assert r.status_code == 201, r.text
+    job_id = r.json()["jobID"]
+    assert wait_job(alice, job_id)["status"] == "successful"
+    got = alice.get(f"/jobs/{job_id}/results/cloud")
+    assert got.status_code == 200, got.text
+    assert got.headers["content-disposition"] == (
+        "attachment; filename=\"___a_-denoised.laz\"; "
+        "filename*=UTF-8''%E9%9B%AA%20%22a%22-denoised.laz")
+    with Client(server.url, api_key=KEY_A) as c:
+        with pytest.raises(InvalidInput, match="the job wrote a laz cloud"):
+            c.job(job_id).download(tmp_path / "wrong.ply")
+        assert not (tmp_path / "wrong.ply").exists()
+        c.job(job_id).download(tmp_path / "right.laz")
+    assert (tmp_path / "right.laz").read_bytes() == got.content
+
+
+def test_submit_on_server_refuses_an_output_that_is_its_input_here(server, root, capsys):
+    from mrpca.service.cli import main
+
+    src = root / "sub" / "simple.laz"
+    before = src.read_bytes()
+    assert main(["submit", str(src), "--on-server", "--server", server.url, "--api-key",
+                 KEY_A, "-o", str(src), "--k", "10"]) == 2
+    assert "is the server's input (the same file here)" in capsys.readouterr().err
+    assert src.read_bytes() == before
 
 
 # -- IDs, links and inputs -----------------------------------------------------------------

@@ -11,12 +11,19 @@ import re
 import threading
 import time
 
+import numpy as np
 import pytest
 import uvicorn
 from mrpca.core.errors import InvalidParameters, MRPCAError, UnsupportedFormat
 from mrpca.service.cli import main
 from mrpca.service.client import Client, Job
-from mrpca.service.errors import InvalidResponse, JobNotFound, JobTimeout, ServiceError
+from mrpca.service.errors import (
+    InvalidResponse,
+    JobNotFound,
+    JobTimeout,
+    ServerUnavailable,
+    ServiceError,
+)
 from starlette.applications import Starlette
 from starlette.responses import JSONResponse, PlainTextResponse
 from starlette.routing import Route
@@ -35,8 +42,15 @@ def _status(request):
                          "message": "iteration 1 of 2"})
 
 
+def _page(request):
+    """Another program's error page (`python -m http.server`'s 404, 501)."""
+    return PlainTextResponse("<!DOCTYPE html><p>Error</p>", media_type="text/html",
+                             status_code=int(request.path_params["code"]))
+
+
 FAKE = Starlette(routes=[
     Route("/healthz", lambda r: PlainTextResponse("<html>a proxy's page</html>")),
+    Route("/other/{code}", _page, methods=["GET", "POST"]),
     Route("/processes/mrpca", lambda r: JSONResponse([1, 2, 3])),
     Route("/jobs", lambda r: JSONResponse({"jobs": []})),
     Route("/jobs/{job}", _status),
@@ -74,6 +88,41 @@ def test_an_answer_that_is_not_an_mrpca_servers_is_an_invalid_response(fake):
         with pytest.raises(InvalidResponse, match="numberMatched"):
             c.jobs()
     assert issubclass(InvalidResponse, ServiceError)
+
+
+@pytest.mark.parametrize("code", [404, 405, 501])
+def test_an_error_page_that_is_not_json_is_an_invalid_response_not_its_status(fake, code):
+    with Client(fake) as c, pytest.raises(InvalidResponse, match=f"HTTP {code} with a "
+                                          "body that is not JSON.*an mrpca server"):
+        c._json("GET", f"/other/{code}")
+
+
+@pytest.mark.parametrize("code, kind", [(502, ServerUnavailable), (503, ServerUnavailable),
+                                        (500, ServiceError)])
+def test_a_gateway_or_crash_page_is_the_server_unavailable_or_failing(fake, code, kind):
+    with Client(fake) as c, pytest.raises(kind, match=f"HTTP {code} with a body that is "
+                                          "not JSON") as e:
+        c._json("GET", f"/other/{code}")
+    assert not isinstance(e.value, InvalidResponse)
+
+
+@pytest.mark.parametrize("value, what", [
+    (float("inf"), "inf is not a finite number"), ([0, 0, float("nan")], "nan is not a "),
+    ({1, 2}, "a set is not a value JSON can send")])
+def test_submit_refuses_inputs_json_cannot_send_before_uploading(fake, value, what,
+                                                                 tmp_path):
+    src = tmp_path / "never.xyz"  # not even read: the inputs are checked first
+    with Client(fake) as c, pytest.raises(InvalidParameters, match=f"viewpoint: {what}"):
+        c.submit(src, viewpoint=value)
+
+
+def test_numpy_numbers_and_arrays_are_sent_as_json_numbers_and_lists():
+    from mrpca.service.client import _json_input
+
+    got = _json_input("x", {"k": np.int64(20), "v": np.array([0, 0, 10.0]),
+                            "t": (np.float32(1.5), True)})
+    assert got == {"k": 20, "v": [0.0, 0.0, 10.0], "t": [1.5, True]}
+    assert type(got["k"]) is int
 
 
 def test_the_job_commands_say_the_answer_is_not_an_mrpca_servers(fake, capsys):
@@ -147,6 +196,15 @@ def test_a_download_into_a_missing_folder_is_refused_as_the_writers_refuse_it(fa
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"mrpca: error: cannot write {tmp_path / 'nodir' / 'r.xyz'}: "
                    f"{tmp_path / 'nodir'}: no such folder"], err
+
+
+@pytest.mark.timeout(60)  # a wait first would never end
+def test_result_wait_refuses_an_output_it_cannot_write_before_waiting(fake, tmp_path,
+                                                                      capsys):
+    # the fake's jobs run for ever
+    out = tmp_path / "missing" / "r.xyz"
+    assert main(["result", JOB, str(out), "--wait", "--server", fake]) == 1
+    assert "missing" in capsys.readouterr().err
 
 
 def test_submit_names_the_input_it_cannot_read(tmp_path, capsys, monkeypatch):

@@ -6,6 +6,7 @@ finish."""
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -169,6 +170,9 @@ def test_mrpca_submit_wait_equals_mrpca_denoise_and_the_job_commands_work(
     assert main(["jobs", *remote]) == 0
     listed = capsys.readouterr().out
     assert job_id in listed and queued in listed
+    assert main(["jobs", *remote, "--json"]) == 0  # JSON Lines: one statusInfo a line
+    docs = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert {job_id, queued} <= {d["jobID"] for d in docs}
     assert main(["status", job_id, *remote]) == 0
     assert "successful" in capsys.readouterr().out
     again = tmp_path / "again.laz"

@@ -315,3 +315,8 @@ def test_every_route_and_error_status_is_documented(tmp_path):
     for k in ERRORS:
         assert f"| {k.status} |" in doc, f"status {k.status} is not in docs/service.md"
         assert k.type.rsplit(":", 1)[-1].rsplit("/", 1)[-1] in doc, k.type
+    # the execute request's parameters: every one the server takes is in the doc's list
+    from mrpca.core import Params
+    listed = doc.split("**The MRPCA parameters**", 1)[1].split("**`preset`**", 1)[0]
+    for name in Params().to_dict():
+        assert f"`{name}`" in listed, f"parameter {name} is not in docs/service.md's list"

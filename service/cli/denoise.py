@@ -206,6 +206,13 @@ def job_from_args(args: argparse.Namespace) -> DenoiseJob:
                  source=None if on_server else args.input)
     if on_server:
         codec_for(args.input)  # a path on the server: only its name can be checked here
+        # ... and where it is an absolute path to this very file (the server here too),
+        # that it is not the output
+        given = Path(args.input)
+        if given.is_absolute() and args.output.exists() and given.exists() and \
+                args.output.resolve() == given.resolve():
+            raise InvalidParameters(f"the output {args.output} is the server's input "
+                                    "(the same file here): choose another path")
     else:
         check_source(args.input)
     workers = getattr(args, "workers", None)

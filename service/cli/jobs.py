@@ -38,7 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="at most this many (1-1000) [default: 100]")
     p.add_argument("--offset", type=_count(0, None), default=0,
                    help="skip this many of the newest first [default: 0]")
-    p.add_argument("--json", action="store_true", help="print each statusInfo as JSON")
+    p.add_argument("--json", action="store_true",
+                   help="print each statusInfo as JSON, one a line (JSON Lines)")
     add_server_arguments(p)
 
 
@@ -46,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     with client_from_args(args) as client:
         page = client.jobs(status=args.status, limit=args.limit, offset=args.offset)
         for job in page:
-            print_status(job.last, as_json=args.json)
+            print_status(job.last, as_json=args.json, one_line=True)
     if page.more:
         shown = f"{page.offset + 1}-{page.offset + len(page)}" if page else "none"
         print(f"mrpca: {shown} of {page.total} jobs shown; the next ones: --offset "

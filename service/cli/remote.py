@@ -56,13 +56,14 @@ def client_from_args(args: argparse.Namespace) -> Client:
                          key_from=key_from if key else "")
 
 
-def print_status(st: JobStatus, as_json: bool = False) -> None:
-    """One line per job (or its statusInfo as JSON)."""
+def print_status(st: JobStatus, as_json: bool = False, one_line: bool = False) -> None:
+    """One line per job (or its statusInfo as JSON: indented, or with ``one_line`` on
+    one line, so that a list of them is JSON Lines)."""
     if as_json:
         print(json.dumps({"jobID": st.id, "status": st.status, "progress": st.progress,
                           "message": st.message, "created": st.created,
                           "started": st.started, "finished": st.finished,
-                          "updated": st.updated}, indent=2))
+                          "updated": st.updated}, indent=None if one_line else 2))
     else:
         print(f"{st.id}  {st.status:<10} {st.progress:>3}%  {st.created or '':<27} "
               f"{st.message}")

@@ -24,8 +24,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     with client_from_args(args) as client:
         job = client.job(args.job_id)
-        if args.wait:
-            job.wait()
-        job.download(args.output)
+        job.download(args.output, wait=args.wait)  # OUT checked before the wait
     print(f"job {args.job_id} -> {args.output}")
     return 0
