@@ -213,6 +213,8 @@ class NoiseEstimate:
     needle_k: int = 0    # full-cloud K where NEEDLE_SHARE of the neighbourhoods are
     #                      needles: thin parts narrower than the disk (0: not seen)
     facet_density: float = 0.0  # the facet statistic (FACET_CAP_DEG; 0: not measured)
+    copies: float = 1.0  # sample points per distinct position (exact duplicates); the
+    #                      counts above (the K's, spacing) are the distinct points'
 
     @property
     def ratio(self) -> float:
@@ -240,7 +242,9 @@ def auto_k(est: NoiseEstimate, n: int) -> int:
     a flat noisy plane (``crossing_k``) and :data:`NEEDLE_FRACTION` of the scale where
     its thin parts make needles of the neighbourhoods (``needle_k``); then at least
     K_MIN (THIN_K_MIN where the crossing comes that early), times :func:`facet_gain`
-    where the normals say the cloud is made of flat faces, at most K_MAX and n (the whole cloud)."""
+    where the normals say the cloud is made of flat faces, at most K_MAX; times the
+    ``copies`` of each position where the cloud holds exact duplicates; at most n (the
+    whole cloud)."""
     k = K_REF * est.ratio ** K_EXPONENT
     if est.feature_k:
         k = min(k, FEATURE_FRACTION * est.feature_k)
@@ -255,7 +259,10 @@ def auto_k(est: NoiseEstimate, n: int) -> int:
     gain = facet_gain(est.facet_density)
     if gain > 1.0:
         k = round(k * gain)
-    return int(min(k, K_MAX, n))
+    k = min(k, K_MAX)
+    if est.copies > 1.0:
+        k = round(k * est.copies)
+    return int(min(k, n))
 
 
 def auto_iterations(est: NoiseEstimate) -> int:
@@ -319,6 +326,12 @@ def facet_density(nbr: np.ndarray, k: int) -> float:
 def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     """Measure noise and spacing on the subsample (points with id % stride == 0, in id order).
 
+    Exact duplicates (a point stored twice: merged scans, a re-export) are measured once:
+    the estimate is the distinct positions', and ``copies`` (the sample's points per
+    distinct position) widens the automatic K by as much (:func:`auto_k`), so that a
+    cloud of every point twice gets the neighbourhoods of the cloud once (its spacing
+    read from the duplicates would be about zero, its noise half).
+
     Parameters
     ----------
     sample : (S, 3) float64
@@ -327,8 +340,20 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
         the number of points in the whole cloud.
     """
     sample = np.ascontiguousarray(sample, dtype=np.float64)
-    s = len(sample)
     stride = sample_stride(n_total)
+    _, first = np.unique(sample, axis=0, return_index=True)
+    if len(first) == len(sample):
+        return _estimate(sample, n_total, stride)
+    distinct = sample[np.sort(first)]  # in id order, as the sample
+    copies = len(sample) / len(distinct)
+    return replace(_estimate(distinct, max(len(distinct), n_total / copies), stride),
+                   copies=copies)
+
+
+def _estimate(sample: np.ndarray, n_total: float, stride: int) -> NoiseEstimate:
+    """:func:`estimate_noise` of a sample of distinct points standing for ``n_total``
+    (each for ``stride``) of the cloud."""
+    s = len(sample)
     scales = [k for k in SCALES if k < s] or [s - 1]
     model_scales = [k for k in MODEL_SCALES if k < s]
     step = max(1, -(-s // MAX_CENTRES))

@@ -93,7 +93,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "point itself included; 'auto' picks it from the measured noise-to-spacing ratio, "
               "kept below the scales where features, curvature or thin parts show and up to 1.5x "
               "wider where the normals say the cloud is made of flat faces (20-400; down to "
-              "16 on sparse clouds with thin parts; at most the cloud's point count)",
+              "16 on sparse clouds with thin parts; times the points per position where the "
+              "cloud repeats points exactly; at most the cloud's point count)",
               minimum=3, auto=True),
     ParamSpec("iterations", "r", int, "auto", "outer MRPCA iterations (Algorithm 2); 'auto' "
               "is 6, or 8 where the normals say the cloud is made of flat faces (as for K), or 4 "

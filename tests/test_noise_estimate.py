@@ -238,3 +238,22 @@ def test_the_facet_statistic_reads_nothing_into_tiny_or_degenerate_clouds():
         est = estimate_noise(pts - pts.mean(axis=0), len(pts))
         assert est.facet_density < N.FACET_LOW, est
         assert N.auto_iterations(est) == N.ITERATIONS
+
+
+@pytest.mark.parametrize("copies", [2, 3])
+def test_a_cloud_of_every_point_stored_several_times_is_denoised_as_once(copies):
+    # merged scans and photogrammetry exports repeat points exactly (of the shared LAS
+    # files, lion_takanawa.copc.laz holds 1.24 points per position, plane.laz 1.54):
+    # read from the duplicates the spacing is about zero and the noise half, and K came
+    # out 16 instead of 118 at 2 copies, the output almost as noisy as the input
+    from mrpca.core import synthetic
+
+    c = synthetic.two_planes(4000, angle=150, noise=0.01, seed=0)
+    once = denoise(c.points)
+    many = denoise(np.repeat(c.points, copies, axis=0))
+    assert many.frame.noise.copies == copies
+    assert many.frame.noise.sigma == once.frame.noise.sigma
+    assert many.frame.noise.spacing == once.frame.noise.spacing
+    assert many.params.k == copies * once.params.k
+    rmse = [metrics.rmse(c.surface.distance(r.positions)) for r in (once, many)]
+    assert rmse[1] < 1.05 * rmse[0], rmse
