@@ -132,8 +132,10 @@ class DenoiseResult:
     outlier_score : (N,) float64
         fraction of the neighbourhoods containing the point that flag it as an outlier
         (0 = never, 1 = always), by ``params.outlier_rule``: 'mad', the first iteration's
-        neighbourhoods (the input as given), residual beyond 3.5 robust residual scales;
-        'lambda' (the paper), the last iteration's, outlier column o_l non-zero.
+        neighbourhoods (the input as given), residual beyond 3.5 robust residual scales,
+        and 1 for a point that no neighbourhood but its own holds (no other point has it
+        among its K nearest: a stray return far from the rest); 'lambda' (the paper), the
+        last iteration's, outlier column o_l non-zero.
     stats : list of IterationStats
     lam : float
         the lambda used (absolute, or the local-scale multiplier for ``scale="local"``).
@@ -574,6 +576,12 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         raise RuntimeError("internal error: a target's own neighbourhood was not solved")
     score = np.divide(acc.n_out[t], acc.n_mem[t], out=np.zeros(len(t)),
                       where=acc.n_mem[t] > 0)
+    if params.outlier_rule == "mad":
+        # a point that no neighbourhood but its own holds is one that no other point has
+        # among its K nearest: a stray return far from the rest (a bird, multipath), whose
+        # own neighbourhood's plane, spanned by it and its far neighbours, passes through
+        # it, so that neighbourhood never flags it
+        score[acc.n_mem[t] <= 1] = 1.0
     own = normals[t]
     if best_normals:
         # a point's own plane, unless a neighbourhood containing it fits far better (a

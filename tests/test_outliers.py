@@ -43,3 +43,17 @@ def test_gross_outliers_rank_in_the_top_five_percent_of_the_outlier_score():
     assert _share_in_top_five_percent(gross, true_dist) == 1.0  # an oracle meets the claim
     found = _share_in_top_five_percent(gross, result.outlier_score)
     assert found >= 0.9, f"only {found:.1%} of the gross outliers are in the top 5% of the score"
+
+
+def test_a_stray_point_far_from_the_rest_scores_one_and_the_surface_none():
+    # a point no other point has among its K nearest: its own neighbourhood's plane, the
+    # one spanned by it and its far neighbours, passes through it, so no neighbourhood
+    # flagged it (score 0 at 1 and at 1000 above a plane 0.005 thick, 1 at 0.05)
+    rng = np.random.default_rng(0)
+    plane = np.c_[rng.random(4000), rng.random(4000), 0.005 * rng.standard_normal(4000)]
+    for height in (0.2, 1.0, 1000.0):
+        res = denoise(np.vstack([plane, [[0.5, 0.5, height]]]))
+        assert res.outlier_score[-1] == 1.0, height
+        assert res.outlier_score[:-1].max() < 1.0, height
+    paper = denoise(np.vstack([plane, [[0.5, 0.5, 1.0]]]), Params(outlier_rule="lambda"))
+    assert paper.outlier_score[-1] < 1.0  # the paper's rule as it was
