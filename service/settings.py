@@ -144,6 +144,12 @@ class Settings:
     api_keys_file: Path | None = _DEFAULT["api_keys_file"]
     no_auth: bool = _DEFAULT["no_auth"]
 
+    def __post_init__(self) -> None:
+        # the jobs' work folders under it are handed to Dask workers, which run in a
+        # folder of their own: a relative data dir (the default's) would name another
+        # place on them
+        object.__setattr__(self, "data_dir", Path(self.data_dir).absolute())
+
     @classmethod
     def load(cls, env: Mapping[str, str] | None = None, **given: Any) -> Settings:
         """Settings from ``given`` (flags; None means not given), else ``env``

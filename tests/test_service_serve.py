@@ -257,6 +257,18 @@ def test_settings_come_from_the_environment_and_a_stop_closes_the_embedded_clust
     assert not any(alive(k) for k in kids), "worker processes outlived the server"
 
 
+def test_a_relative_data_dir_is_made_absolute_for_the_workers(tmp_path, monkeypatch):
+    # its jobs' work folders go to Dask workers that run in folders of their own: the
+    # default, mrpca-data, named another place on them and every job failed there
+    from mrpca.service.settings import Settings
+
+    monkeypatch.chdir(tmp_path)
+    for settings in (Settings.load(env={}), Settings.load(env={"MRPCA_DATA_DIR": "d"}),
+                     Settings(data_dir=Path("x/y"))):
+        assert settings.data_dir.is_absolute(), settings.data_dir
+        assert settings.data_dir.is_relative_to(tmp_path)
+
+
 @pytest.mark.parametrize("host, loopback", [("127.0.0.1", True), ("localhost", True),
                                             ("::1", True), ("127.3.4.5", True),
                                             ("0.0.0.0", False), ("10.1.2.3", False),

@@ -39,7 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--offset", type=_count(0, None), default=0,
                    help="skip this many of the newest first [default: 0]")
     p.add_argument("--json", action="store_true",
-                   help="print each statusInfo as JSON, one a line (JSON Lines)")
+                   help="print each job's status (the fields of `mrpca status --json`) "
+                   "as JSON, one a line (JSON Lines)")
     add_server_arguments(p)
 
 

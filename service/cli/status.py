@@ -14,7 +14,9 @@ HELP = "show a job's status on a job server"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("job_id", metavar="ID", help="the job's ID")
-    p.add_argument("--json", action="store_true", help="print the statusInfo as JSON")
+    p.add_argument("--json", action="store_true",
+                   help="print the job's status (jobID, status, progress, message and its "
+                   "times: created, started, finished, updated) as JSON")
     add_server_arguments(p)
 
 
