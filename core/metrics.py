@@ -175,17 +175,26 @@ class Report:
                     max_distance=self.max_distance, chamfer=self.chamfer, truth=self.truth)
 
 
+#: the second word of the seed of :func:`evaluate`'s reference sample ("eval")
+REFERENCE_STREAM = 0x6576616C
+
+
 def evaluate(points: np.ndarray, truth_points: np.ndarray,
              surface: TriangleSurface | None = None, rng_seed: int = 0) -> Report:
     """RMSE (to the surface if given, else to the nearest truth point) and Chamfer.
 
     With a mesh, Chamfer is measured against a dense uniform sample of it (as many points
-    as the cloud, at least 20K), since vertices alone undersample large flat faces.
+    as the cloud, at least 20K), since vertices alone undersample large flat faces. The
+    sample's random stream is seeded by ``(rng_seed, REFERENCE_STREAM)``, which no single
+    integer seed gives: a cloud sampled from the same mesh with any seed of
+    :mod:`mrpca.core.synthetic` is not the reference itself (at seed 0 both were the same
+    points, and a clean cloud's Chamfer read 0).
     """
     points = np.asarray(points, dtype=np.float64)
     if surface is not None:
         d = surface.distance(points)
-        ref, _ = surface.sample(max(len(points), 20000), np.random.default_rng(rng_seed))
+        rng = np.random.default_rng([rng_seed, REFERENCE_STREAM])
+        ref, _ = surface.sample(max(len(points), 20000), rng)
         kind = "mesh"
     else:
         d, _ = cKDTree(truth_points).query(points, workers=-1)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import shared_file
 from mrpca.core.metrics import chamfer, chamfer_halves
 from scipy.spatial.distance import cdist
 
@@ -35,3 +36,18 @@ def test_the_halves_sum_to_the_chamfer_distance_and_tell_gaps_from_offsets():
     to_surf, cover = chamfer_halves(half, ref)
     assert to_surf == 0.0
     assert cover > 0.1                     # the empty half is up to 0.5 from a point
+
+
+def test_evaluate_measures_a_clean_sample_of_the_mesh_against_another_sample():
+    # synthetic.from_mesh and evaluate's reference both drew seed 0: the same points, and
+    # a clean cloud's Chamfer read 0 where an independent exact sample reads about 0.055
+    from mrpca.core import synthetic
+    from mrpca.core.io.mesh import read_truth
+    from mrpca.core.metrics import TriangleSurface, evaluate
+
+    surface = TriangleSurface(*read_truth(shared_file("meshes/fandisk.obj")))
+    for seed in (0, 1, 7):
+        clean = synthetic.from_mesh(surface, 20000, seed=seed).clean
+        rep = evaluate(clean, surface.vertices, surface)
+        assert rep.rmse < 1e-9
+        assert rep.chamfer > 0.02, (seed, rep.chamfer)
