@@ -13,7 +13,7 @@ import laspy
 import numpy as np
 import pytest
 from conftest import shared_file
-from mrpca.core.errors import InvalidInput, MRPCAError
+from mrpca.core.errors import InvalidInput, InvalidParameters, MRPCAError
 from mrpca.core.io import check_output, open_reader, open_writer, read_cloud, write_cloud
 from test_io_ply import _vertices, make_ply
 
@@ -189,3 +189,36 @@ def test_an_unwritable_folder_is_found_before_any_work_even_as_root(tmp_path, mo
 def test_checking_an_output_leaves_nothing_in_its_folder(tmp_path):
     check_output(tmp_path / "o.las", normals=True, outlier_score=True)
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("ext", [".las", ".ply", ".xyz"])
+def test_an_empty_chunk_writes_nothing_and_the_file_is_the_same(ext, tmp_path):
+    src = shared_file("las/simple.laz")
+    cloud = read_cloud(src)
+    p = cloud.points + 1.0
+    write_cloud(tmp_path / f"whole{ext}", cloud, p)
+    with open_writer(tmp_path / f"parts{ext}", read_cloud(src)) as w:
+        w.write(p[:10])
+        w.write(np.zeros((0, 3)))
+        w.write(p[10:])
+    assert (tmp_path / f"parts{ext}").read_bytes() == (tmp_path / f"whole{ext}").read_bytes()
+
+
+@pytest.mark.parametrize("bad", [-1, 2.5, "3", None])
+@pytest.mark.parametrize("name", ["las/simple.laz", "pointclouds/sfpcd_cube_clean_normals.off"])
+def test_a_count_that_is_not_a_whole_number_is_invalid_parameters(bad, name):
+    with open_reader(shared_file(name)) as r:
+        with pytest.raises(InvalidParameters, match=r"read\(m\): a count of points"):
+            r.read(bad)
+        assert r.position == 0
+        with pytest.raises(InvalidParameters, match=r"iter_chunks\(n\)"):
+            next(r.iter_chunks(0))
+        assert len(r.read(np.int64(5))) == 5
+
+
+@pytest.mark.parametrize("bad", [5.0, "abc", [[1, 2]]])
+def test_positions_that_are_not_an_n_by_3_array_are_invalid_input(bad, tmp_path):
+    w = open_writer(tmp_path / "o.las", read_cloud(shared_file("las/simple.laz")))
+    with pytest.raises(InvalidInput, match="positions must"):
+        w.write(bad)
+    assert not (tmp_path / "o.las").exists()  # the failed write gave the file up

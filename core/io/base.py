@@ -11,6 +11,7 @@ instead of by re-reading the source file.
 from __future__ import annotations
 
 import io
+import operator
 import os
 import re
 import warnings
@@ -232,6 +233,19 @@ class _Source:
         return self.codec.schema(self.header)
 
 
+def point_count(m: Any, what: str, least: int) -> int:
+    """``m`` as a count of points (a whole number, numpy's too) of at least ``least``;
+    else InvalidParameters naming ``what``."""
+    try:
+        n = operator.index(m)
+    except TypeError:
+        raise InvalidParameters(f"{what}: a count of points is a whole number, got "
+                                f"{m!r}") from None
+    if n < least:
+        raise InvalidParameters(f"{what}: a count of points of at least {least}, got {n}")
+    return n
+
+
 class CloudReader(_Source):
     """Sequential reader of a point-cloud file: the streaming API.
 
@@ -257,15 +271,14 @@ class CloudReader(_Source):
 
     def read(self, m: int) -> Any:
         """The next ``min(m, left)`` points as records of the format."""
-        m = min(m, self.count - self.position)
+        m = min(point_count(m, "read(m)", 0), self.count - self.position)
         rec = self._read(m)
         self.position += m
         return rec
 
     def iter_chunks(self, n: int) -> Iterator[tuple[int, np.ndarray]]:
         """Yield ``(start_index, xyz (m, 3) float64)`` in file order, ``m <= n``."""
-        if n < 1:
-            raise ValueError("chunk size must be >= 1")
+        point_count(n, "iter_chunks(n)", 1)
         while self.position < self.count:
             start = self.position
             yield start, self.xyz(self.read(n))
@@ -450,8 +463,14 @@ def to_integers(values, dtype, lo: float | None = None,
     return v.astype(dtype), clipped, rounded
 
 
-def _column(values, m: int, what: str, width: int | None) -> np.ndarray:
-    a = np.asarray(values, dtype=np.float64)
+def _column(values, m: int | None, what: str, width: int | None) -> np.ndarray:
+    """``values`` as float64 of shape (m,) or (m, width) (``m`` None: any count)."""
+    try:
+        a = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"{what} must be an array of numbers, got "
+                           f"{type(values).__name__}") from None
+    m = (len(a) if a.ndim else 0) if m is None else m
     shape = (m,) if width is None else (m, width)
     if a.shape != shape:
         raise InvalidInput(f"{what} must have shape {shape}, got {a.shape}")
@@ -514,7 +533,7 @@ class CloudWriter:
         if self._done:
             raise MRPCAError(f"{self.dst}: writer already closed")
         with self._aborting():
-            xyz = _column(xyz, len(xyz), "positions", 3)
+            xyz = _column(xyz, None, "positions", 3)
             m = len(xyz)
             if not np.isfinite(xyz).all():
                 raise InvalidInput(f"{self.dst}: positions contain NaN or infinite values")
@@ -530,6 +549,8 @@ class CloudWriter:
             if self.written + m > self.source.count:
                 raise InvalidInput(f"{self.dst}: more points written ({self.written + m}) "
                                    f"than the source has ({self.source.count})")
+            if not m:
+                return  # nothing to write (a LAS chunk of none could not be reshaped)
             rec = self.source.read(m)
             self._impl.write(rec, xyz, normals, outlier_score)
             self.written += m

@@ -30,6 +30,7 @@ from .base import (
     FormatWarning,
     FormatWriter,
     WriteOptions,
+    point_count,
     register,
     renamed_columns,
 )
@@ -148,8 +149,7 @@ class TextReader(CloudReader):
     def iter_chunks(self, n: int):
         """Positions only: a numeric table's other columns are not kept as text here
         (the second parse that keeps them costs as much as the first)."""
-        if n < 1:
-            raise ValueError("chunk size must be >= 1")
+        point_count(n, "iter_chunks(n)", 1)
         while self.position < self.count:
             start = self.position
             m = min(n, self.count - start)
