@@ -177,6 +177,17 @@ class IterationResult:
     n_one_side: int = 0        # of them, those that kept their centre's side only
 
 
+def _lambda(params: Params, n: int, lower, upper, rms: float) -> float:
+    """The absolute lambda (for ``scale="local"`` the multiplier of each neighbourhood's
+    residual scale): lambda0 x d / sqrt(N), d the bounding-box diagonal or sqrt(12) x the
+    RMS radius."""
+    if params.scale == "local":
+        return params.lambda0  # multiplied by each neighbourhood's residual scale
+    d = float(np.linalg.norm(np.subtract(upper, lower))) if params.scale == "bbox" else \
+        math.sqrt(12.0) * rms
+    return params.lambda0 * d / math.sqrt(n)
+
+
 @dataclass(frozen=True)
 class CloudFrame:
     """Whole-cloud quantities, computed once and handed to every tile.
@@ -268,12 +279,7 @@ class CloudFrame:
         origin = 0.5 * (lower + upper)
         mean = np.asarray(sum_, dtype=np.float64) / n
         rms = math.sqrt(max(float(sumsq) / n - float(mean @ mean), 0.0))
-        if params.scale == "local":
-            lam = params.lambda0  # multiplied by each neighbourhood's residual scale
-        else:
-            d = float(np.linalg.norm(upper - lower)) if params.scale == "bbox" else \
-                math.sqrt(12.0) * rms
-            lam = params.lambda0 * d / math.sqrt(n)
+        lam = _lambda(params, n, lower, upper, rms)
         noise = None
         if cls.needs_sample(params):
             if sample is None:
@@ -633,6 +639,9 @@ def denoise(points, params: Params | None = None, *,
     (2000, 3)
     """
     _check_workers(workers)
+    if progress is not None and not callable(progress):
+        raise InvalidParameters(f"progress must be a callable(iteration, total, stats), "
+                                f"got {type(progress).__name__}")
     params, frame, pts = _prepare(points, params, frame)
     last = None
     for last in _outer_loop(pts, params, frame, workers):
@@ -666,8 +675,29 @@ def _prepare(points, params: Params | None, frame: CloudFrame | None
              ) -> tuple[Params, CloudFrame, np.ndarray]:
     params = as_params(params)
     pts = validate_points(points, params)
-    frame = frame or CloudFrame.of(pts, params)
+    if frame is None:
+        frame = CloudFrame.of(pts, params)
+    else:
+        _check_frame(frame, len(pts), params)
     return frame.resolve(params), frame, pts
+
+
+def _check_frame(frame: CloudFrame, n: int, params: Params) -> None:
+    """InvalidParameters where a caller's ``frame`` is not one these points and params
+    make (another cloud's, or other lambda0 / scale / automatic choices')."""
+    if not isinstance(frame, CloudFrame):
+        raise InvalidParameters(f"frame must be a CloudFrame (CloudFrame.of(points, "
+                                f"params)), got {type(frame).__name__}")
+    if frame.n != n:
+        raise InvalidParameters(f"the frame is a cloud of {frame.n} points, these are {n}")
+    if frame.lam != _lambda(params, frame.n, frame.lower, frame.upper, frame.rms_radius):
+        raise InvalidParameters("the frame was made with another lambda0 or scale than "
+                                "these params: make it with CloudFrame.of(points, params)")
+    unresolved = automatic(params)
+    if unresolved and frame.noise is None:
+        raise InvalidParameters(f"{', '.join(unresolved)}='auto' need the frame's noise "
+                                "estimate, which this frame was made without: make it with "
+                                "CloudFrame.of(points, params)")
 
 
 def _check_workers(workers) -> None:

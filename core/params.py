@@ -48,6 +48,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from .errors import InvalidParameters
 
 __all__ = ["Params", "ParamSpec", "PARAMETERS", "PRESETS", "TABLE1", "as_params"]
@@ -245,6 +247,8 @@ def _check(spec: ParamSpec, value: Any) -> Any:
     """Validate and normalise one value against its spec; raise InvalidParameters."""
     bad = f"{spec.name} ({spec.symbol}) must be {spec.range_text()}, got {value!r}" \
         if spec.symbol else f"{spec.name} must be {spec.range_text()}, got {value!r}"
+    if isinstance(value, str):
+        value = value.lower()  # words in any case, as the CLI and the server take them
     if spec.auto and value == "auto":
         return value
     if spec.choices is not None:
@@ -254,16 +258,11 @@ def _check(spec: ParamSpec, value: Any) -> Any:
     if isinstance(value, bool):
         raise InvalidParameters(bad)
     if spec.type is int:
-        if isinstance(value, float) and value.is_integer() and abs(value) <= 2.0 ** 53:
-            value = int(value)  # 40.0 is 40; 1e30 is no count
-        if not isinstance(value, int):
-            try:
-                import numpy as np  # numpy integers are fine
-
-                if isinstance(value, np.integer):
-                    value = int(value)
-            except ImportError:  # pragma: no cover
-                pass
+        if isinstance(value, np.integer):
+            value = int(value)
+        elif isinstance(value, (float, np.floating)) and float(value).is_integer() and \
+                abs(value) <= 2.0 ** 53:
+            value = int(value)  # 40.0 is 40 (numpy's float32 too); 1e30 is no count
         if not isinstance(value, int):
             raise InvalidParameters(bad)
     else:
@@ -334,7 +333,7 @@ class Params:
     @classmethod
     def table1(cls, model: str, **overrides: Any) -> Params:
         """A row of the paper's Table 1 (faithful algorithm)."""
-        key = model.lower().replace(" ", "-")
+        key = model.lower().replace(" ", "-") if isinstance(model, str) else model
         if key not in TABLE1:
             raise InvalidParameters(
                 f"unknown Table 1 model {model!r}; known: {', '.join(sorted(TABLE1))}")

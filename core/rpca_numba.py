@@ -24,7 +24,7 @@ from .rpca import (
     MAD_GAUSS,
     NeighbourhoodSolution,
 )
-from .weights import SPAN_FLOOR
+from .weights import SPAN_FLOOR, bandwidth
 
 __all__ = ["solve_numba"]
 
@@ -537,7 +537,7 @@ def solve_numba(points, c, idx, prev_normals, lam, *, sigma_theta, curved, solve
     scale = np.zeros(B)
     have = prev_normals is not None
     nrm = np.ascontiguousarray(prev_normals, dtype=np.float64) if have else np.zeros((1, 3))
-    sig = math.radians(sigma_theta)
+    sig = bandwidth(sigma_theta)
     if B:
         _kernel(np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(c),
                 np.ascontiguousarray(idx), nrm, have, bool(curved), 1.0 / (sig * sig),

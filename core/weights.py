@@ -19,10 +19,21 @@ def normal_weights(normals_i: np.ndarray, normals_l: np.ndarray, sigma_theta_deg
                           sigma_theta_deg)
 
 
+def bandwidth(sigma_theta_deg: float) -> float:
+    """sigma_theta in radians, at least :data:`SIGMA_FLOOR` (below it sigma^2 underflows
+    to 0, and eq. (2) would divide by it; at the floor every angle a rounded dot
+    product leaves, 1e-8 rad and up, already weighs 0)."""
+    return max(math.radians(sigma_theta_deg), SIGMA_FLOOR)
+
+
+#: the least bandwidth, radians (sigma_theta of 1e-300 degrees is this)
+SIGMA_FLOOR = 1e-150
+
+
 def _angle_weights(dot: np.ndarray, sigma_theta_deg: float) -> np.ndarray:
     """exp(-theta^2 / sigma^2) of theta = arccos(dot) (B, K), column 0 exactly 1."""
     theta = np.arccos(np.minimum(dot, 1.0))
-    sig = math.radians(sigma_theta_deg)
+    sig = bandwidth(sigma_theta_deg)
     w = np.exp(-(theta * theta) / (sig * sig))
     w[:, 0] = 1.0
     return w

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 from mrpca.core import PARAMETERS, InvalidParameters, Params, denoise, synthetic
+from mrpca.core.mrpca import CloudFrame
 
 #: (field, bad value, words the message must contain: the name and the allowed range)
 INVALID = [
@@ -79,7 +80,8 @@ def test_boundary_values_are_accepted():
 
 EXTREMES = [dict(k=3), dict(rpca_iters=1), dict(tol=0.0, rpca_iters=3),
             dict(lambda0=0.0, tau=0.0), dict(lambda0=1e300), dict(tau=1e300),
-            dict(sigma_theta=1e9), dict(sigma_theta=1e-9, tau=0.0)]
+            dict(sigma_theta=1e9), dict(sigma_theta=1e-9, tau=0.0),
+            dict(sigma_theta=1e-300, tau=0.0)]
 
 
 @pytest.mark.parametrize("extreme", EXTREMES, ids=lambda d: ",".join(f"{k}={v:g}"
@@ -260,3 +262,32 @@ def test_a_bad_worker_count_is_named(workers):
     pts = np.random.default_rng(0).random((200, 3))
     with pytest.raises(InvalidParameters, match="workers must be -1"):
         denoise(pts, Params(k=10, iterations=1), workers=workers)
+
+
+def test_words_in_any_case_and_numpy_whole_floats_are_taken_as_the_cli_takes_them():
+    p = Params(solver="IRLS", similarity="Curved", k="AUTO", iterations=np.float32(4))
+    assert (p.solver, p.similarity, p.k, p.iterations) == ("irls", "curved", "auto", 4)
+    assert type(p.iterations) is int
+    with pytest.raises(InvalidParameters, match="k \\(K\\) must be"):
+        Params(k=np.float32(4.5))
+    with pytest.raises(InvalidParameters, match="unknown Table 1 model None"):
+        Params.table1(None)
+
+
+def test_a_frame_or_progress_that_does_not_fit_the_call_is_invalid_parameters():
+    pts = synthetic.two_planes(2000, 150.0, noise=0.01, seed=0).points
+    cases = [(dict(progress="x"), "progress must be a callable"),
+             (dict(frame="x"), "frame must be a CloudFrame"),
+             (dict(frame=CloudFrame.of(pts[:1000], Params())), "a cloud of 1000 points"),
+             (dict(frame=CloudFrame.of(pts, Params())), "another lambda0 or scale")]
+    for kw, match in cases:
+        with pytest.raises(InvalidParameters, match=match):
+            denoise(pts, Params.faithful(iterations=1), **kw)
+    bare = CloudFrame.of(pts, Params(k=20, iterations=1, sigma_theta=15, similarity="angle",
+                                     normal_source="best", boundary_blur=0, curvature_sigma=0,
+                                     crease_k=0, side_gate=0, spread_iterations=0))
+    with pytest.raises(InvalidParameters, match="need the frame's noise estimate"):
+        denoise(pts, Params(), frame=bare)
+    fitting = Params(k=20, iterations=1)
+    same = denoise(pts, fitting, frame=CloudFrame.of(pts, fitting)).positions
+    np.testing.assert_array_equal(same, denoise(pts, fitting).positions)
