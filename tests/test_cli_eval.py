@@ -101,3 +101,18 @@ def test_nan_in_the_evaluated_cloud_is_rejected(tmp_path, capsys):
     (tmp_path / "c.xyz").write_text("0 0 0\nnan 1 1\n")
     fails(["eval", str(tmp_path / "c.xyz"), "--truth", str(shared_file("meshes/spot.obj"))],
           capsys, InvalidInput.exit_code, "NaN or infinite")
+
+
+def test_a_cloud_in_other_units_than_the_truth_is_warned_about(tmp_path, capsys):
+    truth = shared_file("meshes/fandisk.obj")
+    surface = metrics.TriangleSurface(*read_truth(truth))
+    pts = synthetic.from_mesh(surface, 2000, noise=0.004, seed=1).points
+    _write_xyz(tmp_path / "m.xyz", pts)
+    assert main(["eval", str(tmp_path / "m.xyz"), "--truth", str(truth)]) == 0
+    assert "warning" not in capsys.readouterr().err  # the same units: no word
+    _write_xyz(tmp_path / "mm.xyz", pts * 1000.0)
+    assert main(["eval", str(tmp_path / "mm.xyz"), "--truth", str(truth), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert "of the truth's diagonal from fandisk.obj (RMSE), outside its bounding box: " \
+        "are the two in the same units and the same frame?" in err
+    assert json.loads(out)["warning"] in err

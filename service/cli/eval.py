@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -62,12 +63,25 @@ def accuracy(cloud: Path, truth: Path) -> dict:
     out["bbox_diagonal"] = d
     for k in _FIGURES:
         out[f"{k}_relative"] = out[k] / d
+    apart = (pts.min(axis=0) > verts.max(axis=0)) | (pts.max(axis=0) < verts.min(axis=0))
+    if apart.any() or out["rmse_relative"] > FAR:
+        out["warning"] = (f"{cloud.name} is {out['rmse_relative']:.3g} of the truth's "
+                          f"diagonal from {truth.name} (RMSE)"
+                          + (", outside its bounding box" if apart.any() else "")
+                          + ": are the two in the same units and the same frame?")
     return out
+
+
+#: an RMSE beyond this share of the truth's diagonal is not a denoising error: the cloud
+#: and the truth are in other units or frames (mm against m, a missing offset)
+FAR = 0.25
 
 
 def run(args: argparse.Namespace) -> int:
     """``mrpca eval``: print the accuracy figures."""
     out = accuracy(args.cloud, args.truth)
+    if "warning" in out:
+        print(f"mrpca: warning: {out['warning']}", file=sys.stderr)
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
