@@ -18,14 +18,14 @@ from mrpca.core.io import check_output, open_reader, open_writer, read_cloud, wr
 from test_io_ply import _vertices, make_ply
 
 
-def _stream(src, dst, positions, normals, chunk: int) -> None:
-    with open_reader(src) as r, open_writer(dst, src, normals=True, outlier_score=normals
+def _stream(src, dst, positions, normals, chunk: int, score=None) -> None:
+    with open_reader(src) as r, open_writer(dst, src, normals=True, outlier_score=score
                                             is not None and dst.suffix != ".off",
                                             bounds=(positions.min(0), positions.max(0))) as w:
         for start, xyz in r.iter_chunks(chunk):
             s = slice(start, start + len(xyz))
             w.write(positions[s], normals=normals[s],
-                    outlier_score=normals[s, 0] if w.opts.outlier_score else None)
+                    outlier_score=score[s] if w.opts.outlier_score else None)
 
 
 def _sources(tmp_path):
@@ -48,9 +48,9 @@ def test_streamed_output_is_byte_identical_to_the_in_memory_path(out_ext, tmp_pa
         pos = cloud.points + rng.normal(scale=1e-3, size=cloud.points.shape)
         normals = rng.normal(size=pos.shape)
         ext = src.suffix if out_ext == "same" else out_ext
-        score = None if ext == ".off" else normals[:, 0]
+        score = None if ext == ".off" else rng.random(len(pos))
         write_cloud(tmp_path / f"mem{ext}", cloud, pos, normals=normals, outlier_score=score)
-        _stream(src, tmp_path / f"str{ext}", pos, normals, chunk=97)
+        _stream(src, tmp_path / f"str{ext}", pos, normals, chunk=97, score=score)
         assert (tmp_path / f"mem{ext}").read_bytes() == (tmp_path / f"str{ext}").read_bytes(), \
             f"{src.name} -> {ext}"
 
@@ -222,3 +222,16 @@ def test_positions_that_are_not_an_n_by_3_array_are_invalid_input(bad, tmp_path)
     with pytest.raises(InvalidInput, match="positions must"):
         w.write(bad)
     assert not (tmp_path / "o.las").exists()  # the failed write gave the file up
+
+
+@pytest.mark.parametrize("normals, score, match", [
+    (np.nan, 0.5, "normals contain NaN"), (0.0, 1.5, "outlier scores must lie in 0..1"),
+    (0.0, np.nan, "outlier scores must lie in 0..1")])
+def test_normals_and_scores_that_no_reader_could_use_are_refused(normals, score, match,
+                                                                  tmp_path):
+    cloud = read_cloud(shared_file("las/simple.laz"))
+    n = len(cloud.points)
+    w = open_writer(tmp_path / "o.ply", cloud, normals=True, outlier_score=True)
+    with pytest.raises(InvalidInput, match=match):
+        w.write(cloud.points, np.full((n, 3), normals), np.full(n, score))
+    assert not (tmp_path / "o.ply").exists()

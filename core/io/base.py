@@ -544,8 +544,14 @@ class CloudWriter:
                     raise InvalidInput(f"{what} were requested when opening the writer "
                                        "but not given")
             normals = None if not self.opts.normals else _column(normals, m, "normals", 3)
+            if normals is not None and not np.isfinite(normals).all():
+                raise InvalidInput(f"{self.dst}: normals contain NaN or infinite values")
             outlier_score = None if not self.opts.outlier_score else \
                 _column(outlier_score, m, "outlier_score", None)
+            if outlier_score is not None and not ((outlier_score >= 0)
+                                                  & (outlier_score <= 1)).all():
+                raise InvalidInput(f"{self.dst}: outlier scores must lie in 0..1 (NaN "
+                                   "neither)")
             if self.written + m > self.source.count:
                 raise InvalidInput(f"{self.dst}: more points written ({self.written + m}) "
                                    f"than the source has ({self.source.count})")
