@@ -68,6 +68,7 @@ from .ogc import (
     ProcessList,
     StatusInfo,
     UploadInfo,
+    UploadList,
     landing,
     process_description,
     process_summary,
@@ -525,6 +526,12 @@ def create_app(settings: Settings) -> FastAPI:
         up = await receive_upload(request, who, svc.settings, svc.store)
         response.headers["Location"] = b.rstrip("/") + f"/uploads/{up.id}"
         return upload_info(up)
+
+    @app.get("/uploads", response_model=UploadList, responses=_errors(401),
+             tags=["uploads"])
+    def list_uploads(who: Owner) -> UploadList:
+        """The caller's uploads, newest first (one a timed-out upload left among them)."""
+        return UploadList(uploads=[upload_info(u) for u in svc.store.list_uploads(who)])
 
     @app.get("/uploads/{uploadID}", response_model=UploadInfo,
              responses=_errors(401, 404), tags=["uploads"])

@@ -304,7 +304,8 @@ class Client:
                 not isinstance(exc, httpx.ConnectTimeout):
             return ServerUnavailable(
                 f"{self.url} took longer than the timeout ({self.timeout:g} s) to take or "
-                f"answer a request ({exc}); a large upload needs a longer one (--timeout)")
+                f"answer a request ({exc}); a large upload needs a longer one (--timeout), "
+                "and one that was received is among Client.uploads() (GET /uploads)")
         return ServerUnavailable(f"cannot reach {self.url}: {exc}")
 
     def _json(self, method: str, path: str, parse=None, **kw) -> Any:
@@ -358,6 +359,15 @@ class Client:
             return self._json("POST", "/uploads", params={"filename": path.name}, content=f,
                               headers={"Content-Type": "application/octet-stream"},
                               parse=Upload.from_doc)
+
+    def uploads(self) -> list[Upload]:
+        """The caller's uploads on the server, newest first."""
+        def listed(doc: Any) -> list[Upload]:
+            if not isinstance(doc, dict) or not isinstance(doc.get("uploads"), list):
+                raise _malformed("an upload list must be an object with a list 'uploads'")
+            return [Upload.from_doc(d) for d in doc["uploads"]]
+
+        return self._json("GET", "/uploads", parse=listed)
 
     def delete_upload(self, upload: Upload | str) -> None:
         """Delete an upload (jobs made from it keep their input)."""

@@ -111,6 +111,10 @@ class UploadInfo(BaseModel):
     created: datetime
 
 
+class UploadList(BaseModel):
+    uploads: list[UploadInfo] = Field(description="the caller's uploads, newest first")
+
+
 class Health(BaseModel):
     status: Literal["ok"]
     workers: int

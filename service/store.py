@@ -299,6 +299,13 @@ class JobStore:
                                    (upload_id, owner)).fetchone()
         return None if row is None else UploadRecord(**dict(row))
 
+    def list_uploads(self, owner: str) -> list[UploadRecord]:
+        """The owner's uploads, newest first."""
+        with self._lock:
+            rows = self._db.execute("SELECT * FROM uploads WHERE owner = ? "
+                                    "ORDER BY created DESC, id", (owner,)).fetchall()
+        return [UploadRecord(**dict(r)) for r in rows]
+
     def upload_ids(self) -> set[str]:
         """The ID of every recorded upload (whoever owns it)."""
         with self._lock:

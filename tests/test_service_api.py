@@ -373,6 +373,24 @@ def test_a_data_root_file_of_any_name_can_be_downloaded_in_its_format(server, al
     assert (tmp_path / "right.laz").read_bytes() == got.content
 
 
+def test_each_caller_lists_their_own_uploads_newest_first(server, alice, bob, tmp_path):
+    from mrpca.service.client import Client
+
+    a = upload(alice, shared_file("las/simple.laz"), "first.laz").json()
+    b = upload(alice, shared_file("las/simple.laz"), "second.laz").json()
+    listed = alice.get("/uploads")
+    assert listed.status_code == 200, listed.text
+    ids = [u["id"] for u in listed.json()["uploads"]]
+    assert ids.index(b["id"]) < ids.index(a["id"])
+    assert listed.json()["uploads"][ids.index(a["id"])] == alice.get(a["href"]).json()
+    assert not {a["id"], b["id"]} & {u["id"] for u in bob.get("/uploads").json()["uploads"]}
+    with Client(server.url, api_key=KEY_A) as c:
+        assert [u.id for u in c.uploads()] == ids
+        c.delete_upload(a["id"])
+        assert a["id"] not in [u.id for u in c.uploads()]
+    assert alice.delete(b["href"]).status_code == 204
+
+
 def test_submit_on_server_refuses_an_output_that_is_its_input_here(server, root, capsys):
     from mrpca.service.cli import main
 
