@@ -678,18 +678,24 @@ def _prepare(points, params: Params | None, frame: CloudFrame | None
     if frame is None:
         frame = CloudFrame.of(pts, params)
     else:
-        _check_frame(frame, len(pts), params)
+        _check_frame(frame, pts, params)
     return frame.resolve(params), frame, pts
 
 
-def _check_frame(frame: CloudFrame, n: int, params: Params) -> None:
+def _check_frame(frame: CloudFrame, pts: np.ndarray, params: Params) -> None:
     """InvalidParameters where a caller's ``frame`` is not one these points and params
-    make (another cloud's, or other lambda0 / scale / automatic choices')."""
+    make (another cloud's: its count or bounding box; or other lambda0 / scale /
+    automatic choices')."""
     if not isinstance(frame, CloudFrame):
         raise InvalidParameters(f"frame must be a CloudFrame (CloudFrame.of(points, "
                                 f"params)), got {type(frame).__name__}")
+    n = len(pts)
     if frame.n != n:
         raise InvalidParameters(f"the frame is a cloud of {frame.n} points, these are {n}")
+    if tuple(pts.min(axis=0).tolist()) != frame.lower or \
+            tuple(pts.max(axis=0).tolist()) != frame.upper:
+        raise InvalidParameters("the frame is another cloud's (its bounding box is not "
+                                "these points'): make it with CloudFrame.of(points, params)")
     if frame.lam != _lambda(params, frame.n, frame.lower, frame.upper, frame.rms_radius):
         raise InvalidParameters("the frame was made with another lambda0 or scale than "
                                 "these params: make it with CloudFrame.of(points, params)")

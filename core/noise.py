@@ -213,8 +213,8 @@ class NoiseEstimate:
     needle_k: int = 0    # full-cloud K where NEEDLE_SHARE of the neighbourhoods are
     #                      needles: thin parts narrower than the disk (0: not seen)
     facet_density: float = 0.0  # the facet statistic (FACET_CAP_DEG; 0: not measured)
-    copies: float = 1.0  # sample points per distinct position (exact duplicates); the
-    #                      counts above (the K's, spacing) are the distinct points'
+    copies: float = 1.0  # median sample points per distinct position (exact duplicates);
+    #                      the counts above (the K's, spacing) are the distinct points'
 
     @property
     def ratio(self) -> float:
@@ -327,10 +327,14 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     """Measure noise and spacing on the subsample (points with id % stride == 0, in id order).
 
     Exact duplicates (a point stored twice: merged scans, a re-export) are measured once:
-    the estimate is the distinct positions', and ``copies`` (the sample's points per
-    distinct position) widens the automatic K by as much (:func:`auto_k`), so that a
-    cloud of every point twice gets the neighbourhoods of the cloud once (its spacing
-    read from the duplicates would be about zero, its noise half).
+    the estimate is the distinct positions', and ``copies`` (the median count of points
+    per distinct position of the sample) widens the automatic K by as much
+    (:func:`auto_k`), so that a cloud of every point twice gets the neighbourhoods of the
+    cloud once (its spacing read from the duplicates would be about zero, its noise
+    half), while a few positions repeated many times widen nothing. The sample sees a
+    duplicate where both copies are in it: every one up to :data:`MAX_SAMPLE` points
+    (the sample is the cloud), beyond that those whose ids are a multiple of the stride
+    apart.
 
     Parameters
     ----------
@@ -341,13 +345,13 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     """
     sample = np.ascontiguousarray(sample, dtype=np.float64)
     stride = sample_stride(n_total)
-    _, first = np.unique(sample, axis=0, return_index=True)
+    _, first, counts = np.unique(sample, axis=0, return_index=True, return_counts=True)
     if len(first) == len(sample):
         return _estimate(sample, n_total, stride)
     distinct = sample[np.sort(first)]  # in id order, as the sample
-    copies = len(sample) / len(distinct)
-    return replace(_estimate(distinct, max(len(distinct), n_total / copies), stride),
-                   copies=copies)
+    mean = len(sample) / len(distinct)  # for the count of distinct points in the cloud
+    return replace(_estimate(distinct, max(len(distinct), n_total / mean), stride),
+                   copies=float(np.median(counts)))
 
 
 def _estimate(sample: np.ndarray, n_total: float, stride: int) -> NoiseEstimate:

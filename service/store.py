@@ -283,7 +283,7 @@ class JobStore:
                 "finished = CASE WHEN state IN ('successful', 'failed') AND finished "
                 "IS NOT NULL THEN finished ELSE :now END, "
                 "message = CASE WHEN state = 'failed' THEN 'dismissed; it had failed: ' "
-                "|| COALESCE(message, '') ELSE 'dismissed' END "
+                "|| COALESCE(error, message, '') ELSE 'dismissed' END "
                 "WHERE id = :id AND state != 'dismissed'", {"now": time.time(), "id": job_id})
             return cur.rowcount > 0
 

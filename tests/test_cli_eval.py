@@ -116,3 +116,13 @@ def test_a_cloud_in_other_units_than_the_truth_is_warned_about(tmp_path, capsys)
     assert "of the truth's diagonal from fandisk.obj (RMSE), outside its bounding box: " \
         "are the two in the same units and the same frame?" in err
     assert json.loads(out)["warning"] in err
+
+
+def test_a_cloud_just_beside_a_flat_truth_is_not_warned_about(tmp_path, capsys):
+    (tmp_path / "square.off").write_text("OFF\n4 2 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n"
+                                         "3 0 1 2\n3 0 2 3\n")
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.random((500, 2)), 1e-4 + 1e-5 * rng.random(500)]  # all above z = 0
+    _write_xyz(tmp_path / "c.xyz", pts)
+    doc = _eval_json(tmp_path / "c.xyz", tmp_path / "square.off", capsys)
+    assert "warning" not in doc and doc["rmse"] < 2e-4

@@ -187,6 +187,7 @@ def test_off_polygons_of_mixed_sizes_with_colours_and_comments_keep_their_vertic
     ("3 0 1 2\n4 0 1 2\n", "face 2: '4 0 1 2' does not list as many vertices"),
     ("3 0 1 2\n", "truncated: the header says 2 faces but the file has 1"),
     ("3 0 1 2\n3 0 x 2\n", "face 2: '3 0 x 2' is not numbers"),
+    ("3 0 1 2\n3 0 1 \"2\"\n", "face 2: '3 0 1 \"2\"' is not numbers"),
     ("3 0 1 2\n3 0 1.5 2\n", "face 2: .* names a vertex that is not one"),
 ])
 def test_bad_off_faces_going_to_ply_are_named_and_leave_no_file(faces, match, tmp_path):

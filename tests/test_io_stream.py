@@ -214,6 +214,8 @@ def test_a_count_that_is_not_a_whole_number_is_invalid_parameters(bad, name):
         with pytest.raises(InvalidParameters, match=r"iter_chunks\(n\)"):
             next(r.iter_chunks(0))
         assert len(r.read(np.int64(5))) == 5
+        starts = [s for s, _ in r.iter_chunks(np.uint8(200))]  # numpy's small ints too
+        assert starts[:2] == [5, 205] and all(type(s) is int for s in starts)
 
 
 @pytest.mark.parametrize("bad", [5.0, "abc", [[1, 2]]])

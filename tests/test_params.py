@@ -279,6 +279,8 @@ def test_a_frame_or_progress_that_does_not_fit_the_call_is_invalid_parameters():
     cases = [(dict(progress="x"), "progress must be a callable"),
              (dict(frame="x"), "frame must be a CloudFrame"),
              (dict(frame=CloudFrame.of(pts[:1000], Params())), "a cloud of 1000 points"),
+             (dict(frame=CloudFrame.of(pts * 1000 + 5e5, Params.faithful())),
+              "another cloud's \\(its bounding box"),
              (dict(frame=CloudFrame.of(pts, Params())), "another lambda0 or scale")]
     for kw, match in cases:
         with pytest.raises(InvalidParameters, match=match):

@@ -345,7 +345,8 @@ def test_a_job_that_fails_says_why_and_has_no_results(alice, root):
     # dismissed afterwards, it keeps its reason and its finishing time
     gone = alice.delete(f"/jobs/{job_id}").json()
     assert gone["status"] == "dismissed", gone
-    assert gone["message"] == f"dismissed; it had failed: {done['message']}", gone
+    reason = done["message"].removeprefix("failed: ")
+    assert gone["message"] == f"dismissed; it had failed: {reason}", gone
     assert gone["finished"] == done["finished"], (gone, done)
 
 

@@ -278,7 +278,7 @@ class CloudReader(_Source):
 
     def iter_chunks(self, n: int) -> Iterator[tuple[int, np.ndarray]]:
         """Yield ``(start_index, xyz (m, 3) float64)`` in file order, ``m <= n``."""
-        point_count(n, "iter_chunks(n)", 1)
+        n = point_count(n, "iter_chunks(n)", 1)
         while self.position < self.count:
             start = self.position
             yield start, self.xyz(self.read(n))

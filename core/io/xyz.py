@@ -6,7 +6,8 @@ or where a header has none of one, the names surveys and GIS exports use
 (:data:`AXIS_NAMES`: easting, northing, elevation, lon, lat, height, ...), and a header
 that names no column of an axis is refused, naming the columns it has. Without a
 header the coordinates are the first three columns. Numbers in quotes (``"1.5"``, as
-spreadsheets write CSV) are read as numbers. Lines starting with ``#`` are
+spreadsheets write CSV) are read as numbers where the first data row quotes them (a file
+that quotes only later rows is refused at the first such row). Lines starting with ``#`` are
 comments. Every other column is written back exactly as its input text (the header line,
 the comment lines and the separator too: a tab-separated file stays tab-separated), so
 IDs keep their leading zeros and big integers every digit; their values as numbers are
@@ -149,7 +150,7 @@ class TextReader(CloudReader):
     def iter_chunks(self, n: int):
         """Positions only: a numeric table's other columns are not kept as text here
         (the second parse that keeps them costs as much as the first)."""
-        point_count(n, "iter_chunks(n)", 1)
+        n = point_count(n, "iter_chunks(n)", 1)
         while self.position < self.count:
             start = self.position
             m = min(n, self.count - start)

@@ -63,7 +63,9 @@ def accuracy(cloud: Path, truth: Path) -> dict:
     out["bbox_diagonal"] = d
     for k in _FIGURES:
         out[f"{k}_relative"] = out[k] / d
-    apart = (pts.min(axis=0) > verts.max(axis=0)) | (pts.max(axis=0) < verts.min(axis=0))
+    margin = FAR * d  # a flat truth's box has no depth: the cloud's noise is beside it
+    apart = (pts.min(axis=0) > verts.max(axis=0) + margin) | \
+        (pts.max(axis=0) < verts.min(axis=0) - margin)
     if apart.any() or out["rmse_relative"] > FAR:
         out["warning"] = (f"{cloud.name} is {out['rmse_relative']:.3g} of the truth's "
                           f"diagonal from {truth.name} (RMSE)"
