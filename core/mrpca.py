@@ -133,8 +133,9 @@ class DenoiseResult:
         fraction of the neighbourhoods containing the point that flag it as an outlier
         (0 = never, 1 = always), by ``params.outlier_rule``: 'mad', the first iteration's
         neighbourhoods (the input as given), residual beyond 3.5 robust residual scales,
-        and 1 for a point that no neighbourhood but its own holds (no other point has it
-        among its K nearest: a stray return far from the rest); 'lambda' (the paper), the
+        and 1 for a point that no neighbourhood centred elsewhere holds (no other point at
+        another position has it among its K nearest: a stray return far from the rest,
+        stored once or more); 'lambda' (the paper), the
         last iteration's, outlier column o_l non-zero.
     stats : list of IterationStats
     lam : float
@@ -497,6 +498,9 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     own_fit = np.full(m, np.inf)
     shift = np.zeros((m, 3)) if boundary > 0 else None
     solved = one_side = 0
+    # how many neighbourhoods centred elsewhere hold each point (the 'mad' score's stray
+    # rule: a copy of a stray holds it too, so its own and its copies' do not count)
+    held = np.zeros(m, dtype=np.int64) if params.outlier_rule == "mad" else None
     creased = []  # (target positions, models) of the crease step
     crease_radius = None
     if crease_k:
@@ -532,6 +536,9 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             one_side += kept
         else:
             idx = near_idx
+        if held is not None:  # members of a neighbourhood centred at another position
+            apart = (current[idx] != current[c][:, None, :]).any(-1)
+            held += np.bincount(idx[apart], minlength=m)
         res = solve_neighbourhoods(
             current, c, idx, prev_normals, lam, sigma_theta=params.sigma_theta,
             similarity=params.similarity,
@@ -582,12 +589,12 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         raise RuntimeError("internal error: a target's own neighbourhood was not solved")
     score = np.divide(acc.n_out[t], acc.n_mem[t], out=np.zeros(len(t)),
                       where=acc.n_mem[t] > 0)
-    if params.outlier_rule == "mad":
-        # a point that no neighbourhood but its own holds is one that no other point has
-        # among its K nearest: a stray return far from the rest (a bird, multipath), whose
-        # own neighbourhood's plane, spanned by it and its far neighbours, passes through
-        # it, so that neighbourhood never flags it
-        score[acc.n_mem[t] <= 1] = 1.0
+    if held is not None:
+        # a point that no neighbourhood centred elsewhere holds is one that no other point
+        # has among its K nearest: a stray return far from the rest (a bird, multipath),
+        # whose own neighbourhood's plane, spanned by it and its far neighbours, passes
+        # through it, so that neighbourhood never flags it (nor its copies', stored twice)
+        score[held[t] == 0] = 1.0
     own = normals[t]
     if best_normals:
         # a point's own plane, unless a neighbourhood containing it fits far better (a

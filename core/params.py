@@ -149,9 +149,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "0 turns it off", minimum=0.0),
     ParamSpec("outlier_rule", "", str, "mad", "what the outlier score counts, per point, over "
               "the neighbourhoods containing it: 'mad' (first iteration, on the input: residual "
-              "above 3.5 robust residual scales of the neighbourhood, and 1 for a point no other "
-              "point has among its K nearest) or 'lambda' (the paper: last iteration, "
-              "outlier column o_l non-zero)", choices=("mad", "lambda")),
+              "above 3.5 robust residual scales of the neighbourhood, and 1 for a point no point "
+              "at another position has among its K nearest) or 'lambda' (the paper: last "
+              "iteration, outlier column o_l non-zero)", choices=("mad", "lambda")),
     ParamSpec("boundary_blur", "σb", float, "auto", "the in-plane part of the noise, in the "
               "cloud's units: at open boundaries a point that its neighbourhood shows past "
               "the edge of the surface is moved back onto it, in the first two iterations (a "

@@ -57,3 +57,16 @@ def test_a_stray_point_far_from_the_rest_scores_one_and_the_surface_none():
         assert res.outlier_score[:-1].max() < 1.0, height
     paper = denoise(np.vstack([plane, [[0.5, 0.5, 1.0]]]), Params(outlier_rule="lambda"))
     assert paper.outlier_score[-1] < 1.0  # the paper's rule as it was
+
+
+def test_a_stray_point_stored_twice_still_scores_one():
+    # each copy's neighbourhood holds the other copy: counted, those hid the stray
+    rng = np.random.default_rng(0)
+    plane = np.c_[rng.random(4000), rng.random(4000), 0.005 * rng.standard_normal(4000)]
+    strays = np.array([[0.1, 0.1, 1.0], [0.9, 0.9, 1.0]])  # nearer the plane than each other
+    for cloud in (np.vstack([plane, strays, strays]), np.repeat(np.vstack([plane, strays]),
+                                                                2, axis=0)):
+        res = denoise(cloud)
+        at = np.flatnonzero(cloud[:, 2] >= 1.0)
+        assert (res.outlier_score[at] == 1.0).all(), res.outlier_score[at]
+        assert res.outlier_score[cloud[:, 2] < 1.0].max() < 1.0
