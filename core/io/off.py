@@ -18,7 +18,14 @@ import numpy as np
 from ..errors import CorruptInput, UnsupportedFormat
 from .base import CloudReader, FormatWarning, FormatWriter, WriteOptions, register
 from .tables import plural
-from .xyz import TableWriter, TextCodec, TextHeader, TextReader, column_kinds
+from .xyz import (
+    TableWriter,
+    TextCodec,
+    TextHeader,
+    TextReader,
+    column_kinds,
+    is_plain_number,
+)
 
 __all__ = ["OffCodec", "OffHeader", "read_off_header"]
 
@@ -100,16 +107,6 @@ def read_off_header(path: Path) -> OffHeader:
                      c=c, n=n, nv=nv, nf=nf, ne=ne, lines=line + 1)
 
 
-def _plain_number(token: str) -> bool:
-    """Whether float() reads ``token`` as it stands (a face line's numbers are not
-    quoted)."""
-    try:
-        float(token)
-    except ValueError:
-        return False
-    return True
-
-
 class OffCodec(TextCodec):
     name = "off"
     extensions = (".off",)
@@ -143,8 +140,9 @@ class OffCodec(TextCodec):
         try:
             flat = np.array(" ".join(lines).split(), dtype=np.float64)
         except ValueError:  # the error path only: the first line that is not numbers
-            bad = next(i for i, line in enumerate(lines) if not all(map(_plain_number,
-                                                                        line.split())))
+            # (a face line's numbers are not quoted: "2" is no index)
+            bad = next(i for i, line in enumerate(lines)
+                       if not all(map(is_plain_number, line.split())))
             raise CorruptInput(f"{name}: face {bad + 1}: {lines[bad][:80]!r} is not "
                                "numbers") from None
         start = np.cumsum(width) - width

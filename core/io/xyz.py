@@ -53,12 +53,18 @@ def _unquote(token: str) -> str:
     return token[1:-1].strip() if _quoted(token) else token
 
 
-def is_number(token: str) -> bool:
+def is_plain_number(token: str) -> bool:
+    """Whether float() reads ``token`` as it stands."""
     try:
-        float(_unquote(token))
+        float(token)
     except ValueError:
         return False
     return True
+
+
+def is_number(token: str) -> bool:
+    """Whether ``token`` is a number, in quotes or not."""
+    return is_plain_number(_unquote(token))
 
 
 @dataclass
