@@ -499,8 +499,10 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     shift = np.zeros((m, 3)) if boundary > 0 else None
     solved = one_side = 0
     # how many neighbourhoods centred elsewhere hold each point (the 'mad' score's stray
-    # rule: a copy of a stray holds it too, so its own and its copies' do not count)
-    held = np.zeros(m, dtype=np.int64) if params.outlier_rule == "mad" else None
+    # rule: a copy of a stray holds it too, so its own and its copies' do not count); in
+    # the first iteration only, whose score 'mad' reports (keeps_first_score)
+    held = np.zeros(m, dtype=np.int64) if params.outlier_rule == "mad" and iteration == 1 \
+        else None
     creased = []  # (target positions, models) of the crease step
     crease_radius = None
     if crease_k:
