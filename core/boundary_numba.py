@@ -33,7 +33,7 @@ __all__ = ["shift_numba"]
 _SKIP = 8.5
 
 
-@nb.njit(inline="always", **_opts)
+@nb.njit(**_opts)
 def _log_phi(x):
     return math.log(0.5 * math.erfc(max(x, _LOG_PHI_FLOOR) * -0.7071067811865476))
 
@@ -49,7 +49,7 @@ def _ll(s, on, K, count, e, inv_sig, lz):
     return acc - count * lz
 
 
-@nb.njit(inline="always", **_opts)
+@nb.njit(**_opts)
 def _column(points, idx, L, b, l, ci, n0, n1, n2, a0, a1, a2, b0, b1, b2):
     """Column l of neighbourhood b, relative to its centre ci: its distance to the fitted
     plane (from its estimate L) and its in-plane coordinates on the basis (a, b)."""

@@ -66,7 +66,7 @@ def _plane(Y, sel, want):
     return m0, a, b, c, n0, n1, n2, math.sqrt(max(r2, 0.0) / sw)
 
 
-@nb.njit(inline="always", **_opts)
+@nb.njit(**_opts)
 def _cross(a0, a1, a2, b0, b1, b2):
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 

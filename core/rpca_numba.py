@@ -34,7 +34,7 @@ _PROCRUSTES, _EXACT, _IRLS = 0, 1, 2
 _MODES = {"procrustes": _PROCRUSTES, "exact": _EXACT, "irls": _IRLS}
 
 
-@nb.njit(inline="always", **_opts)
+@nb.njit(**_opts)
 def _null3(a0, a1, a2, e0, e1, e2, g0, g1, g2):
     """Unit null vector of a rank-2 symmetric 3x3 given by its rows (best cross product)."""
     x0 = a1 * e2 - a2 * e1
@@ -59,7 +59,7 @@ def _null3(a0, a1, a2, e0, e1, e2, g0, g1, g2):
     return v0 * s, v1 * s, v2 * s
 
 
-@nb.njit(inline="always", **_opts)
+@nb.njit(**_opts)
 def _perp_axis(u0, u1, u2):
     """normalize(u x e_a), e_a the axis least aligned with u (the shared convention)."""
     if abs(u0) <= abs(u1) and abs(u0) <= abs(u2):
@@ -72,7 +72,7 @@ def _perp_axis(u0, u1, u2):
     return v0 * s, v1 * s, v2 * s
 
 
-@nb.njit(inline="always", **_opts)
+@nb.njit(**_opts)
 def _frame_sym3(c00, c01, c02, c11, c12, c22, need_u):
     """Normal n (smallest eigenvector) and principal direction u (largest) of a symmetric
     3x3 scatter matrix, with the conventions of :func:`mrpca.core.rpca._pca_frames` for
@@ -154,7 +154,7 @@ def _spread_perp(yo, K, r0, r1, r2):
     return ea0 * va + eb0 * vb, ea1 * va + eb1 * vb, ea2 * va + eb2 * vb
 
 
-@nb.njit(inline="always", **_opts)
+@nb.njit(**_opts)
 def _moments(A, K):
     """Mean (3) and scatter sum (z z^T, 6 entries) of the first K rows of A."""
     m0 = m1 = m2 = 0.0
@@ -214,7 +214,7 @@ def _fit_quality(Yb, K, m0, m1, m2, n0, n1, n2, scratch):
     return thick / math.sqrt(lo / K)
 
 
-@nb.njit(inline="always", **_opts)
+@nb.njit(**_opts)
 def _mean_difference(Y, O, K):
     """The mean of the columns of Y - O (the plane's centre m in Algorithm 1)."""
     m0 = m1 = m2 = 0.0
