@@ -67,6 +67,14 @@ def _plane(Y, sel, want):
 
 
 @nb.njit(**_opts)
+def _set3(dst, src):
+    """``dst[:] = src`` for 3-vectors, element by element: an array assignment would
+    compile numba's shape-mismatch message machinery into the kernel (seconds of
+    compile time, never used here)."""
+    dst[0], dst[1], dst[2] = src[0], src[1], src[2]
+
+
+@nb.njit(**_opts)
 def _cross(a0, a1, a2, b0, b1, b2):
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
@@ -152,7 +160,9 @@ def _row(X, N, cn, out):
         for a in range(3):
             Y[j, a] = X[j, a] - o[a]
             mean[a] += Y[j, a]
-    ca = o + mean / k
+    ca = np.empty(3)
+    for a in range(3):
+        ca[a] = o[a] + mean[a] / k
     cb = ca.copy()
     for _ in range(LLOYD_ITERATIONS):
         for g in range(2):
@@ -187,8 +197,8 @@ def _row(X, N, cn, out):
                 for j in range(k):
                     w[j] = lab[j] == (g == 0) and off[j] > cut
                     nw += w[j]
-            new[g, 0] = cc
-            new[g, 1] = nn
+            _set3(new[g, 0], cc)
+            _set3(new[g, 1], nn)
             if nw >= MIN_FACE:
                 _m0, a, b, c, n0, n1, n2, _r = _plane(Y, w, True)
                 new[g, 0, 0], new[g, 0, 1], new[g, 0, 2] = o[0] + a, o[1] + b, o[2] + c
@@ -219,12 +229,12 @@ def _row(X, N, cn, out):
             and between / k < MAX_BETWEEN_SHARE and r2 < MAX_RESIDUAL_RATIO * r1
             and not corner):
         return False
-    out[0] = ca
-    out[1] = na
-    out[3] = cb
-    out[4] = nb_
-    out[6] = l0
-    out[7] = d
+    _set3(out[0], ca)
+    _set3(out[1], na)
+    _set3(out[3], cb)
+    _set3(out[4], nb_)
+    _set3(out[6], l0)
+    _set3(out[7], d)
     _side(X, l0, na, d, lab, True, out[2])
     _side(X, l0, nb_, d, lab, False, out[5])
     return True
