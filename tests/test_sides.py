@@ -34,7 +34,7 @@ def off_the_faces(points: np.ndarray, thickness: float) -> np.ndarray:
 @cache
 def slab_runs(thickness_sigmas: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     t = thickness_sigmas * SIGMA
-    pts = slab(5_000, t)
+    pts = slab(3_000, t)
     return (pts, denoise(pts, ON).positions, denoise(pts, Params(side_gate=0.0)).positions)
 
 
@@ -111,10 +111,10 @@ def test_off_is_the_k_nearest():
     """side_gate=0: the neighbourhoods of Algorithm 2 (and of the paper presets); 'auto'
     on a slab (no needles: no thin parts to the noise estimate) is off too."""
     assert Params.paper().side_gate == 0 and Params.faithful().side_gate == 0
-    assert CloudFrame.of(slab(10_000, 3 * SIGMA), Params()).resolve(Params()).side_gate == 0
     assert Params.faithful().is_faithful and not Params().is_faithful
     pts = slab(10_000, 3 * SIGMA)
     frame = CloudFrame.of(pts, Params())
+    assert frame.resolve(Params()).side_gate == 0
     on = iterate(pts, pts, None, frame.lam, frame.resolve(ON))
     off = iterate(pts, pts, None, frame.lam, frame.resolve(Params(side_gate=0.0)))
     assert on.n_one_side > 0.3 * on.n_solved and off.n_one_side == 0

@@ -26,7 +26,7 @@ def client():
 
 @cache
 def cube():
-    pts = synthetic.cube(30_000, noise=0.01, seed=0).points
+    pts = synthetic.cube(15_000, noise=0.01, seed=0).points
     return pts, denoise(pts, PARAMS)
 
 
@@ -52,7 +52,7 @@ def assert_same_result(got, ref, points) -> None:
 def test_tiled_result_equals_untiled(client, split):
     pts, ref = cube()
     one, _ = one_tile()
-    many = denoise_tiled(pts, PARAMS, client, tile_points=3_000, split=split)
+    many = denoise_tiled(pts, PARAMS, client, tile_points=1_500, split=split)
     assert many.tiles >= 9
     assert ref.params.crease_k > 0 and many.params.crease_k == ref.params.crease_k
     assert min(many.halo_overhead) > 0, "the tiles exchanged no halo"
@@ -78,7 +78,7 @@ def test_one_tile_cloud_runs_in_process_without_a_cluster():
 
 def test_too_narrow_initial_halo_grows_and_result_stays_exact(client):
     pts, ref = cube()
-    got = denoise_tiled(pts, PARAMS, client, tile_points=5_000, split="3d", halo=1e-4)
+    got = denoise_tiled(pts, PARAMS, client, tile_points=2_500, split="3d", halo=1e-4)
     assert got.reruns >= got.tiles, "a halo of 1e-4 cannot hold any kNN ball"
     assert_same_result(got, ref, pts)
 
@@ -114,10 +114,10 @@ def test_neighbour_balls_reaching_across_a_gap_widen_the_halo(client, first_halo
 
 
 def test_automatic_k_is_chosen_once_for_the_whole_cloud(client):
-    pts = synthetic.two_planes(12_000, 150.0, noise=0.01, seed=4).points
+    pts = synthetic.two_planes(8_000, 150.0, noise=0.01, seed=4).points
     params = Params(iterations=2)  # k="auto": picked from the whole cloud's noise
     ref = denoise(pts, params)
-    got = denoise_tiled(pts, params, client, tile_points=1_500)
+    got = denoise_tiled(pts, params, client, tile_points=1_000)
     assert got.tiles >= 8 and got.params.k == ref.params.k != "auto"
     # so are the spreading moves (the noise reads over half the spacing here)
     assert got.params.spread_iterations == ref.params.spread_iterations > 0
@@ -128,10 +128,10 @@ def test_curved_surfaces_get_the_same_weights_in_tiles(client):
     """On a curved surface the weights use the fitted normal field and the points' own
     normals (docs/algorithm.md step 12): chosen once for the whole cloud, and a point's own
     fit against its best one is read from the tile and its halo as from the whole cloud."""
-    pts = synthetic.sphere(30_000, noise=0.01, seed=5).points
+    pts = synthetic.sphere(15_000, noise=0.01, seed=5).points
     params = Params(k=30, iterations=3)
     ref = denoise(pts, params)
-    got = denoise_tiled(pts, params, client, tile_points=4_000, split="3d")
+    got = denoise_tiled(pts, params, client, tile_points=2_000, split="3d")
     assert (ref.params.similarity, ref.params.normal_source) == ("curved", "own")
     assert got.params == ref.params
     assert got.tiles >= 6
