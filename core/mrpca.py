@@ -41,6 +41,7 @@ from .noise import (
     auto_k,
     curved_surface,
     estimate_noise,
+    in_sample,
     sample_stride,
 )
 from .params import Params, as_params
@@ -271,7 +272,7 @@ class CloudFrame:
             (:class:`mrpca.core.moments.CloudMoments`) give every split of the cloud
             into chunks the same frame, bit for bit.
         sample : (S, 3) float64, optional
-            the points whose global id is a multiple of ``noise.sample_stride(n)``, in id
+            the points ``noise.in_sample(local, noise.sample_stride(n))`` picks, in id
             order and relative to the bounding-box centre; needed when
             :meth:`needs_sample`.
         """
@@ -299,7 +300,8 @@ class CloudFrame:
         """The frame of an in-memory cloud (the same figures a streaming run computes)."""
         lower, upper = points.min(axis=0), points.max(axis=0)
         local = points - 0.5 * (lower + upper)
-        sample = local[::sample_stride(len(points))] if cls.needs_sample(params) else None
+        sample = local[in_sample(local, sample_stride(len(points)))] \
+            if cls.needs_sample(params) else None
         moments = CloudMoments().add(local)
         return cls.from_moments(len(points), lower, upper, moments.sum_, moments.sumsq,
                                 params, sample=sample)

@@ -4,9 +4,10 @@ The default parameters adapt to the cloud: the neighbourhood size K follows the 
 the noise sigma to the point spacing h (a noisy cloud needs wider neighbourhoods before a
 plane fit averages the noise away; a clean one keeps them small so features stay sharp).
 
-Both are measured on the points whose global id is a multiple of a stride s (at most
-:data:`MAX_SAMPLE` points), so that the in-memory engine and a tiled run, which streams
-the file once to collect those points, measure exactly the same thing:
+Both are measured on a subsample of about one point in s (at most :data:`MAX_SAMPLE`
+points; :func:`in_sample` picks them by a hash of their position), so that the in-memory
+engine and a tiled run, which streams the file once to collect those points, measure
+exactly the same thing:
 
 * spacing: h = 1 / sqrt(rho), rho = K / (pi R_K^2) the surface density from the median
   K-th-neighbour radius at a scale wide enough to see the surface, not the noise slab;
@@ -44,9 +45,9 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "auto_k", "auto_iterations",
-           "facet_gain", "facet_density", "curved_surface", "flat_profile", "thin_parts",
-           "MAX_SAMPLE"]
+__all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "in_sample", "auto_k",
+           "auto_iterations", "facet_gain", "facet_density", "curved_surface", "flat_profile",
+           "thin_parts", "MAX_SAMPLE"]
 
 #: at most this many points are used for the estimate. The subsample must stay dense:
 #: its smallest scale (16 sample points) covers 16 x stride points of the cloud, and once
@@ -231,8 +232,39 @@ class NoiseEstimate:
 
 
 def sample_stride(n: int) -> int:
-    """The id stride s of the subsample for a cloud of n points."""
+    """The stride s of the subsample for a cloud of n points: it holds about one point in
+    s (:func:`in_sample`)."""
     return max(1, -(-n // MAX_SAMPLE))
+
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+
+
+def _mix64(z: np.ndarray) -> np.ndarray:
+    """splitmix64's finaliser, elementwise on uint64 (wrapping arithmetic)."""
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+def in_sample(local: np.ndarray, stride: int) -> np.ndarray:
+    """Which rows of ``local`` ((m, 3), positions relative to the bounding-box centre) the
+    noise subsample holds: all where ``stride`` is 1, else those whose position's bits
+    hash to 0 modulo ``stride`` (about one in ``stride``). A function of the position
+    alone, so that a chunk of a streamed file picks what the whole cloud in memory picks,
+    and a position stored several times is in the sample with all its copies or not at
+    all: :func:`estimate_noise` counts exact duplicates on any cloud, whatever ids the
+    copies have (a sample of every s-th id saw a copy only where both ids were multiples
+    of s, so a cloud of every point twice, copies side by side, read as having none)."""
+    if stride <= 1:
+        return np.ones(len(local), dtype=bool)
+    # + 0.0: -0.0 and 0.0 are one position
+    bits = (np.ascontiguousarray(local, dtype=np.float64) + 0.0).view(np.uint64)
+    h = np.full(len(bits), _GOLDEN)
+    with np.errstate(over="ignore"):
+        for axis in range(3):
+            h = _mix64(h ^ bits[:, axis]) + _GOLDEN
+    return h % np.uint64(stride) == 0
 
 
 def auto_k(est: NoiseEstimate, n: int) -> int:
@@ -324,17 +356,17 @@ def facet_density(nbr: np.ndarray, k: int) -> float:
 
 
 def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
-    """Measure noise and spacing on the subsample (points with id % stride == 0, in id order).
+    """Measure noise and spacing on the subsample (the points :func:`in_sample` picks, in
+    id order).
 
     Exact duplicates (a point stored twice: merged scans, a re-export) are measured once:
     the estimate is the distinct positions', and ``copies`` (the median count of points
     per distinct position of the sample) widens the automatic K by as much
     (:func:`auto_k`), so that a cloud of every point twice gets the neighbourhoods of the
     cloud once (its spacing read from the duplicates would be about zero, its noise
-    half), while a few positions repeated many times widen nothing. The sample sees a
-    duplicate where both copies are in it: every one up to :data:`MAX_SAMPLE` points
-    (the sample is the cloud), beyond that those whose ids are a multiple of the stride
-    apart.
+    half), while a few positions repeated many times widen nothing. The sample holds a
+    position with all its copies or not at all (:func:`in_sample`), so its counts are
+    the cloud's, however many points it has.
 
     Parameters
     ----------

@@ -76,3 +76,22 @@ def test_streamed_frame_equals_the_in_memory_one(tmp_path, tile_points):
     assert ing.frame.rms_radius == mem.rms_radius
     assert ing.frame.lam == mem.lam
     assert ing.frame == mem
+
+
+def test_streamed_frame_over_the_sample_size_equals_the_in_memory_one(tmp_path):
+    """Past MAX_SAMPLE points the noise estimate reads a subsample, picked chunk by chunk
+    as the streamed file goes by: the same points as from the cloud in memory."""
+    from mrpca.core.noise import MAX_SAMPLE
+
+    rng = np.random.default_rng(5)
+    n = MAX_SAMPLE + 50_000
+    pts = np.c_[rng.random((n, 2)) * 1e3, rng.normal(0.0, 0.5, n)] + [5.4e5, 4.2e6, 120.0]
+    src = tmp_path / "cloud.ply"
+    _write_ply(src, pts)
+    params = Params()  # k='auto': the frame holds the noise estimate
+    run = RunDir(tmp_path / "run")
+    run.root.mkdir()
+    ing = ingest_file(run, src, params, 400_000, "auto")
+    mem = CloudFrame.of(read_cloud(src).points, params)
+    assert mem.noise.stride == 2
+    assert ing.frame == mem

@@ -1,6 +1,6 @@
 """The noise estimate behind K='auto' holds for huge clouds and for sparse ones.
 
-The estimate runs on every s-th point (s = ``sample_stride(N)``), and its smallest scale
+The estimate runs on one point in s (s = ``sample_stride(N)``), and its smallest scale
 covers 16 x s points of the cloud: when s is so large that this patch sees the terrain's
 relief, the relief is taken for noise and K is wildly too large (measured on this terrain
 at 2e7 points with a 60K sample: sigma 1.8 instead of 0.05, K = 303 instead of 20).
@@ -36,15 +36,15 @@ def _estimate(sigma: float = 3.0, **measured) -> N.NoiseEstimate:
 
 
 def test_the_sample_of_a_2e7_point_cloud_is_dense_enough_to_measure_its_noise(tmp_path):
-    # The terrain has a fixed density, so every s-th point of 2e6 of it is as dense as
-    # every s-th point of 2e7: the sample the default takes of a 2e7-point cloud.
+    # The terrain has a fixed density, so one point in s of 2e6 of it is as dense as one
+    # in s of 2e7: the sample the default takes of a 2e7-point cloud.
     path = tmp_path / "terrain.laz"
     synthetic_aerial(path, 2_000_000)
     las = laspy.read(path)
     pts = np.column_stack([las.x, las.y, las.z])
     pts -= pts.mean(axis=0)
     s = sample_stride(20_000_000)
-    est = estimate_noise(pts[::s], len(pts))
+    est = estimate_noise(pts[N.in_sample(pts, s)], len(pts))
     assert abs(est.sigma - NOISE) <= 0.25 * NOISE, f"sigma {est.sigma:.4f} vs {NOISE}"
     dense = estimate_noise(pts[:200_000], 200_000)
     assert auto_k(est, len(pts)) == auto_k(dense, 200_000)
@@ -257,3 +257,32 @@ def test_a_cloud_of_every_point_stored_several_times_is_denoised_as_once(copies)
     assert many.params.k == copies * once.params.k
     rmse = [metrics.rmse(c.surface.distance(r.positions)) for r in (once, many)]
     assert rmse[1] < 1.05 * rmse[0], rmse
+
+
+def test_a_cloud_over_the_sample_size_stored_twice_still_counts_its_copies():
+    """Past MAX_SAMPLE points the estimate reads a subsample. One of every s-th id held
+    both copies of a point only where both ids were multiples of s: a cloud of every point
+    twice, each copy beside the other, read as having no duplicates and got half the K it
+    needs (370 here instead of 736); the sample now holds a position with all its copies."""
+    from mrpca.core import CloudFrame, synthetic
+
+    c = synthetic.two_planes(N.MAX_SAMPLE // 2 + 10_000, 150.0, noise=0.003, seed=0).points
+    once = CloudFrame.of(c, Params())
+    many = CloudFrame.of(np.repeat(c, 2, axis=0), Params())
+    assert many.noise.stride == 2 and many.noise.copies == 2
+    assert many.k >= 1.9 * once.k, (many.k, once.k)
+
+
+def test_the_sample_is_about_one_point_in_the_stride_and_picks_positions():
+    rng = np.random.default_rng(0)
+    local = rng.normal(size=(200_000, 3))
+    for stride in (1, 3, 20):
+        share = N.in_sample(local, stride).mean()
+        assert share == pytest.approx(1 / stride, rel=0.05)
+    # a chunk picks what the whole picks; -0.0 is 0.0
+    whole = N.in_sample(local, 7)
+    assert np.array_equal(np.concatenate([N.in_sample(local[:1234], 7),
+                                          N.in_sample(local[1234:], 7)]), whole)
+    zeros = np.zeros((64, 3))
+    zeros[::2] = -0.0
+    assert len(set(N.in_sample(zeros, 2))) == 1

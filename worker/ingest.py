@@ -28,7 +28,7 @@ from mrpca.core import CloudFrame
 from mrpca.core.errors import CorruptInput, InvalidInput
 from mrpca.core.moments import CloudMoments
 from mrpca.core.mrpca import check_point_count, check_spread
-from mrpca.core.noise import sample_stride
+from mrpca.core.noise import in_sample, sample_stride
 
 from .bounds import Bounds
 from .storage import (
@@ -237,7 +237,8 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     partial.mkdir(parents=True)
     moments = CloudMoments()  # exact: the same bits as the in-memory CloudFrame.of
     counts = np.zeros(len(plan), dtype=np.int64)
-    # the frame's noise subsample: ids that are multiples of the stride, in id order
+    # the frame's noise subsample: the points in_sample picks (by position, so chunk by
+    # chunk as of the whole cloud), in id order
     stride = sample_stride(n) if CloudFrame.needs_sample(params) else 0
     noise_sample = []
     with open_reader(src) as r:
@@ -248,7 +249,7 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
             moments.add(local)
             ids = np.arange(start, start + len(xyz), dtype=np.int64)
             if stride:
-                noise_sample.append(local[(-start) % stride::stride])
+                noise_sample.append(local[in_sample(local, stride)])
             counts += bin_points(ids, local, plan.assign(local), len(plan),
                                  lambda t, recs: append_raw(partial / run.tile(t).name, recs))
     if counts.sum() != n or (counts == 0).any():
