@@ -489,7 +489,7 @@ def _check_extension(dest: Path, disposition: str) -> None:
     same = {".xyz": ".txt", ".txt": ".xyz"}
     mine = dest.suffix.lower()
     if ext and mine != ext and same.get(mine) != ext:
-        raise InvalidInput(f"{dest}: the job wrote a {ext[1:]} cloud; give the output the "
+        raise InvalidParameters(f"{dest}: the job wrote a {ext[1:]} cloud; give the output the "
                            f"extension {ext} (the server converts nothing after the run)")
 
 

@@ -274,7 +274,7 @@ def test_malformed_execution_requests_are_4xx_json(alice, kw, status, words):
 
 def test_the_client_escapes_ids_and_checks_where_it_writes(server, alice, alices_job,
                                                            tmp_path):
-    from mrpca.core.errors import InvalidInput, MRPCAError
+    from mrpca.core.errors import InvalidParameters, MRPCAError
     from mrpca.service.client import Client, Job
     from mrpca.service.errors import NotFound
     up = upload(alice, shared_file("las/simple.laz")).json()
@@ -287,7 +287,7 @@ def test_the_client_escapes_ids_and_checks_where_it_writes(server, alice, alices
                 Job(c, bad).dismiss()
         assert alice.get(f"/uploads/{up['id']}").status_code == 200
         job = c.job(alices_job["id"])
-        with pytest.raises(InvalidInput, match="the job wrote a laz cloud"):
+        with pytest.raises(InvalidParameters, match="the job wrote a laz cloud"):
             job.download(tmp_path / "out.xyz")
         with pytest.raises(MRPCAError, match="cannot write") as cut:
             job.download(tmp_path / "no-such-folder" / "out.laz")
@@ -352,7 +352,7 @@ def test_a_job_that_fails_says_why_and_has_no_results(alice, root):
 
 def test_a_data_root_file_of_any_name_can_be_downloaded_in_its_format(server, alice, root,
                                                                       tmp_path):
-    from mrpca.core.errors import InvalidInput
+    from mrpca.core.errors import InvalidParameters
     from mrpca.service.client import Client
 
     odd = 'sub/雪 "a".laz'  # not Latin-1, and a quote that would end a quoted filename
@@ -367,7 +367,7 @@ def test_a_data_root_file_of_any_name_can_be_downloaded_in_its_format(server, al
         "attachment; filename=\"___a_-denoised.laz\"; "
         "filename*=UTF-8''%E9%9B%AA%20%22a%22-denoised.laz")
     with Client(server.url, api_key=KEY_A) as c:
-        with pytest.raises(InvalidInput, match="the job wrote a laz cloud"):
+        with pytest.raises(InvalidParameters, match="the job wrote a laz cloud"):
             c.job(job_id).download(tmp_path / "wrong.ply")
         assert not (tmp_path / "wrong.ply").exists()
         c.job(job_id).download(tmp_path / "right.laz")
