@@ -30,14 +30,26 @@ def vlr_payloads(header) -> dict:
             if hasattr(v, "record_data_bytes")}
 
 
-@pytest.mark.parametrize("name, tile_points, params", [
+def first_points(src, dst, n: int):
+    """The first ``n`` points of a LAS/LAZ file, with its header, VLRs and extra bytes."""
+    las = laspy.read(src)
+    out = laspy.LasData(las.header, points=las.points[:n])
+    out.write(dst)
+    return dst
+
+
+@pytest.mark.parametrize("name, tile_points, params, head", [
     # automatic K: the streamed noise subsample must pick the K the core picks
-    ("las/autzen_trim.laz", 25_000, Params(iterations=1)),
-    ("las/las_with_several_extra_byte_bloc.laz", 175_000, PARAMS),
+    ("las/autzen_trim.laz", 25_000, Params(iterations=1), None),
+    # two extra-byte blocks; its first 150K of 698K points (three LAZ chunks), which
+    # keeps the test's time to that of the rest of the file
+    ("las/las_with_several_extra_byte_bloc.laz", 40_000, PARAMS, 150_000),
 ])
 def test_denoised_file_keeps_every_attribute_and_equals_the_core(client, tmp_path, name,
-                                                                tile_points, params):
+                                                                tile_points, params, head):
     src = shared_file(name)
+    if head:
+        src = first_points(src, tmp_path / "head.laz", head)
     dst = tmp_path / "tiled.laz"
     got = denoise_file(src, dst, params, client=client, tile_points=tile_points,
                        normals=True, outlier_score=True)
