@@ -245,10 +245,11 @@ def test_a_cloud_of_every_point_stored_several_times_is_denoised_as_once(copies)
     # merged scans and photogrammetry exports repeat points exactly (of the shared LAS
     # files, lion_takanawa.copc.laz holds 1.24 points per position, plane.laz 1.54):
     # read from the duplicates the spacing is about zero and the noise half, and K came
-    # out 16 instead of 118 at 2 copies, the output almost as noisy as the input
+    # out 16 instead of 118 at 2 copies of 4000 points, the output almost as noisy as the
+    # input (here 2000 points: K 84, 168 and 252)
     from mrpca.core import synthetic
 
-    c = synthetic.two_planes(4000, angle=150, noise=0.01, seed=0)
+    c = synthetic.two_planes(2000, angle=150, noise=0.01, seed=0)
     once = denoise(c.points)
     many = denoise(np.repeat(c.points, copies, axis=0))
     assert many.frame.noise.copies == copies
