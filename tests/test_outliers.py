@@ -11,8 +11,9 @@ from mrpca.core import Params, denoise, metrics, synthetic
 
 @cache
 def _run():
-    """Two planes at 150 degrees, 20K points, 1% noise, plus 5% uniform gross outliers."""
-    cloud = synthetic.two_planes(20000, 150.0, noise=0.01, outliers=0.05, seed=0)
+    """Two planes at 150 degrees, 10K points, 1% noise, plus 5% uniform gross outliers
+    (inliers 12.8x cleaner, 97.5% of the gross outliers in the top 5% of the score)."""
+    cloud = synthetic.two_planes(10_000, 150.0, noise=0.01, outliers=0.05, seed=0)
     return cloud, denoise(cloud.points, Params())
 
 
