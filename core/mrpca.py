@@ -261,7 +261,8 @@ class CloudFrame:
 
     @classmethod
     def from_moments(cls, n, lower, upper, sum_, sumsq, params: Params,
-                     sample: np.ndarray | None = None) -> CloudFrame:
+                     sample: np.ndarray | None = None,
+                     sample_counts: np.ndarray | None = None) -> CloudFrame:
         """Build from streaming figures.
 
         Parameters
@@ -275,6 +276,10 @@ class CloudFrame:
             the points ``noise.in_sample(local, noise.sample_stride(n))`` picks, in id
             order and relative to the bounding-box centre; needed when
             :meth:`needs_sample`.
+        sample_counts : (S,) int, optional
+            the sample given as its distinct positions, each with its count
+            (:func:`mrpca.core.noise.distinct_positions`: a streamed file's, which holds
+            one row per position however often a position repeats).
         """
         lower = np.asarray(lower, dtype=np.float64)
         upper = np.asarray(upper, dtype=np.float64)
@@ -287,7 +292,7 @@ class CloudFrame:
             if sample is None:
                 raise ValueError(f"{', '.join(automatic(params))}='auto' need the noise "
                                  "subsample (see mrpca.core.noise)")
-            noise = estimate_noise(sample, int(n))
+            noise = estimate_noise(sample, int(n), sample_counts)
         frame = cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
                     upper=tuple(upper.tolist()), rms_radius=rms, lam=lam, k=0, noise=noise)
         # the values these params resolve to, by the one rule resolve() applies

@@ -4,8 +4,9 @@ The default parameters adapt to the cloud: the neighbourhood size K follows the 
 the noise sigma to the point spacing h (a noisy cloud needs wider neighbourhoods before a
 plane fit averages the noise away; a clean one keeps them small so features stay sharp).
 
-Both are measured on a subsample of about one point in s (at most :data:`MAX_SAMPLE`
-points; :func:`in_sample` picks them by a hash of their position), so that the in-memory
+Both are measured on a subsample of about one point in s (s such that this is at most
+about :data:`MAX_SAMPLE` points; :func:`in_sample` picks them by a hash of their
+position), so that the in-memory
 engine and a tiled run, which streams the file once to collect those points, measure
 exactly the same thing:
 
@@ -45,11 +46,12 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "in_sample", "auto_k",
-           "auto_iterations", "facet_gain", "facet_density", "curved_surface", "flat_profile",
-           "thin_parts", "MAX_SAMPLE"]
+__all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "in_sample",
+           "distinct_positions", "auto_k", "auto_iterations", "facet_gain", "facet_density",
+           "curved_surface", "flat_profile", "thin_parts", "MAX_SAMPLE"]
 
-#: at most this many points are used for the estimate. The subsample must stay dense:
+#: about this many points at most (one in sample_stride(n), picked by in_sample) are used
+#: for the estimate, each distinct position once. The subsample must stay dense:
 #: its smallest scale (16 sample points) covers 16 x stride points of the cloud, and once
 #: that patch is wide enough to see the terrain's relief the "noise" is the relief. On the
 #: synthetic aerial terrain of benchmarks/scale.py a stride of 334 (2e7 points, 60K
@@ -205,7 +207,7 @@ class NoiseEstimate:
     spacing: float    # mean point spacing h of the full cloud
     scale_k: int      # subsample neighbourhood size at which the surface looked flat
     sample: int       # points in the subsample
-    stride: int       # every stride-th point (by global id) was sampled
+    stride: int       # about one point in stride was sampled (in_sample)
     feature_k: int = 0  # full-cloud K where the thickness spread is narrowest: beyond
     #                     it features, not noise, thicken neighbourhoods (0: none seen)
     model_sigma: float = 0.0    # sigma read against the flat noisy plane (module docstring)
@@ -355,7 +357,22 @@ def facet_density(nbr: np.ndarray, k: int) -> float:
     return share / (1.0 - math.cos(math.radians(FACET_CAP_DEG)))
 
 
-def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
+def distinct_positions(points: np.ndarray, counts: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """(positions, counts): the distinct rows of ``points`` in the order they first occur,
+    and how many times each occurs (each row counting ``counts[i]`` times where given:
+    the distinct positions of chunks, merged)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    _, first, inverse = np.unique(points, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    total = np.bincount(inverse, weights=counts).astype(np.int64) if counts is not None \
+        else np.bincount(inverse)
+    order = np.argsort(first, kind="stable")
+    return points[first[order]], total[order]
+
+
+def estimate_noise(sample: np.ndarray, n_total: int,
+                   counts: np.ndarray | None = None) -> NoiseEstimate:
     """Measure noise and spacing on the subsample (the points :func:`in_sample` picks, in
     id order).
 
@@ -366,7 +383,9 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
     cloud once (its spacing read from the duplicates would be about zero, its noise
     half), while a few positions repeated many times widen nothing. The sample holds a
     position with all its copies or not at all (:func:`in_sample`), so its counts are
-    the cloud's, however many points it has.
+    the cloud's, and the cloud holds about ``stride`` times its distinct positions
+    (however many copies one of them has: one position stored a million times is one
+    position, in the sample or not).
 
     Parameters
     ----------
@@ -374,15 +393,21 @@ def estimate_noise(sample: np.ndarray, n_total: int) -> NoiseEstimate:
         the subsample, in the cloud's local frame.
     n_total : int
         the number of points in the whole cloud.
+    counts : (S,) int, optional
+        the sample given as its distinct positions (:func:`distinct_positions`, as a
+        streamed file collects it) with each one's count; by default the rows are the
+        sample's points, copies included.
     """
     sample = np.ascontiguousarray(sample, dtype=np.float64)
     stride = sample_stride(n_total)
-    _, first, counts = np.unique(sample, axis=0, return_index=True, return_counts=True)
-    if len(first) == len(sample):
-        return _estimate(sample, n_total, stride)
-    distinct = sample[np.sort(first)]  # in id order, as the sample
-    mean = len(sample) / len(distinct)  # for the count of distinct points in the cloud
-    return replace(_estimate(distinct, max(len(distinct), n_total / mean), stride),
+    distinct, counts = distinct_positions(sample, counts)
+    # the cloud's distinct positions: all of them in the sample up to MAX_SAMPLE points,
+    # beyond about stride times the sample's (a position repeated throughout the cloud
+    # that the sample misses must not count either)
+    n_distinct = len(distinct) * stride if stride > 1 else len(distinct)
+    if (counts == 1).all() and stride == 1:
+        return _estimate(distinct, n_total, stride)
+    return replace(_estimate(distinct, n_distinct, stride),
                    copies=float(np.median(counts)))
 
 

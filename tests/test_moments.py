@@ -80,12 +80,16 @@ def test_streamed_frame_equals_the_in_memory_one(tmp_path, tile_points):
 
 def test_streamed_frame_over_the_sample_size_equals_the_in_memory_one(tmp_path):
     """Past MAX_SAMPLE points the noise estimate reads a subsample, picked chunk by chunk
-    as the streamed file goes by: the same points as from the cloud in memory."""
+    as the streamed file goes by, and kept as distinct positions with their counts (one
+    position repeated throughout, as a scanner's missing returns, takes one row): the
+    same estimate as from the cloud in memory."""
     from mrpca.core.noise import MAX_SAMPLE
 
     rng = np.random.default_rng(5)
     n = MAX_SAMPLE + 50_000
     pts = np.c_[rng.random((n, 2)) * 1e3, rng.normal(0.0, 0.5, n)] + [5.4e5, 4.2e6, 120.0]
+    pts[::7] = pts[3]  # the cloud's copies of one position, in every chunk
+    pts[1::50] = pts[1]  # and of another
     src = tmp_path / "cloud.ply"
     _write_ply(src, pts)
     params = Params()  # k='auto': the frame holds the noise estimate

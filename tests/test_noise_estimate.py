@@ -263,8 +263,9 @@ def test_a_cloud_of_every_point_stored_several_times_is_denoised_as_once(copies)
 def test_a_cloud_over_the_sample_size_stored_twice_still_counts_its_copies():
     """Past MAX_SAMPLE points the estimate reads a subsample. One of every s-th id held
     both copies of a point only where both ids were multiples of s: a cloud of every point
-    twice, each copy beside the other, read as having no duplicates and got half the K it
-    needs (370 here instead of 736); the sample now holds a position with all its copies."""
+    twice, each copy beside the other, read as having no duplicates and got K 400 (the
+    K_MAX clip of the cloud once, 370) instead of 736; the sample now holds a position with
+    all its copies."""
     from mrpca.core import CloudFrame, synthetic
 
     c = synthetic.two_planes(N.MAX_SAMPLE // 2 + 10_000, 150.0, noise=0.003, seed=0).points
@@ -287,3 +288,24 @@ def test_the_sample_is_about_one_point_in_the_stride_and_picks_positions():
     zeros = np.zeros((64, 3))
     zeros[::2] = -0.0
     assert len(set(N.in_sample(zeros, 2))) == 1
+
+
+@pytest.mark.parametrize("picked", [True, False])
+def test_one_position_stored_very_often_is_one_position_in_the_sample_or_not(picked):
+    """A scanner's missing returns stored at one place: all its copies are in the sample
+    or none is (in_sample). Read from the point count, or from the sample's share of
+    copies, either way would swing the spacing (0.76 of the cloud's here where the sample
+    misses the position); the cloud holds about stride times the sample's distinct
+    positions instead, whatever one of them repeats."""
+    from mrpca.core import CloudFrame, synthetic
+
+    c = synthetic.two_planes(600_000, 150.0, noise=0.003, seed=1).points
+    local = c - 0.5 * (c.min(axis=0) + c.max(axis=0))
+    hit = N.in_sample(local, 2)
+    heavy = c[np.flatnonzero(hit == picked)[0]]
+    cloud = np.vstack([c, np.repeat(heavy[None], 450_000, axis=0)])
+    assert N.sample_stride(len(cloud)) == 2
+    once = CloudFrame.of(c, Params()).noise
+    many = CloudFrame.of(cloud, Params()).noise
+    assert many.copies == 1.0 and many.sample < 0.55 * len(c)
+    assert many.spacing == pytest.approx(once.spacing, rel=0.04)

@@ -28,7 +28,7 @@ from mrpca.core import CloudFrame
 from mrpca.core.errors import CorruptInput, InvalidInput
 from mrpca.core.moments import CloudMoments
 from mrpca.core.mrpca import check_point_count, check_spread
-from mrpca.core.noise import in_sample, sample_stride
+from mrpca.core.noise import distinct_positions, in_sample, sample_stride
 
 from .bounds import Bounds
 from .storage import (
@@ -238,9 +238,10 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     moments = CloudMoments()  # exact: the same bits as the in-memory CloudFrame.of
     counts = np.zeros(len(plan), dtype=np.int64)
     # the frame's noise subsample: the points in_sample picks (by position, so chunk by
-    # chunk as of the whole cloud), in id order
+    # chunk as of the whole cloud), in id order, each distinct position once with its
+    # count (one position repeated throughout a file takes one row, not its copies)
     stride = sample_stride(n) if CloudFrame.needs_sample(params) else 0
-    noise_sample = []
+    noise_sample, noise_counts = [], []
     with open_reader(src) as r:
         if r.count != n:
             raise CorruptInput(f"{src.name}: the file changed while it was being read")
@@ -249,7 +250,9 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
             moments.add(local)
             ids = np.arange(start, start + len(xyz), dtype=np.int64)
             if stride:
-                noise_sample.append(local[in_sample(local, stride)])
+                pos, cnt = distinct_positions(local[in_sample(local, stride)])
+                noise_sample.append(pos)
+                noise_counts.append(cnt)
             counts += bin_points(ids, local, plan.assign(local), len(plan),
                                  lambda t, recs: append_raw(partial / run.tile(t).name, recs))
     if counts.sum() != n or (counts == 0).any():
@@ -257,6 +260,10 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     check_spread(moments.covariance(), src.name)
     shutil.rmtree(run.tiles_dir, ignore_errors=True)
     os.replace(partial, run.tiles_dir)
+    sample = counts_ = None
+    if stride:
+        sample, counts_ = distinct_positions(np.concatenate(noise_sample),
+                                             np.concatenate(noise_counts))
     frame = CloudFrame.from_moments(n, lo, hi, moments.sum_, moments.sumsq, params,
-                                    sample=np.concatenate(noise_sample) if stride else None)
+                                    sample=sample, sample_counts=counts_)
     return _finish(run, n, frame, plan, counts)
