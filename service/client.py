@@ -489,8 +489,9 @@ def _check_extension(dest: Path, disposition: str) -> None:
     same = {".xyz": ".txt", ".txt": ".xyz"}
     mine = dest.suffix.lower()
     if ext and mine != ext and same.get(mine) != ext:
-        raise InvalidParameters(f"{dest}: the job wrote a {ext[1:]} cloud; give the output the "
-                           f"extension {ext} (the server converts nothing after the run)")
+        raise InvalidParameters(f"{dest}: the job wrote a {ext[1:]} cloud; give the output "
+                                f"the extension {ext} (the server converts nothing after "
+                                "the run)")
 
 
 #: the characters of every job and upload ID (the server's are 32 hex digits)
