@@ -78,15 +78,17 @@ def test_streamed_frame_equals_the_in_memory_one(tmp_path, tile_points):
     assert ing.frame == mem
 
 
-def test_streamed_frame_over_the_sample_size_equals_the_in_memory_one(tmp_path):
+def test_streamed_frame_over_the_sample_size_equals_the_in_memory_one(tmp_path, monkeypatch):
     """Past MAX_SAMPLE points the noise estimate reads a subsample, picked chunk by chunk
     as the streamed file goes by, and kept as distinct positions with their counts (one
     position repeated throughout, as a scanner's missing returns, takes one row): the
-    same estimate as from the cloud in memory."""
-    from mrpca.core.noise import MAX_SAMPLE
+    same estimate as from the cloud in memory. (MAX_SAMPLE at 100K: the path of clouds
+    over 1M points, on a tenth the size.)"""
+    from mrpca.core import noise
 
+    monkeypatch.setattr(noise, "MAX_SAMPLE", 100_000)
     rng = np.random.default_rng(5)
-    n = MAX_SAMPLE + 50_000
+    n = noise.MAX_SAMPLE + 5_000
     pts = np.c_[rng.random((n, 2)) * 1e3, rng.normal(0.0, 0.5, n)] + [5.4e5, 4.2e6, 120.0]
     pts[::7] = pts[3]  # the cloud's copies of one position, in every chunk
     pts[1::50] = pts[1]  # and of another
@@ -95,7 +97,7 @@ def test_streamed_frame_over_the_sample_size_equals_the_in_memory_one(tmp_path):
     params = Params()  # k='auto': the frame holds the noise estimate
     run = RunDir(tmp_path / "run")
     run.root.mkdir()
-    ing = ingest_file(run, src, params, 400_000, "auto")
+    ing = ingest_file(run, src, params, 20_000, "auto")  # chunks of 20K
     mem = CloudFrame.of(read_cloud(src).points, params)
     assert mem.noise.stride == 2
     assert ing.frame == mem

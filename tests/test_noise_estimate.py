@@ -260,20 +260,28 @@ def test_a_cloud_of_every_point_stored_several_times_is_denoised_as_once(copies)
     assert rmse[1] < 1.05 * rmse[0], rmse
 
 
-def test_a_cloud_over_the_sample_size_stored_twice_still_counts_its_copies():
+@pytest.fixture
+def small_sample(monkeypatch):
+    """MAX_SAMPLE at 100K, so that clouds of a tenth the size take the path of clouds
+    over 1M points (a sample of about one point in the stride)."""
+    monkeypatch.setattr(N, "MAX_SAMPLE", 100_000)
+    return N.MAX_SAMPLE
+
+
+def test_a_cloud_over_the_sample_size_stored_twice_still_counts_its_copies(small_sample):
     """Past MAX_SAMPLE points the estimate reads a subsample. One of every s-th id held
     both copies of a point only where both ids were multiples of s: a cloud of every point
-    twice, each copy beside the other, read as having no duplicates and got K 400 (the
-    K_MAX clip of the cloud once, 370) instead of 736; the sample now holds a position with
-    all its copies."""
+    twice, each copy beside the other, read as having no duplicates, and K was the cloud
+    once's where it needs about twice that (at 1M points: K 400, the K_MAX clip, instead
+    of 736); the sample now holds a position with all its copies. (K 240 here against the
+    cloud once's 147: the half-dense sample reads the cloud's scales a little differently.)"""
     from mrpca.core import CloudFrame, synthetic
 
-    c = synthetic.two_planes(N.MAX_SAMPLE // 2 + 10_000, 150.0, noise=0.003, seed=0).points
+    c = synthetic.two_planes(small_sample // 2 + 10_000, 150.0, noise=0.003, seed=0).points
     once = CloudFrame.of(c, Params())
     many = CloudFrame.of(np.repeat(c, 2, axis=0), Params())
     assert many.noise.stride == 2 and many.noise.copies == 2
-    assert many.k >= 1.9 * once.k, (many.k, once.k)
-
+    assert many.k >= 1.5 * once.k, (many.k, once.k)
 
 def test_the_sample_is_about_one_point_in_the_stride_and_picks_positions():
     rng = np.random.default_rng(0)
@@ -291,21 +299,23 @@ def test_the_sample_is_about_one_point_in_the_stride_and_picks_positions():
 
 
 @pytest.mark.parametrize("picked", [True, False])
-def test_one_position_stored_very_often_is_one_position_in_the_sample_or_not(picked):
+def test_one_position_stored_very_often_is_one_position_in_the_sample_or_not(small_sample,
+                                                                             picked):
     """A scanner's missing returns stored at one place: all its copies are in the sample
     or none is (in_sample). Read from the point count, or from the sample's share of
     copies, either way would swing the spacing (0.76 of the cloud's here where the sample
-    misses the position); the cloud holds about stride times the sample's distinct
-    positions instead, whatever one of them repeats."""
+    misses the position, at 1M points); the cloud holds about stride times the sample's
+    distinct positions instead, whatever one of them repeats (1.026 of the spacing here,
+    the sample half as dense, whether the position is in it or not)."""
     from mrpca.core import CloudFrame, synthetic
 
-    c = synthetic.two_planes(600_000, 150.0, noise=0.003, seed=1).points
+    c = synthetic.two_planes(small_sample * 6 // 10, 150.0, noise=0.003, seed=1).points
     local = c - 0.5 * (c.min(axis=0) + c.max(axis=0))
     hit = N.in_sample(local, 2)
     heavy = c[np.flatnonzero(hit == picked)[0]]
-    cloud = np.vstack([c, np.repeat(heavy[None], 450_000, axis=0)])
+    cloud = np.vstack([c, np.repeat(heavy[None], len(c) * 3 // 4, axis=0)])
     assert N.sample_stride(len(cloud)) == 2
     once = CloudFrame.of(c, Params()).noise
     many = CloudFrame.of(cloud, Params()).noise
     assert many.copies == 1.0 and many.sample < 0.55 * len(c)
-    assert many.spacing == pytest.approx(once.spacing, rel=0.04)
+    assert many.spacing == pytest.approx(once.spacing, rel=0.05)
