@@ -277,9 +277,9 @@ class CloudFrame:
             order and relative to the bounding-box centre; needed when
             :meth:`needs_sample`.
         sample_counts : (S,) int, optional
-            the sample given as its distinct positions, each with its count
-            (:func:`mrpca.core.noise.distinct_positions`: a streamed file's, which holds
-            one row per position however often a position repeats).
+            the sample given as positions with counts (a streamed file's: each chunk's
+            distinct positions, :func:`mrpca.core.noise.distinct_positions`, one row per
+            position and chunk however often a position repeats).
         """
         lower = np.asarray(lower, dtype=np.float64)
         upper = np.asarray(upper, dtype=np.float64)

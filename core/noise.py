@@ -394,20 +394,19 @@ def estimate_noise(sample: np.ndarray, n_total: int,
     n_total : int
         the number of points in the whole cloud.
     counts : (S,) int, optional
-        the sample given as its distinct positions (:func:`distinct_positions`, as a
-        streamed file collects it) with each one's count; by default the rows are the
-        sample's points, copies included.
+        the sample given as positions with counts (as a streamed file collects it: each
+        chunk's :func:`distinct_positions`; a position in several rows is merged here);
+        by default the rows are the sample's points, copies included.
     """
     sample = np.ascontiguousarray(sample, dtype=np.float64)
     stride = sample_stride(n_total)
     distinct, counts = distinct_positions(sample, counts)
+    if (counts == 1).all() and stride == 1:
+        return _estimate(distinct, n_total, stride)
     # the cloud's distinct positions: all of them in the sample up to MAX_SAMPLE points,
     # beyond about stride times the sample's (a position repeated throughout the cloud
     # that the sample misses must not count either)
-    n_distinct = len(distinct) * stride if stride > 1 else len(distinct)
-    if (counts == 1).all() and stride == 1:
-        return _estimate(distinct, n_total, stride)
-    return replace(_estimate(distinct, n_distinct, stride),
+    return replace(_estimate(distinct, len(distinct) * stride, stride),
                    copies=float(np.median(counts)))
 
 

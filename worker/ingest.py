@@ -238,8 +238,9 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     moments = CloudMoments()  # exact: the same bits as the in-memory CloudFrame.of
     counts = np.zeros(len(plan), dtype=np.int64)
     # the frame's noise subsample: the points in_sample picks (by position, so chunk by
-    # chunk as of the whole cloud), in id order, each distinct position once with its
-    # count (one position repeated throughout a file takes one row, not its copies)
+    # chunk as of the whole cloud), in id order, each chunk's distinct positions once
+    # with their counts (one position repeated throughout a file takes a row per chunk,
+    # not one per copy)
     stride = sample_stride(n) if CloudFrame.needs_sample(params) else 0
     noise_sample, noise_counts = [], []
     with open_reader(src) as r:
@@ -260,10 +261,10 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     check_spread(moments.covariance(), src.name)
     shutil.rmtree(run.tiles_dir, ignore_errors=True)
     os.replace(partial, run.tiles_dir)
-    sample = counts_ = None
-    if stride:
-        sample, counts_ = distinct_positions(np.concatenate(noise_sample),
-                                             np.concatenate(noise_counts))
-    frame = CloudFrame.from_moments(n, lo, hi, moments.sum_, moments.sumsq, params,
-                                    sample=sample, sample_counts=counts_)
+    # the chunks' distinct positions, merged where one repeats across chunks by the
+    # estimate itself (estimate_noise)
+    frame = CloudFrame.from_moments(
+        n, lo, hi, moments.sum_, moments.sumsq, params,
+        sample=np.concatenate(noise_sample) if stride else None,
+        sample_counts=np.concatenate(noise_counts) if stride else None)
     return _finish(run, n, frame, plan, counts)
