@@ -5,6 +5,7 @@ Run from the repository root::
     python -m benchmarks.scale                       # the 2e7-point file (hours on 2 cores)
     python -m benchmarks.scale --n 1e6 --n 4e6       # what fits in a few minutes
     python -m benchmarks.scale --n 1e6 --iterations 2 --workers 1 --workers 2
+    python -m benchmarks.scale --noise-sample --n 2e7 --n 1e8 --n 1e9 --n 1e10   # seconds
 
 For each size N it writes a synthetic aerial LAZ (rolling terrain with flat-roofed
 blocks: sharp edges, 4 points per square unit, noise 5 cm), then denoises it with
@@ -45,6 +46,19 @@ NOISE = 0.05         # standard deviation of z, units
 WRITE_CHUNK = 1_000_000
 
 
+def terrain(m: int, side: float, rng: np.random.Generator, x0: float = 0.0,
+            y0: float = 0.0, side_y: float | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, z, roof) of ``m`` points of the synthetic terrain, uniform over the
+    rectangle of ``side`` by ``side_y`` (default ``side``) units from (x0, y0) (DENSITY
+    points per square unit where m = DENSITY x its area)."""
+    x = x0 + rng.random(m) * side
+    y = y0 + rng.random(m) * (side if side_y is None else side_y)
+    z = 3 * np.sin(x / 37) * np.cos(y / 53)
+    roof = (np.mod(x, 60) < 25) & (np.mod(y, 60) < 25)
+    return x, y, z + 8.0 * roof + NOISE * rng.standard_normal(m), roof
+
+
 def synthetic_aerial(path: Path, n: int, seed: int = 0) -> None:
     """Write an aerial-like LAZ of ``n`` points, streamed in chunks (bounded memory)."""
     import laspy
@@ -57,15 +71,51 @@ def synthetic_aerial(path: Path, n: int, seed: int = 0) -> None:
         for i, start in enumerate(range(0, n, WRITE_CHUNK)):
             m = min(WRITE_CHUNK, n - start)
             rng = np.random.default_rng([seed, i])
-            x, y = rng.random(m) * side, rng.random(m) * side
-            z = 3 * np.sin(x / 37) * np.cos(y / 53)
-            roof = (np.mod(x, 60) < 25) & (np.mod(y, 60) < 25)
-            z = z + 8.0 * roof + NOISE * rng.standard_normal(m)
+            x, y, z, roof = terrain(m, side, rng)
             rec = laspy.ScaleAwarePointRecord.zeros(m, header=header)
             rec.x, rec.y, rec.z = x + 500_000.0, y + 4_000_000.0, z
             rec.intensity = rng.integers(0, 4096, m).astype(np.uint16)
             rec.classification = np.where(roof, 6, 2).astype(np.uint8)
             w.write_points(rec)
+
+
+def noise_sample(n: int, seed: int = 0) -> dict:
+    """The noise estimate of the synthetic terrain of ``n`` points, made from the sample
+    the default takes of it (whole cells, about one in ``sample_stride(n)``), with the
+    terrain generated only in those cells: any n fits in memory, the cells hold what the
+    whole cloud's would (the terrain is uniform at DENSITY per square unit). Beside it the
+    estimate of scattered points, one in the stride (the sample before whole cells: a
+    uniform terrain at DENSITY / stride, at most MAX_SAMPLE points)."""
+    from mrpca.core import noise as N
+
+    side = math.sqrt(n / DENSITY)
+    rng = np.random.default_rng(seed)
+    zc = 4.0  # the box's centre in z: the terrain spans about -3 to 11
+    x, y, z, _ = terrain(n // N.cell_rows(n).step, side, rng)  # the cell rows: uniform too
+    cell = N.patch_cell(np.column_stack([x - side / 2, y - side / 2, z - zc]), n)
+    stride = N.sample_stride(n)
+    lo, count = math.floor(-side / 2 / cell), math.ceil(side / cell) + 1
+    i, j = np.meshgrid(np.arange(lo, lo + count), np.arange(lo, lo + count), indexing="ij")
+    parts = []
+    for k in range(math.floor((-3.5 - zc) / cell), math.floor((11.5 - zc) / cell) + 1):
+        index = np.column_stack([i.ravel(), j.ravel(), np.full(i.size, k)]).astype(np.int64)
+        for a, b, _ in index[N._hash_rows(index.view(np.uint64)) % np.uint64(stride) == 0]:
+            xa, xb = max(a * cell + side / 2, 0.0), min((a + 1) * cell + side / 2, side)
+            ya, yb = max(b * cell + side / 2, 0.0), min((b + 1) * cell + side / 2, side)
+            if xa < xb and ya < yb:
+                m = int(rng.poisson(DENSITY * (xb - xa) * (yb - ya)))
+                x, y, z, _ = terrain(m, xb - xa, rng, xa, ya, yb - ya)
+                p = np.column_stack([x - side / 2, y - side / 2, z - zc])
+                parts.append(p[np.floor(p[:, 2] / cell).astype(np.int64) == k])
+    sample = np.concatenate(parts)
+    cells = N.estimate_noise(sample, n, cell=cell)
+    m = min(n // stride, N.MAX_SAMPLE)
+    x, y, z, _ = terrain(m, math.sqrt(m * stride / DENSITY), rng)
+    scattered = N.estimate_noise(np.column_stack([x, y, z]) - [x.mean(), y.mean(), zc], n)
+    return {"n": n, "stride": stride, "cell": cell, "cells": len(parts),
+            "sample": len(sample), "sigma": cells.sigma, "spacing": cells.spacing,
+            "k": N.auto_k(cells, n), "scattered_sigma": scattered.sigma,
+            "scattered_k": N.auto_k(scattered, n)}
 
 
 def _field(name: str) -> int:
@@ -132,8 +182,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--k", type=int, default=None, help="neighbourhood size (default auto)")
     ap.add_argument("--work-dir", type=Path, default=None,
                     help="where the input, the output and the tile shards go")
+    ap.add_argument("--noise-sample", action="store_true",
+                    help="only the noise estimate's sample of each size, any size, in "
+                    "seconds (the terrain made only where it is sampled): its sigma, "
+                    "spacing and automatic K")
     args = ap.parse_args(argv)
     sizes = [int(n) for n in (args.n or [2e7])]
+    if args.noise_sample:
+        print(f"| N | stride | cell | cells | sample | sigma (true {NOISE}) | spacing | K "
+              "| scattered one in the stride: sigma | K |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for n in sizes:
+            r = noise_sample(n)
+            print(f"| {n:.0e} | {r['stride']} | {r['cell']:.1f} | {r['cells']} | "
+                  f"{r['sample']:,} | {r['sigma']:.4f} | {r['spacing']:.3f} | {r['k']} | "
+                  f"{r['scattered_sigma']:.4f} | {r['scattered_k']} |", flush=True)
+        return 0
     counts = args.workers or [1, 2]
     overrides = {k: v for k, v in (("iterations", args.iterations), ("k", args.k))
                  if v is not None}

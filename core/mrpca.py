@@ -39,9 +39,11 @@ from .noise import (
     NoiseEstimate,
     auto_iterations,
     auto_k,
+    cell_rows,
     curved_surface,
     estimate_noise,
     in_sample,
+    patch_cell,
     sample_stride,
 )
 from .params import Params, as_params
@@ -262,7 +264,8 @@ class CloudFrame:
     @classmethod
     def from_moments(cls, n, lower, upper, sum_, sumsq, params: Params,
                      sample: np.ndarray | None = None,
-                     sample_counts: np.ndarray | None = None) -> CloudFrame:
+                     sample_counts: np.ndarray | None = None,
+                     sample_cell: float = 0.0) -> CloudFrame:
         """Build from streaming figures.
 
         Parameters
@@ -273,13 +276,16 @@ class CloudFrame:
             (:class:`mrpca.core.moments.CloudMoments`) give every split of the cloud
             into chunks the same frame, bit for bit.
         sample : (S, 3) float64, optional
-            the points ``noise.in_sample(local, noise.sample_stride(n))`` picks, in id
-            order and relative to the bounding-box centre; needed when
+            the points ``noise.in_sample(local, noise.sample_stride(n), sample_cell)``
+            picks, in id order and relative to the bounding-box centre; needed when
             :meth:`needs_sample`.
         sample_counts : (S,) int, optional
             the sample given as positions with counts (a streamed file's: each chunk's
             distinct positions, :func:`mrpca.core.noise.distinct_positions`, one row per
             position and chunk however often a position repeats).
+        sample_cell : float, optional
+            past ``noise.MAX_SAMPLE`` points, the side of the cells the sample holds
+            whole: ``noise.patch_cell(local[noise.cell_rows(n)], n)``.
         """
         lower = np.asarray(lower, dtype=np.float64)
         upper = np.asarray(upper, dtype=np.float64)
@@ -292,7 +298,7 @@ class CloudFrame:
             if sample is None:
                 raise ValueError(f"{', '.join(automatic(params))}='auto' need the noise "
                                  "subsample (see mrpca.core.noise)")
-            noise = estimate_noise(sample, int(n), sample_counts)
+            noise = estimate_noise(sample, int(n), sample_counts, sample_cell)
         frame = cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
                     upper=tuple(upper.tolist()), rms_radius=rms, lam=lam, k=0, noise=noise)
         # the values these params resolve to, by the one rule resolve() applies
@@ -305,11 +311,14 @@ class CloudFrame:
         """The frame of an in-memory cloud (the same figures a streaming run computes)."""
         lower, upper = points.min(axis=0), points.max(axis=0)
         local = points - 0.5 * (lower + upper)
-        sample = local[in_sample(local, sample_stride(len(points)))] \
-            if cls.needs_sample(params) else None
+        sample, cell = None, 0.0
+        if cls.needs_sample(params):
+            n, stride = len(points), sample_stride(len(points))
+            cell = patch_cell(local[cell_rows(n)], n) if stride > 1 else 0.0
+            sample = local[in_sample(local, stride, cell)]
         moments = CloudMoments().add(local)
         return cls.from_moments(len(points), lower, upper, moments.sum_, moments.sumsq,
-                                params, sample=sample)
+                                params, sample=sample, sample_cell=cell)
 
 
 #: the parameters whose 'auto' the cloud's noise estimate decides (CloudFrame.resolve)

@@ -4,15 +4,15 @@ The default parameters adapt to the cloud: the neighbourhood size K follows the 
 the noise sigma to the point spacing h (a noisy cloud needs wider neighbourhoods before a
 plane fit averages the noise away; a clean one keeps them small so features stay sharp).
 
-Both are measured on a subsample of about one point in s (s such that this is at most
-about :data:`MAX_SAMPLE` points; :func:`in_sample` picks them by a hash of their
-position), so that the in-memory
-engine and a tiled run, which streams the file once to collect those points, measure
-exactly the same thing:
+Both are measured on the whole cloud up to :data:`MAX_SAMPLE` points, beyond on whole
+cells of it, about one in s (s such that the sample is about MAX_SAMPLE points; the cells'
+side from :func:`patch_cell`, :func:`in_sample` picks them by a hash of their index), so
+that the in-memory engine and a tiled run, which streams the file to collect those
+points, measure exactly the same thing, and the sample's neighbourhoods (at centres
+whose neighbourhoods lie inside their cell) are the cloud's own at any size:
 
 * spacing: h = 1 / sqrt(rho), rho = K / (pi R_K^2) the surface density from the median
   K-th-neighbour radius at a scale wide enough to see the surface, not the noise slab;
-  scaled by s back to the full cloud's density;
 * noise: the median over sample centres of the RMS distance of a neighbourhood to its PCA
   plane, sqrt(lambda_3 / K), at the smallest scale where the neighbourhood is flat (its
   radius at least :data:`FLATNESS` times that thickness). Curvature and creases inflate
@@ -47,19 +47,36 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 __all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "in_sample",
-           "distinct_positions", "auto_k", "auto_iterations", "facet_gain", "facet_density",
+           "cell_rows", "patch_cell", "distinct_positions", "auto_k", "auto_iterations",
+           "facet_gain", "facet_density",
            "curved_surface", "flat_profile", "thin_parts", "MAX_SAMPLE"]
 
 #: about this many points at most (one in sample_stride(n), picked by in_sample) are used
-#: for the estimate, each distinct position once. The subsample must stay dense:
-#: its smallest scale (16 sample points) covers 16 x stride points of the cloud, and once
-#: that patch is wide enough to see the terrain's relief the "noise" is the relief. On the
-#: synthetic aerial terrain of benchmarks/scale.py a stride of 334 (2e7 points, 60K
-#: sampled) measured sigma = 1.8 (true 0.05) and chose K = 303; strides up to 34 measure
-#: it within 10%. 1M points (24 MB) keeps the stride at 20 for 2e7 points.
+#: for the estimate, each distinct position once. Past it the sample is whole cells of
+#: the cloud (:func:`patch_cell`), so that its neighbourhoods are the cloud's own: a
+#: sample of scattered points (one position in s) is s times sparser, its smallest scale
+#: (16 sample points) covers 16 x s points of the cloud, and once that patch is wide
+#: enough to see the terrain's relief the "noise" is the relief. On the synthetic aerial
+#: terrain of benchmarks/scale.py scattered samples of a 1e8- and a 1e9-point cloud (s 100
+#: and 1000) measured sigma 0.057 and 2.5 (true 0.05, 0.044 on the whole cloud) and chose K
+#: 30 and 400 (30 on the whole cloud); whole cells measure 0.044 and K 30 at both sizes
+#: (``python -m benchmarks.scale --noise-sample --n 1e8 --n 1e9``).
 MAX_SAMPLE = 1_000_000
 #: at most this many of them serve as neighbourhood centres
 MAX_CENTRES = 6_000
+#: past MAX_SAMPLE points, the sample is whole cells (cubes) of the cloud, about one in
+#: the stride, each holding about this many of the cloud's distinct points where a surface
+#: crosses it: its centres are those whose widest neighbourhood (SCALES[-1] points) lies
+#: inside their cell, a share of (1 - 2 r/L)^2 or so of a flat patch with r/L about 0.1
+#: here (about 60 centres per cell; r the neighbourhood's radius, L the cell's side)
+PATCH_POINTS = 16_384
+#: the cells' side is read off one point in every ceil(n / CELL_SAMPLE) ids (cell_rows)
+CELL_SAMPLE = 200_000
+#: ... from their median distance to the CELL_K-th nearest of them
+CELL_K = 16
+#: a patch sample with fewer centres inside their cells than this takes its candidate
+#: centres whole (cells too small for the cloud's density: the estimate is approximate)
+MIN_INSIDE = 500
 #: neighbourhood scales tried, smallest first
 SCALES = (16, 32, 64, 128, 256, 512)
 #: a neighbourhood is flat when its radius is at least this many times its thickness
@@ -218,6 +235,8 @@ class NoiseEstimate:
     facet_density: float = 0.0  # the facet statistic (FACET_CAP_DEG; 0: not measured)
     copies: float = 1.0  # median sample points per distinct position (exact duplicates);
     #                      the counts above (the K's, spacing) are the distinct points'
+    cell: float = 0.0    # side of the cells the sample holds whole (0: every point or
+    #                      scattered points; patch_cell)
 
     @property
     def ratio(self) -> float:
@@ -249,24 +268,67 @@ def _mix64(z: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
-def in_sample(local: np.ndarray, stride: int) -> np.ndarray:
-    """Which rows of ``local`` ((m, 3), positions relative to the bounding-box centre) the
-    noise subsample holds: all where ``stride`` is 1, else those whose position's bits
-    hash to 0 modulo ``stride`` (about one in ``stride``). A function of the position
-    alone, so that a chunk of a streamed file picks what the whole cloud in memory picks,
-    and a position stored several times is in the sample with all its copies or not at
-    all: :func:`estimate_noise` counts exact duplicates on any cloud, whatever ids the
-    copies have (a sample of every s-th id saw a copy only where both ids were multiples
-    of s, so a cloud of every point twice, copies side by side, read as having none)."""
-    if stride <= 1:
-        return np.ones(len(local), dtype=bool)
-    # + 0.0: -0.0 and 0.0 are one position
-    bits = (np.ascontiguousarray(local, dtype=np.float64) + 0.0).view(np.uint64)
-    h = np.full(len(bits), _GOLDEN)
+def cell_rows(n: int) -> slice:
+    """The rows (ids) of a cloud of n points that :func:`patch_cell` reads: one in every
+    ceil(n / CELL_SAMPLE), from id 0 (a streamed file collects them chunk by chunk)."""
+    return slice(None, None, max(1, -(-int(n) // CELL_SAMPLE)))
+
+
+def patch_cell(rows: np.ndarray, n: int) -> float:
+    """The side of the cells the noise sample of a cloud of n points holds whole, past
+    :data:`MAX_SAMPLE` points (:func:`in_sample`): cells that a surface crosses hold
+    about :data:`PATCH_POINTS` of its distinct points, the surface density read off
+    ``rows``, the cloud's :func:`cell_rows` (local frame): their distinct positions'
+    median distance r to their :data:`CELL_K`-th nearest, rho = CELL_K / (pi r^2)
+    scaled by n / len(rows). 0 where there is no such distance (too few distinct
+    positions): the sample is then scattered positions."""
+    distinct, _ = distinct_positions(rows)
+    if len(distinct) <= CELL_K:
+        return 0.0
+    step = max(1, -(-len(distinct) // (4 * MAX_CENTRES)))
+    d, _ = cKDTree(distinct).query(distinct[::step], k=CELL_K + 1, workers=-1)
+    r = float(np.median(d[:, -1]))
+    if not r > 0:
+        return 0.0
+    rho = CELL_K / (math.pi * r * r) * n / len(rows)
+    return math.sqrt(PATCH_POINTS / rho)
+
+
+def _hash_rows(words: np.ndarray) -> np.ndarray:
+    """A 64-bit hash of each row of (m, 3) uint64 words."""
+    h = np.full(len(words), _GOLDEN)
     with np.errstate(over="ignore"):
         for axis in range(3):
-            h = _mix64(h ^ bits[:, axis]) + _GOLDEN
-    return h % np.uint64(stride) == 0
+            h = _mix64(h ^ words[:, axis]) + _GOLDEN
+    return h
+
+
+def _cell_index(local: np.ndarray, cell: float) -> np.ndarray:
+    """The (m, 3) integer index of the cells of side ``cell`` that ``local`` lie in."""
+    return np.floor(np.asarray(local, dtype=np.float64) / cell).astype(np.int64)
+
+
+def in_sample(local: np.ndarray, stride: int, cell: float = 0.0) -> np.ndarray:
+    """Which rows of ``local`` ((m, 3), positions relative to the bounding-box centre) the
+    noise subsample holds: all where ``stride`` is 1; else, with ``cell`` (the cloud's
+    :func:`patch_cell`), the points of the cells of that side whose index hashes to 0
+    modulo ``stride`` (about one cell in ``stride``, each whole: the sample's
+    neighbourhoods are the cloud's); without it, the points whose position's bits hash to
+    0 modulo ``stride`` (about one in ``stride``, scattered). Either is a function of the
+    position alone, so that a chunk of a streamed file picks what the whole cloud in
+    memory picks, and a position stored several times is in the sample with all its
+    copies or not at all: :func:`estimate_noise` counts exact duplicates on any cloud,
+    whatever ids the copies have (a sample of every s-th id saw a copy only where both
+    ids were multiples of s, so a cloud of every point twice, copies side by side, read
+    as having none)."""
+    if stride <= 1:
+        return np.ones(len(local), dtype=bool)
+    if cell > 0:
+        words = _cell_index(local, cell).view(np.uint64)
+    else:
+        # + 0.0: -0.0 and 0.0 are one position
+        words = (np.ascontiguousarray(local, dtype=np.float64) + 0.0).view(np.uint64)
+    return _hash_rows(words) % np.uint64(stride) == 0
 
 
 def auto_k(est: NoiseEstimate, n: int) -> int:
@@ -372,7 +434,7 @@ def distinct_positions(points: np.ndarray, counts: np.ndarray | None = None
 
 
 def estimate_noise(sample: np.ndarray, n_total: int,
-                   counts: np.ndarray | None = None) -> NoiseEstimate:
+                   counts: np.ndarray | None = None, cell: float = 0.0) -> NoiseEstimate:
     """Measure noise and spacing on the subsample (the points :func:`in_sample` picks, in
     id order).
 
@@ -397,29 +459,59 @@ def estimate_noise(sample: np.ndarray, n_total: int,
         the sample given as positions with counts (as a streamed file collects it: each
         chunk's :func:`distinct_positions`; a position in several rows is merged here);
         by default the rows are the sample's points, copies included.
+    cell : float, optional
+        the side of the cells the sample holds whole (``in_sample(..., cell)``, past
+        :data:`MAX_SAMPLE` points): its neighbourhoods inside their cells are the
+        cloud's, measured as they are (centres only there); 0: the sample is the whole
+        cloud, or scattered positions standing for ``stride`` points each.
     """
     sample = np.ascontiguousarray(sample, dtype=np.float64)
     stride = sample_stride(n_total)
     distinct, counts = distinct_positions(sample, counts)
     if (counts == 1).all() and stride == 1:
         return _estimate(distinct, n_total, stride)
+    copies = float(np.median(counts))
+    if cell > 0 and stride > 1:
+        # whole cells: the cloud's density, its neighbourhoods at its own scales
+        return replace(_estimate(distinct, len(distinct), 1, cell), stride=stride,
+                       copies=copies, cell=float(cell))
     # the cloud's distinct positions: all of them in the sample up to MAX_SAMPLE points,
     # beyond about stride times the sample's (a position repeated throughout the cloud
     # that the sample misses must not count either)
-    return replace(_estimate(distinct, len(distinct) * stride, stride),
-                   copies=float(np.median(counts)))
+    return replace(_estimate(distinct, len(distinct) * stride, stride), copies=copies)
 
 
-def _estimate(sample: np.ndarray, n_total: float, stride: int) -> NoiseEstimate:
+def _centres(tree: cKDTree, sample: np.ndarray, k: int, cell: float
+             ) -> np.ndarray:
+    """The (C, k) neighbour ids of the estimate's centres, each centre first: every
+    ceil(S / MAX_CENTRES)-th sample point; on a sample of whole cells of side ``cell``,
+    those whose k nearest lie inside their cell (nearer than any of its faces: their
+    neighbourhoods hold the cloud's points, none of a cell left out), thinned to
+    MAX_CENTRES (all the candidates where fewer than MIN_INSIDE are inside)."""
+    s = len(sample)
+    if not cell > 0:
+        step = max(1, -(-s // MAX_CENTRES))
+        return tree.query(sample[::step], k=k, workers=-1)[1]
+    step = max(1, -(-s // (2 * MAX_CENTRES)))
+    cand = sample[::step]
+    frac = cand / cell - _cell_index(cand, cell)
+    margin = cell * np.minimum(frac, 1.0 - frac).min(axis=1)
+    dist, idx = tree.query(cand, k=k, workers=-1)
+    inside = dist[:, -1] < margin
+    if inside.sum() >= MIN_INSIDE:
+        idx = idx[inside]
+    return idx[::max(1, -(-len(idx) // MAX_CENTRES))]
+
+
+def _estimate(sample: np.ndarray, n_total: float, stride: int,
+              cell: float = 0.0) -> NoiseEstimate:
     """:func:`estimate_noise` of a sample of distinct points standing for ``n_total``
-    (each for ``stride``) of the cloud."""
+    (each for ``stride``) of the cloud; with ``cell``, of whole cells of it."""
     s = len(sample)
     scales = [k for k in SCALES if k < s] or [s - 1]
     model_scales = [k for k in MODEL_SCALES if k < s]
-    step = max(1, -(-s // MAX_CENTRES))
-    centres = sample[::step]
     tree = cKDTree(sample)
-    _, idx = tree.query(centres, k=max([*scales, *model_scales]) + 1, workers=-1)
+    idx = _centres(tree, sample, max([*scales, *model_scales]) + 1, cell)
     nbr = sample[idx]                      # (C, Kmax+1, 3), self first
     stats = {k: _thickness(nbr, k) for k in sorted({*scales, *model_scales})}
     rows = [(k, *stats[k]) for k in scales]

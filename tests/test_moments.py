@@ -80,9 +80,10 @@ def test_streamed_frame_equals_the_in_memory_one(tmp_path, tile_points):
 
 def test_streamed_frame_over_the_sample_size_equals_the_in_memory_one(tmp_path, monkeypatch):
     """Past MAX_SAMPLE points the noise estimate reads a subsample, picked chunk by chunk
-    as the streamed file goes by, and kept as distinct positions with their counts (one
-    position repeated throughout, as a scanner's missing returns, takes one row): the
-    same estimate as from the cloud in memory. (MAX_SAMPLE at 100K: the path of clouds
+    as the streamed file goes by (whole cells, their side read in the first pass), and
+    kept as distinct positions with their counts (one position repeated throughout, as a
+    scanner's missing returns, takes one row): the same estimate as from the cloud in
+    memory. (MAX_SAMPLE at 100K: the path of clouds
     over 1M points, on a tenth the size.)"""
     from mrpca.core import noise
 
@@ -99,5 +100,5 @@ def test_streamed_frame_over_the_sample_size_equals_the_in_memory_one(tmp_path, 
     run.root.mkdir()
     ing = ingest_file(run, src, params, 20_000, "auto")  # chunks of 20K
     mem = CloudFrame.of(read_cloud(src).points, params)
-    assert mem.noise.stride == 2
+    assert mem.noise.stride == 2 and mem.noise.cell > 0  # whole cells
     assert ing.frame == mem

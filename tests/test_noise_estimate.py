@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import sys
 
-import laspy
 import numpy as np
 import pytest
 from conftest import REPO
@@ -22,11 +21,12 @@ from mrpca.core import Params, denoise, metrics
 from mrpca.core import noise as N
 from mrpca.core.noise import auto_k, estimate_noise, sample_stride
 from mrpca.core.sides import SIDE_GATE, auto_side_gate
+from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(REPO))  # the benchmarks folder is not an installed package
 
 from benchmarks import datasets as D  # noqa: E402
-from benchmarks.scale import NOISE, synthetic_aerial  # noqa: E402
+from benchmarks.scale import DENSITY, terrain  # noqa: E402
 
 
 def _estimate(sigma: float = 3.0, **measured) -> N.NoiseEstimate:
@@ -35,19 +35,36 @@ def _estimate(sigma: float = 3.0, **measured) -> N.NoiseEstimate:
                            **measured)
 
 
-def test_the_sample_of_a_2e7_point_cloud_is_dense_enough_to_measure_its_noise(tmp_path):
-    # The terrain has a fixed density, so one point in s of 2e6 of it is as dense as one
-    # in s of 2e7: the sample the default takes of a 2e7-point cloud.
-    path = tmp_path / "terrain.laz"
-    synthetic_aerial(path, 2_000_000)
-    las = laspy.read(path)
-    pts = np.column_stack([las.x, las.y, las.z])
-    pts -= pts.mean(axis=0)
-    s = sample_stride(20_000_000)
-    est = estimate_noise(pts[N.in_sample(pts, s)], len(pts))
-    assert abs(est.sigma - NOISE) <= 0.25 * NOISE, f"sigma {est.sigma:.4f} vs {NOISE}"
-    dense = estimate_noise(pts[:200_000], 200_000)
-    assert auto_k(est, len(pts)) == auto_k(dense, 200_000)
+def test_the_sample_of_a_huge_cloud_measures_what_the_whole_cloud_would(monkeypatch):
+    """Past MAX_SAMPLE points the sample is whole cells, about one in the stride: their
+    neighbourhoods are the cloud's, so the estimate does not drift with the stride. (A
+    sample of scattered points one in s drifted: on this terrain at stride 100 sigma
+    0.057 against 0.044, at stride 1000, a 1e9-point cloud's, 2.5 and K 400 against 30.)
+    Stride 100 here with MAX_SAMPLE at 40K, on 4e6 points."""
+    monkeypatch.setattr(N, "MAX_SAMPLE", 40_000)
+    n = 4_000_000
+    side = (n / DENSITY) ** 0.5
+    x, y, z, _ = terrain(n, side, np.random.default_rng(0))
+    pts = np.column_stack([x, y, z])
+    local = pts - 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    stride = sample_stride(n)
+    cell = N.patch_cell(local[N.cell_rows(n)], n)
+    hit = N.in_sample(local, stride, cell)
+    est = estimate_noise(local[hit], n, cell=cell)
+    assert stride == 100 and est.cell == cell and est.sample < 2 * N.MAX_SAMPLE
+    # the cloud's own figures: a dense square of it (250K points, every one measured)
+    square = local[(x < side / 4) & (y < side / 4)]
+    monkeypatch.setattr(N, "MAX_SAMPLE", 1_000_000)
+    dense = estimate_noise(square, len(square))
+    assert est.sigma == pytest.approx(dense.sigma, rel=0.05)
+    assert est.spacing == pytest.approx(dense.spacing, rel=0.05)
+    assert auto_k(est, n) == auto_k(dense, len(square))
+    # inside its cell, a centre's neighbourhood is the cloud's: the same points
+    sample = local[hit]
+    idx = N._centres(cKDTree(sample), sample, 513, cell)
+    assert len(idx) >= N.MIN_INSIDE
+    _, whole = cKDTree(local).query(sample[idx[::50, 0]], k=513)
+    assert np.array_equal(sample[idx[::50]], local[whole])
 
 
 @pytest.mark.parametrize("ratio", [0.3, 2.0])
@@ -273,8 +290,9 @@ def test_a_cloud_over_the_sample_size_stored_twice_still_counts_its_copies(small
     both copies of a point only where both ids were multiples of s: a cloud of every point
     twice, each copy beside the other, read as having no duplicates, and K was the cloud
     once's where it needs about twice that (at 1M points: K 400, the K_MAX clip, instead
-    of 736); the sample now holds a position with all its copies. (K 240 here against the
-    cloud once's 147: the half-dense sample reads the cloud's scales a little differently.)"""
+    of 736); the sample now holds a position with all its copies. (K 296 here against the
+    cloud once's 147; 240 while the sample was scattered positions, half as dense, that
+    read the cloud's scales a little differently.)"""
     from mrpca.core import CloudFrame, synthetic
 
     c = synthetic.two_planes(small_sample // 2 + 10_000, 150.0, noise=0.003, seed=0).points
@@ -283,19 +301,26 @@ def test_a_cloud_over_the_sample_size_stored_twice_still_counts_its_copies(small
     assert many.noise.stride == 2 and many.noise.copies == 2
     assert many.k >= 1.5 * once.k, (many.k, once.k)
 
-def test_the_sample_is_about_one_point_in_the_stride_and_picks_positions():
+@pytest.mark.parametrize("cell", [0.0, 0.05])
+def test_the_sample_is_about_one_point_in_the_stride_and_picks_positions(cell):
+    """Scattered positions (cell 0) or whole cells, about one in the stride, picked by
+    position alone: chunk by chunk as of the whole, copies together."""
     rng = np.random.default_rng(0)
     local = rng.normal(size=(200_000, 3))
     for stride in (1, 3, 20):
-        share = N.in_sample(local, stride).mean()
-        assert share == pytest.approx(1 / stride, rel=0.05)
+        share = N.in_sample(local, stride, cell).mean()
+        assert share == pytest.approx(1 / stride, rel=0.1 if cell else 0.05)
     # a chunk picks what the whole picks; -0.0 is 0.0
-    whole = N.in_sample(local, 7)
-    assert np.array_equal(np.concatenate([N.in_sample(local[:1234], 7),
-                                          N.in_sample(local[1234:], 7)]), whole)
+    whole = N.in_sample(local, 7, cell)
+    assert np.array_equal(np.concatenate([N.in_sample(local[:1234], 7, cell),
+                                          N.in_sample(local[1234:], 7, cell)]), whole)
     zeros = np.zeros((64, 3))
     zeros[::2] = -0.0
-    assert len(set(N.in_sample(zeros, 2))) == 1
+    assert len(set(N.in_sample(zeros, 2, cell))) == 1
+    if cell:  # a cell is in the sample whole or not at all
+        index = np.floor(local / cell).astype(np.int64)
+        _, first, inverse = np.unique(index, axis=0, return_index=True, return_inverse=True)
+        assert np.array_equal(whole, whole[first][inverse.reshape(-1)])
 
 
 @pytest.mark.parametrize("picked", [True, False])
@@ -304,18 +329,20 @@ def test_one_position_stored_very_often_is_one_position_in_the_sample_or_not(sma
     """A scanner's missing returns stored at one place: all its copies are in the sample
     or none is (in_sample). Read from the point count, or from the sample's share of
     copies, either way would swing the spacing (0.76 of the cloud's here where the sample
-    misses the position, at 1M points); the cloud holds about stride times the sample's
-    distinct positions instead, whatever one of them repeats (1.026 of the spacing here,
-    the sample half as dense, whether the position is in it or not)."""
+    misses the position, at 1M points); the sample is whole cells of the cloud, whose
+    spacing is the cloud's whatever one position repeats (0.995 of it here, whether the
+    position is in the sample or not)."""
     from mrpca.core import CloudFrame, synthetic
 
     c = synthetic.two_planes(small_sample * 6 // 10, 150.0, noise=0.003, seed=1).points
     local = c - 0.5 * (c.min(axis=0) + c.max(axis=0))
-    hit = N.in_sample(local, 2)
+    n = len(c) + len(c) * 3 // 4
+    # the cloud's cells: those of its distinct positions, c's (its every row is read)
+    hit = N.in_sample(local, 2, N.patch_cell(local, len(c)))
     heavy = c[np.flatnonzero(hit == picked)[0]]
-    cloud = np.vstack([c, np.repeat(heavy[None], len(c) * 3 // 4, axis=0)])
+    cloud = np.vstack([c, np.repeat(heavy[None], n - len(c), axis=0)])
     assert N.sample_stride(len(cloud)) == 2
     once = CloudFrame.of(c, Params()).noise
     many = CloudFrame.of(cloud, Params()).noise
-    assert many.copies == 1.0 and many.sample < 0.55 * len(c)
+    assert many.copies == 1.0 and many.cell > 0 and many.sample < len(c)
     assert many.spacing == pytest.approx(once.spacing, rel=0.05)

@@ -8,7 +8,9 @@ works on.
 
 :func:`ingest_array` takes an in-memory cloud. :func:`ingest_file` streams a file in two
 passes and never holds more than a chunk and a planning sample: pass 1 reads bounds,
-count and a strided sample (the tile plan is made from the sample); pass 2 computes the
+count and a strided sample (the tile plan is made from the sample; past
+``mrpca.core.noise.MAX_SAMPLE`` points also the rows the noise subsample's cell side is
+read off); pass 2 computes the
 moments for lambda (and the noise subsample an automatic K is chosen from) and appends
 each chunk's points to their tiles' shards. :func:`check_input` is pass 1's checks alone
 (readable, count, finite coordinates, enough points), for a caller that refuses a bad
@@ -28,7 +30,7 @@ from mrpca.core import CloudFrame
 from mrpca.core.errors import CorruptInput, InvalidInput
 from mrpca.core.moments import CloudMoments
 from mrpca.core.mrpca import check_point_count, check_spread
-from mrpca.core.noise import distinct_positions, in_sample, sample_stride
+from mrpca.core.noise import cell_rows, distinct_positions, in_sample, patch_cell, sample_stride
 
 from .bounds import Bounds
 from .storage import (
@@ -148,11 +150,13 @@ class InputSummary:
     scanned: bool          # every point was read, and every coordinate is finite
 
 
-def _pass1(src: Path, params, *, scan: bool, chunk: int,
-           tile_points: int | None = None) -> tuple[InputSummary, np.ndarray | None]:
+def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None = None,
+           cells: bool = False) -> tuple[InputSummary, np.ndarray | None, np.ndarray | None]:
     """Pass 1: the header's count (checked against ``params``), then, if ``scan``, the
-    bounds, the finiteness of every coordinate (counted over the whole file) and, for
-    a run of ``tile_points`` per tile, a strided planning sample."""
+    bounds, the finiteness of every coordinate (counted over the whole file), for a run
+    of ``tile_points`` per tile a strided planning sample, and with ``cells`` the rows
+    the noise sample's cell side is read off (``mrpca.core.noise.cell_rows``; global
+    coordinates)."""
     from mrpca.core.io import open_reader
 
     try:
@@ -161,13 +165,14 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int,
             if params is not None:
                 check_point_count(n, params, src.name)
             if not scan:
-                return InputSummary(n, fmt, None, False), None
+                return InputSummary(n, fmt, None, False), None, None
             target = max(SAMPLE_MIN, SAMPLE_PER_TILE * math.ceil(n / tile_points)) \
                 if tile_points else 0
             stride = max(1, math.ceil(n / target)) if target else 0
+            every = cell_rows(n).step if cells and sample_stride(n) > 1 else 0
             lo = np.full(3, np.inf)
             hi = np.full(3, -np.inf)
-            samples = []
+            samples, cell_samples = [], []
             n_bad, first = 0, -1
             for start, xyz in r.iter_chunks(chunk):
                 bad = ~np.isfinite(xyz).all(axis=1)
@@ -180,15 +185,22 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int,
                 hi = np.maximum(hi, xyz.max(axis=0))
                 if stride:
                     samples.append(xyz[(-start) % stride::stride])
+                if every:
+                    cell_samples.append(xyz[(-start) % every::every])
     except OSError as exc:
         raise InvalidInput(f"{src.name}: cannot be read ({exc.strerror or exc})") from None
     if n_bad:
         raise InvalidInput(f"{src.name}: {n_bad} point(s) have NaN or infinite coordinates "
                            f"(first at index {first})")
     info = InputSummary(n, fmt, Bounds(tuple(lo.tolist()), tuple(hi.tolist())), True)
-    if not stride:
-        return info, None
-    return info, np.concatenate(samples) if samples else np.zeros((0, 3))
+    return info, _joined(samples, stride), _joined(cell_samples, every)
+
+
+def _joined(parts: list[np.ndarray], wanted: int) -> np.ndarray | None:
+    """The rows of a pass's sample, one array (None where it was not taken)."""
+    if not wanted:
+        return None
+    return np.concatenate(parts) if parts else np.zeros((0, 3))
 
 
 def check_input(src: str | Path, params=None, *, scan: bool = True) -> InputSummary:
@@ -225,7 +237,10 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
 
     src = Path(src)
     chunk = chunk_points(tile_points)
-    info, sample = _pass1(src, params, scan=True, chunk=chunk, tile_points=tile_points)
+    # past MAX_SAMPLE points the noise subsample is whole cells, their side read in pass 1
+    info, sample, cell_sample = _pass1(src, params, scan=True, chunk=chunk,
+                                       tile_points=tile_points,
+                                       cells=CloudFrame.needs_sample(params))
     n, lo, hi = info.count, info.bounds.lo_array, info.bounds.hi_array
     if (lo == hi).all():
         raise InvalidInput(f"{src.name}: all points are identical: there is no surface to fit")
@@ -242,6 +257,7 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     # with their counts (one position repeated throughout a file takes a row per chunk,
     # not one per copy)
     stride = sample_stride(n) if CloudFrame.needs_sample(params) else 0
+    cell = patch_cell(cell_sample - origin, n) if cell_sample is not None else 0.0
     noise_sample, noise_counts = [], []
     with open_reader(src) as r:
         if r.count != n:
@@ -251,7 +267,7 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
             moments.add(local)
             ids = np.arange(start, start + len(xyz), dtype=np.int64)
             if stride:
-                pos, cnt = distinct_positions(local[in_sample(local, stride)])
+                pos, cnt = distinct_positions(local[in_sample(local, stride, cell)])
                 noise_sample.append(pos)
                 noise_counts.append(cnt)
             counts += bin_points(ids, local, plan.assign(local), len(plan),
@@ -266,5 +282,5 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     frame = CloudFrame.from_moments(
         n, lo, hi, moments.sum_, moments.sumsq, params,
         sample=np.concatenate(noise_sample) if stride else None,
-        sample_counts=np.concatenate(noise_counts) if stride else None)
+        sample_counts=np.concatenate(noise_counts) if stride else None, sample_cell=cell)
     return _finish(run, n, frame, plan, counts)
