@@ -91,22 +91,29 @@ def noise_sample(n: int, seed: int = 0) -> dict:
     side = math.sqrt(n / DENSITY)
     rng = np.random.default_rng(seed)
     zc = 4.0  # the box's centre in z: the terrain spans about -3 to 11
-    x, y, z, _ = terrain(n // N.cell_rows(n).step, side, rng)  # the cell rows: uniform too
-    cell = N.patch_cell(np.column_stack([x - side / 2, y - side / 2, z - zc]), n)
-    stride = N.sample_stride(n)
-    lo, count = math.floor(-side / 2 / cell), math.ceil(side / cell) + 1
+    half = np.array([side / 2, side / 2, 7.2])
+    # the positions the cells are read off (one in cell_every(n) by a hash): uniform too
+    x, y, z, _ = terrain(n // N.cell_every(n), side, rng)
+    grid = N.patch_cells(np.column_stack([x, y, z]) - [side / 2, side / 2, zc],
+                         N.cell_every(n), -half, half)
+    cell, stride = grid.side, N.sample_stride(n)
+    lo, count = math.floor(-side / 2 / cell + 0.5), math.ceil(side / cell) + 2
     i, j = np.meshgrid(np.arange(lo, lo + count), np.arange(lo, lo + count), indexing="ij")
     parts = []
-    for k in range(math.floor((-3.5 - zc) / cell), math.floor((11.5 - zc) / cell) + 1):
+    for k in range(math.floor((-3.5 - zc) / cell + 0.5), math.floor((11.5 - zc) / cell + 0.5) + 1):
         index = np.column_stack([i.ravel(), j.ravel(), np.full(i.size, k)]).astype(np.int64)
-        for a, b, _ in index[N._hash_rows(index.view(np.uint64)) % np.uint64(stride) == 0]:
-            xa, xb = max(a * cell + side / 2, 0.0), min((a + 1) * cell + side / 2, side)
-            ya, yb = max(b * cell + side / 2, 0.0), min((b + 1) * cell + side / 2, side)
+        h = N._hash_rows(index.view(np.uint64))
+        hit = (h % np.uint64(stride) == 0) & ~np.isin(h, np.array(grid.skip, dtype=np.uint64))
+        for a, b, _ in index[hit]:
+            xa = max((a - 0.5) * cell + side / 2, 0.0)
+            xb = min((a + 0.5) * cell + side / 2, side)
+            ya = max((b - 0.5) * cell + side / 2, 0.0)
+            yb = min((b + 0.5) * cell + side / 2, side)
             if xa < xb and ya < yb:
                 m = int(rng.poisson(DENSITY * (xb - xa) * (yb - ya)))
                 x, y, z, _ = terrain(m, xb - xa, rng, xa, ya, yb - ya)
                 p = np.column_stack([x - side / 2, y - side / 2, z - zc])
-                parts.append(p[np.floor(p[:, 2] / cell).astype(np.int64) == k])
+                parts.append(p[np.floor(p[:, 2] / cell + 0.5).astype(np.int64) == k])
     sample = np.concatenate(parts)
     cells = N.estimate_noise(sample, n, cell=cell)
     m = min(n // stride, N.MAX_SAMPLE)

@@ -39,11 +39,11 @@ from .noise import (
     NoiseEstimate,
     auto_iterations,
     auto_k,
-    cell_rows,
+    cell_every,
     curved_surface,
     estimate_noise,
     in_sample,
-    patch_cell,
+    patch_cells,
     sample_stride,
 )
 from .params import Params, as_params
@@ -285,7 +285,7 @@ class CloudFrame:
             position and chunk however often a position repeats).
         sample_cell : float, optional
             past ``noise.MAX_SAMPLE`` points, the side of the cells the sample holds
-            whole: ``noise.patch_cell(local[noise.cell_rows(n)], n)``.
+            whole (``noise.patch_cells(...).side``, see :meth:`of`).
         """
         lower = np.asarray(lower, dtype=np.float64)
         upper = np.asarray(upper, dtype=np.float64)
@@ -311,14 +311,17 @@ class CloudFrame:
         """The frame of an in-memory cloud (the same figures a streaming run computes)."""
         lower, upper = points.min(axis=0), points.max(axis=0)
         local = points - 0.5 * (lower + upper)
-        sample, cell = None, 0.0
+        sample, cells = None, None
         if cls.needs_sample(params):
             n, stride = len(points), sample_stride(len(points))
-            cell = patch_cell(local[cell_rows(n)], n) if stride > 1 else 0.0
-            sample = local[in_sample(local, stride, cell)]
+            if stride > 1:  # whole cells, read off positions picked from the coordinates
+                every = cell_every(n)
+                cells = patch_cells(local[in_sample(points, every)], every, lower, upper)
+            sample = local[in_sample(local, stride, cells)]
         moments = CloudMoments().add(local)
         return cls.from_moments(len(points), lower, upper, moments.sum_, moments.sumsq,
-                                params, sample=sample, sample_cell=cell)
+                                params, sample=sample,
+                                sample_cell=cells.side if cells else 0.0)
 
 
 #: the parameters whose 'auto' the cloud's noise estimate decides (CloudFrame.resolve)

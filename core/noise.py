@@ -5,11 +5,11 @@ the noise sigma to the point spacing h (a noisy cloud needs wider neighbourhoods
 plane fit averages the noise away; a clean one keeps them small so features stay sharp).
 
 Both are measured on the whole cloud up to :data:`MAX_SAMPLE` points, beyond on whole
-cells of it, about one in s (s such that the sample is about MAX_SAMPLE points; the cells'
-side from :func:`patch_cell`, :func:`in_sample` picks them by a hash of their index), so
-that the in-memory engine and a tiled run, which streams the file to collect those
-points, measure exactly the same thing, and the sample's neighbourhoods (at centres
-whose neighbourhoods lie inside their cell) are the cloud's own at any size:
+cells of it, about one in s (s such that the sample is about MAX_SAMPLE points; the cells
+from :func:`patch_cells`, :func:`in_sample` picks them by a hash of their index), so that
+the in-memory engine and a tiled run, which streams the file to collect those points,
+measure exactly the same thing, and the sample's neighbourhoods (at centres in their
+cells' cores, :data:`CORE`) are the cloud's own at any size:
 
 * spacing: h = 1 / sqrt(rho), rho = K / (pi R_K^2) the surface density from the median
   K-th-neighbour radius at a scale wide enough to see the surface, not the noise slab;
@@ -46,14 +46,18 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .errors import InvalidInput
+
 __all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "in_sample",
-           "cell_rows", "patch_cell", "distinct_positions", "auto_k", "auto_iterations",
+           "cell_every", "patch_cells", "Cells", "distinct_positions", "auto_k", "auto_iterations",
            "facet_gain", "facet_density",
            "curved_surface", "flat_profile", "thin_parts", "MAX_SAMPLE"]
 
-#: about this many points at most (one in sample_stride(n), picked by in_sample) are used
-#: for the estimate, each distinct position once. Past it the sample is whole cells of
-#: the cloud (:func:`patch_cell`), so that its neighbourhoods are the cloud's own: a
+#: about this many points (one in sample_stride(n), picked by in_sample) are used for the
+#: estimate, each distinct position once (whole cells hold more or fewer: 0.9-1.2 times
+#: this on the terrain below; none over CELL_CAP x PATCH_POINTS points). Past it the
+#: sample is whole cells of the cloud (:func:`patch_cells`), so that its neighbourhoods
+#: are the cloud's own: a
 #: sample of scattered points (one position in s) is s times sparser, its smallest scale
 #: (16 sample points) covers 16 x s points of the cloud, and once that patch is wide
 #: enough to see the terrain's relief the "noise" is the relief. On the synthetic aerial
@@ -66,16 +70,25 @@ MAX_SAMPLE = 1_000_000
 MAX_CENTRES = 6_000
 #: past MAX_SAMPLE points, the sample is whole cells (cubes) of the cloud, about one in
 #: the stride, each holding about this many of the cloud's distinct points where a surface
-#: crosses it: its centres are those whose widest neighbourhood (SCALES[-1] points) lies
-#: inside their cell, a share of (1 - 2 r/L)^2 or so of a flat patch with r/L about 0.1
-#: here (about 60 centres per cell; r the neighbourhood's radius, L the cell's side)
+#: crosses it: the widest neighbourhood (SCALES[-1] points) then has a radius r of about
+#: 0.1 of the cell's side L (the cells are centred on the bounding box's centre, so a
+#: cloud thinner than a cell along an axis lies mid-cell along it)
 PATCH_POINTS = 16_384
-#: the cells' side is read off one point in every ceil(n / CELL_SAMPLE) ids (cell_rows)
+#: the cells' side is read off about CELL_SAMPLE distinct positions, picked by a hash of
+#: the position (cell_every: one in every ceil(n / CELL_SAMPLE))
 CELL_SAMPLE = 200_000
 #: ... from their median distance to the CELL_K-th nearest of them
 CELL_K = 16
-#: a patch sample with fewer centres inside their cells than this takes its candidate
-#: centres whole (cells too small for the cloud's density: the estimate is approximate)
+#: a cell that those positions say holds more than CELL_CAP x PATCH_POINTS distinct
+#: points is left out of the sample (a terrestrial scan's cells by the scanner: the
+#: sample stays about MAX_SAMPLE points however unevenly the cloud is spread)
+CELL_CAP = 8
+#: ... and its centres are the points at least CORE x L from their cell's faces (twice
+#: the widest neighbourhood's radius where the cloud is as dense as it is typically, so
+#: its neighbourhoods are the cloud's; (1 - 2 CORE)^2 = 0.36 of a flat patch mid-cell),
+#: all its points where fewer than MIN_INSIDE are (the cloud spread too unevenly for its
+#: cells: neighbourhoods cut by their cell's faces among them, the estimate approximate)
+CORE = 0.2
 MIN_INSIDE = 500
 #: neighbourhood scales tried, smallest first
 SCALES = (16, 32, 64, 128, 256, 512)
@@ -236,7 +249,7 @@ class NoiseEstimate:
     copies: float = 1.0  # median sample points per distinct position (exact duplicates);
     #                      the counts above (the K's, spacing) are the distinct points'
     cell: float = 0.0    # side of the cells the sample holds whole (0: every point or
-    #                      scattered points; patch_cell)
+    #                      scattered points; patch_cells)
 
     @property
     def ratio(self) -> float:
@@ -268,30 +281,53 @@ def _mix64(z: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
-def cell_rows(n: int) -> slice:
-    """The rows (ids) of a cloud of n points that :func:`patch_cell` reads: one in every
-    ceil(n / CELL_SAMPLE), from id 0 (a streamed file collects them chunk by chunk)."""
-    return slice(None, None, max(1, -(-int(n) // CELL_SAMPLE)))
+def cell_every(n: int) -> int:
+    """The stride of the positions :func:`patch_cells` reads from a cloud of n points
+    (``in_sample(points, cell_every(n))``, on the coordinates as given: a streamed file
+    picks them chunk by chunk before it knows its frame)."""
+    return max(1, -(-int(n) // CELL_SAMPLE))
 
 
-def patch_cell(rows: np.ndarray, n: int) -> float:
-    """The side of the cells the noise sample of a cloud of n points holds whole, past
-    :data:`MAX_SAMPLE` points (:func:`in_sample`): cells that a surface crosses hold
-    about :data:`PATCH_POINTS` of its distinct points, the surface density read off
-    ``rows``, the cloud's :func:`cell_rows` (local frame): their distinct positions'
-    median distance r to their :data:`CELL_K`-th nearest, rho = CELL_K / (pi r^2)
-    scaled by n / len(rows). 0 where there is no such distance (too few distinct
-    positions): the sample is then scattered positions."""
-    distinct, _ = distinct_positions(rows)
-    if len(distinct) <= CELL_K:
-        return 0.0
+@dataclass(frozen=True)
+class Cells:
+    """The cells the noise sample holds whole: their side (0: none, the sample is
+    scattered positions) and the hashes of those left out (over :data:`CELL_CAP` x
+    :data:`PATCH_POINTS` points)."""
+
+    side: float = 0.0
+    skip: tuple[int, ...] = ()
+
+
+def patch_cells(rows: np.ndarray, every: int, lower, upper) -> Cells:
+    """The cells of the noise sample of a cloud past :data:`MAX_SAMPLE` points
+    (:func:`in_sample`), from ``rows``, the positions ``in_sample(points, every)`` picks
+    (``every`` = :func:`cell_every`), in the local frame, and the bounding box: cells
+    that a surface crosses hold about :data:`PATCH_POINTS` of its distinct points, the
+    surface density rho = CELL_K / (pi r^2) x every, r the distinct positions' median
+    distance to their :data:`CELL_K`-th nearest; but small enough that a cloud filling
+    its box would hold at most 2 x PATCH_POINTS a cell (a cloud that fills a volume: its
+    density read as a surface's made a few huge cells, eight for a cube); the cells over
+    :data:`CELL_CAP` x PATCH_POINTS left out. No cells (side 0: the sample is then
+    scattered positions) where the rows have no such distance."""
+    distinct = np.unique(np.asarray(rows, dtype=np.float64).reshape(-1, 3), axis=0)
+    if len(distinct) <= CELL_K:  # (sorted: the same cells in any order of the points)
+        return Cells()
     step = max(1, -(-len(distinct) // (4 * MAX_CENTRES)))
     d, _ = cKDTree(distinct).query(distinct[::step], k=CELL_K + 1, workers=-1)
     r = float(np.median(d[:, -1]))
     if not r > 0:
-        return 0.0
-    rho = CELL_K / (math.pi * r * r) * n / len(rows)
-    return math.sqrt(PATCH_POINTS / rho)
+        return Cells()
+    side = math.sqrt(PATCH_POINTS * math.pi * r * r / (CELL_K * every))
+    extent = np.asarray(upper, dtype=np.float64) - np.asarray(lower, dtype=np.float64)
+    # a cloud filling its box would hold at most 2 PATCH_POINTS a cell (2: a surface
+    # that spans its box, a square terrain, stays a little under the bound)
+    wanted = len(distinct) * every / (2 * PATCH_POINTS)
+    while float(np.prod(np.maximum(extent / side, 1.0))) < wanted:
+        side *= 0.9
+    index, count = np.unique(_cell_index(distinct, side), axis=0, return_counts=True)
+    full = index[count * every > CELL_CAP * PATCH_POINTS]
+    skip = tuple(sorted(int(h) for h in _hash_rows(full.view(np.uint64))))
+    return Cells(side=side, skip=skip)
 
 
 def _hash_rows(words: np.ndarray) -> np.ndarray:
@@ -304,31 +340,36 @@ def _hash_rows(words: np.ndarray) -> np.ndarray:
 
 
 def _cell_index(local: np.ndarray, cell: float) -> np.ndarray:
-    """The (m, 3) integer index of the cells of side ``cell`` that ``local`` lie in."""
-    return np.floor(np.asarray(local, dtype=np.float64) / cell).astype(np.int64)
+    """The (m, 3) integer index of the cells of side ``cell`` that ``local`` lie in: the
+    cells are centred on the origin (the bounding box's centre), so that a cloud thinner
+    than a cell along an axis lies mid-cell along it, not on a face."""
+    return np.floor(np.asarray(local, dtype=np.float64) / cell + 0.5).astype(np.int64)
 
 
-def in_sample(local: np.ndarray, stride: int, cell: float = 0.0) -> np.ndarray:
+def in_sample(local: np.ndarray, stride: int, cells: Cells | None = None) -> np.ndarray:
     """Which rows of ``local`` ((m, 3), positions relative to the bounding-box centre) the
-    noise subsample holds: all where ``stride`` is 1; else, with ``cell`` (the cloud's
-    :func:`patch_cell`), the points of the cells of that side whose index hashes to 0
-    modulo ``stride`` (about one cell in ``stride``, each whole: the sample's
-    neighbourhoods are the cloud's); without it, the points whose position's bits hash to
-    0 modulo ``stride`` (about one in ``stride``, scattered). Either is a function of the
-    position alone, so that a chunk of a streamed file picks what the whole cloud in
-    memory picks, and a position stored several times is in the sample with all its
-    copies or not at all: :func:`estimate_noise` counts exact duplicates on any cloud,
-    whatever ids the copies have (a sample of every s-th id saw a copy only where both
-    ids were multiples of s, so a cloud of every point twice, copies side by side, read
-    as having none)."""
+    noise subsample holds: all where ``stride`` is 1; else, with ``cells`` (the cloud's
+    :func:`patch_cells`), the points of the cells whose index hashes to 0 modulo
+    ``stride`` (about one cell in ``stride``, each whole: the sample's neighbourhoods
+    are the cloud's), but those it leaves out; without them, the points whose position's
+    bits hash to 0 modulo ``stride`` (about one in ``stride``, scattered). Either is a
+    function of the position alone, so that a chunk of a streamed file picks what the
+    whole cloud in memory picks, and a position stored several times is in the sample
+    with all its copies or not at all: :func:`estimate_noise` counts exact duplicates on
+    any cloud, whatever ids the copies have (a sample of every s-th id saw a copy only
+    where both ids were multiples of s, so a cloud of every point twice, copies side by
+    side, read as having none)."""
     if stride <= 1:
         return np.ones(len(local), dtype=bool)
-    if cell > 0:
-        words = _cell_index(local, cell).view(np.uint64)
-    else:
-        # + 0.0: -0.0 and 0.0 are one position
-        words = (np.ascontiguousarray(local, dtype=np.float64) + 0.0).view(np.uint64)
-    return _hash_rows(words) % np.uint64(stride) == 0
+    if cells is not None and cells.side > 0:
+        h = _hash_rows(_cell_index(local, cells.side).view(np.uint64))
+        hit = h % np.uint64(stride) == 0
+        if cells.skip:
+            hit &= ~np.isin(h, np.array(cells.skip, dtype=np.uint64))
+        return hit
+    # + 0.0: -0.0 and 0.0 are one position
+    bits = (np.ascontiguousarray(local, dtype=np.float64) + 0.0).view(np.uint64)
+    return _hash_rows(bits) % np.uint64(stride) == 0
 
 
 def auto_k(est: NoiseEstimate, n: int) -> int:
@@ -472,6 +513,13 @@ def estimate_noise(sample: np.ndarray, n_total: int,
         return _estimate(distinct, n_total, stride)
     copies = float(np.median(counts))
     if cell > 0 and stride > 1:
+        if len(distinct) <= SCALES[-1]:
+            raise InvalidInput(
+                f"the noise estimate's sample of this cloud ({n_total} points) is whole "
+                f"cells of side {cell:.6g}, about one in {stride}, and they hold only "
+                f"{len(distinct)} distinct points: the cloud is spread too unevenly for "
+                "the automatic parameters; give k, iterations and the others left at "
+                "'auto' explicitly")
         # whole cells: the cloud's density, its neighbourhoods at its own scales
         return replace(_estimate(distinct, len(distinct), 1, cell), stride=stride,
                        copies=copies, cell=float(cell))
@@ -485,22 +533,20 @@ def _centres(tree: cKDTree, sample: np.ndarray, k: int, cell: float
              ) -> np.ndarray:
     """The (C, k) neighbour ids of the estimate's centres, each centre first: every
     ceil(S / MAX_CENTRES)-th sample point; on a sample of whole cells of side ``cell``,
-    those whose k nearest lie inside their cell (nearer than any of its faces: their
-    neighbourhoods hold the cloud's points, none of a cell left out), thinned to
-    MAX_CENTRES (all the candidates where fewer than MIN_INSIDE are inside)."""
-    s = len(sample)
-    if not cell > 0:
-        step = max(1, -(-s // MAX_CENTRES))
-        return tree.query(sample[::step], k=k, workers=-1)[1]
-    step = max(1, -(-s // (2 * MAX_CENTRES)))
-    cand = sample[::step]
-    frac = cand / cell - _cell_index(cand, cell)
-    margin = cell * np.minimum(frac, 1.0 - frac).min(axis=1)
-    dist, idx = tree.query(cand, k=k, workers=-1)
-    inside = dist[:, -1] < margin
-    if inside.sum() >= MIN_INSIDE:
-        idx = idx[inside]
-    return idx[::max(1, -(-len(idx) // MAX_CENTRES))]
+    of the points at least CORE x ``cell`` from their cell's faces (the core; all the
+    points where fewer than MIN_INSIDE are). A neighbourhood no wider than that margin
+    holds the cloud's points, none of a cell left out; the margin is the same for every
+    point, so the centres are where the cloud is, whatever its neighbourhoods' shape (a
+    test on each neighbourhood's own radius would keep the compact ones and leave out
+    those along a roof's edge, half-discs and wider)."""
+    if cell > 0:
+        frac = sample / cell + 0.5 - _cell_index(sample, cell)
+        core = np.flatnonzero(np.minimum(frac, 1.0 - frac).min(axis=1) >= CORE)
+        pick = core if len(core) >= MIN_INSIDE else np.arange(len(sample))
+    else:
+        pick = np.arange(len(sample))
+    pick = pick[::max(1, -(-len(pick) // MAX_CENTRES))]
+    return tree.query(sample[pick], k=k, workers=-1)[1]
 
 
 def _estimate(sample: np.ndarray, n_total: float, stride: int,
@@ -538,7 +584,7 @@ def _estimate(sample: np.ndarray, n_total: float, stride: int,
                         model_spacing=h / math.sqrt(n_total / s),
                         crossing_k=int(round(crossing * stride)),
                         needle_k=int(round(needle_k)))
-    # the facet statistic at the K the caps give (on a strided sample, the same number
+    # the facet statistic at the K the caps give (on scattered positions, the same number
     # of sample points: neighbourhoods stride times wider, normals no noisier)
     return replace(est, facet_density=facet_density(nbr, auto_k(est, n_total)))
 

@@ -17,8 +17,9 @@ import sys
 import numpy as np
 import pytest
 from conftest import REPO
-from mrpca.core import Params, denoise, metrics
+from mrpca.core import CloudFrame, Params, denoise, metrics
 from mrpca.core import noise as N
+from mrpca.core.errors import InvalidInput
 from mrpca.core.noise import auto_k, estimate_noise, sample_stride
 from mrpca.core.sides import SIDE_GATE, auto_side_gate
 from scipy.spatial import cKDTree
@@ -35,36 +36,95 @@ def _estimate(sigma: float = 3.0, **measured) -> N.NoiseEstimate:
                            **measured)
 
 
+def _frame_sample(pts: np.ndarray) -> tuple[np.ndarray, N.Cells, np.ndarray]:
+    """(local, cells, the rows of the noise sample) of a cloud, as CloudFrame.of picks
+    them."""
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    local = pts - 0.5 * (lo + hi)
+    every = N.cell_every(len(pts))
+    cells = N.patch_cells(local[N.in_sample(pts, every)], every, lo, hi)
+    return local, cells, N.in_sample(local, sample_stride(len(pts)), cells)
+
+
 def test_the_sample_of_a_huge_cloud_measures_what_the_whole_cloud_would(monkeypatch):
     """Past MAX_SAMPLE points the sample is whole cells, about one in the stride: their
     neighbourhoods are the cloud's, so the estimate does not drift with the stride. (A
     sample of scattered points one in s drifted: on this terrain at stride 100 sigma
     0.057 against 0.044, at stride 1000, a 1e9-point cloud's, 2.5 and K 400 against 30.)
-    Stride 100 here with MAX_SAMPLE at 40K, on 4e6 points."""
-    monkeypatch.setattr(N, "MAX_SAMPLE", 40_000)
+    Stride 40 here with MAX_SAMPLE at 100K, on 4e6 points."""
+    monkeypatch.setattr(N, "MAX_SAMPLE", 100_000)
     n = 4_000_000
     side = (n / DENSITY) ** 0.5
     x, y, z, _ = terrain(n, side, np.random.default_rng(0))
-    pts = np.column_stack([x, y, z])
-    local = pts - 0.5 * (pts.min(axis=0) + pts.max(axis=0))
-    stride = sample_stride(n)
-    cell = N.patch_cell(local[N.cell_rows(n)], n)
-    hit = N.in_sample(local, stride, cell)
-    est = estimate_noise(local[hit], n, cell=cell)
-    assert stride == 100 and est.cell == cell and est.sample < 2 * N.MAX_SAMPLE
+    local, cells, hit = _frame_sample(np.column_stack([x, y, z]))
+    est = estimate_noise(local[hit], n, cell=cells.side)
+    assert est.stride == 40 and est.cell == cells.side and est.sample < 2 * N.MAX_SAMPLE
     # the cloud's own figures: a dense square of it (250K points, every one measured)
     square = local[(x < side / 4) & (y < side / 4)]
     monkeypatch.setattr(N, "MAX_SAMPLE", 1_000_000)
     dense = estimate_noise(square, len(square))
     assert est.sigma == pytest.approx(dense.sigma, rel=0.05)
     assert est.spacing == pytest.approx(dense.spacing, rel=0.05)
-    assert auto_k(est, n) == auto_k(dense, len(square))
-    # inside its cell, a centre's neighbourhood is the cloud's: the same points
+    # the centres' neighbourhoods are the cloud's: the same points; and the centres
+    # cover the terrain's heights, roofs and ground (not only those far from a face)
     sample = local[hit]
-    idx = N._centres(cKDTree(sample), sample, 513, cell)
-    assert len(idx) >= N.MIN_INSIDE
+    idx = N._centres(cKDTree(sample), sample, 513, cells.side)
+    assert len(idx) >= 0.5 * N.MAX_CENTRES
     _, whole = cKDTree(local).query(sample[idx[::50, 0]], k=513)
     assert np.array_equal(sample[idx[::50]], local[whole])
+    heights = sample[idx[:, 0], 2]
+    assert heights.min() < local[:, 2].min() + 1.0 and heights.max() > local[:, 2].max() - 1.0
+
+
+def test_a_flat_cloud_past_the_sample_size_lies_mid_cell(monkeypatch):
+    """The cells are centred on the bounding box's centre: a plane (a cloud thinner than
+    a cell) lies mid-cell, its noise slab not cut by a face. (With the box's centre on a
+    face, no centre had its neighbourhood inside its cell, the estimate read the halves
+    of slabs, and K came out 42 for the 90 of the whole cloud.)"""
+    monkeypatch.setattr(N, "MAX_SAMPLE", 100_000)
+    rng = np.random.default_rng(2)
+    n, h, sigma = 1_000_000, 0.5, 0.2
+    xy = rng.random((n, 2)) * h * n ** 0.5
+    pts = np.column_stack([xy, rng.normal(0.0, sigma, n)])
+    local, cells, hit = _frame_sample(pts)
+    est = estimate_noise(local[hit], n, cell=cells.side)
+    assert est.stride == 10 and est.cell > 0
+    square = local[(xy < h * n ** 0.5 / 4).all(axis=1)]
+    dense = estimate_noise(square, len(square))
+    assert est.sigma == pytest.approx(dense.sigma, rel=0.05)
+    assert auto_k(est, n) == pytest.approx(auto_k(dense, len(square)), rel=0.05)
+
+
+def test_the_cells_of_a_volume_and_of_a_crowded_cell(monkeypatch):
+    """A cloud that fills a volume: its density read as a surface's made a few huge cells
+    (eight for a cube), and where none of them was picked the sample was empty (a
+    traceback). The cells shrink until the box holds the cells its points need. A cell
+    far denser than the rest (a terrestrial scan by its scanner) is left out, so that the
+    sample stays near MAX_SAMPLE points (with one such cell picked it was 7 times that);
+    a sample too small to measure is refused."""
+    monkeypatch.setattr(N, "MAX_SAMPLE", 50_000)
+    rng = np.random.default_rng(4)
+    cube = rng.random((300_000, 3)) * 10.0
+    local, cells, hit = _frame_sample(cube)
+    assert N.sample_stride(len(cube)) == 6
+    assert cells.side < 10.0 / 2 and 0.5 * 50_000 < hit.sum() < 2 * 50_000
+    frame = CloudFrame.of(cube, Params())
+    assert frame.noise.cell == cells.side and frame.k > 0
+    # a plane with a third of its points in one spot, in a cell the hash picks (stride 3)
+    monkeypatch.setattr(N, "MAX_SAMPLE", 200_000)
+    n = 600_000
+    plane = np.column_stack([rng.random((n, 2)) * 400.0, rng.normal(0.0, 0.05, n)])
+    for x0 in range(10, 400, 60):
+        plane[: n // 3, :2] = x0 + rng.random((n // 3, 2))
+        local, cells, hit = _frame_sample(plane)
+        if N.in_sample(local[: n // 3], 3, N.Cells(cells.side)).all():
+            break
+    else:
+        pytest.fail("no spot in a cell the hash picks")
+    assert len(cells.skip) == 1 and 0 < hit.sum() < 2 * N.MAX_SAMPLE
+    assert not hit[: n // 3].any()
+    with pytest.raises(InvalidInput, match="too unevenly"):
+        estimate_noise(local[hit][:300], n, cell=cells.side)
 
 
 @pytest.mark.parametrize("ratio", [0.3, 2.0])
@@ -301,26 +361,26 @@ def test_a_cloud_over_the_sample_size_stored_twice_still_counts_its_copies(small
     assert many.noise.stride == 2 and many.noise.copies == 2
     assert many.k >= 1.5 * once.k, (many.k, once.k)
 
-@pytest.mark.parametrize("cell", [0.0, 0.05])
-def test_the_sample_is_about_one_point_in_the_stride_and_picks_positions(cell):
-    """Scattered positions (cell 0) or whole cells, about one in the stride, picked by
-    position alone: chunk by chunk as of the whole, copies together."""
+def test_the_sample_is_about_one_point_in_the_stride_and_picks_positions():
     rng = np.random.default_rng(0)
     local = rng.normal(size=(200_000, 3))
     for stride in (1, 3, 20):
-        share = N.in_sample(local, stride, cell).mean()
-        assert share == pytest.approx(1 / stride, rel=0.1 if cell else 0.05)
+        share = N.in_sample(local, stride).mean()
+        assert share == pytest.approx(1 / stride, rel=0.05)
     # a chunk picks what the whole picks; -0.0 is 0.0
-    whole = N.in_sample(local, 7, cell)
-    assert np.array_equal(np.concatenate([N.in_sample(local[:1234], 7, cell),
-                                          N.in_sample(local[1234:], 7, cell)]), whole)
+    whole = N.in_sample(local, 7)
+    assert np.array_equal(np.concatenate([N.in_sample(local[:1234], 7),
+                                          N.in_sample(local[1234:], 7)]), whole)
     zeros = np.zeros((64, 3))
     zeros[::2] = -0.0
-    assert len(set(N.in_sample(zeros, 2, cell))) == 1
-    if cell:  # a cell is in the sample whole or not at all
-        index = np.floor(local / cell).astype(np.int64)
-        _, first, inverse = np.unique(index, axis=0, return_index=True, return_inverse=True)
-        assert np.array_equal(whole, whole[first][inverse.reshape(-1)])
+    assert len(set(N.in_sample(zeros, 2))) == 1
+    # whole cells: about one in the stride, each in the sample whole or not at all
+    cells = N.Cells(side=0.05)
+    hit = N.in_sample(local, 7, cells)
+    assert hit.mean() == pytest.approx(1 / 7, rel=0.1)
+    index = np.floor(local / cells.side + 0.5).astype(np.int64)
+    _, first, inverse = np.unique(index, axis=0, return_index=True, return_inverse=True)
+    assert np.array_equal(hit, hit[first][inverse.reshape(-1)])
 
 
 @pytest.mark.parametrize("picked", [True, False])
@@ -337,8 +397,10 @@ def test_one_position_stored_very_often_is_one_position_in_the_sample_or_not(sma
     c = synthetic.two_planes(small_sample * 6 // 10, 150.0, noise=0.003, seed=1).points
     local = c - 0.5 * (c.min(axis=0) + c.max(axis=0))
     n = len(c) + len(c) * 3 // 4
-    # the cloud's cells: those of its distinct positions, c's (its every row is read)
-    hit = N.in_sample(local, 2, N.patch_cell(local, len(c)))
+    # the cloud's cells: its distinct positions', c's
+    rows = N.in_sample(c, N.cell_every(n))  # the copies add no position
+    hit = N.in_sample(local, 2, N.patch_cells(local[rows], N.cell_every(n),
+                                              c.min(axis=0), c.max(axis=0)))
     heavy = c[np.flatnonzero(hit == picked)[0]]
     cloud = np.vstack([c, np.repeat(heavy[None], n - len(c), axis=0)])
     assert N.sample_stride(len(cloud)) == 2

@@ -7,10 +7,11 @@ bounding-box centre of :class:`mrpca.core.CloudFrame`), computed exactly as
 works on.
 
 :func:`ingest_array` takes an in-memory cloud. :func:`ingest_file` streams a file in two
-passes and never holds more than a chunk and a planning sample: pass 1 reads bounds,
+passes and never holds more than a chunk, a planning sample and the noise subsample
+(about ``mrpca.core.noise.MAX_SAMPLE`` positions): pass 1 reads bounds,
 count and a strided sample (the tile plan is made from the sample; past
-``mrpca.core.noise.MAX_SAMPLE`` points also the rows the noise subsample's cell side is
-read off); pass 2 computes the
+``mrpca.core.noise.MAX_SAMPLE`` points also the positions the noise subsample's cells
+are read off); pass 2 computes the
 moments for lambda (and the noise subsample an automatic K is chosen from) and appends
 each chunk's points to their tiles' shards. :func:`check_input` is pass 1's checks alone
 (readable, count, finite coordinates, enough points), for a caller that refuses a bad
@@ -30,7 +31,13 @@ from mrpca.core import CloudFrame
 from mrpca.core.errors import CorruptInput, InvalidInput
 from mrpca.core.moments import CloudMoments
 from mrpca.core.mrpca import check_point_count, check_spread
-from mrpca.core.noise import cell_rows, distinct_positions, in_sample, patch_cell, sample_stride
+from mrpca.core.noise import (
+    cell_every,
+    distinct_positions,
+    in_sample,
+    patch_cells,
+    sample_stride,
+)
 
 from .bounds import Bounds
 from .storage import (
@@ -155,8 +162,8 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None
     """Pass 1: the header's count (checked against ``params``), then, if ``scan``, the
     bounds, the finiteness of every coordinate (counted over the whole file), for a run
     of ``tile_points`` per tile a strided planning sample, and with ``cells`` the rows
-    the noise sample's cell side is read off (``mrpca.core.noise.cell_rows``; global
-    coordinates)."""
+    the noise sample's cells are read off (``in_sample(xyz, cell_every(n))`` of
+    :mod:`mrpca.core.noise`, on the coordinates as read)."""
     from mrpca.core.io import open_reader
 
     try:
@@ -169,7 +176,7 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None
             target = max(SAMPLE_MIN, SAMPLE_PER_TILE * math.ceil(n / tile_points)) \
                 if tile_points else 0
             stride = max(1, math.ceil(n / target)) if target else 0
-            every = cell_rows(n).step if cells and sample_stride(n) > 1 else 0
+            every = cell_every(n) if cells and sample_stride(n) > 1 else 0
             lo = np.full(3, np.inf)
             hi = np.full(3, -np.inf)
             samples, cell_samples = [], []
@@ -186,7 +193,7 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None
                 if stride:
                     samples.append(xyz[(-start) % stride::stride])
                 if every:
-                    cell_samples.append(xyz[(-start) % every::every])
+                    cell_samples.append(xyz[in_sample(xyz, every)])
     except OSError as exc:
         raise InvalidInput(f"{src.name}: cannot be read ({exc.strerror or exc})") from None
     if n_bad:
@@ -232,12 +239,13 @@ def check_input(src: str | Path, params=None, *, scan: bool = True) -> InputSumm
 def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
                 split: str) -> Ingested:
     """Stream a point-cloud file into tile shards in two passes (see the module
-    docstring); memory is a chunk plus the planning sample, whatever the file's size."""
+    docstring); memory is a chunk plus the planning and noise samples, whatever the
+    file's size."""
     from mrpca.core.io import open_reader
 
     src = Path(src)
     chunk = chunk_points(tile_points)
-    # past MAX_SAMPLE points the noise subsample is whole cells, their side read in pass 1
+    # past MAX_SAMPLE points the noise subsample is whole cells, read off in pass 1
     info, sample, cell_sample = _pass1(src, params, scan=True, chunk=chunk,
                                        tile_points=tile_points,
                                        cells=CloudFrame.needs_sample(params))
@@ -257,7 +265,8 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     # with their counts (one position repeated throughout a file takes a row per chunk,
     # not one per copy)
     stride = sample_stride(n) if CloudFrame.needs_sample(params) else 0
-    cell = patch_cell(cell_sample - origin, n) if cell_sample is not None else 0.0
+    cells = patch_cells(cell_sample - origin, cell_every(n), lo, hi) \
+        if cell_sample is not None else None
     noise_sample, noise_counts = [], []
     with open_reader(src) as r:
         if r.count != n:
@@ -267,7 +276,7 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
             moments.add(local)
             ids = np.arange(start, start + len(xyz), dtype=np.int64)
             if stride:
-                pos, cnt = distinct_positions(local[in_sample(local, stride, cell)])
+                pos, cnt = distinct_positions(local[in_sample(local, stride, cells)])
                 noise_sample.append(pos)
                 noise_counts.append(cnt)
             counts += bin_points(ids, local, plan.assign(local), len(plan),
@@ -282,5 +291,6 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     frame = CloudFrame.from_moments(
         n, lo, hi, moments.sum_, moments.sumsq, params,
         sample=np.concatenate(noise_sample) if stride else None,
-        sample_counts=np.concatenate(noise_counts) if stride else None, sample_cell=cell)
+        sample_counts=np.concatenate(noise_counts) if stride else None,
+        sample_cell=cells.side if cells else 0.0)
     return _finish(run, n, frame, plan, counts)
