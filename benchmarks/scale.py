@@ -97,13 +97,14 @@ def noise_sample(n: int, seed: int = 0) -> dict:
     grid = N.patch_cells(np.column_stack([x, y, z]) - [side / 2, side / 2, zc],
                          N.cell_every(n), -half, half)
     cell, stride = grid.side, N.sample_stride(n)
+    assert not grid.crowded  # the terrain is even: no cell is split
     lo, count = math.floor(-side / 2 / cell + 0.5), math.ceil(side / cell) + 2
     i, j = np.meshgrid(np.arange(lo, lo + count), np.arange(lo, lo + count), indexing="ij")
     parts = []
     for k in range(math.floor((-3.5 - zc) / cell + 0.5), math.floor((11.5 - zc) / cell + 0.5) + 1):
         index = np.column_stack([i.ravel(), j.ravel(), np.full(i.size, k)]).astype(np.int64)
         h = N._hash_rows(index.view(np.uint64))
-        hit = (h % np.uint64(stride) == 0) & ~np.isin(h, np.array(grid.skip, dtype=np.uint64))
+        hit = h % np.uint64(stride) == 0
         for a, b, _ in index[hit]:
             xa = max((a - 0.5) * cell + side / 2, 0.0)
             xb = min((a + 0.5) * cell + side / 2, side)
@@ -115,7 +116,7 @@ def noise_sample(n: int, seed: int = 0) -> dict:
                 p = np.column_stack([x - side / 2, y - side / 2, z - zc])
                 parts.append(p[np.floor(p[:, 2] / cell + 0.5).astype(np.int64) == k])
     sample = np.concatenate(parts)
-    cells = N.estimate_noise(sample, n, cell=cell)
+    cells = N.estimate_noise(sample, n, cells=grid)
     m = min(n // stride, N.MAX_SAMPLE)
     x, y, z, _ = terrain(m, math.sqrt(m * stride / DENSITY), rng)
     scattered = N.estimate_noise(np.column_stack([x, y, z]) - [x.mean(), y.mean(), zc], n)

@@ -36,6 +36,7 @@ from .errors import InvalidInput, InvalidParameters
 from .knn import KnnIndex, Neighbourhoods
 from .moments import CloudMoments
 from .noise import (
+    Cells,
     NoiseEstimate,
     auto_iterations,
     auto_k,
@@ -265,7 +266,7 @@ class CloudFrame:
     def from_moments(cls, n, lower, upper, sum_, sumsq, params: Params,
                      sample: np.ndarray | None = None,
                      sample_counts: np.ndarray | None = None,
-                     sample_cell: float = 0.0) -> CloudFrame:
+                     sample_cells: Cells | None = None) -> CloudFrame:
         """Build from streaming figures.
 
         Parameters
@@ -276,16 +277,16 @@ class CloudFrame:
             (:class:`mrpca.core.moments.CloudMoments`) give every split of the cloud
             into chunks the same frame, bit for bit.
         sample : (S, 3) float64, optional
-            the points ``noise.in_sample(local, noise.sample_stride(n), sample_cell)``
+            the points ``noise.in_sample(local, noise.sample_stride(n), sample_cells)``
             picks, in id order and relative to the bounding-box centre; needed when
             :meth:`needs_sample`.
         sample_counts : (S,) int, optional
             the sample given as positions with counts (a streamed file's: each chunk's
             distinct positions, :func:`mrpca.core.noise.distinct_positions`, one row per
             position and chunk however often a position repeats).
-        sample_cell : float, optional
-            past ``noise.MAX_SAMPLE`` points, the side of the cells the sample holds
-            whole (``noise.patch_cells(...).side``, see :meth:`of`).
+        sample_cells : noise.Cells, optional
+            past ``noise.MAX_SAMPLE`` points, the cells the sample holds whole
+            (``noise.patch_cells``, see :meth:`of`).
         """
         lower = np.asarray(lower, dtype=np.float64)
         upper = np.asarray(upper, dtype=np.float64)
@@ -298,7 +299,7 @@ class CloudFrame:
             if sample is None:
                 raise ValueError(f"{', '.join(automatic(params))}='auto' need the noise "
                                  "subsample (see mrpca.core.noise)")
-            noise = estimate_noise(sample, int(n), sample_counts, sample_cell)
+            noise = estimate_noise(sample, int(n), sample_counts, sample_cells)
         frame = cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
                     upper=tuple(upper.tolist()), rms_radius=rms, lam=lam, k=0, noise=noise)
         # the values these params resolve to, by the one rule resolve() applies
@@ -309,6 +310,7 @@ class CloudFrame:
     @classmethod
     def of(cls, points: np.ndarray, params: Params) -> CloudFrame:
         """The frame of an in-memory cloud (the same figures a streaming run computes)."""
+        points = np.asarray(points, dtype=np.float64)  # float32 would set the origin's bits
         lower, upper = points.min(axis=0), points.max(axis=0)
         local = points - 0.5 * (lower + upper)
         sample, cells = None, None
@@ -320,8 +322,7 @@ class CloudFrame:
             sample = local[in_sample(local, stride, cells)]
         moments = CloudMoments().add(local)
         return cls.from_moments(len(points), lower, upper, moments.sum_, moments.sumsq,
-                                params, sample=sample,
-                                sample_cell=cells.side if cells else 0.0)
+                                params, sample=sample, sample_cells=cells)
 
 
 #: the parameters whose 'auto' the cloud's noise estimate decides (CloudFrame.resolve)

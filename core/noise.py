@@ -75,19 +75,24 @@ MAX_CENTRES = 6_000
 #: cloud thinner than a cell along an axis lies mid-cell along it)
 PATCH_POINTS = 16_384
 #: the cells' side is read off about CELL_SAMPLE distinct positions, picked by a hash of
-#: the position (cell_every: one in every ceil(n / CELL_SAMPLE))
+#: the position (cell_every: one in every ceil(n / CELL_SAMPLE), but at least one in
+#: CELL_CAP x PATCH_POINTS / 16, so that a crowded cell shows as 16 of them or more:
+#: 2.4M positions at 1e10 points)
 CELL_SAMPLE = 200_000
 #: ... from their median distance to the CELL_K-th nearest of them
 CELL_K = 16
 #: a cell that those positions say holds more than CELL_CAP x PATCH_POINTS distinct
-#: points is left out of the sample (a terrestrial scan's cells by the scanner: the
-#: sample stays about MAX_SAMPLE points however unevenly the cloud is spread)
-CELL_CAP = 8
-#: ... and its centres are the points at least CORE x L from their cell's faces (twice
-#: the widest neighbourhood's radius where the cloud is as dense as it is typically, so
-#: its neighbourhoods are the cloud's; (1 - 2 CORE)^2 = 0.36 of a flat patch mid-cell),
-#: all its points where fewer than MIN_INSIDE are (the cloud spread too unevenly for its
-#: cells: neighbourhoods cut by their cell's faces among them, the estimate approximate)
+#: points is split in sub-cells (a terrestrial scan's cells by the scanner: the sample
+#: stays near MAX_SAMPLE points however unevenly the cloud is spread), at most
+#: 2^MAX_LEVEL a side
+CELL_CAP = 4
+MAX_LEVEL = 12
+#: the sample's centres are the points at least CORE x L from their (sub-)cell's faces
+#: in cells holding at least PATCH_POINTS / 4 of the sample (there the widest
+#: neighbourhood's radius is under CORE x L on a surface, so its neighbourhoods are the
+#: cloud's; (1 - 2 CORE)^2 = 0.36 of a flat patch mid-cell), all its points where fewer
+#: than MIN_INSIDE are such (the cloud spread too unevenly for its cells: neighbourhoods
+#: cut by their cell's faces among them, the estimate approximate)
 CORE = 0.2
 MIN_INSIDE = 500
 #: neighbourhood scales tried, smallest first
@@ -284,18 +289,19 @@ def _mix64(z: np.ndarray) -> np.ndarray:
 def cell_every(n: int) -> int:
     """The stride of the positions :func:`patch_cells` reads from a cloud of n points
     (``in_sample(points, cell_every(n))``, on the coordinates as given: a streamed file
-    picks them chunk by chunk before it knows its frame)."""
-    return max(1, -(-int(n) // CELL_SAMPLE))
+    picks them chunk by chunk before it knows its frame): about CELL_SAMPLE positions,
+    more past 8e8 points (see CELL_SAMPLE)."""
+    return max(1, min(-(-int(n) // CELL_SAMPLE), CELL_CAP * PATCH_POINTS // 16))
 
 
 @dataclass(frozen=True)
 class Cells:
     """The cells the noise sample holds whole: their side (0: none, the sample is
-    scattered positions) and the hashes of those left out (over :data:`CELL_CAP` x
-    :data:`PATCH_POINTS` points)."""
+    scattered positions), and the crowded ones split in 2^level sub-cells a side
+    (``crowded``: (hash of the cell's index, level) pairs, sorted by hash)."""
 
     side: float = 0.0
-    skip: tuple[int, ...] = ()
+    crowded: tuple[tuple[int, int], ...] = ()
 
 
 def patch_cells(rows: np.ndarray, every: int, lower, upper) -> Cells:
@@ -306,9 +312,13 @@ def patch_cells(rows: np.ndarray, every: int, lower, upper) -> Cells:
     surface density rho = CELL_K / (pi r^2) x every, r the distinct positions' median
     distance to their :data:`CELL_K`-th nearest; but small enough that a cloud filling
     its box would hold at most 2 x PATCH_POINTS a cell (a cloud that fills a volume: its
-    density read as a surface's made a few huge cells, eight for a cube); the cells over
-    :data:`CELL_CAP` x PATCH_POINTS left out. No cells (side 0: the sample is then
-    scattered positions) where the rows have no such distance."""
+    density read as a surface's made a few huge cells, eight for a cube). A cell the
+    rows put over :data:`CELL_CAP` x PATCH_POINTS is split in 2^level sub-cells a side,
+    level the least that leaves none of them over that (a terrestrial scan's cells by
+    the scanner: picked whole, one would make the sample many times MAX_SAMPLE; its
+    sub-cells are picked one in the stride as the cells are, so the sample stays near
+    MAX_SAMPLE points and holds the crowded parts as often as the rest). No cells (side
+    0: the sample is then scattered positions) where the rows have no such distance."""
     distinct = np.unique(np.asarray(rows, dtype=np.float64).reshape(-1, 3), axis=0)
     if len(distinct) <= CELL_K:  # (sorted: the same cells in any order of the points)
         return Cells()
@@ -324,10 +334,19 @@ def patch_cells(rows: np.ndarray, every: int, lower, upper) -> Cells:
     wanted = len(distinct) * every / (2 * PATCH_POINTS)
     while float(np.prod(np.maximum(extent / side, 1.0))) < wanted:
         side *= 0.9
-    index, count = np.unique(_cell_index(distinct, side), axis=0, return_counts=True)
-    full = index[count * every > CELL_CAP * PATCH_POINTS]
-    skip = tuple(sorted(int(h) for h in _hash_rows(full.view(np.uint64))))
-    return Cells(side=side, skip=skip)
+    cap = CELL_CAP * PATCH_POINTS / every  # in rows
+    index, inverse, count = np.unique(_cell_index(distinct, side), axis=0,
+                                      return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    crowded = []
+    for c in np.flatnonzero(count > cap):
+        u = distinct[inverse == c] / side + 0.5
+        for level in range(1, MAX_LEVEL + 1):  # until no sub-cell is over the cap
+            _, sub = np.unique(np.floor(np.ldexp(u, level)), axis=0, return_counts=True)
+            if sub.max() <= cap:
+                break
+        crowded.append((int(_hash_rows(index[c:c + 1].view(np.uint64))[0]), level))
+    return Cells(side=side, crowded=tuple(sorted(crowded)))
 
 
 def _hash_rows(words: np.ndarray) -> np.ndarray:
@@ -346,27 +365,45 @@ def _cell_index(local: np.ndarray, cell: float) -> np.ndarray:
     return np.floor(np.asarray(local, dtype=np.float64) / cell + 0.5).astype(np.int64)
 
 
+def _cells_of(local: np.ndarray, cells: Cells) -> tuple[np.ndarray, np.ndarray]:
+    """(hash, position) of the (sub-)cell each row of ``local`` lies in: the hash picks
+    it (:func:`in_sample`), the position is in units of its side from its lower corner
+    (each coordinate in [0, 1): how far from its faces)."""
+    u = np.asarray(local, dtype=np.float64) / cells.side + 0.5
+    index = np.floor(u).astype(np.int64)
+    h = _hash_rows(index.view(np.uint64))
+    pos = u - index
+    if cells.crowded:
+        keys = np.array([c[0] for c in cells.crowded], dtype=np.uint64)
+        at = np.minimum(np.searchsorted(keys, h), len(keys) - 1)
+        rows = np.flatnonzero(keys[at] == h)
+        if len(rows):
+            level = np.array([c[1] for c in cells.crowded], dtype=np.int64)[at[rows]]
+            sub_u = np.ldexp(u[rows], level[:, None])  # exact: a power of two
+            sub = np.floor(sub_u).astype(np.int64)
+            with np.errstate(over="ignore"):
+                h[rows] = _mix64(_hash_rows(sub.view(np.uint64))
+                                 ^ level.astype(np.uint64)) + _GOLDEN
+            pos[rows] = sub_u - sub
+    return h, pos
+
+
 def in_sample(local: np.ndarray, stride: int, cells: Cells | None = None) -> np.ndarray:
     """Which rows of ``local`` ((m, 3), positions relative to the bounding-box centre) the
     noise subsample holds: all where ``stride`` is 1; else, with ``cells`` (the cloud's
-    :func:`patch_cells`), the points of the cells whose index hashes to 0 modulo
-    ``stride`` (about one cell in ``stride``, each whole: the sample's neighbourhoods
-    are the cloud's), but those it leaves out; without them, the points whose position's
-    bits hash to 0 modulo ``stride`` (about one in ``stride``, scattered). Either is a
-    function of the position alone, so that a chunk of a streamed file picks what the
-    whole cloud in memory picks, and a position stored several times is in the sample
-    with all its copies or not at all: :func:`estimate_noise` counts exact duplicates on
-    any cloud, whatever ids the copies have (a sample of every s-th id saw a copy only
-    where both ids were multiples of s, so a cloud of every point twice, copies side by
-    side, read as having none)."""
+    :func:`patch_cells`), the points of the (sub-)cells whose hash is 0 modulo
+    ``stride`` (about one in ``stride``, each whole: the sample's neighbourhoods are the
+    cloud's); without them, the points whose position's bits hash to 0 modulo ``stride``
+    (about one in ``stride``, scattered). Either is a function of the position alone, so
+    that a chunk of a streamed file picks what the whole cloud in memory picks, and a
+    position stored several times is in the sample with all its copies or not at all:
+    :func:`estimate_noise` counts exact duplicates on any cloud, whatever ids the copies
+    have (a sample of every s-th id saw a copy only where both ids were multiples of s,
+    so a cloud of every point twice, copies side by side, read as having none)."""
     if stride <= 1:
         return np.ones(len(local), dtype=bool)
     if cells is not None and cells.side > 0:
-        h = _hash_rows(_cell_index(local, cells.side).view(np.uint64))
-        hit = h % np.uint64(stride) == 0
-        if cells.skip:
-            hit &= ~np.isin(h, np.array(cells.skip, dtype=np.uint64))
-        return hit
+        return _cells_of(local, cells)[0] % np.uint64(stride) == 0
     # + 0.0: -0.0 and 0.0 are one position
     bits = (np.ascontiguousarray(local, dtype=np.float64) + 0.0).view(np.uint64)
     return _hash_rows(bits) % np.uint64(stride) == 0
@@ -474,8 +511,8 @@ def distinct_positions(points: np.ndarray, counts: np.ndarray | None = None
     return points[first[order]], total[order]
 
 
-def estimate_noise(sample: np.ndarray, n_total: int,
-                   counts: np.ndarray | None = None, cell: float = 0.0) -> NoiseEstimate:
+def estimate_noise(sample: np.ndarray, n_total: int, counts: np.ndarray | None = None,
+                   cells: Cells | None = None) -> NoiseEstimate:
     """Measure noise and spacing on the subsample (the points :func:`in_sample` picks, in
     id order).
 
@@ -500,64 +537,75 @@ def estimate_noise(sample: np.ndarray, n_total: int,
         the sample given as positions with counts (as a streamed file collects it: each
         chunk's :func:`distinct_positions`; a position in several rows is merged here);
         by default the rows are the sample's points, copies included.
-    cell : float, optional
-        the side of the cells the sample holds whole (``in_sample(..., cell)``, past
-        :data:`MAX_SAMPLE` points): its neighbourhoods inside their cells are the
-        cloud's, measured as they are (centres only there); 0: the sample is the whole
-        cloud, or scattered positions standing for ``stride`` points each.
+    cells : Cells, optional
+        the cells the sample holds whole (``in_sample(..., cells)``, past
+        :data:`MAX_SAMPLE` points): its neighbourhoods are the cloud's, measured as they
+        are (at centres in the cores of well-filled cells, :func:`_centres`); without
+        them the sample is the whole cloud, or scattered positions standing for
+        ``stride`` points each.
+
+    Raises
+    ------
+    InvalidInput
+        where the cells hold too few distinct points to measure (a cloud spread too
+        unevenly for the automatic parameters).
     """
     sample = np.ascontiguousarray(sample, dtype=np.float64)
     stride = sample_stride(n_total)
     distinct, counts = distinct_positions(sample, counts)
     if (counts == 1).all() and stride == 1:
         return _estimate(distinct, n_total, stride)
+    if len(distinct) <= SCALES[-1] and stride > 1:
+        what = f"whole cells of side {cells.side:.6g}" if cells and cells.side > 0 \
+            else "scattered positions"
+        raise InvalidInput(
+            f"the noise estimate's sample of this cloud ({n_total} points: {what}, about "
+            f"one in {stride}) holds only {len(distinct)} distinct points: the cloud is "
+            "spread too unevenly for the automatic parameters; give every parameter "
+            "left at 'auto' a value (see docs/configuration.md)")
     copies = float(np.median(counts))
-    if cell > 0 and stride > 1:
-        if len(distinct) <= SCALES[-1]:
-            raise InvalidInput(
-                f"the noise estimate's sample of this cloud ({n_total} points) is whole "
-                f"cells of side {cell:.6g}, about one in {stride}, and they hold only "
-                f"{len(distinct)} distinct points: the cloud is spread too unevenly for "
-                "the automatic parameters; give k, iterations and the others left at "
-                "'auto' explicitly")
+    if cells is not None and cells.side > 0 and stride > 1:
         # whole cells: the cloud's density, its neighbourhoods at its own scales
-        return replace(_estimate(distinct, len(distinct), 1, cell), stride=stride,
-                       copies=copies, cell=float(cell))
+        return replace(_estimate(distinct, len(distinct), 1, cells), stride=stride,
+                       copies=copies, cell=float(cells.side))
     # the cloud's distinct positions: all of them in the sample up to MAX_SAMPLE points,
     # beyond about stride times the sample's (a position repeated throughout the cloud
     # that the sample misses must not count either)
     return replace(_estimate(distinct, len(distinct) * stride, stride), copies=copies)
 
 
-def _centres(tree: cKDTree, sample: np.ndarray, k: int, cell: float
+def _centres(tree: cKDTree, sample: np.ndarray, k: int, cells: Cells | None
              ) -> np.ndarray:
     """The (C, k) neighbour ids of the estimate's centres, each centre first: every
-    ceil(S / MAX_CENTRES)-th sample point; on a sample of whole cells of side ``cell``,
-    of the points at least CORE x ``cell`` from their cell's faces (the core; all the
-    points where fewer than MIN_INSIDE are). A neighbourhood no wider than that margin
-    holds the cloud's points, none of a cell left out; the margin is the same for every
-    point, so the centres are where the cloud is, whatever its neighbourhoods' shape (a
-    test on each neighbourhood's own radius would keep the compact ones and leave out
-    those along a roof's edge, half-discs and wider)."""
-    if cell > 0:
-        frac = sample / cell + 0.5 - _cell_index(sample, cell)
-        core = np.flatnonzero(np.minimum(frac, 1.0 - frac).min(axis=1) >= CORE)
-        pick = core if len(core) >= MIN_INSIDE else np.arange(len(sample))
-    else:
-        pick = np.arange(len(sample))
+    ceil(S / MAX_CENTRES)-th of the candidates. The candidates are the sample's points;
+    on a sample of whole cells, those at least CORE of their (sub-)cell's side from its
+    faces, in a cell that holds at least a quarter of PATCH_POINTS of the sample (the
+    widest neighbourhood's radius is then under that margin on a surface: it holds the
+    cloud's points, none of a cell left out); all the points where fewer than MIN_INSIDE
+    are such. The margin is the same for every point, so the centres are where the cloud
+    is, whatever its neighbourhoods' shape (a test on each neighbourhood's own radius
+    kept the compact ones and left out those along a roof's edge, half-discs and wider)."""
+    pick = np.arange(len(sample))
+    if cells is not None and cells.side > 0:
+        h, pos = _cells_of(sample, cells)
+        _, inverse, count = np.unique(h, return_inverse=True, return_counts=True)
+        core = (np.minimum(pos, 1.0 - pos).min(axis=1) >= CORE) \
+            & (count[inverse.reshape(-1)] >= PATCH_POINTS / 4)
+        if core.sum() >= MIN_INSIDE:
+            pick = np.flatnonzero(core)
     pick = pick[::max(1, -(-len(pick) // MAX_CENTRES))]
     return tree.query(sample[pick], k=k, workers=-1)[1]
 
 
 def _estimate(sample: np.ndarray, n_total: float, stride: int,
-              cell: float = 0.0) -> NoiseEstimate:
+              cells: Cells | None = None) -> NoiseEstimate:
     """:func:`estimate_noise` of a sample of distinct points standing for ``n_total``
-    (each for ``stride``) of the cloud; with ``cell``, of whole cells of it."""
+    (each for ``stride``) of the cloud; with ``cells``, of whole cells of it."""
     s = len(sample)
     scales = [k for k in SCALES if k < s] or [s - 1]
     model_scales = [k for k in MODEL_SCALES if k < s]
     tree = cKDTree(sample)
-    idx = _centres(tree, sample, max([*scales, *model_scales]) + 1, cell)
+    idx = _centres(tree, sample, max([*scales, *model_scales]) + 1, cells)
     nbr = sample[idx]                      # (C, Kmax+1, 3), self first
     stats = {k: _thickness(nbr, k) for k in sorted({*scales, *model_scales})}
     rows = [(k, *stats[k]) for k in scales]

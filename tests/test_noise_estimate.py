@@ -57,7 +57,7 @@ def test_the_sample_of_a_huge_cloud_measures_what_the_whole_cloud_would(monkeypa
     side = (n / DENSITY) ** 0.5
     x, y, z, _ = terrain(n, side, np.random.default_rng(0))
     local, cells, hit = _frame_sample(np.column_stack([x, y, z]))
-    est = estimate_noise(local[hit], n, cell=cells.side)
+    est = estimate_noise(local[hit], n, cells=cells)
     assert est.stride == 40 and est.cell == cells.side and est.sample < 2 * N.MAX_SAMPLE
     # the cloud's own figures: a dense square of it (250K points, every one measured)
     square = local[(x < side / 4) & (y < side / 4)]
@@ -68,7 +68,7 @@ def test_the_sample_of_a_huge_cloud_measures_what_the_whole_cloud_would(monkeypa
     # the centres' neighbourhoods are the cloud's: the same points; and the centres
     # cover the terrain's heights, roofs and ground (not only those far from a face)
     sample = local[hit]
-    idx = N._centres(cKDTree(sample), sample, 513, cells.side)
+    idx = N._centres(cKDTree(sample), sample, 513, cells)
     assert len(idx) >= 0.5 * N.MAX_CENTRES
     _, whole = cKDTree(local).query(sample[idx[::50, 0]], k=513)
     assert np.array_equal(sample[idx[::50]], local[whole])
@@ -87,7 +87,7 @@ def test_a_flat_cloud_past_the_sample_size_lies_mid_cell(monkeypatch):
     xy = rng.random((n, 2)) * h * n ** 0.5
     pts = np.column_stack([xy, rng.normal(0.0, sigma, n)])
     local, cells, hit = _frame_sample(pts)
-    est = estimate_noise(local[hit], n, cell=cells.side)
+    est = estimate_noise(local[hit], n, cells=cells)
     assert est.stride == 10 and est.cell > 0
     square = local[(xy < h * n ** 0.5 / 4).all(axis=1)]
     dense = estimate_noise(square, len(square))
@@ -99,32 +99,32 @@ def test_the_cells_of_a_volume_and_of_a_crowded_cell(monkeypatch):
     """A cloud that fills a volume: its density read as a surface's made a few huge cells
     (eight for a cube), and where none of them was picked the sample was empty (a
     traceback). The cells shrink until the box holds the cells its points need. A cell
-    far denser than the rest (a terrestrial scan by its scanner) is left out, so that the
-    sample stays near MAX_SAMPLE points (with one such cell picked it was 7 times that);
-    a sample too small to measure is refused."""
-    monkeypatch.setattr(N, "MAX_SAMPLE", 50_000)
-    rng = np.random.default_rng(4)
-    cube = rng.random((300_000, 3)) * 10.0
-    local, cells, hit = _frame_sample(cube)
-    assert N.sample_stride(len(cube)) == 6
-    assert cells.side < 10.0 / 2 and 0.5 * 50_000 < hit.sum() < 2 * 50_000
-    frame = CloudFrame.of(cube, Params())
-    assert frame.noise.cell == cells.side and frame.k > 0
-    # a plane with a third of its points in one spot, in a cell the hash picks (stride 3)
+    far denser than the rest (a terrestrial scan by its scanner) is split until none of
+    its sub-cells is crowded: picked whole, it made the sample 7 times MAX_SAMPLE; left
+    out, the estimate missed the cloud's densest part. A sample too small to measure is
+    refused."""
     monkeypatch.setattr(N, "MAX_SAMPLE", 200_000)
+    rng = np.random.default_rng(4)
+    for n in (900_000, 600_000, 460_000):  # 460K: the sample was empty
+        cube = rng.random((n, 3)) * 10.0
+        local, cells, hit = _frame_sample(cube)
+        boxes = np.prod(np.maximum(np.ptp(cube, axis=0) / cells.side, 1.0))
+        assert cells.side < 10.0 / 2 and boxes >= n / (2 * N.PATCH_POINTS)
+        assert 0.3 * N.MAX_SAMPLE < hit.sum() < 2 * N.MAX_SAMPLE, (n, hit.sum())
+    assert CloudFrame.of(cube, Params()).noise.cell == cells.side  # no traceback
+    # a plane with a third of its points in one spot of 20 x 20 (the plane is 400 x 400)
     n = 600_000
     plane = np.column_stack([rng.random((n, 2)) * 400.0, rng.normal(0.0, 0.05, n)])
-    for x0 in range(10, 400, 60):
-        plane[: n // 3, :2] = x0 + rng.random((n // 3, 2))
-        local, cells, hit = _frame_sample(plane)
-        if N.in_sample(local[: n // 3], 3, N.Cells(cells.side)).all():
-            break
-    else:
-        pytest.fail("no spot in a cell the hash picks")
-    assert len(cells.skip) == 1 and 0 < hit.sum() < 2 * N.MAX_SAMPLE
-    assert not hit[: n // 3].any()
+    spot = n // 3
+    plane[:spot, :2] = 10.0 + 20.0 * rng.random((spot, 2))
+    local, cells, hit = _frame_sample(plane)
+    assert len(cells.crowded) == 1
+    _, sizes = np.unique(N._cells_of(local[hit], cells)[0], return_counts=True)
+    assert sizes.max() <= 2 * N.CELL_CAP * N.PATCH_POINTS
+    assert 0.5 * N.MAX_SAMPLE < hit.sum() < 2 * N.MAX_SAMPLE
+    assert 0.1 < hit[:spot].mean() < 0.6  # about one in the stride (3), not all or none
     with pytest.raises(InvalidInput, match="too unevenly"):
-        estimate_noise(local[hit][:300], n, cell=cells.side)
+        estimate_noise(local[hit][:300], n, cells=cells)
 
 
 @pytest.mark.parametrize("ratio", [0.3, 2.0])

@@ -193,7 +193,8 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None
                 if stride:
                     samples.append(xyz[(-start) % stride::stride])
                 if every:
-                    cell_samples.append(xyz[in_sample(xyz, every)])
+                    # distinct positions: a position repeated throughout takes a row a chunk
+                    cell_samples.append(np.unique(xyz[in_sample(xyz, every)] + 0.0, axis=0))
     except OSError as exc:
         raise InvalidInput(f"{src.name}: cannot be read ({exc.strerror or exc})") from None
     if n_bad:
@@ -291,6 +292,5 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     frame = CloudFrame.from_moments(
         n, lo, hi, moments.sum_, moments.sumsq, params,
         sample=np.concatenate(noise_sample) if stride else None,
-        sample_counts=np.concatenate(noise_counts) if stride else None,
-        sample_cell=cells.side if cells else 0.0)
+        sample_counts=np.concatenate(noise_counts) if stride else None, sample_cells=cells)
     return _finish(run, n, frame, plan, counts)
