@@ -317,7 +317,9 @@ def patch_cells(rows: np.ndarray, every: int, lower, upper) -> Cells:
     level the least that leaves none of them over that (a terrestrial scan's cells by
     the scanner: picked whole, one would make the sample many times MAX_SAMPLE; its
     sub-cells are picked one in the stride as the cells are, so the sample stays near
-    MAX_SAMPLE points and holds the crowded parts as often as the rest). No cells (side
+    MAX_SAMPLE points and holds the crowded parts as often as the rest); where none up
+    to :data:`MAX_LEVEL` does (a cluster of near-copies of one position), the cell is
+    left out (level -1). No cells (side
     0: the sample is then scattered positions) where the rows have no such distance."""
     distinct = np.unique(np.asarray(rows, dtype=np.float64).reshape(-1, 3), axis=0)
     if len(distinct) <= CELL_K:  # (sorted: the same cells in any order of the points)
@@ -338,15 +340,27 @@ def patch_cells(rows: np.ndarray, every: int, lower, upper) -> Cells:
     index, inverse, count = np.unique(_cell_index(distinct, side), axis=0,
                                       return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
-    crowded = []
-    for c in np.flatnonzero(count > cap):
-        u = distinct[inverse == c] / side + 0.5
-        for level in range(1, MAX_LEVEL + 1):  # until no sub-cell is over the cap
-            _, sub = np.unique(np.floor(np.ldexp(u, level)), axis=0, return_counts=True)
-            if sub.max() <= cap:
-                break
-        crowded.append((int(_hash_rows(index[c:c + 1].view(np.uint64))[0]), level))
-    return Cells(side=side, crowded=tuple(sorted(crowded)))
+    full = np.flatnonzero(count > cap)
+    level = np.full(len(index), -1, dtype=np.int64)  # -1: over the cap at every level
+    # the crowded cells' rows, each level for all of them at once, until no sub-cell of
+    # a cell is over the cap
+    rows = np.flatnonzero(np.isin(inverse, full))
+    for j in range(1, MAX_LEVEL + 1):
+        if not len(rows):
+            break
+        parent = inverse[rows]
+        sub = np.floor(np.ldexp(distinct[rows] / side + 0.5, j)).astype(np.int64)
+        _, first, per = np.unique(np.column_stack([parent, sub]), axis=0,
+                                  return_index=True, return_counts=True)
+        worst = np.zeros(len(index), dtype=np.int64)
+        np.maximum.at(worst, parent[first], per)
+        done = np.intersect1d(full[worst[full] <= cap], parent)
+        level[done] = j
+        rows = rows[~np.isin(parent, done)]
+    hashes = _hash_rows(index[full].view(np.uint64))
+    crowded = sorted(zip((int(h) for h in hashes), (int(v) for v in level[full]),
+                         strict=True))
+    return Cells(side=side, crowded=tuple(crowded))
 
 
 def _hash_rows(words: np.ndarray) -> np.ndarray:
@@ -365,27 +379,32 @@ def _cell_index(local: np.ndarray, cell: float) -> np.ndarray:
     return np.floor(np.asarray(local, dtype=np.float64) / cell + 0.5).astype(np.int64)
 
 
-def _cells_of(local: np.ndarray, cells: Cells) -> tuple[np.ndarray, np.ndarray]:
-    """(hash, position) of the (sub-)cell each row of ``local`` lies in: the hash picks
-    it (:func:`in_sample`), the position is in units of its side from its lower corner
-    (each coordinate in [0, 1): how far from its faces)."""
+def _cells_of(local: np.ndarray, cells: Cells
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(hash, position, out) of the (sub-)cell each row of ``local`` lies in: the hash
+    picks it (:func:`in_sample`), the position is in units of its side from its lower
+    corner (each coordinate in [0, 1): how far from its faces), out is where the cell
+    is left out (crowded at every level)."""
     u = np.asarray(local, dtype=np.float64) / cells.side + 0.5
     index = np.floor(u).astype(np.int64)
     h = _hash_rows(index.view(np.uint64))
     pos = u - index
+    out = np.zeros(len(h), dtype=bool)
     if cells.crowded:
         keys = np.array([c[0] for c in cells.crowded], dtype=np.uint64)
         at = np.minimum(np.searchsorted(keys, h), len(keys) - 1)
         rows = np.flatnonzero(keys[at] == h)
+        level = np.array([c[1] for c in cells.crowded], dtype=np.int64)[at[rows]]
+        out[rows[level < 0]] = True
+        rows, level = rows[level >= 0], level[level >= 0]
         if len(rows):
-            level = np.array([c[1] for c in cells.crowded], dtype=np.int64)[at[rows]]
             sub_u = np.ldexp(u[rows], level[:, None])  # exact: a power of two
             sub = np.floor(sub_u).astype(np.int64)
             with np.errstate(over="ignore"):
                 h[rows] = _mix64(_hash_rows(sub.view(np.uint64))
                                  ^ level.astype(np.uint64)) + _GOLDEN
             pos[rows] = sub_u - sub
-    return h, pos
+    return h, pos, out
 
 
 def in_sample(local: np.ndarray, stride: int, cells: Cells | None = None) -> np.ndarray:
@@ -403,7 +422,8 @@ def in_sample(local: np.ndarray, stride: int, cells: Cells | None = None) -> np.
     if stride <= 1:
         return np.ones(len(local), dtype=bool)
     if cells is not None and cells.side > 0:
-        return _cells_of(local, cells)[0] % np.uint64(stride) == 0
+        h, _, out = _cells_of(local, cells)
+        return (h % np.uint64(stride) == 0) & ~out
     # + 0.0: -0.0 and 0.0 are one position
     bits = (np.ascontiguousarray(local, dtype=np.float64) + 0.0).view(np.uint64)
     return _hash_rows(bits) % np.uint64(stride) == 0
@@ -587,7 +607,7 @@ def _centres(tree: cKDTree, sample: np.ndarray, k: int, cells: Cells | None
     kept the compact ones and left out those along a roof's edge, half-discs and wider)."""
     pick = np.arange(len(sample))
     if cells is not None and cells.side > 0:
-        h, pos = _cells_of(sample, cells)
+        h, pos, _ = _cells_of(sample, cells)
         _, inverse, count = np.unique(h, return_inverse=True, return_counts=True)
         core = (np.minimum(pos, 1.0 - pos).min(axis=1) >= CORE) \
             & (count[inverse.reshape(-1)] >= PATCH_POINTS / 4)

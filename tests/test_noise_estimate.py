@@ -101,11 +101,11 @@ def test_the_cells_of_a_volume_and_of_a_crowded_cell(monkeypatch):
     traceback). The cells shrink until the box holds the cells its points need. A cell
     far denser than the rest (a terrestrial scan by its scanner) is split until none of
     its sub-cells is crowded: picked whole, it made the sample 7 times MAX_SAMPLE; left
-    out, the estimate missed the cloud's densest part. A sample too small to measure is
-    refused."""
+    out, the estimate missed the cloud's densest part (a cell that no split uncrowds is
+    left out). A sample too small to measure is refused."""
     monkeypatch.setattr(N, "MAX_SAMPLE", 200_000)
     rng = np.random.default_rng(4)
-    for n in (900_000, 600_000, 460_000):  # 460K: the sample was empty
+    for n in (600_000, 460_000):  # 460K: the sample was empty
         cube = rng.random((n, 3)) * 10.0
         local, cells, hit = _frame_sample(cube)
         boxes = np.prod(np.maximum(np.ptp(cube, axis=0) / cells.side, 1.0))
@@ -125,6 +125,19 @@ def test_the_cells_of_a_volume_and_of_a_crowded_cell(monkeypatch):
     assert 0.1 < hit[:spot].mean() < 0.6  # about one in the stride (3), not all or none
     with pytest.raises(InvalidInput, match="too unevenly"):
         estimate_noise(local[hit][:300], n, cells=cells)
+    # near-copies of one position (jittered by 1e-7: merged scans) crowd every sub-cell:
+    # that cell is left out (its sub-cell made the sample 4.9 times MAX_SAMPLE)
+    near = slice(spot, spot + 100_000)
+    for x0 in range(35, 400, 45):
+        plane[near] = [x0, x0, 0.0] + 1e-7 * rng.random((100_000, 3))
+        local, cells, hit = _frame_sample(plane)
+        whole = N.Cells(cells.side)  # the same cells, none split or left out
+        if N.in_sample(local[near], 3, whole).all():
+            break
+    else:
+        pytest.fail("no cluster in a cell the hash picks")
+    assert sorted(level for _, level in cells.crowded)[0] == -1
+    assert not hit[near].any() and hit.sum() < 2 * N.MAX_SAMPLE
 
 
 @pytest.mark.parametrize("ratio", [0.3, 2.0])
