@@ -299,7 +299,11 @@ class CloudFrame:
             if sample is None:
                 raise ValueError(f"{', '.join(automatic(params))}='auto' need the noise "
                                  "subsample (see mrpca.core.noise)")
-            noise = estimate_noise(sample, int(n), sample_counts, sample_cells)
+            try:
+                noise = estimate_noise(sample, int(n), sample_counts, sample_cells)
+            except InvalidInput as exc:  # name what is still to give
+                raise InvalidInput(f"{exc}: {', '.join(automatic(params))} (or the "
+                                   "'faithful' preset, which leaves none)") from None
         frame = cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
                     upper=tuple(upper.tolist()), rms_radius=rms, lam=lam, k=0, noise=noise)
         # the values these params resolve to, by the one rule resolve() applies

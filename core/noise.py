@@ -581,8 +581,8 @@ def estimate_noise(sample: np.ndarray, n_total: int, counts: np.ndarray | None =
         raise InvalidInput(
             f"the noise estimate's sample of this cloud ({n_total} points: {what}, about "
             f"one in {stride}) holds only {len(distinct)} distinct points: the cloud is "
-            "spread too unevenly for the automatic parameters; give every parameter "
-            "left at 'auto' a value (see docs/configuration.md)")
+            "spread too unevenly for the automatic parameters; give a value to every "
+            "parameter left at 'auto'")
     copies = float(np.median(counts))
     if cells is not None and cells.side > 0 and stride > 1:
         # whole cells: the cloud's density, its neighbourhoods at its own scales

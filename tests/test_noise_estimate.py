@@ -125,6 +125,10 @@ def test_the_cells_of_a_volume_and_of_a_crowded_cell(monkeypatch):
     assert 0.1 < hit[:spot].mean() < 0.6  # about one in the stride (3), not all or none
     with pytest.raises(InvalidInput, match="too unevenly"):
         estimate_noise(local[hit][:300], n, cells=cells)
+    # through the frame, the message names the parameters still to give
+    with pytest.raises(InvalidInput, match="'auto': k, iterations, .*'faithful' preset"):
+        CloudFrame.from_moments(n, plane.min(axis=0), plane.max(axis=0), np.zeros(3), 1.0,
+                                Params(), sample=local[hit][:300], sample_cells=cells)
     # near-copies of one position (jittered by 1e-7: merged scans) crowd every sub-cell:
     # that cell is left out (its sub-cell made the sample 4.9 times MAX_SAMPLE)
     near = slice(spot, spot + 100_000)
