@@ -88,7 +88,7 @@ def test_streamed_frame_over_the_sample_size_equals_the_in_memory_one(tmp_path, 
     from mrpca.core import noise
 
     monkeypatch.setattr(noise, "MAX_SAMPLE", 100_000)
-    monkeypatch.setattr(noise, "CELL_SAMPLE", 7_000)  # cells read off one in 16
+    monkeypatch.setattr(noise, "CELL_SAMPLE", 7_000)  # cells read off one position in 15
     rng = np.random.default_rng(5)
     n = noise.MAX_SAMPLE + 5_000
     pts = np.c_[rng.random((n, 2)) * 1e3, rng.normal(0.0, 0.5, n)] + [5.4e5, 4.2e6, 120.0]
