@@ -102,10 +102,9 @@ def noise_sample(n: int, seed: int = 0) -> dict:
     i, j = np.meshgrid(np.arange(lo, lo + count), np.arange(lo, lo + count), indexing="ij")
     parts = []
     for k in range(math.floor((-3.5 - zc) / cell + 0.5), math.floor((11.5 - zc) / cell + 0.5) + 1):
-        index = np.column_stack([i.ravel(), j.ravel(), np.full(i.size, k)]).astype(np.int64)
-        h = N._hash_rows(index.view(np.uint64))
-        hit = h % np.uint64(stride) == 0
-        for a, b, _ in index[hit]:
+        index = np.column_stack([i.ravel(), j.ravel(), np.full(i.size, k)])
+        # the cells in_sample picks: those its hash picks for their centres
+        for a, b, _ in index[N.in_sample(index * cell, stride, grid)]:
             xa = max((a - 0.5) * cell + side / 2, 0.0)
             xb = min((a + 0.5) * cell + side / 2, side)
             ya = max((b - 0.5) * cell + side / 2, 0.0)
@@ -114,7 +113,7 @@ def noise_sample(n: int, seed: int = 0) -> dict:
                 m = int(rng.poisson(DENSITY * (xb - xa) * (yb - ya)))
                 x, y, z, _ = terrain(m, xb - xa, rng, xa, ya, yb - ya)
                 p = np.column_stack([x - side / 2, y - side / 2, z - zc])
-                parts.append(p[np.floor(p[:, 2] / cell + 0.5).astype(np.int64) == k])
+                parts.append(p[N._cell_index(p, cell)[:, 2] == k])
     sample = np.concatenate(parts)
     cells = N.estimate_noise(sample, n, cells=grid)
     m = min(n // stride, N.MAX_SAMPLE)

@@ -40,12 +40,9 @@ from .noise import (
     NoiseEstimate,
     auto_iterations,
     auto_k,
-    cell_every,
+    cloud_sample,
     curved_surface,
     estimate_noise,
-    in_sample,
-    patch_cells,
-    sample_stride,
 )
 from .params import Params, as_params
 from .rpca import solve_neighbourhoods
@@ -319,11 +316,8 @@ class CloudFrame:
         local = points - 0.5 * (lower + upper)
         sample, cells = None, None
         if cls.needs_sample(params):
-            n, stride = len(points), sample_stride(len(points))
-            if stride > 1:  # whole cells, read off positions picked from the coordinates
-                every = cell_every(n)
-                cells = patch_cells(local[in_sample(points, every)], every, lower, upper)
-            sample = local[in_sample(local, stride, cells)]
+            hit, cells = cloud_sample(points, local, lower, upper)
+            sample = local[hit]
         moments = CloudMoments().add(local)
         return cls.from_moments(len(points), lower, upper, moments.sum_, moments.sumsq,
                                 params, sample=sample, sample_cells=cells)

@@ -48,10 +48,10 @@ from scipy.spatial import cKDTree
 
 from .errors import InvalidInput
 
-__all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "in_sample",
-           "cell_every", "patch_cells", "Cells", "distinct_positions", "auto_k", "auto_iterations",
-           "facet_gain", "facet_density",
-           "curved_surface", "flat_profile", "thin_parts", "MAX_SAMPLE"]
+__all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "in_sample", "cell_every",
+           "patch_cells", "Cells", "cloud_sample", "distinct_positions", "auto_k",
+           "auto_iterations", "facet_gain", "facet_density", "curved_surface",
+           "flat_profile", "thin_parts", "MAX_SAMPLE"]
 
 #: about this many points (one in sample_stride(n), picked by in_sample) are used for the
 #: estimate, each distinct position once (whole cells hold more or fewer: 0.9-1.2 times
@@ -349,7 +349,7 @@ def patch_cells(rows: np.ndarray, every: int, lower, upper) -> Cells:
         if not len(rows):
             break
         parent = inverse[rows]
-        sub = np.floor(np.ldexp(distinct[rows] / side + 0.5, j)).astype(np.int64)
+        sub = _cell_index(distinct[rows], side, j)
         _, first, per = np.unique(np.column_stack([parent, sub]), axis=0,
                                   return_index=True, return_counts=True)
         worst = np.zeros(len(index), dtype=np.int64)
@@ -372,11 +372,19 @@ def _hash_rows(words: np.ndarray) -> np.ndarray:
     return h
 
 
-def _cell_index(local: np.ndarray, cell: float) -> np.ndarray:
-    """The (m, 3) integer index of the cells of side ``cell`` that ``local`` lie in: the
-    cells are centred on the origin (the bounding box's centre), so that a cloud thinner
-    than a cell along an axis lies mid-cell along it, not on a face."""
-    return np.floor(np.asarray(local, dtype=np.float64) / cell + 0.5).astype(np.int64)
+def _unit(local: np.ndarray, side: float, level=0) -> np.ndarray:
+    """``local`` in units of the (sub-)cells of side ``side`` / 2^``level`` (a scalar or
+    one per row, (m, 1)), from the lower corner of the cell of side ``side`` centred on
+    the origin (the bounding box's centre: a cloud thinner than a cell along an axis lies
+    mid-cell along it, not on a face); its floor is the (sub-)cell's index, and a
+    sub-cell lies in the cell of the floor of ``_unit(local, side)`` (the power of two
+    is exact)."""
+    return np.ldexp(np.asarray(local, dtype=np.float64) / side + 0.5, level)
+
+
+def _cell_index(local: np.ndarray, side: float, level=0) -> np.ndarray:
+    """The (m, 3) integer index of the (sub-)cells (:func:`_unit`) ``local`` lie in."""
+    return np.floor(_unit(local, side, level)).astype(np.int64)
 
 
 def _cells_of(local: np.ndarray, cells: Cells
@@ -385,7 +393,7 @@ def _cells_of(local: np.ndarray, cells: Cells
     picks it (:func:`in_sample`), the position is in units of its side from its lower
     corner (each coordinate in [0, 1): how far from its faces), out is where the cell
     is left out (crowded at every level)."""
-    u = np.asarray(local, dtype=np.float64) / cells.side + 0.5
+    u = _unit(local, cells.side)
     index = np.floor(u).astype(np.int64)
     h = _hash_rows(index.view(np.uint64))
     pos = u - index
@@ -398,7 +406,7 @@ def _cells_of(local: np.ndarray, cells: Cells
         out[rows[level < 0]] = True
         rows, level = rows[level >= 0], level[level >= 0]
         if len(rows):
-            sub_u = np.ldexp(u[rows], level[:, None])  # exact: a power of two
+            sub_u = np.ldexp(u[rows], level[:, None])  # _unit at the rows' levels
             sub = np.floor(sub_u).astype(np.int64)
             with np.errstate(over="ignore"):
                 h[rows] = _mix64(_hash_rows(sub.view(np.uint64))
@@ -427,6 +435,22 @@ def in_sample(local: np.ndarray, stride: int, cells: Cells | None = None) -> np.
     # + 0.0: -0.0 and 0.0 are one position
     bits = (np.ascontiguousarray(local, dtype=np.float64) + 0.0).view(np.uint64)
     return _hash_rows(bits) % np.uint64(stride) == 0
+
+
+def cloud_sample(points: np.ndarray, local: np.ndarray, lower, upper
+                 ) -> tuple[np.ndarray, Cells | None]:
+    """(which rows are in the noise sample, its cells) of an in-memory cloud: ``points``
+    as given, ``local`` the same relative to the bounding box's centre, and the box. Up
+    to MAX_SAMPLE points every row and no cells; beyond, the cells read off the positions
+    ``in_sample(points, cell_every(n))`` picks, and :func:`in_sample` with them (what a
+    streamed file collects chunk by chunk, :mod:`mrpca.worker.ingest`)."""
+    n = len(points)
+    stride = sample_stride(n)
+    cells = None
+    if stride > 1:
+        every = cell_every(n)
+        cells = patch_cells(local[in_sample(points, every)], every, lower, upper)
+    return in_sample(local, stride, cells), cells
 
 
 def auto_k(est: NoiseEstimate, n: int) -> int:
@@ -567,8 +591,9 @@ def estimate_noise(sample: np.ndarray, n_total: int, counts: np.ndarray | None =
     Raises
     ------
     InvalidInput
-        where the cells hold too few distinct points to measure (a cloud spread too
-        unevenly for the automatic parameters).
+        where a sample past MAX_SAMPLE points (cells or scattered positions) holds too
+        few distinct points to measure (a cloud spread too unevenly for the automatic
+        parameters).
     """
     sample = np.ascontiguousarray(sample, dtype=np.float64)
     stride = sample_stride(n_total)

@@ -20,7 +20,7 @@ from conftest import REPO
 from mrpca.core import CloudFrame, Params, denoise, metrics
 from mrpca.core import noise as N
 from mrpca.core.errors import InvalidInput
-from mrpca.core.noise import auto_k, estimate_noise, sample_stride
+from mrpca.core.noise import auto_k, estimate_noise
 from mrpca.core.sides import SIDE_GATE, auto_side_gate
 from scipy.spatial import cKDTree
 
@@ -41,9 +41,8 @@ def _frame_sample(pts: np.ndarray) -> tuple[np.ndarray, N.Cells, np.ndarray]:
     them."""
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     local = pts - 0.5 * (lo + hi)
-    every = N.cell_every(len(pts))
-    cells = N.patch_cells(local[N.in_sample(pts, every)], every, lo, hi)
-    return local, cells, N.in_sample(local, sample_stride(len(pts)), cells)
+    hit, cells = N.cloud_sample(pts, local, lo, hi)
+    return local, cells, hit
 
 
 def test_the_sample_of_a_huge_cloud_measures_what_the_whole_cloud_would(monkeypatch):
