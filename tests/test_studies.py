@@ -9,6 +9,7 @@ each with the share of its surface on thin parts."""
 import numpy as np
 import pytest
 from mrpca.core import Params, denoise, synthetic
+from scipy.spatial import cKDTree
 
 from benchmarks import seeds
 from benchmarks.accuracy import case_from
@@ -185,3 +186,47 @@ def test_a_draw_ahead_of_the_rivals_is_checked_against_every_baseline(monkeypatc
     base = [dict(method=n, setting={"name": n}, rmse=v) for n, v in figs.items()]
     _, rows = seeds.rerun("dbb/cube/n20000/normal/s0.01/o0/seed0", 2, base, None, None)
     assert ran == run and [r["method"] for r in rows] == run
+
+
+
+def test_the_density_study_thins_a_cloud_as_a_scanner_sees_it():
+    """benchmarks/density.py: each drawn point kept with probability (r_min / r)^2, so
+    at twice the distance a quarter as many are kept."""
+    from benchmarks.density import thinned
+
+    case = Case("planes150", n=40_000, noise_kind="normal", sigma=0.005)
+    full, cloud = prepare(case).cloud, thinned(case, 0.03)
+    lo, hi = full.clean.min(axis=0), full.clean.max(axis=0)
+    scanner = lo - 0.03 * (hi - lo)
+    r_all = np.linalg.norm(full.clean - scanner, axis=1)
+    r_kept = np.linalg.norm(cloud.clean - scanner, axis=1)
+
+    def kept(x):  # the share kept of the points drawn at about x from the scanner
+        return (np.abs(r_kept / x - 1) < 0.05).sum() / (np.abs(r_all / x - 1) < 0.05).sum()
+
+    near, far = np.quantile(r_all, [0.2, 0.9])
+    assert kept(near) / kept(far) == pytest.approx((far / near) ** 2, rel=0.15)
+    assert len(cloud.points) < 0.5 * len(full.points)
+    # the kept points are drawn points, their noise as drawn
+    assert cKDTree(full.points).query(cloud.points)[0].max() == 0.0
+
+
+def test_the_density_rule_grows_k_as_the_density_to_the_power_gamma():
+    from benchmarks.density import density_multiplier
+
+    rng = np.random.default_rng(4)
+    dense = np.c_[rng.uniform(0, 1, (8000, 2)), np.zeros(8000)]
+    sparse = np.c_[rng.uniform([1, 0], [2, 1], (2000, 2)), np.zeros(2000)]  # 1/4 as dense
+
+    def inner(x, x0):  # away from the square's rim
+        return ((x[:, :2] - [x0, 0] > 0.15) & (x[:, :2] - [x0, 0] < 0.85)).all(axis=1)
+
+    m = density_multiplier(np.r_[dense, sparse], 2 / 3)
+    ratio = np.median(m[:8000][inner(dense, 0)]) / np.median(m[8000:][inner(sparse, 1)])
+    assert ratio == pytest.approx(4 ** (2 / 3), rel=0.1)
+    plane = np.c_[rng.uniform(0, 1, (10000, 2)), np.zeros(10000)]
+    uniform = density_multiplier(plane, 2 / 3)[inner(plane, 0)]
+    # a uniform plane's K stays about as it is: the median's, give or take the spacing's
+    # own scatter (x 0.82-1.26 over 90% of the points at gamma 2/3)
+    assert np.median(uniform) == pytest.approx(1.0, abs=0.03)
+    assert np.quantile(uniform, 0.05) > 0.75 and np.quantile(uniform, 0.95) < 1.35

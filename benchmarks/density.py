@@ -1,0 +1,129 @@
+"""A study: clouds whose density varies, and what one K for the whole cloud costs there.
+
+    python -m benchmarks.density                        # fandisk, 150K drawn, 1% along the normals
+    python -m benchmarks.density --offset 0.3           # a scanner farther off: density varies less
+    python -m benchmarks.density --dataset stanford-bunny --mults 0.5,1,2
+
+The accuracy table's clouds are sampled uniformly by area. A terrestrial scan or a
+photogrammetric cloud is not: its density falls with the distance from the scanner or
+the cameras. This study draws a case's noisy cloud (``benchmarks.datasets``, the same
+noise, ground truth the mesh), then keeps each point with probability (r_min / r)^2, r
+the distance of its clean position from a "scanner" placed ``offset`` x the box's
+extent beyond its lowest corner (lo - offset x (hi - lo)). The kept cloud is split into quartiles by
+its own density (the distance from each noisy point to its 16th nearest, which is what
+a per-region rule could read), and denoised by the default and by the default with K
+times each multiplier (every other parameter automatic). Printed: RMSE to the true
+surface per quartile (1e-3 x d_bb, densest first), and the RMSE each quartile's best
+multiplier would give the whole cloud, an oracle bound on a K chosen per region; then,
+for each ``--gammas`` exponent, a rule that needs no ground truth: K x
+:func:`density_multiplier`, K growing as the density to the power gamma, approximated by
+each point taking the run whose multiplier is nearest its own (in log). The figures and
+why gamma 2/3: docs/benchmarks/README.md, "Clouds whose density varies".
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from mrpca.core import Params, denoise  # noqa: E402
+
+from benchmarks.datasets import Case, make_cloud  # noqa: E402
+from benchmarks.scoring import UNIT  # noqa: E402
+
+#: the density a per-region rule would read: the distance to the 16th nearest point
+DENSITY_K = 16
+
+
+def thinned(case: Case, offset: float, seed: int = 1):
+    """``case``'s noisy cloud, each point kept with probability (r_min / r)^2 (r: from a
+    scanner ``offset`` x the box's extent beyond its lowest corner)."""
+    cloud = make_cloud(case)
+    lo, hi = cloud.clean.min(axis=0), cloud.clean.max(axis=0)
+    r = np.linalg.norm(cloud.clean - (lo - offset * (hi - lo)), axis=1)
+    keep = np.random.default_rng(seed).random(len(r)) < (r.min() / r) ** 2
+    return dataclasses.replace(cloud, points=cloud.points[keep], clean=cloud.clean[keep],
+                               normals=cloud.normals[keep], is_outlier=cloud.is_outlier[keep])
+
+
+def spacing(points: np.ndarray) -> np.ndarray:
+    """Each point's distance to its :data:`DENSITY_K`-th nearest."""
+    return cKDTree(points).query(points, DENSITY_K + 1, workers=-1)[0][:, -1]
+
+
+def density_multiplier(points: np.ndarray, gamma: float) -> np.ndarray:
+    """The rule's multiplier of K at each point: (the median spacing over the point's
+    own)^(2 gamma), K growing as the density to the power ``gamma``; a point's spacing
+    is the median of its :data:`DENSITY_K` nearest points' (:func:`spacing`): on a
+    uniform plane the multiplier at gamma 2/3 is still x 0.82-1.26 over 90% of the
+    points (one point's own distance alone scatters more)."""
+    d = spacing(points)
+    near = cKDTree(points).query(points, DENSITY_K, workers=-1)[1]
+    smooth = np.median(d[near], axis=1)
+    return (np.median(smooth) / smooth) ** (2 * gamma)
+
+
+def rmse(dist: np.ndarray, where: np.ndarray | None = None) -> float:
+    """RMS of ``dist`` (over ``where``)."""
+    return float(np.sqrt(np.mean((dist if where is None else dist[where]) ** 2)))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--dataset", default="fandisk")
+    ap.add_argument("--n", type=int, default=150_000, help="points drawn before thinning")
+    ap.add_argument("--sigma", type=float, default=0.01, help="noise, a fraction of d_bb")
+    ap.add_argument("--noise-kind", default="normal", choices=("normal", "isotropic"))
+    ap.add_argument("--offset", type=float, default=0.03,
+                    help="the scanner's distance beyond the box's corner, in box extents")
+    ap.add_argument("--mults", default="0.5,0.75,1,1.5,2,3", help="multipliers of the default K")
+    ap.add_argument("--gammas", type=lambda t: [float(g) for g in t.split(",")],
+                    default=[0.5, 2 / 3, 1.0], help="exponents of the density rule")
+    args = ap.parse_args(argv)
+    mults = sorted({float(m) for m in args.mults.split(",")})
+    cloud = thinned(Case(args.dataset, n=args.n, noise_kind=args.noise_kind,
+                         sigma=args.sigma), args.offset)
+    pts, unit = cloud.points, UNIT * cloud.d_bb
+    d = spacing(pts)
+    band = np.digitize(d, np.quantile(d, [0.25, 0.5, 0.75]))  # 0: the densest quartile
+    spread = (np.median(d[band == 3]) / np.median(d[band == 0])) ** 2
+    print(f"{args.dataset}: {len(pts)} of {args.n} points kept; density of the sparsest "
+          f"quartile over the densest's (medians): 1/{spread:.1f}")
+    k0, dist = 0, {}
+    for m in [1.0] + [m for m in mults if m != 1.0]:  # K x m needs the default's K
+        t0 = time.perf_counter()
+        res = denoise(pts, Params() if m == 1.0 else Params(k=max(8, round(k0 * m))))
+        k0 = k0 or res.params.k
+        dist[m] = cloud.surface.distance(res.positions) / unit
+        print(f"  K {res.params.k:4d} (x{m:g}): RMSE by quartile, densest first "
+              + " ".join(f"{rmse(dist[m], band == b):6.3f}" for b in range(4))
+              + f" | all {rmse(dist[m]):.3f}  ({time.perf_counter() - t0:.0f} s)", flush=True)
+    best = [min(dist, key=lambda m, b=b: rmse(dist[m], band == b)) for b in range(4)]
+    oracle = np.choose(band, [dist[m] for m in best])
+    print("  best multiplier per quartile: " + " ".join(f"x{m:g}" for m in best)
+          + f"; each quartile at its best: RMSE {rmse(oracle):.3f} against the default's "
+          f"{rmse(dist[1.0]):.3f}")
+    # a rule, no oracle: K x (median spacing / own spacing)^(2 gamma), i.e. K growing as
+    # density^gamma, each point taking the run whose multiplier is nearest its own (in log)
+    runs = np.array(sorted(dist))
+    for gamma in args.gammas:
+        want = np.log(density_multiplier(pts, gamma))
+        pick = np.abs(want[:, None] - np.log(runs)[None, :]).argmin(axis=1)
+        ruled = np.array([dist[m] for m in runs])[pick, np.arange(len(d))]
+        print(f"  K x density^{gamma:g} (x{runs[0]:g}-x{runs[-1]:g}): RMSE by quartile "
+              + " ".join(f"{rmse(ruled, band == b):6.3f}" for b in range(4))
+              + f" | all {rmse(ruled):.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
