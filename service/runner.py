@@ -11,6 +11,11 @@ Progress: the worker calls back after each finished tile-stage (in the job's thr
 each call is one small transaction of the store (the tile-stage's record and the job's
 progress), so a poll sees the work within a fraction of a second.
 
+Warnings: what the output format drops or changes (a PLY's extra element, intensities
+rounded to LAS's integers; :class:`mrpca.core.io.FormatWarning`, which ``mrpca denoise``
+prints) is collected per job, in the job's thread, and kept in the report's
+``warnings`` and the finished job's status message; the server's log has them too.
+
 Resume: a job is restarted with the same work folder, where the worker finds every
 tile-stage it had finished and reuses it. The report's ``tile_stages_by_start`` counts
 the tile-stages of the result by the start of the job that computed them (this start's
@@ -27,15 +32,18 @@ thread has stopped.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import shutil
 import threading
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from mrpca.core import Params
 from mrpca.core.errors import MRPCAError
+from mrpca.core.io import FormatWarning
 from mrpca.worker import Cancelled, RunBusy, denoise_file
 from mrpca.worker.graph import stage_name
 
@@ -45,6 +53,45 @@ from .store import JobRecord, JobStore
 __all__ = ["JobRunner"]
 
 log = logging.getLogger("mrpca.service")
+
+#: the FormatWarnings of the job running in this thread (``sink``: a list, or absent)
+_job_warnings = threading.local()
+_shown = [warnings.showwarning]  # what shows every other warning (as installed over)
+_routed = threading.Lock()
+
+
+def _route_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """``warnings.showwarning`` of the server: a FormatWarning raised in a job's thread
+    goes to that job (and the log); anything else is shown as before."""
+    sink = getattr(_job_warnings, "sink", None)
+    if sink is not None and issubclass(category, FormatWarning):
+        text = " ".join(str(message).split())
+        sink.append(text)
+        log.warning("%s", text)
+        return
+    _shown[0](message, category, filename, lineno, file, line)
+
+
+def _install_routing() -> None:
+    """Route the jobs' FormatWarnings (once per process), each of them every time: a
+    second job's conversion warns as the first's did."""
+    with _routed:
+        if warnings.showwarning is not _route_warning:
+            warnings.filterwarnings("always", category=FormatWarning)
+            _shown[0] = warnings.showwarning
+            warnings.showwarning = _route_warning
+
+
+@contextlib.contextmanager
+def collected_warnings():
+    """The FormatWarnings this thread raises inside the block, in a list."""
+    _install_routing()
+    sink: list[str] = []
+    _job_warnings.sink = sink
+    try:
+        yield sink
+    finally:
+        _job_warnings.sink = None
 
 
 class JobRunner:
@@ -152,12 +199,14 @@ class JobRunner:
 
         dst = self.result_path(job)
         try:
-            result = denoise_file(
-                src, dst, Params.from_dict(job.params), client=self.client,
-                tile_points=self.settings.tile_points, work_dir=self.job_dir(job_id) / "work",
-                progress=progress, cancel=cancel, normals=opts["normals"],
-                outlier_score=opts["outlier_score"], orient=opts["orient"],
-                viewpoint=opts.get("viewpoint"))
+            with collected_warnings() as said:
+                result = denoise_file(
+                    src, dst, Params.from_dict(job.params), client=self.client,
+                    tile_points=self.settings.tile_points,
+                    work_dir=self.job_dir(job_id) / "work", progress=progress,
+                    cancel=cancel, normals=opts["normals"],
+                    outlier_score=opts["outlier_score"], orient=opts["orient"],
+                    viewpoint=opts.get("viewpoint"))
         except Cancelled:
             if self._closing and self.store.get_job(job_id).state != "dismissed":
                 self.store.requeue(job_id, "interrupted by a server shutdown; resumes at "
@@ -177,8 +226,9 @@ class JobRunner:
             self.store.fail(job_id, f"internal error: {type(exc).__name__}: {exc}")
             return
         self._drop_work(job)
-        self.store.succeed(job_id, str(dst),
-                           _report(result, tally.counts(self.store.stage_runs(job_id))))
+        report = _report(result, tally.counts(self.store.stage_runs(job_id)))
+        report["warnings"] = list(dict.fromkeys(said))  # each once, in order
+        self.store.succeed(job_id, str(dst), report)
 
     def _drop_work(self, job: JobRecord) -> None:
         """Free what a finished job no longer needs: its work files and its own link to

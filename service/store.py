@@ -259,10 +259,15 @@ class JobStore:
         return self._update(job_id, ("running",), message=message)
 
     def succeed(self, job_id: str, result_path: str, report: dict) -> bool:
+        """Mark the job successful; the message names the report's ``warnings`` (what
+        the output format dropped or changed), if any."""
         now = time.time()
+        said = report.get("warnings") or []
+        message = "finished" if not said else \
+            f"finished with {len(said)} warning{'s' if len(said) > 1 else ''}: {'; '.join(said)}"
         return self._update(job_id, ("running",), state="successful", progress=100,
                             finished=now, updated=now, result_path=result_path,
-                            report=json.dumps(report), message="finished")
+                            report=json.dumps(report), message=message)
 
     def fail(self, job_id: str, error: str) -> bool:
         now = time.time()

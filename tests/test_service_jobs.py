@@ -11,6 +11,7 @@ import threading
 import time
 
 import laspy
+import numpy as np
 import pytest
 from conftest import shared_file
 from mrpca.core.errors import InvalidInput, InvalidParameters
@@ -189,6 +190,38 @@ def test_mrpca_submit_wait_equals_mrpca_denoise_and_the_job_commands_work(
     assert main(["submit", src, *remote, "--k", "2"]) == InvalidParameters.exit_code
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["mrpca: error: k (K) must be 'auto' or an integer >= 3, got 2"]
+
+
+def test_what_a_job_s_output_format_changes_reaches_the_user(server, http, tmp_path, capsys):
+    """A conversion that changes something warns through the server as `mrpca denoise`
+    warns locally: in `mrpca submit`'s stderr, the report and the status message, every
+    job (not once per server), and `--json` prints the report's per-iteration figures."""
+    rng = np.random.default_rng(3)
+    xy = rng.random((400, 2))
+    rows = np.c_[xy, 0.01 * rng.standard_normal(400), rng.random(400)]  # intensity 0..1
+    src = tmp_path / "scan.txt"
+    src.write_text("x y z intensity\n" + "\n".join(" ".join(f"{v:.6f}" for v in r)
+                                                  for r in rows) + "\n")
+    remote = ["--server", server.url, "--api-key", KEY]
+    for name in ("first.las", "second.las"):
+        assert main(["submit", str(src), *remote, "-o", str(tmp_path / name), "--k", "10",
+                     "--iterations", "2", "--json"]) == 0
+        out, err = capsys.readouterr()
+        assert "mrpca: warning: " in err and "intensity" in err and "rounded" in err, err
+        doc = json.loads(out)
+        assert doc["status"] == "successful" and len(doc["report"]["stats"]) == 2
+        assert len(doc["report"]["warnings"]) == 1 and "rounded" in doc["report"]["warnings"][0]
+        assert doc["message"].startswith("finished with 1 warning: ")
+        assert set(laspy.read(tmp_path / name).intensity) <= {0, 1}
+    # a job whose format changes nothing: no warning, and the message as before
+    assert main(["submit", str(src), *remote, "--k", "10", "--iterations", "1", "--wait",
+                 "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert "warning" not in err and json.loads(out)["report"]["warnings"] == []
+    assert json.loads(out)["message"] == "finished"
+    # without --wait, --json prints the submitted job's status
+    assert main(["submit", str(src), *remote, "--k", "10", "--iterations", "1", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["status"] in ("accepted", "running")
 
 
 def big_job(http, iterations: int) -> str:

@@ -174,13 +174,13 @@ def add_execution_arguments(p: argparse.ArgumentParser) -> None:
                         "temporary folder]")
 
 
-def add_reporting_arguments(p: argparse.ArgumentParser) -> None:
+def add_reporting_arguments(p: argparse.ArgumentParser, json_help: str = "print the run "
+                            "and its per-iteration statistics as JSON") -> None:
     """Progress bar and summary options."""
     r = p.add_argument_group("reporting")
     r.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="a progress bar on stderr [default: when stderr is a terminal]")
-    r.add_argument("--json", action="store_true",
-                   help="print the run and its per-iteration statistics as JSON")
+    r.add_argument("--json", action="store_true", help=json_help)
     r.add_argument("-q", "--quiet", action="store_true", help="print no summary")
 
 

@@ -9,11 +9,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 
 from ..client import Client, JobStatus
 from ..errors import AuthError
 
-__all__ = ["add_server_arguments", "client_from_args", "print_status"]
+__all__ = ["add_server_arguments", "client_from_args", "print_status", "print_warnings",
+           "status_fields"]
 
 DEFAULT_SERVER = "http://127.0.0.1:8080"
 
@@ -56,14 +58,25 @@ def client_from_args(args: argparse.Namespace) -> Client:
                          key_from=key_from if key else "")
 
 
+def status_fields(st: JobStatus) -> dict:
+    """A job's statusInfo without its links (what ``--json`` prints)."""
+    return {"jobID": st.id, "status": st.status, "progress": st.progress,
+            "message": st.message, "created": st.created, "started": st.started,
+            "finished": st.finished, "updated": st.updated}
+
+
+def print_warnings(report: dict) -> None:
+    """What the job's output format dropped or changed (the report's ``warnings``), on
+    stderr as ``mrpca denoise`` prints it."""
+    for said in report.get("warnings") or []:
+        print(f"mrpca: warning: {said}", file=sys.stderr)
+
+
 def print_status(st: JobStatus, as_json: bool = False, one_line: bool = False) -> None:
     """One line per job (or its statusInfo as JSON: indented, or with ``one_line`` on
     one line, so that a list of them is JSON Lines)."""
     if as_json:
-        print(json.dumps({"jobID": st.id, "status": st.status, "progress": st.progress,
-                          "message": st.message, "created": st.created,
-                          "started": st.started, "finished": st.finished,
-                          "updated": st.updated}, indent=None if one_line else 2))
+        print(json.dumps(status_fields(st), indent=None if one_line else 2))
     else:
         print(f"{st.id}  {st.status:<10} {st.progress:>3}%  {st.created or '':<27} "
               f"{st.message}")

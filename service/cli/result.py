@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .remote import add_server_arguments, client_from_args
+from .remote import add_server_arguments, client_from_args, print_warnings
 
 __all__ = ["NAME", "HELP", "add_arguments", "run"]
 
@@ -25,5 +25,6 @@ def run(args: argparse.Namespace) -> int:
     with client_from_args(args) as client:
         job = client.job(args.job_id)
         job.download(args.output, wait=args.wait)  # OUT checked before the wait
+        print_warnings(job.report())
     print(f"job {args.job_id} -> {args.output}")
     return 0

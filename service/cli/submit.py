@@ -10,6 +10,7 @@ against that format.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 from pathlib import Path
@@ -18,7 +19,13 @@ from mrpca.core.errors import UnsupportedFormat
 from mrpca.core.io import check_source, codec_for
 
 from . import denoise
-from .remote import add_server_arguments, client_from_args, print_status
+from .remote import (
+    add_server_arguments,
+    client_from_args,
+    print_status,
+    print_warnings,
+    status_fields,
+)
 
 __all__ = ["NAME", "HELP", "add_arguments", "run"]
 
@@ -40,7 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="IN is a path under the server's data root, not a local file")
     add_server_arguments(p)
     denoise.add_algorithm_arguments(p)
-    denoise.add_reporting_arguments(p)
+    denoise.add_reporting_arguments(
+        p, json_help="print the job's status as JSON; with --wait or -o, once it has "
+                     "finished, with the run's report (its per-iteration statistics)")
 
 
 def _job(args: argparse.Namespace) -> denoise.DenoiseJob:
@@ -70,14 +79,19 @@ def run(args: argparse.Namespace) -> int:
     with client_from_args(args) as client:
         remote = client.submit(args.input, on_server=args.on_server, **inputs)
         if not (args.wait or args.out):
-            print(remote.id)
+            if args.json:
+                print_status(remote.last or remote.status(), as_json=True)
+            else:
+                print(remote.id)
             return 0
         show = args.progress if args.progress is not None else sys.stderr.isatty()
-        st = remote.wait(progress=show)
+        st = remote.wait(progress=show)  # JobFailed, JobDismissed unless it succeeded
         if args.out is not None:
             remote.download(args.out)
+        report = remote.report()
+        print_warnings(report)
         if args.json:
-            print_status(st, as_json=True)
+            print(json.dumps({**status_fields(st), "report": report}, indent=2))
         elif not args.quiet:
             where = f" -> {args.out}" if args.out is not None else ""
             print(f"job {remote.id} {st.status}{where}")
