@@ -354,3 +354,27 @@ def test_a_negative_ply_vertex_count_is_a_corrupt_file(tmp_path, capsys):
                                       "end_header\n")
     fails(_denoise(tmp_path, tmp_path / "neg.ply"), capsys, CorruptInput.exit_code,
           "element needs a name and a count >= 0")
+
+
+def test_a_reader_that_stops_early_ends_the_command_quietly(tmp_path):
+    """`mrpca denoise ... --json | head`: stdout's reader gone is no error of the run (no
+    "unexpected BrokenPipeError", no "Exception ignored" at exit); the status is a
+    SIGPIPE death's, 141, and the output file is written."""
+    import os
+    import subprocess
+    import sys
+
+    rng = np.random.default_rng(0)
+    src = tmp_path / "small.xyz"
+    np.savetxt(src, np.c_[rng.random((400, 2)), 0.01 * rng.standard_normal(400)])
+    read, write = os.pipe()
+    os.close(read)  # the reader has gone before the command writes
+    try:
+        p = subprocess.run([sys.executable, "-m", "mrpca.service.cli", "denoise", str(src),
+                            str(tmp_path / "out.xyz"), "--k", "10", "--iterations", "1",
+                            "--json"], stdout=write, stderr=subprocess.PIPE, timeout=300)
+    finally:
+        os.close(write)
+    assert p.returncode == 141 and p.stderr == b"", p.stderr.decode()
+    assert (tmp_path / "out.xyz").is_file()
+

@@ -11,6 +11,7 @@ prints one line and suggests ``--debug``, which re-raises it with its traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import warnings
@@ -75,6 +76,28 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``mrpca`` command line; returns the exit status."""
+    try:
+        status = _main(argv)
+        sys.stdout.flush()  # here, not at exit: a reader gone is caught below
+        return status
+    except BrokenPipeError:
+        # the reader of stdout stopped early (`mrpca ... --json | head`): stop quietly,
+        # as a command killed by SIGPIPE does, and let nothing write to the pipe again
+        _stdout_gone()
+        return 128 + signal.SIGPIPE
+
+
+def _stdout_gone() -> None:
+    """Point stdout at the null device (the interpreter's last flush writes nowhere)."""
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, sys.stdout.fileno())
+        os.close(null)
+    except (OSError, ValueError):  # no file descriptor (stdout replaced in-process)
+        pass
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     try:
         args, extra = parser.parse_known_args(argv)
@@ -97,6 +120,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except KeyboardInterrupt:
             print("mrpca: interrupted", file=sys.stderr)
             return 130
+        except BrokenPipeError:
+            raise  # main's: stdout's reader is gone
         except Exception as exc:
             if args.debug:
                 raise
