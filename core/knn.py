@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .interrupts import tree_query
 from .rpca import numba_available
 
 __all__ = ["Neighbourhoods", "KnnIndex"]
@@ -109,7 +110,7 @@ class KnnIndex:
         kk = min(k + 1, self.n)
         while len(todo):
             c = centres[todo]
-            _, cand = self.tree.query(self.points[c], k=kk, workers=self.workers)
+            _, cand = tree_query(self.tree, self.points[c], k=kk, workers=self.workers)
             cand = cand.reshape(len(todo), kk).astype(np.intp, copy=False)
             cand, d2 = _order_rows(self.points, self.ids, c, cand, self.compiled)
             if kk == self.n:

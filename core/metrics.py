@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .interrupts import tree_query
+
 __all__ = [
     "TriangleSurface",
     "point_triangle_distance",
@@ -147,8 +149,8 @@ def chamfer_halves(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """The two halves of :func:`chamfer`: mean distance from a point of ``a`` to its
     nearest in ``b`` (for a denoised ``a`` and a reference ``b``: how far the points are
     from the surface), and from ``b`` to ``a`` (how well they cover it)."""
-    da, _ = cKDTree(b).query(a, workers=-1)
-    db, _ = cKDTree(a).query(b, workers=-1)
+    da, _ = tree_query(cKDTree(b), a, workers=-1)
+    db, _ = tree_query(cKDTree(a), b, workers=-1)
     return float(da.mean()), float(db.mean())
 
 
@@ -197,7 +199,7 @@ def evaluate(points: np.ndarray, truth_points: np.ndarray,
         ref, _ = surface.sample(max(len(points), 20000), rng)
         kind = "mesh"
     else:
-        d, _ = cKDTree(truth_points).query(points, workers=-1)
+        d, _ = tree_query(cKDTree(truth_points), points, workers=-1)
         ref = truth_points
         kind = "points"
     return Report(n=len(points), rmse=rmse(d), mean_distance=float(d.mean()),

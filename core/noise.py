@@ -47,6 +47,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .errors import InvalidInput
+from .interrupts import tree_query
 
 __all__ = ["NoiseEstimate", "estimate_noise", "sample_stride", "in_sample", "cell_every",
            "patch_cells", "Cells", "cloud_sample", "distinct_positions", "auto_k",
@@ -325,7 +326,7 @@ def patch_cells(rows: np.ndarray, every: int, lower, upper) -> Cells:
     if len(distinct) <= CELL_K:  # (sorted: the same cells in any order of the points)
         return Cells()
     step = max(1, -(-len(distinct) // (4 * MAX_CENTRES)))
-    d, _ = cKDTree(distinct).query(distinct[::step], k=CELL_K + 1, workers=-1)
+    d, _ = tree_query(cKDTree(distinct), distinct[::step], k=CELL_K + 1, workers=-1)
     r = float(np.median(d[:, -1]))
     if not r > 0:
         return Cells()
@@ -639,7 +640,7 @@ def _centres(tree: cKDTree, sample: np.ndarray, k: int, cells: Cells | None
         if core.sum() >= MIN_INSIDE:
             pick = np.flatnonzero(core)
     pick = pick[::max(1, -(-len(pick) // MAX_CENTRES))]
-    return tree.query(sample[pick], k=k, workers=-1)[1]
+    return tree_query(tree, sample[pick], k=k, workers=-1)[1]
 
 
 def _estimate(sample: np.ndarray, n_total: float, stride: int,
@@ -780,6 +781,6 @@ def flat_profile(ratio: float, n: int = 200_000, centres: int = 8000,
     side = math.sqrt(n)
     pts = np.column_stack([rng.uniform(0.0, side, (n, 2)), rng.normal(0.0, ratio, n)])
     inner = pts[(np.abs(pts[:, :2] - side / 2) < side / 2 - 40.0).all(axis=1)][:centres]
-    _, idx = cKDTree(pts).query(inner, k=MODEL_SCALES[-1] + 1, workers=-1)
+    _, idx = tree_query(cKDTree(pts), inner, k=MODEL_SCALES[-1] + 1, workers=-1)
     stats = [_thickness(pts[idx], k) for k in MODEL_SCALES]
     return tuple(s[0] for s in stats), tuple(s[1] for s in stats)
