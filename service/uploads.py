@@ -107,8 +107,11 @@ async def receive_upload(request: Request, owner: str, settings: Settings,
     except BaseException:
         shutil.rmtree(folder, ignore_errors=True)
         raise
+    # a text cloud is read by one reader ('xyz'); the reply names the format the caller
+    # uploaded (.txt, .csv), the one a job's result keeps
+    fmt = ext if info.format == "xyz" else info.format
     record = UploadRecord(id=upload_id, owner=owner, name=name, path=str(path), size=size,
-                          format=info.format, points=info.points)
+                          format=fmt, points=info.points)
     store.add_upload(record)
     return record
 

@@ -184,6 +184,22 @@ def test_nan_in_a_ply_is_422(alice, tmp_path, root):
     problem(execute(alice, "nan.ply", **SMALL), 422, "nan.ply", "NaN")
 
 
+@pytest.mark.parametrize("ext", ["csv", "txt", "xyz"])
+def test_an_upload_names_the_text_format_it_was_sent_in(alice, tmp_path, ext):
+    src = tmp_path / f"scan.{ext}"
+    sep = "," if ext == "csv" else " "
+    src.write_text("\n".join(sep.join(map(str, (i % 7, i // 7, (i * 37) % 11 / 100)))
+                              for i in range(60)) + "\n")
+    up = upload(alice, src)
+    assert up.status_code == 201, up.text
+    assert up.json()["format"] == ext and up.json()["points"] == 60
+
+
+def test_a_bare_string_for_the_cloud_is_422_not_a_path(alice):
+    r = alice.post("/processes/mrpca/execution", json={"inputs": {"cloud": "sub/simple.laz"}})
+    assert r.status_code == 422, r.text
+
+
 def test_k_larger_than_the_cloud_is_422(alice):
     up = upload(alice, shared_file("las/simple.laz")).json()
     problem(execute(alice, up["href"], k=5000), 422, "1065 point(s)", "K=5000")
