@@ -157,6 +157,9 @@ def test_progress_bar_draws_once_per_tile_stage(tmp_path, capsys):
     assert captured.out == ""
     # stderr is not a terminal here (a log): one plain line per step, no redraw codes
     lines = captured.err.splitlines()
+    # before the first tile-stage has finished, what runs until then
+    assert lines[0].startswith("reading simple.las, estimating its noise, the first"), lines
+    lines = lines[1:]
     # three iterations, then the spreading moves, each one tile-stage of the one tile
     n = 3 + 2
     assert [s[:40].count("#") for s in lines] == [round(30 * k / n) for k in range(1, n + 1)]

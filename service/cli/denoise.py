@@ -240,6 +240,8 @@ def run(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.update(done, total, stage_name(info))
 
+    if bar is not None:  # the bar moves once a tile-stage has finished: say what comes first
+        bar.note(f"reading {job.src.name}, estimating its noise, the first tile-stages ...")
     try:
         out = execute(job, progress)
     finally:

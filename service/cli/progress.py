@@ -52,6 +52,16 @@ class ProgressBar:
         self.stream.flush()
         self.drawn = True
 
+    def note(self, text: str) -> None:
+        """Show ``text`` in the bar's place until the first step (what runs before it)."""
+        secs = time.perf_counter() - self.start
+        if not self.tty:
+            self.stream.write(f"{text}  {secs:.1f} s\n")
+        else:
+            self.stream.write(f"\r{text}  {secs:.1f} s\x1b[K")
+            self.drawn = True
+        self.stream.flush()
+
     def close(self) -> None:
         """End the line (if anything was drawn)."""
         if self.drawn:
