@@ -55,20 +55,20 @@ def thinned(case: Case, offset: float, seed: int = 1):
                                normals=cloud.normals[keep], is_outlier=cloud.is_outlier[keep])
 
 
-def spacing(points: np.ndarray) -> np.ndarray:
-    """Each point's distance to its :data:`DENSITY_K`-th nearest."""
-    return cKDTree(points).query(points, DENSITY_K + 1, workers=-1)[0][:, -1]
+def spacing(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's distance to its :data:`DENSITY_K`-th nearest, and that distance's
+    median over the point's DENSITY_K nearest (itself first): the spacing a rule reads
+    over a patch (one point's own distance scatters more), from one query."""
+    dist, near = cKDTree(points).query(points, DENSITY_K + 1, workers=-1)
+    own = dist[:, -1]
+    return own, np.median(own[near[:, :DENSITY_K]], axis=1)
 
 
-def density_multiplier(points: np.ndarray, gamma: float) -> np.ndarray:
+def density_multiplier(smooth: np.ndarray, gamma: float) -> np.ndarray:
     """The rule's multiplier of K at each point: (the median spacing over the point's
-    own)^(2 gamma), K growing as the density to the power ``gamma``; a point's spacing
-    is the median of its :data:`DENSITY_K` nearest points' (:func:`spacing`): on a
-    uniform plane the multiplier at gamma 2/3 is still x 0.82-1.26 over 90% of the
-    points (one point's own distance alone scatters more)."""
-    d = spacing(points)
-    near = cKDTree(points).query(points, DENSITY_K, workers=-1)[1]
-    smooth = np.median(d[near], axis=1)
+    own)^(2 gamma), K growing as the density to the power ``gamma``; ``smooth`` the
+    patch spacing of :func:`spacing`. On a uniform plane the multiplier at gamma 2/3 is
+    still x 0.82-1.26 over 90% of the points."""
     return (np.median(smooth) / smooth) ** (2 * gamma)
 
 
@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     cloud = thinned(Case(args.dataset, n=args.n, noise_kind=args.noise_kind,
                          sigma=args.sigma), args.offset)
     pts, unit = cloud.points, UNIT * cloud.d_bb
-    d = spacing(pts)
+    d, smooth = spacing(pts)
     band = np.digitize(d, np.quantile(d, [0.25, 0.5, 0.75]))  # 0: the densest quartile
     spread = (np.median(d[band == 3]) / np.median(d[band == 0])) ** 2
     print(f"{args.dataset}: {len(pts)} of {args.n} points kept; density of the sparsest "
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     # density^gamma, each point taking the run whose multiplier is nearest its own (in log)
     runs = np.array(sorted(dist))
     for gamma in args.gammas:
-        want = np.log(density_multiplier(pts, gamma))
+        want = np.log(density_multiplier(smooth, gamma))
         pick = np.abs(want[:, None] - np.log(runs)[None, :]).argmin(axis=1)
         ruled = np.array([dist[m] for m in runs])[pick, np.arange(len(d))]
         print(f"  K x density^{gamma:g} (x{runs[0]:g}-x{runs[-1]:g}): RMSE by quartile "

@@ -212,7 +212,7 @@ def test_the_density_study_thins_a_cloud_as_a_scanner_sees_it():
 
 
 def test_the_density_rule_grows_k_as_the_density_to_the_power_gamma():
-    from benchmarks.density import density_multiplier
+    from benchmarks.density import density_multiplier, spacing
 
     rng = np.random.default_rng(4)
     dense = np.c_[rng.uniform(0, 1, (8000, 2)), np.zeros(8000)]
@@ -221,11 +221,11 @@ def test_the_density_rule_grows_k_as_the_density_to_the_power_gamma():
     def inner(x, x0):  # away from the square's rim
         return ((x[:, :2] - [x0, 0] > 0.15) & (x[:, :2] - [x0, 0] < 0.85)).all(axis=1)
 
-    m = density_multiplier(np.r_[dense, sparse], 2 / 3)
+    m = density_multiplier(spacing(np.r_[dense, sparse])[1], 2 / 3)
     ratio = np.median(m[:8000][inner(dense, 0)]) / np.median(m[8000:][inner(sparse, 1)])
     assert ratio == pytest.approx(4 ** (2 / 3), rel=0.1)
     plane = np.c_[rng.uniform(0, 1, (10000, 2)), np.zeros(10000)]
-    uniform = density_multiplier(plane, 2 / 3)[inner(plane, 0)]
+    uniform = density_multiplier(spacing(plane)[1], 2 / 3)[inner(plane, 0)]
     # a uniform plane's K stays about as it is: the median's, give or take the spacing's
     # own scatter (x 0.82-1.26 over 90% of the points at gamma 2/3)
     assert np.median(uniform) == pytest.approx(1.0, abs=0.03)
