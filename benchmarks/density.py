@@ -3,6 +3,8 @@
     python -m benchmarks.density                        # fandisk, 150K drawn, 1% along the normals
     python -m benchmarks.density --offset 0.3           # a scanner farther off: density varies less
     python -m benchmarks.density --dataset stanford-bunny --mults 0.5,1,2
+    python -m benchmarks.density --spread               # how much the density varies, here
+                                                        # and on every cloud of the table
 
 The accuracy table's clouds are sampled uniformly by area. A terrestrial scan or a
 photogrammetric cloud is not: its density falls with the distance from the scanner or
@@ -42,6 +44,11 @@ from benchmarks.scoring import UNIT  # noqa: E402
 
 #: the density a per-region rule would read: the distance to the 16th nearest point
 DENSITY_K = 16
+#: the in-plane density (:func:`inplane_density`) reads this many nearest points
+PLANE_K = 64
+#: the spread of the in-plane density (:func:`density_spread`) on every cloud of the
+#: accuracy table is below this; on a cloud thinned as a scanner sees it, above
+SPREAD_GATE = 2.6
 
 
 def thinned(case: Case, offset: float, seed: int = 1):
@@ -62,6 +69,49 @@ def spacing(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     dist, near = cKDTree(points).query(points, DENSITY_K + 1, workers=-1)
     own = dist[:, -1]
     return own, np.median(own[near[:, :DENSITY_K]], axis=1)
+
+
+def inplane_density(points: np.ndarray, k: int = PLANE_K) -> np.ndarray:
+    """Each point's density read in its surface's plane: k / (2 pi (l1 + l2)), l1 and
+    l2 the two largest variances of its k nearest (a uniform disc of radius a holds
+    k = rho pi a^2 points and has l1 + l2 = a^2 / 2), then the median over the
+    point's :data:`DENSITY_K` nearest. The noise across the surface goes to l3, so
+    unlike the distance to the 16th nearest (which the noise and a thin part's second
+    side both shorten) it reads the sampling alone."""
+    near = cKDTree(points).query(points, k, workers=-1)[1]
+    out = np.empty(len(points))
+    step = max(1, 1_500_000 // k)
+    for s in range(0, len(points), step):
+        x = points[near[s:s + step]]
+        d = x - x.mean(axis=1, keepdims=True)
+        ev = np.linalg.eigvalsh(np.einsum("qwi,qwj->qij", d, d) / k)
+        out[s:s + step] = k / (2 * np.pi * (ev[:, 1] + ev[:, 2]))
+    return np.median(out[near[:, :DENSITY_K]], axis=1)
+
+
+def density_spread(points: np.ndarray) -> tuple[float, float]:
+    """How much a cloud's density varies: the 90th over the 10th percentile of
+    :func:`inplane_density`, and the same of the density the distance to the 16th
+    nearest gives (its median over the 16 nearest, squared inverse), for comparison."""
+    rho = inplane_density(points)
+    smooth = spacing(points)[1] ** -2.0
+    return tuple(float(np.quantile(a, 0.9) / np.quantile(a, 0.1)) for a in (rho, smooth))
+
+
+def table_spread() -> int:
+    """Print :func:`density_spread` of every noisy cloud of the full accuracy table, its
+    gross outliers included (what the default would read)."""
+    from benchmarks.accuracy import full_cases
+
+    worst = 0.0
+    for case in full_cases():
+        plane, knn = density_spread(make_cloud(case).points)
+        worst = max(worst, plane)
+        print(f"  {case.dataset:18s} {case.n:6d} {case.noise_kind:9s} {case.sigma:.3f} "
+              f"outliers {case.outliers:g}: in-plane {plane:.2f}, from the 16th nearest "
+              f"{knn:.2f}", flush=True)
+    print(f"  the table's largest in-plane spread: {worst:.2f} (gate {SPREAD_GATE})")
+    return 0
 
 
 def density_multiplier(smooth: np.ndarray, gamma: float) -> np.ndarray:
@@ -88,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mults", default="0.5,0.75,1,1.5,2,3", help="multipliers of the default K")
     ap.add_argument("--gammas", type=lambda t: [float(g) for g in t.split(",")],
                     default=[0.5, 2 / 3, 1.0], help="exponents of the density rule")
+    ap.add_argument("--spread", action="store_true",
+                    help="print how much the density varies (density_spread) on the thinned "
+                         "cloud and on every cloud of the accuracy table, then stop")
     args = ap.parse_args(argv)
     mults = sorted({float(m) for m in args.mults.split(",")})
     cloud = thinned(Case(args.dataset, n=args.n, noise_kind=args.noise_kind,
@@ -98,6 +151,11 @@ def main(argv: list[str] | None = None) -> int:
     spread = (np.median(d[band == 3]) / np.median(d[band == 0])) ** 2
     print(f"{args.dataset}: {len(pts)} of {args.n} points kept; density of the sparsest "
           f"quartile over the densest's (medians): 1/{spread:.1f}")
+    if args.spread:
+        plane, knn = density_spread(pts)
+        print(f"  density spread (90th / 10th percentile): in-plane {plane:.2f}, from the "
+              f"16th nearest {knn:.2f}; the accuracy table's clouds:", flush=True)
+        return table_spread()
     k0, dist = 0, {}
     for m in [1.0] + [m for m in mults if m != 1.0]:  # K x m needs the default's K
         t0 = time.perf_counter()

@@ -230,3 +230,30 @@ def test_the_density_rule_grows_k_as_the_density_to_the_power_gamma():
     # own scatter (x 0.82-1.26 over 90% of the points at gamma 2/3)
     assert np.median(uniform) == pytest.approx(1.0, abs=0.03)
     assert np.quantile(uniform, 0.05) > 0.75 and np.quantile(uniform, 0.95) < 1.35
+
+
+def test_the_in_plane_density_reads_the_sampling_not_the_noise():
+    """benchmarks/density.py: the density read in the surface's plane tells a thinned
+    cloud from a noisy one, where the distance to the 16th nearest mixes the two."""
+    from benchmarks.density import SPREAD_GATE, density_spread, inplane_density
+
+    rng = np.random.default_rng(5)
+    dense = np.c_[rng.uniform(0, 1, (8000, 2)), np.zeros(8000)]
+    sparse = np.c_[rng.uniform([1, 0], [2, 1], (2000, 2)), np.zeros(2000)]  # 1/4 as dense
+    rho = inplane_density(np.r_[dense, sparse])
+
+    def inner(x, x0):  # away from the squares' rims
+        return ((x[:, :2] - [x0, 0] > 0.2) & (x[:, :2] - [x0, 0] < 0.8)).all(axis=1)
+
+    ratio = np.median(rho[:8000][inner(dense, 0)]) / np.median(rho[8000:][inner(sparse, 1)])
+    assert ratio == pytest.approx(4.0, rel=0.1)
+    # a uniform plane's own density: 10000 points on the unit square
+    plane = np.c_[rng.uniform(0, 1, (10000, 2)), np.zeros(10000)]
+    assert np.median(inplane_density(plane)[inner(plane, 0)]) == pytest.approx(1e4, rel=0.1)
+    # noise across the plane as wide as the spacing: the density read is the same, and
+    # its spread that of the sampling's own scatter, far below the two squares'
+    noisy = plane + np.c_[np.zeros((10000, 2)), rng.normal(0, 0.01, 10000)]
+    assert np.median(inplane_density(noisy)[inner(plane, 0)]) == pytest.approx(1e4, rel=0.1)
+    noisy_spread = density_spread(noisy)[0]
+    assert noisy_spread < 1.1 * density_spread(plane)[0]
+    assert density_spread(np.r_[dense, sparse])[0] > SPREAD_GATE > noisy_spread
