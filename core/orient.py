@@ -1,7 +1,9 @@
 """Consistent normal orientation: RPCA normals have no sign; these methods give them one.
 
 ``"up"`` flips normals to n_z >= 0 (aerial scans), ``"viewpoint"`` flips them toward a
-point (the scanner position), ``"mst"`` is Hoppe et al. (1992): propagate a sign along
+point (the scanner position), ``"input"`` flips each to the side of the input's own
+normal of the point (a file that carries oriented normals: photogrammetry, meshes),
+``"mst"`` is Hoppe et al. (1992): propagate a sign along
 the minimum spanning tree of the kNN graph weighted by 1 - |n_i . n_j|, so that the
 sign changes first across the flattest, most reliable edges. Each connected component is
 seeded at its highest point, oriented to n_z >= 0. The propagation is vectorised by
@@ -19,7 +21,7 @@ from .knn import KnnIndex
 
 __all__ = ["METHODS", "orient_normals", "written_normals"]
 
-METHODS = ("none", "up", "viewpoint", "mst")
+METHODS = ("none", "up", "viewpoint", "mst", "input")
 
 
 def written_normals(orient: str, normals: bool | None, orient_said: str,
@@ -47,7 +49,7 @@ def _check(points, normals) -> tuple[np.ndarray, np.ndarray]:
 
 
 def orient_normals(points, normals, method: str = "mst", *, viewpoint=None,
-                   k: int = 10) -> np.ndarray:
+                   k: int = 10, reference=None) -> np.ndarray:
     """Orient unsigned normals consistently.
 
     Parameters
@@ -55,9 +57,12 @@ def orient_normals(points, normals, method: str = "mst", *, viewpoint=None,
     points : (N, 3) float64
     normals : (N, 3) float64
         unit normals of unknown sign.
-    method : {'none', 'up', 'viewpoint', 'mst'}
+    method : {'none', 'up', 'viewpoint', 'mst', 'input'}
     viewpoint : (3,) float, optional
         the point normals should face (required by 'viewpoint').
+    reference : (N, 3) float, optional
+        the normals whose sides 'input' keeps (required by it): each normal is negated
+        where it points away from its row's (a row of zeros or NaN keeps it as it is).
     k : int
         neighbours per point in the 'mst' graph.
 
@@ -87,6 +92,14 @@ def orient_normals(points, normals, method: str = "mst", *, viewpoint=None,
         if v.shape != (3,) or not np.isfinite(v).all():
             raise InvalidParameters(f"viewpoint must be three finite numbers, got {viewpoint!r}")
         flip = np.einsum("ij,ij->i", n, v - p) < 0
+    elif method == "input":
+        if reference is None:
+            raise InvalidParameters("orientation 'input' needs the input's own normals")
+        ref = np.asarray(reference, dtype=np.float64)
+        if ref.shape != n.shape:
+            raise InvalidInput(f"the input's normals must be {n.shape}, got {ref.shape}")
+        with np.errstate(invalid="ignore"):
+            flip = np.einsum("ij,ij->i", n, ref) < 0  # NaN compares False: kept
     else:
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
             raise InvalidParameters(f"k must be an integer >= 1, got {k!r}")

@@ -183,7 +183,8 @@ def option_schemas() -> dict[str, dict[str, Any]]:
             schema={"type": "boolean", "default": False}),
         "orient": dict(title="normal orientation", description=(
             "sign of the written normals: 'up' (n_z >= 0), 'viewpoint' (toward "
-            "viewpoint), 'mst' (propagation; clouds of one tile only) or 'none'"),
+            "viewpoint), 'mst' (propagation; clouds of one tile only), 'input' (each to "
+            "the side of the input's own normal; inputs with normals only) or 'none'"),
             schema={"type": "string", "enum": list(METHODS), "default": "none"}),
         "viewpoint": dict(title="viewpoint", description=(
             "X, Y, Z the normals point toward (implies orient 'viewpoint')"),

@@ -62,8 +62,22 @@ def test_none_returns_the_normals_unchanged():
     np.testing.assert_array_equal(orient_normals(np.zeros_like(n), n, "none"), n)
 
 
+def test_input_keeps_the_sides_of_the_given_normals():
+    s = synthetic.sphere(600, noise=0.0, seed=4)
+    ref = -s.normals  # inward: a side no geometric rule would pick
+    ref[:5] = 0.0     # a point without a normal of its own keeps its sign
+    ref[5:10] = np.nan
+    n = _scrambled(s.normals, 2)
+    out = orient_normals(s.points, n, "input", reference=ref)
+    assert np.array_equal(np.abs(out), np.abs(n))
+    assert (np.einsum("ij,ij->i", out[10:], s.points[10:]) < 0).all()
+    np.testing.assert_array_equal(out[:10], n[:10])
+
+
 @pytest.mark.parametrize("kwargs, error, match", [
-    (dict(method="sideways"), InvalidParameters, "one of none, up, viewpoint, mst"),
+    (dict(method="sideways"), InvalidParameters, "one of none, up, viewpoint, mst, input"),
+    (dict(method="input"), InvalidParameters, "needs the input's own normals"),
+    (dict(method="input", reference=np.zeros((3, 3))), InvalidInput, "must be"),
     (dict(method="viewpoint"), InvalidParameters, "needs a viewpoint"),
     (dict(method="viewpoint", viewpoint=(0, np.nan, 0)), InvalidParameters, "finite"),
     (dict(method="mst", k=0), InvalidParameters, "k must be"),

@@ -97,6 +97,46 @@ def test_orient_writes_normals_unless_told_not_to_which_is_refused(tmp_path):
     assert not (tmp_path / "p.las").exists()
 
 
+def _ply_with_normals(path, normals: bool = True):
+    """A noisy sphere as PLY, with its true outward normals (nx/ny/nz) when asked."""
+    from mrpca.core import synthetic
+
+    s = synthetic.sphere(3000, noise=0.01, seed=3)
+    head = ["ply", "format ascii 1.0", f"element vertex {len(s.points)}",
+            *[f"property double {c}" for c in ("x", "y", "z")],
+            *([f"property double {c}" for c in ("nx", "ny", "nz")] if normals else []),
+            "end_header"]
+    rows = np.c_[s.points, s.normals] if normals else s.points
+    np.savetxt(path, rows, header="\n".join(head), comments="", fmt="%.9g")
+    return path, s.normals
+
+
+def test_orient_input_keeps_the_sides_of_the_input_normals(client, tmp_path):
+    """orient 'input': each written normal on its side of the input's own, on one tile
+    and across tiles (the merge writes them chunk by chunk from the source); 'none'
+    with such an input says the normals lose their sides; an input without normals
+    is refused before any work."""
+    from mrpca.core.io import FormatWarning
+
+    src, true = _ply_with_normals(tmp_path / "in.ply")
+    for tiles, dst in ((None, tmp_path / "one.ply"), (1000, tmp_path / "tiled.ply")):
+        got = denoise_file(src, dst, PARAMS, orient="input", client=client,
+                           **({"tile_points": tiles} if tiles else {}))
+        assert got.tiles == (1 if tiles is None else 3)
+        a = read_cloud(dst).attributes
+        out = np.c_[a["nx"], a["ny"], a["nz"]]
+        assert (np.einsum("ij,ij->i", out, true) > 0).all()
+    with pytest.warns(FormatWarning, match="replaced by unoriented.*orient 'input'"):
+        denoise_file(src, tmp_path / "none.ply", PARAMS, normals=True)
+    a = read_cloud(tmp_path / "none.ply").attributes
+    flipped = np.einsum("ij,ij->i", np.c_[a["nx"], a["ny"], a["nz"]], true) < 0
+    assert 0.2 < flipped.mean() < 0.8  # unoriented: either sign (why it warns)
+    bare, _ = _ply_with_normals(tmp_path / "bare.ply", normals=False)
+    with pytest.raises(InvalidParameters, match="bare.ply has none"):
+        denoise_file(bare, tmp_path / "bare_out.ply", PARAMS, orient="input")
+    assert not (tmp_path / "bare_out.ply").exists()
+
+
 def test_interrupted_file_job_resumes_and_writes_the_same_file(client, tmp_path):
     src = shared_file("las/autzen_trim.laz")
     params = Params(k=10, iterations=2)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import tempfile
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -13,7 +14,14 @@ from pathlib import Path
 import numpy as np
 from mrpca.core import CloudFrame, DenoiseResult, IterationStats, Params
 from mrpca.core.errors import InvalidParameters
-from mrpca.core.io import check_output, make_folder
+from mrpca.core.io import (
+    FormatWarning,
+    check_output,
+    has_normals,
+    make_folder,
+    open_reader,
+    require_normals,
+)
 from mrpca.core.mrpca import validate_points
 from mrpca.core.orient import orient_normals, written_normals
 from mrpca.core.params import as_params
@@ -236,6 +244,8 @@ class FileResult:
 
 
 def _check_orient(orient: str, viewpoint, n_tiles: int) -> None:
+    if orient == "input":  # the source's normals: checked with the source (_check_normals)
+        return
     if orient != "mst":  # validates the method and the viewpoint with orient's messages
         orient_normals(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), orient,
                        viewpoint=viewpoint)
@@ -244,6 +254,24 @@ def _check_orient(orient: str, viewpoint, n_tiles: int) -> None:
             f"orient 'mst' propagates signs across the whole cloud and is not available "
             f"for a cloud of {n_tiles} tiles; orient 'up' or 'viewpoint' (exact per "
             f"point), or tiles of at least the point count (tile_points, --tile-points)")
+
+
+def _check_normals(src: Path, normals: bool, orient: str) -> None:
+    """Before the work: orient 'input' needs a source with normals of its own; and a
+    FormatWarning where the written normals replace the source's own unoriented
+    (orient 'none'), whose sides 'input' would keep."""
+    if not normals or orient not in ("none", "input"):
+        return
+    with open_reader(src) as reader:
+        if orient == "input":
+            require_normals(reader)
+            return
+        own = has_normals(reader)
+        names = "/".join(reader.codec.normal_names)
+    if own:
+        warnings.warn(f"{src.name}: its own normals ({names}) are replaced by unoriented "
+                      "ones, each of either sign; orient 'input' keeps their sides",
+                      FormatWarning, stacklevel=3)
 
 
 def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None, *,
@@ -286,8 +314,9 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
         add the normal (and outlier-score) dimensions to the output; ``normals``
         defaults to whether ``orient`` is given (as ``mrpca denoise`` and the job server
         take it), and False with an ``orient`` is refused.
-    orient : {'none', 'up', 'viewpoint', 'mst'}
-        sign of the written normals; 'mst' only for a one-tile cloud.
+    orient : {'none', 'up', 'viewpoint', 'mst', 'input'}
+        sign of the written normals; 'mst' only for a one-tile cloud; 'input' the sides
+        of the input's own normals (the input must have them).
     viewpoint : (3,) float, optional
         for ``orient='viewpoint'``.
     halo : float, optional
@@ -308,6 +337,7 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     n_tiles_planned = max(1, -(-count // int(tile_points)))
     _check_orient(orient, viewpoint, n_tiles_planned)
     normals = written_normals(orient, normals, f"orient {orient!r}", "normals=False")
+    _check_normals(src, normals, orient)
     # not after the work
     check_output(dst, normals=normals, outlier_score=outlier_score, source=src)
     with tiled_job(file_identity(src),

@@ -62,9 +62,9 @@ def merge_file(run: RunDir, finals: dict[int, dict], n: int, origin, src, dst, *
     dimensions), every other attribute copied, points in the input's order, streamed a
     chunk at a time; the file appears (atomically) only when complete.
 
-    ``orient`` 'up' or 'viewpoint' is applied chunk by chunk (it is per point); 'mst'
-    needs the whole cloud at once, so the caller allows it only for a one-tile cloud
-    (``chunk >= n``).
+    ``orient`` 'up', 'viewpoint' or 'input' (the writer's, from the source's own
+    normals) is applied chunk by chunk (it is per point); 'mst' needs the whole cloud at
+    once, so the caller allows it only for a one-tile cloud (``chunk >= n``).
     """
     from mrpca.core.io import open_writer
     from mrpca.core.orient import orient_normals
@@ -73,9 +73,9 @@ def merge_file(run: RunDir, finals: dict[int, dict], n: int, origin, src, dst, *
     boxes = np.array([finals[t]["box_next"] for t in sorted(finals)])
     bounds = (boxes[:, :3].min(axis=0) + origin, boxes[:, 3:].max(axis=0) + origin)
     with open_writer(dst, src, normals=normals, outlier_score=outlier_score,
-                     bounds=bounds) as w:
+                     bounds=bounds, orient_input=orient == "input") as w:
         for _, pos, nrm, score in iter_merged(run, finals, n, origin, chunk):
-            if normals and orient != "none":
+            if normals and orient not in ("none", "input"):  # 'input': by the writer
                 nrm = orient_normals(pos, nrm, orient, viewpoint=viewpoint)
             w.write(pos, normals=nrm if normals else None,
                     outlier_score=score if outlier_score else None)

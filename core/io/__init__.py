@@ -7,6 +7,7 @@ Public names::
     read_truth                       a ground-truth mesh or cloud for evaluation
     Cloud, CloudReader, CloudWriter  what they return
     FormatWarning                    something was changed or dropped to write a file
+    has_normals                      whether a source carries normals of its own
 """
 
 from . import las as _las  # noqa: F401  (each module registers its codec)
@@ -22,10 +23,12 @@ from .base import (
     check_output,
     check_source,
     codec_for,
+    has_normals,
     make_folder,
     open_reader,
     open_writer,
     read_cloud,
+    require_normals,
     write_cloud,
 )
 from .mesh import read_truth
@@ -40,9 +43,11 @@ __all__ = [
     "check_source",
     "make_folder",
     "codec_for",
+    "has_normals",
     "open_reader",
     "open_writer",
     "read_cloud",
     "read_truth",
+    "require_normals",
     "write_cloud",
 ]

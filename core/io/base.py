@@ -37,6 +37,8 @@ __all__ = [
     "check_output",
     "check_source",
     "codec_for",
+    "has_normals",
+    "require_normals",
     "COLOURS",
     "renamed_columns",
     "source_chunks",
@@ -394,6 +396,28 @@ def check_source(path: str | os.PathLike) -> Codec:
     return codec
 
 
+def has_normals(source: Source) -> bool:
+    """Whether a source carries normals of its own (its format's three names: nx/ny/nz,
+    normal_x/y/z in LAS)."""
+    return set(source.codec.normal_names) <= set(source.schema())
+
+
+def require_normals(source: Source) -> None:
+    """InvalidParameters unless the source :func:`has_normals` (orient 'input')."""
+    if not has_normals(source):
+        raise InvalidParameters(
+            f"orient 'input' keeps the sides of the input's own normals, and "
+            f"{source.name} has none ({'/'.join(source.codec.normal_names)}): use orient "
+            "'up', 'viewpoint' or 'mst'")
+
+
+def source_normals(source: Source, rec: Any) -> np.ndarray:
+    """(m, 3) float64: a :func:`has_normals` source's own normals of a block of records."""
+    cols = source.columns(rec)
+    return np.column_stack([np.asarray(cols[n], dtype=np.float64)
+                            for n in source.codec.normal_names])
+
+
 def open_reader(path: str | os.PathLike) -> CloudReader:
     """Open a point-cloud file for sequential reading (format from the extension).
 
@@ -486,12 +510,16 @@ class CloudWriter:
     """
 
     def __init__(self, dst: str | os.PathLike, source: Source, *, normals: bool = False,
-                 outlier_score: bool = False, bounds=None, own_source: bool = False):
+                 outlier_score: bool = False, bounds=None, own_source: bool = False,
+                 orient_input: bool = False):
         self.dst = Path(dst)
         self.source, self._own = source, own_source
         self.written = 0
         self._done = False
+        self._orient_input = orient_input and normals
         try:
+            if self._orient_input:
+                require_normals(source)
             codec = codec_for(self.dst)
             if bounds is not None:
                 lo, hi = (np.asarray(b, dtype=np.float64).reshape(3) for b in bounds)
@@ -558,6 +586,11 @@ class CloudWriter:
             if not m:
                 return  # nothing to write (a LAS chunk of none could not be reshaped)
             rec = self.source.read(m)
+            if self._orient_input:
+                from ..orient import orient_normals
+
+                normals = orient_normals(xyz, normals, "input",
+                                         reference=source_normals(self.source, rec))
             self._impl.write(rec, xyz, normals, outlier_score)
             self.written += m
 
@@ -642,7 +675,7 @@ def make_folder(path: str | os.PathLike, what: str) -> Path:
 
 def open_writer(dst: str | os.PathLike, src: str | os.PathLike | Cloud, *,
                 normals: bool = False, outlier_score: bool = False,
-                bounds=None) -> CloudWriter:
+                bounds=None, orient_input: bool = False) -> CloudWriter:
     """Open a streaming writer of ``dst`` whose other attributes come from ``src``.
 
     Parameters
@@ -657,12 +690,17 @@ def open_writer(dst: str | os.PathLike, src: str | os.PathLike | Cloud, *,
     bounds : ((3,), (3,)) array_like, optional
         lower and upper corners of all the new positions: lets the LAS writer move the
         offset before the first chunk if the new coordinates would not fit in 32 bits.
+    orient_input : bool
+        negate each written normal that points away from the source's own normal of
+        the point (:func:`mrpca.core.orient_normals`, 'input'); the source must have
+        normals (:func:`has_normals`), else InvalidParameters.
     """
     if isinstance(src, Cloud):
         return CloudWriter(dst, _MemorySource(src), normals=normals,
-                           outlier_score=outlier_score, bounds=bounds)
+                           outlier_score=outlier_score, bounds=bounds,
+                           orient_input=orient_input)
     return CloudWriter(dst, open_reader(src), normals=normals, outlier_score=outlier_score,
-                       bounds=bounds, own_source=True)
+                       bounds=bounds, own_source=True, orient_input=orient_input)
 
 
 def write_cloud(path: str | os.PathLike, cloud: Cloud, positions, normals=None,

@@ -146,7 +146,8 @@ def add_algorithm_arguments(p: argparse.ArgumentParser) -> None:
     o.add_argument("--orient", choices=METHODS, type=_word, default=None,
                    help="orient the written normals: 'mst' (propagation, closed "
                         "objects), 'up' (n_z >= 0, aerial scans), 'viewpoint' (toward "
-                        "--viewpoint) or 'none' [default: none]")
+                        "--viewpoint), 'input' (each to the side of the input's own "
+                        "normal, where the input has normals) or 'none' [default: none]")
     o.add_argument("--viewpoint", type=_viewpoint, metavar="X,Y,Z",
                    help="orient normals toward this point (implies --orient viewpoint; "
                         "write --viewpoint=-1,2,3 when the first number is negative)")
