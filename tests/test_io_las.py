@@ -195,6 +195,32 @@ def test_empty_or_garbage_las_is_corrupt_input(content, tmp_path):
     assert_unreadable(tmp_path / "bad.laz", content, "bad.laz")
 
 
+def _las_bytes(version: str, tmp_path) -> bytearray:
+    las = laspy.LasData(laspy.LasHeader(point_format=3 if version == "1.2" else 6,
+                                        version=version))
+    las.x, las.y, las.z = (np.linspace(0, 1, 100),) * 3
+    las.write(tmp_path / "ok.las")
+    return bytearray((tmp_path / "ok.las").read_bytes())
+
+
+@pytest.mark.parametrize("version, at, match", [
+    ("1.2", 100, "counts 4000000000 VLRs, more than the 0 bytes before the point data"),
+    ("1.2", 96, "point data at byte 4000000000, past the end of the file"),
+    ("1.4", 243, "counts 4000000000 EVLRs"),
+])
+def test_a_header_counting_more_records_than_the_file_holds_is_refused_at_once(
+        version, at, match, tmp_path):
+    """A damaged count of VLRs or EVLRs, or a point-data offset past the end, is refused
+    from the header's bytes, before laspy would read billions of records one by one (a
+    server's upload held for minutes, its memory growing by gigabytes)."""
+    data = _las_bytes(version, tmp_path)
+    data[at:at + 4] = (4_000_000_000).to_bytes(4, "little")
+    bad = tmp_path / "bad.las"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(CorruptInput, match=f"bad.las: not a valid LAS/LAZ file: .*{match}"):
+        read_cloud(bad)
+
+
 def test_corrupt_compressed_points_are_reported_not_raised_raw(tmp_path):
     src = shared_file("las/simple.laz")
     data = bytearray(src.read_bytes())

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import math
+import struct
 import warnings
 from pathlib import Path
 
@@ -111,6 +112,33 @@ def _far_outside(header: laspy.LasHeader, rec) -> str | None:
     return None
 
 
+#: bytes of a VLR's header and of an EVLR's
+_VLR_HEADER, _EVLR_HEADER = 54, 60
+
+
+def _check_records(name: str, fh, size: int) -> None:
+    """Before laspy reads the header: the counts of (E)VLRs and where the point data
+    starts must fit in the file (laspy would otherwise read a count of billions one
+    record at a time, its memory growing for minutes, on a damaged header)."""
+    head = fh.read(247)
+    fh.seek(0)
+    if len(head) < 104 or head[:4] != b"LASF":
+        return  # laspy's own error names what is wrong
+    header_size, start, n_vlrs = struct.unpack_from("<HII", head, 94)
+    bad = f"{name}: not a valid LAS/LAZ file"
+    if start > size:
+        raise CorruptInput(f"{bad}: the header puts the point data at byte {start}, past "
+                           f"the end of the file ({size} bytes)")
+    if n_vlrs * _VLR_HEADER > max(0, start - header_size):
+        raise CorruptInput(f"{bad}: the header counts {n_vlrs} VLRs, more than the "
+                           f"{max(0, start - header_size)} bytes before the point data hold")
+    if head[24:26] >= bytes((1, 4)) and header_size >= 247 and len(head) >= 247:
+        evlr_start, n_evlrs = struct.unpack_from("<QI", head, 235)
+        if n_evlrs and evlr_start + n_evlrs * _EVLR_HEADER > size:
+            raise CorruptInput(f"{bad}: the header counts {n_evlrs} EVLRs from byte "
+                               f"{evlr_start}, more than the file's {size} bytes hold")
+
+
 def _check_size(name: str, fh, header: laspy.LasHeader, size: int) -> None:
     n, start = header.point_count, header.offset_to_point_data
     if not header.are_points_compressed:
@@ -143,6 +171,7 @@ class LasCodec(Codec):
             raise CorruptInput(f"{path.name}: the file is empty")
         fh = open(path, "rb")
         try:
+            _check_records(path.name, fh, size)
             try:
                 las = laspy.LasReader(fh, closefd=False)
             except Exception as exc:
