@@ -246,12 +246,23 @@ def test_a_path_under_the_data_root_runs(alice):
 def test_mrpca_submit_on_server_needs_no_local_file(server, alice, tmp_path, monkeypatch,
                                                      capsys):
     from mrpca.service.cli import main
+    from mrpca.service.client import Client
 
+    sent, submit = [], Client.submit
+
+    def recording(self, source, **inputs):
+        sent.append(inputs)
+        return submit(self, source, **inputs)
+
+    monkeypatch.setattr(Client, "submit", recording)
     monkeypatch.chdir(tmp_path)  # sub/simple.laz is under the server's root, not here
     assert main(["submit", "sub/simple.laz", "--on-server", "--server", server.url,
                  "--api-key", KEY_A, "--k", "10", "--iterations", "1"]) == 0
     job_id = capsys.readouterr().out.strip()
     assert wait_job(alice, job_id)["status"] == "successful"
+    # what was given only: the server's defaults for the rest (and a server of another
+    # version is not sent a parameter it may not know)
+    assert sent == [dict(on_server=True, k=10, iterations=1)]
 
 
 def test_other_addresses_are_never_fetched(alice):

@@ -185,15 +185,21 @@ def add_reporting_arguments(p: argparse.ArgumentParser, json_help: str = "print 
     r.add_argument("-q", "--quiet", action="store_true", help="print no summary")
 
 
-def job_from_args(args: argparse.Namespace) -> DenoiseJob:
-    """Validate the arguments (before any file is read) into a job."""
+def given_params(args: argparse.Namespace) -> tuple[str, dict]:
+    """The preset named (--preset, --faithful) and the parameters given on the command
+    line, as given (the rest are the preset's)."""
     preset = args.preset
     if args.faithful:
         if preset not in ("default", "faithful"):
             raise InvalidParameters(f"--faithful conflicts with --preset {preset}")
         preset = "faithful"
-    overrides = {s.name: getattr(args, s.name) for s in PARAMETERS
-                 if getattr(args, s.name) is not None}
+    return preset, {s.name: getattr(args, s.name) for s in PARAMETERS
+                    if getattr(args, s.name) is not None}
+
+
+def job_from_args(args: argparse.Namespace) -> DenoiseJob:
+    """Validate the arguments (before any file is read) into a job."""
+    preset, overrides = given_params(args)
     params = Params.preset(preset, **overrides)
     orient = args.orient or ("viewpoint" if args.viewpoint is not None else "none")
     if args.viewpoint is not None and orient != "viewpoint":

@@ -71,9 +71,19 @@ def _job(args: argparse.Namespace) -> denoise.DenoiseJob:
 def run(args: argparse.Namespace) -> int:
     """Validate like ``mrpca denoise``, submit, and with --wait or -o follow the job."""
     job = _job(args)
-    inputs = dict(job.params.to_dict(), normals=job.normals, outlier_score=job.outlier_score,
-                  orient=job.orient,
-                  viewpoint=list(job.viewpoint) if job.viewpoint is not None else None)
+    # what was given only: the server's own defaults for the rest (and a server of
+    # another version takes every parameter this one does not know it has)
+    preset, inputs = denoise.given_params(args)
+    if preset != "default":
+        inputs["preset"] = preset
+    if job.normals:
+        inputs["normals"] = True
+    if job.outlier_score:
+        inputs["outlier_score"] = True
+    if job.orient != "none":
+        inputs["orient"] = job.orient
+    if job.viewpoint is not None:
+        inputs["viewpoint"] = list(job.viewpoint)
     if args.out is not None:
         inputs["format"] = args.out.suffix.lower().lstrip(".")
     with client_from_args(args) as client:
