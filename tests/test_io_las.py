@@ -269,3 +269,15 @@ def test_no_warning_for_an_ordinary_round_trip(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         write_cloud(tmp_path / "o.laz", cloud, cloud.points + 0.5)
+
+
+@pytest.mark.parametrize("rel", ["las/simple.las", "las/simple.laz", "las/autzen_trim.laz"])
+def test_the_creation_date_is_the_sources_set_or_not(rel, tmp_path):
+    """An unset creation date (day and year 0) stays unset, not today's (laspy's own
+    writer puts today's in its place); a date that is set is kept."""
+    src = shared_file(rel)
+    cloud = read_cloud(src)
+    dst = tmp_path / ("out" + Path(rel).suffix)
+    write_cloud(dst, cloud, cloud.points + 0.01)
+    assert dst.read_bytes()[90:94] == src.read_bytes()[90:94]
+    assert laspy.read(dst).header.creation_date == laspy.read(src).header.creation_date

@@ -112,6 +112,8 @@ def _far_outside(header: laspy.LasHeader, rec) -> str | None:
     return None
 
 
+#: where the public header holds the file creation day of year and year (two u16)
+_CREATION_DATE = 90
 #: bytes of a VLR's header and of an EVLR's
 _VLR_HEADER, _EVLR_HEADER = 54, 60
 
@@ -462,6 +464,11 @@ class _LasWriter(FormatWriter):
         if self.evlrs:
             self._w.write_evlrs(VLRList(self.evlrs))
         self._w.close()
+        if self.same and source.header.creation_date is None:
+            # the source's creation day and year are unset (0): laspy writes today's in
+            # their place, and the copy's header is the source's but for X/Y/Z
+            self._fh.seek(_CREATION_DATE)
+            self._fh.write(bytes(4))
         self._fh.close()
 
     def abort(self) -> None:
