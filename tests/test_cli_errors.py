@@ -270,6 +270,13 @@ def test_ctrl_c_exits_130_without_traceback(tmp_path, capsys, monkeypatch):
     assert main(_denoise(tmp_path, shared_file("las/simple.las"))) == 130
     err = capsys.readouterr().err
     assert err == "mrpca: interrupted\n"
+    # with a work folder of its own, what a rerun does with it
+    work = tmp_path / "work"
+    assert main([*_denoise(tmp_path, shared_file("las/simple.las")), "--work-dir",
+                 str(work)]) == 130
+    err = capsys.readouterr().err
+    assert err == (f"mrpca: interrupted; the stages done are kept in {work}: run the same "
+                   "command to resume\n")
 
 
 def test_sigterm_cleans_up_like_ctrl_c_and_exits_143(tmp_path):

@@ -97,6 +97,15 @@ def _stdout_gone() -> None:
         pass
 
 
+def _resume_hint(args) -> str:
+    """What an interrupted ``mrpca denoise --work-dir DIR`` keeps: the tile-stages done,
+    which the same command reuses."""
+    work = getattr(args, "work_dir", None)
+    if args.command != "denoise" or work is None:
+        return ""
+    return f"; the stages done are kept in {work}: run the same command to resume"
+
+
 def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     try:
@@ -115,10 +124,10 @@ def _main(argv: Sequence[str] | None) -> int:
             print(f"mrpca: error: {_one_line(exc)}", file=sys.stderr)
             return exc.exit_code
         except Terminated:
-            print("mrpca: terminated", file=sys.stderr)
+            print(f"mrpca: terminated{_resume_hint(args)}", file=sys.stderr)
             return 128 + signal.SIGTERM
         except KeyboardInterrupt:
-            print("mrpca: interrupted", file=sys.stderr)
+            print(f"mrpca: interrupted{_resume_hint(args)}", file=sys.stderr)
             return 130
         except BrokenPipeError:
             raise  # main's: stdout's reader is gone
