@@ -5,6 +5,7 @@
     python -m benchmarks.density --dataset stanford-bunny --mults 0.5,1,2
     python -m benchmarks.density --spread               # how much the density varies, here
                                                         # and on every cloud of the table
+    python -m benchmarks.density --compare fandisk,spot # one K against the default's K per point
 
 The accuracy table's clouds are sampled uniformly by area. A terrestrial scan or a
 photogrammetric cloud is not: its density falls with the distance from the scanner or
@@ -38,17 +39,15 @@ if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mrpca.core import Params, denoise  # noqa: E402
+from mrpca.core import density as core_density  # noqa: E402
+from mrpca.core.density import SPREAD_GATE  # noqa: E402
+from mrpca.core.knn import KnnIndex  # noqa: E402
 
 from benchmarks.datasets import Case, make_cloud  # noqa: E402
 from benchmarks.scoring import UNIT  # noqa: E402
 
 #: the density a per-region rule would read: the distance to the 16th nearest point
 DENSITY_K = 16
-#: the in-plane density (:func:`inplane_density`) reads this many nearest points
-PLANE_K = 64
-#: the spread of the in-plane density (:func:`density_spread`) on every cloud of the
-#: accuracy table is below this; on a cloud thinned as a scanner sees it, above
-SPREAD_GATE = 2.6
 
 
 def thinned(case: Case, offset: float, seed: int = 1):
@@ -71,31 +70,20 @@ def spacing(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return own, np.median(own[near[:, :DENSITY_K]], axis=1)
 
 
-def inplane_density(points: np.ndarray, k: int = PLANE_K) -> np.ndarray:
-    """Each point's density read in its surface's plane: k / (2 pi (l1 + l2)), l1 and
-    l2 the two largest variances of its k nearest (a uniform disc of radius a holds
-    k = rho pi a^2 points and has l1 + l2 = a^2 / 2), then the median over the
-    point's :data:`DENSITY_K` nearest. The noise across the surface goes to l3, so
-    unlike the distance to the 16th nearest (which the noise and a thin part's second
-    side both shorten) it reads the sampling alone."""
-    near = cKDTree(points).query(points, k, workers=-1)[1]
-    out = np.empty(len(points))
-    step = max(1, 1_500_000 // k)
-    for s in range(0, len(points), step):
-        x = points[near[s:s + step]]
-        d = x - x.mean(axis=1, keepdims=True)
-        ev = np.linalg.eigvalsh(np.einsum("qwi,qwj->qij", d, d) / k)
-        out[s:s + step] = k / (2 * np.pi * (ev[:, 1] + ev[:, 2]))
-    return np.median(out[near[:, :DENSITY_K]], axis=1)
+def inplane_density(points: np.ndarray) -> np.ndarray:
+    """Each point's density read in its surface's plane, as the default's per-point K
+    reads it (:func:`mrpca.core.density.inplane_density`): unlike the distance to the
+    16th nearest (which the noise and a thin part's second side both shorten) it reads
+    the sampling alone."""
+    return core_density.inplane_density(KnnIndex(np.asarray(points, dtype=np.float64)))[0]
 
 
 def density_spread(points: np.ndarray) -> tuple[float, float]:
     """How much a cloud's density varies: the 90th over the 10th percentile of
     :func:`inplane_density`, and the same of the density the distance to the 16th
     nearest gives (its median over the 16 nearest, squared inverse), for comparison."""
-    rho = inplane_density(points)
-    smooth = spacing(points)[1] ** -2.0
-    return tuple(float(np.quantile(a, 0.9) / np.quantile(a, 0.1)) for a in (rho, smooth))
+    return (core_density.density_spread(inplane_density(points)),
+            core_density.density_spread(spacing(points)[1] ** -2.0))
 
 
 def table_spread() -> int:
@@ -111,6 +99,25 @@ def table_spread() -> int:
               f"outliers {case.outliers:g}: in-plane {plane:.2f}, from the 16th nearest "
               f"{knn:.2f}", flush=True)
     print(f"  the table's largest in-plane spread: {worst:.2f} (gate {SPREAD_GATE})")
+    return 0
+
+
+def compare(datasets: list[str], n: int, sigma: float, offset: float) -> int:
+    """For each case (along the normals and isotropic) thinned as :func:`thinned` does:
+    the RMSE (1e-3 x d_bb) of one K (``density_ref=0``) and of the default, K per point
+    where the density varies (:mod:`mrpca.core.density`)."""
+    print(f"{n} drawn, noise {sigma:g} of d_bb, scanner offset {offset:g}; RMSE in 1e-3 d_bb")
+    for name in datasets:
+        for kind in ("normal", "isotropic"):
+            cloud = thinned(Case(name, n=n, noise_kind=kind, sigma=sigma), offset)
+            unit = UNIT * cloud.d_bb
+            got = []
+            for params in (Params(density_ref=0.0), Params()):
+                res = denoise(cloud.points, params)
+                got.append(rmse(cloud.surface.distance(res.positions) / unit))
+            print(f"  {name:16s} {kind:9s} {len(cloud.points):6d} kept: one K {got[0]:6.3f}, "
+                  f"K per point {got[1]:6.3f} (x{got[1] / got[0]:.3f}"
+                  f"{'' if res.params.density_ref else '; off: too even'})", flush=True)
     return 0
 
 
@@ -141,7 +148,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--spread", action="store_true",
                     help="print how much the density varies (density_spread) on the thinned "
                          "cloud and on every cloud of the accuracy table, then stop")
+    ap.add_argument("--compare", type=lambda t: t.split(","), metavar="DATASET,...",
+                    help="only print one K against the default's K per point on each of "
+                         "these cases, along the normals and isotropic, then stop")
     args = ap.parse_args(argv)
+    if args.compare:
+        return compare(args.compare, args.n, args.sigma, args.offset)
     mults = sorted({float(m) for m in args.mults.split(",")})
     cloud = thinned(Case(args.dataset, n=args.n, noise_kind=args.noise_kind,
                          sigma=args.sigma), args.offset)
@@ -157,9 +169,11 @@ def main(argv: list[str] | None = None) -> int:
               f"16th nearest {knn:.2f}; the accuracy table's clouds:", flush=True)
         return table_spread()
     k0, dist = 0, {}
+    # one K for the whole cloud (density_ref=0; a K given is every point's anyway)
     for m in [1.0] + [m for m in mults if m != 1.0]:  # K x m needs the default's K
         t0 = time.perf_counter()
-        res = denoise(pts, Params() if m == 1.0 else Params(k=max(8, round(k0 * m))))
+        res = denoise(pts, Params(density_ref=0.0) if m == 1.0 else
+                      Params(k=max(8, round(k0 * m))))
         k0 = k0 or res.params.k
         dist[m] = cloud.surface.distance(res.positions) / unit
         print(f"  K {res.params.k:4d} (x{m:g}): RMSE by quartile, densest first "
@@ -168,8 +182,15 @@ def main(argv: list[str] | None = None) -> int:
     best = [min(dist, key=lambda m, b=b: rmse(dist[m], band == b)) for b in range(4)]
     oracle = np.choose(band, [dist[m] for m in best])
     print("  best multiplier per quartile: " + " ".join(f"x{m:g}" for m in best)
-          + f"; each quartile at its best: RMSE {rmse(oracle):.3f} against the default's "
+          + f"; each quartile at its best: RMSE {rmse(oracle):.3f} against one K's "
           f"{rmse(dist[1.0]):.3f}")
+    t0 = time.perf_counter()
+    res = denoise(pts, Params())  # the default: K per point where the density varies
+    own = cloud.surface.distance(res.positions) / unit
+    print(f"  the default, K per point (density_ref {res.params.density_ref:.4g}"
+          f"{': off, the density varies too little' if not res.params.density_ref else ''})"
+          ": RMSE by quartile " + " ".join(f"{rmse(own, band == b):6.3f}" for b in range(4))
+          + f" | all {rmse(own):.3f}  ({time.perf_counter() - t0:.0f} s)", flush=True)
     # a rule, no oracle: K x (median spacing / own spacing)^(2 gamma), i.e. K growing as
     # density^gamma, each point taking the run whose multiplier is nearest its own (in log)
     runs = np.array(sorted(dist))

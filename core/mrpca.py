@@ -32,6 +32,7 @@ from .accumulate import Accumulator
 from .crease import MIN_MEMBERS as CREASE_MIN_MEMBERS
 from .crease import auto_crease_k, crease_models, crease_project
 from .curvature import curvature_shift, curvature_vectors
+from .density import level_k, levels_of
 from .errors import InvalidInput, InvalidParameters
 from .knn import KnnIndex, Neighbourhoods
 from .moments import CloudMoments
@@ -177,6 +178,12 @@ class IterationResult:
     #                            where its fits reach past the K nearest (Kc > K), else None
     n_solved: int              # neighbourhoods solved (targets and context)
     n_one_side: int = 0        # of them, those that kept their centre's side only
+    levels: np.ndarray | None = None  # (M,) int8 each point's K level (mrpca.core.density;
+    #                            the ones given, or read this iteration for the candidates),
+    #                            None where every point has the same K (density_ref 0)
+    level_radius: np.ndarray | None = None  # (M,) where the levels were read this
+    #                            iteration: the ball each candidate's was read from (nan
+    #                            for the rest), which the tiled run's halo must hold
 
 
 def _lambda(params: Params, n: int, lower, upper, rms: float) -> float:
@@ -252,6 +259,10 @@ class CloudFrame:
             changes["side_gate"] = auto_side_gate(self.noise)
         if params.spread_iterations == "auto":
             changes["spread_iterations"] = auto_spread_iterations(self.noise.ratio)
+        if params.density_ref == "auto":
+            # a K given is every point's: the per-point K scales the automatic one only
+            # (automatic() does not count it then: no noise estimate needed for it)
+            changes["density_ref"] = self.noise.density if params.k == "auto" else 0.0
         return params.replace(**changes) if changes else params
 
     @staticmethod
@@ -325,13 +336,15 @@ class CloudFrame:
 
 #: the parameters whose 'auto' the cloud's noise estimate decides (CloudFrame.resolve)
 AUTOMATIC = ("k", "iterations", "sigma_theta", "similarity", "normal_source",
-             "boundary_blur", "curvature_sigma", "crease_k", "side_gate", "spread_iterations")
+             "boundary_blur", "curvature_sigma", "crease_k", "side_gate", "spread_iterations",
+             "density_ref")
 
 
 def automatic(params: Params) -> list[str]:
     """The names of the parameters left at 'auto', which the cloud's noise estimate
     decides (:meth:`CloudFrame.resolve`)."""
-    return [name for name in AUTOMATIC if getattr(params, name) == "auto"]
+    return [name for name in AUTOMATIC if getattr(params, name) == "auto"
+            and not (name == "density_ref" and params.k != "auto")]  # then 0: resolve()
 
 
 def _normal_excess(noise: NoiseEstimate, blur: float) -> float:
@@ -422,7 +435,8 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             chunk: int | None = None, workers: int = -1,
             iteration: int | None = None,
             prev_fit: np.ndarray | None = None,
-            n_total: int | None = None) -> IterationResult:
+            n_total: int | None = None,
+            levels: np.ndarray | None = None) -> IterationResult:
     """One outer MRPCA iteration over ``current`` (M points, local frame).
 
     Parameters
@@ -460,6 +474,12 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         the whole cloud's point count, where ``current`` is a tile and its halo (default
         M): the two-sides test reads min(3K, n_total) nearest, so a tile must hold that
         many (else ValueError, not a neighbourhood chosen from fewer than the untiled).
+    levels : (M,) int8, optional
+        every available point's K level (:mod:`mrpca.core.density`), read in an earlier
+        iteration (the result's ``levels``); where ``params.density_ref`` > 0 and they
+        are not given, they are read now, on ``current``, for the candidates. A
+        candidate of level j solves its K x 2^(j / 2) nearest (its two-sides test and
+        crease step as wide, in proportion).
     """
     current = np.ascontiguousarray(current, dtype=np.float64)
     m = len(current)
@@ -492,16 +512,23 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     if width > max(k, m):  # K itself past m: the kNN query's own error, as without it
         raise ValueError(f"iterate(): the two-sides test reads each centre's {width} "
                          f"nearest points, and only {m} are available")
-    # fits wider than that need their own query (and a halo that holds it): the
-    # targets' crease_k nearest, whose first `width` are their width-nearest bit for bit
-    # (mrpca.core.knn orders by a total order), so it replaces their query
-    wide = crease_k > width
-    # about 1.5M members per chunk (fewer than 256 rows only for a very wide crease_k;
-    # a caller's chunk too is held to that in the wide query)
-    chunk = chunk or max(256, 1_500_000 // width)
-    if wide:
-        chunk = min(chunk, max(1, 1_500_000 // crease_k))
     index = KnnIndex(current, ids=ids, workers=workers)
+    centres = np.arange(m) if candidates is None else np.asarray(candidates, dtype=np.intp)
+    if len(centres) > 1 and not (np.diff(centres) > 0).all():
+        raise ValueError("iterate(): candidates must be ascending indices")
+    density_ref = 0.0 if params.density_ref == "auto" else float(params.density_ref)
+    level_radius = None
+    if density_ref > 0 and levels is None:
+        read = levels_of(index, centres, density_ref)
+        levels = np.zeros(m, dtype=np.int8)
+        levels[centres] = read.level
+        level_radius = np.full(m, np.nan)
+        level_radius[centres] = read.radius
+    elif density_ref <= 0:
+        levels = None
+    # one group of centres per K level (all of them at K where the K is every point's)
+    groups = [(0, centres)] if levels is None else \
+        [(int(j), centres[levels[centres] == j]) for j in np.unique(levels[centres])]
 
     best_normals = params.normal_source in ("best", "own")
     fit_ref = None
@@ -526,74 +553,90 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     if crease_k:
         target_row = np.full(m, -1, dtype=np.intp)
         target_row[np.asarray(targets)] = np.arange(len(targets))
-        crease_radius = np.full(len(targets), np.nan) if wide else None
-    centres = np.arange(m) if candidates is None else np.asarray(candidates, dtype=np.intp)
-    if len(centres) > 1 and not (np.diff(centres) > 0).all():
-        raise ValueError("iterate(): candidates must be ascending indices")
-    for start in range(0, len(centres), chunk):
-        cand = centres[start:start + chunk]
+    base_k, base_crease, caller_chunk = k, crease_k, chunk
+    for level, members in groups:
+        k = level_k(base_k, level, m)
+        crease_k = base_crease if not level or not base_crease else \
+            min(max(int(round(base_crease * k / base_k)), CREASE_MIN_MEMBERS), m)
+        width = max(k, side_width(k, params.side_gate, n_total or m))
+        if width > max(k, m):  # a level's test past the tile and halo: as for K's, above
+            raise ValueError(f"iterate(): the two-sides test reads each centre's {width} "
+                             f"nearest points, and only {m} are available")
+        # fits wider than that need their own query (and a halo that holds it): the
+        # targets' crease_k nearest, whose first `width` are their width-nearest bit for
+        # bit (mrpca.core.knn orders by a total order), so it replaces their query
+        wide = crease_k > width
+        if wide and crease_radius is None:
+            crease_radius = np.full(len(targets), np.nan)
+        # about 1.5M members per chunk (fewer than 256 rows only for a very wide
+        # crease_k; a caller's chunk too is held to that in the wide query)
+        chunk = caller_chunk or max(256, 1_500_000 // width)
         if wide:
-            own = target_row[cand] >= 0
-            far = index.query(crease_k, cand[own], inner=width)
-            in_far = np.cumsum(own) - 1  # a target's row of far
-            nbh = Neighbourhoods(np.empty((len(cand), width), np.intp), np.empty(len(cand)))
-            nbh.idx[own], nbh.radius[own] = far.idx[:, :width], far.inner_radius
-            if not own.all():
-                rest = index.query(width, cand[~own])
-                nbh.idx[~own], nbh.radius[~own] = rest.idx, rest.radius
-        else:
-            nbh = index.query(width, cand)
-        radius[cand] = nbh.radius
-        c, near_idx, at = cand, nbh.idx, np.arange(len(cand))
-        if centre_filter is not None:
-            keep = np.asarray(centre_filter(cand, nbh.radius), dtype=bool)
-            c, near_idx, at = cand[keep], near_idx[keep], at[keep]
-        if not len(c):
-            continue
-        solved += len(c)
-        if width > k:
-            idx, kept = side_members(current, near_idx, k, params.side_gate)
-            one_side += kept
-        else:
-            idx = near_idx
-        if held is not None:  # members of a neighbourhood centred at another position
-            apart = (current[idx] != current[c][:, None, :]).any(-1)
-            held += np.bincount(idx[apart], minlength=m)
-        res = solve_neighbourhoods(
-            current, c, idx, prev_normals, lam, sigma_theta=params.sigma_theta,
-            similarity=params.similarity,
-            solver=params.solver, init=params.init, max_iter=params.rpca_iters,
-            tol=params.tol, local_scale=params.scale == "local",
-            mad_cutoff=None if params.outlier_rule == "lambda" else MAD_CUTOFF,
-            boundary_sigma=boundary, engine=params.engine)
-        w2 = res.w * res.w
-        if fit_ref is not None:
-            w2 *= fit_weights(res.fit, fit_ref[idx], params.fit_ratio)
-        acc.add(idx, current[c], res.L, w2, res.flagged, res.fit, gid[c],
-                res.normal)
-        if curvature > 0:
-            acc.add_curvature(idx, curvature_vectors(current[idx], res.normal, ~res.flagged,
-                                                     compiled=acc.compiled))
-        if crease_k:
-            mine = np.flatnonzero(target_row[c] >= 0)
-            # in pieces of CREASE_CHUNK members: the fits hold a few (rows, Kc, 3) arrays
-            step = max(1, CREASE_CHUNK // crease_k)
-            for rows in (mine[i:i + step] for i in range(0, len(mine), step)):
-                if wide:
-                    f = in_far[at[rows]]
-                    near = far.idx[f]
-                    crease_radius[target_row[c[rows]]] = far.radius[f]
-                else:
-                    near = near_idx[rows, :crease_k]  # the nearest, whatever side
-                models = crease_models(current[near], prev_normals[near],
-                                       prev_normals[c[rows]], compiled=acc.compiled)
-                creased.append((target_row[c[rows]][models.rows], models))
-            far = None  # the wide query's members, before the next chunk's
-        normals[c] = res.normal
-        if res.shift is not None:
-            shift[c] = res.shift
-        own_fit[c] = res.fit
-        iters[c] = res.iters
+            chunk = min(chunk, max(1, 1_500_000 // crease_k))
+        for start in range(0, len(members), chunk):
+            cand = members[start:start + chunk]
+            if wide:
+                own = target_row[cand] >= 0
+                far = index.query(crease_k, cand[own], inner=width)
+                in_far = np.cumsum(own) - 1  # a target's row of far
+                nbh = Neighbourhoods(np.empty((len(cand), width), np.intp), np.empty(len(cand)))
+                nbh.idx[own], nbh.radius[own] = far.idx[:, :width], far.inner_radius
+                if not own.all():
+                    rest = index.query(width, cand[~own])
+                    nbh.idx[~own], nbh.radius[~own] = rest.idx, rest.radius
+            else:
+                nbh = index.query(width, cand)
+            radius[cand] = nbh.radius
+            c, near_idx, at = cand, nbh.idx, np.arange(len(cand))
+            if centre_filter is not None:
+                keep = np.asarray(centre_filter(cand, nbh.radius), dtype=bool)
+                c, near_idx, at = cand[keep], near_idx[keep], at[keep]
+            if not len(c):
+                continue
+            solved += len(c)
+            if width > k:
+                idx, kept = side_members(current, near_idx, k, params.side_gate)
+                one_side += kept
+            else:
+                idx = near_idx
+            if held is not None:  # members of a neighbourhood centred at another position
+                apart = (current[idx] != current[c][:, None, :]).any(-1)
+                held += np.bincount(idx[apart], minlength=m)
+            res = solve_neighbourhoods(
+                current, c, idx, prev_normals, lam, sigma_theta=params.sigma_theta,
+                similarity=params.similarity,
+                solver=params.solver, init=params.init, max_iter=params.rpca_iters,
+                tol=params.tol, local_scale=params.scale == "local",
+                mad_cutoff=None if params.outlier_rule == "lambda" else MAD_CUTOFF,
+                boundary_sigma=boundary, engine=params.engine)
+            w2 = res.w * res.w
+            if fit_ref is not None:
+                w2 *= fit_weights(res.fit, fit_ref[idx], params.fit_ratio)
+            acc.add(idx, current[c], res.L, w2, res.flagged, res.fit, gid[c],
+                    res.normal)
+            if curvature > 0:
+                acc.add_curvature(idx, curvature_vectors(current[idx], res.normal, ~res.flagged,
+                                                         compiled=acc.compiled))
+            if crease_k:
+                mine = np.flatnonzero(target_row[c] >= 0)
+                # in pieces of CREASE_CHUNK members: the fits hold a few (rows, Kc, 3) arrays
+                step = max(1, CREASE_CHUNK // crease_k)
+                for rows in (mine[i:i + step] for i in range(0, len(mine), step)):
+                    if wide:
+                        f = in_far[at[rows]]
+                        near = far.idx[f]
+                        crease_radius[target_row[c[rows]]] = far.radius[f]
+                    else:
+                        near = near_idx[rows, :crease_k]  # the nearest, whatever side
+                    models = crease_models(current[near], prev_normals[near],
+                                           prev_normals[c[rows]], compiled=acc.compiled)
+                    creased.append((target_row[c[rows]][models.rows], models))
+                far = None  # the wide query's members, before the next chunk's
+            normals[c] = res.normal
+            if res.shift is not None:
+                shift[c] = res.shift
+            own_fit[c] = res.fit
+            iters[c] = res.iters
 
     t = np.asarray(targets)
     tau = params.tau
@@ -632,7 +675,8 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
                            best_fit=acc.best_fit[t] if acc.best else None,
                            outlier_score=score,
                            rpca_iters=iters[t], radius=radius, n_solved=solved, n_one_side=one_side,
-                           crease_radius=crease_radius)
+                           crease_radius=crease_radius, levels=levels,
+                           level_radius=level_radius)
 
 
 ProgressFn = Callable[[int, int, IterationStats], None]
@@ -745,15 +789,15 @@ def _outer_loop(pts: np.ndarray, params: Params, frame: CloudFrame, workers: int
     IterationResult, the stats so far, the outlier score) after each outer iteration."""
     original = pts - np.asarray(frame.origin)
     current = original.copy()
-    normals = fit = None
+    normals = fit = levels = None
     stats: list[IterationStats] = []
     score = None
     for it in range(1, params.iterations + 1):
         t0 = time.perf_counter()
         res = iterate(current, original, normals, frame.lam, params, workers=workers,
-                      iteration=it, prev_fit=fit)
+                      iteration=it, prev_fit=fit, levels=levels)
         disp = np.linalg.norm(res.positions - current, axis=1)
-        current, normals, fit = res.positions, res.normals, res.best_fit
+        current, normals, fit, levels = res.positions, res.normals, res.best_fit, res.levels
         if score is None or not keeps_first_score(params):
             score = res.outlier_score
         stats.append(IterationStats(

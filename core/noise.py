@@ -46,6 +46,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .density import reference_density
 from .errors import InvalidInput
 from .interrupts import tree_query
 
@@ -256,6 +257,8 @@ class NoiseEstimate:
     #                      the counts above (the K's, spacing) are the distinct points'
     cell: float = 0.0    # side of the cells the sample holds whole (0: every point or
     #                      scattered points; patch_cells)
+    density: float = 0.0  # the cloud's median in-plane density where it varies past
+    #                       mrpca.core.density.SPREAD_GATE, else 0 (reference_density)
 
     @property
     def ratio(self) -> float:
@@ -599,6 +602,16 @@ def estimate_noise(sample: np.ndarray, n_total: int, counts: np.ndarray | None =
     sample = np.ascontiguousarray(sample, dtype=np.float64)
     stride = sample_stride(n_total)
     distinct, counts = distinct_positions(sample, counts)
+    est = _estimate_distinct(distinct, counts, n_total, stride, cells)
+    # the density the cloud's points have: copies included, and a scattered sample's
+    # one in stride made up (a sample of whole cells holds the cloud's own)
+    scale = est.copies * (stride if stride > 1 and not est.cell else 1)
+    return replace(est, density=reference_density(distinct) * scale)
+
+
+def _estimate_distinct(distinct: np.ndarray, counts: np.ndarray, n_total: int, stride: int,
+                       cells: Cells | None) -> NoiseEstimate:
+    """:func:`estimate_noise` of the sample's distinct positions and their counts."""
     if (counts == 1).all() and stride == 1:
         return _estimate(distinct, n_total, stride)
     if len(distinct) <= SCALES[-1] and stride > 1:

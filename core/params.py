@@ -193,6 +193,15 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "point spacing, else 0 (the input's in-plane positions are still the "
               "samples'); 0 turns it off (the paper); at most 20",
               minimum=0, maximum=MAX_SPREAD_ITERATIONS, auto=True),
+    ParamSpec("density_ref", "ρ_ref", float, "auto", "K per point where the density "
+              "varies (a departure from the paper): each point's neighbourhood holds K x "
+              "(its density / density_ref)^(2/3) points, rounded to a factor of 2^(j/2) "
+              "from 0.5 to 2.8, its density read in its surface's plane on the input (the "
+              "64 nearest's spread, its 16 nearest's median), in points per squared unit of "
+              "the cloud; 'auto' is the cloud's median density where it varies (its 90th "
+              "percentile over its 10th above 2.6: a scan whose density falls with the "
+              "distance), else 0, and 0 wherever K is given; 0 gives every point the same K "
+              "(the paper)", minimum=0.0, auto=True),
     ParamSpec("engine", "", str, "auto", "kernels of the RPCA solve, open-boundary step, "
               "curvature and accumulation: 'numba' (compiled; an error where numba is not "
               "installed), 'numpy' (batched arrays) or 'auto' (numba when installed); the "
@@ -202,11 +211,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
 _SPECS = {p.name: p for p in PARAMETERS}
 
 _PAPER = dict(k=30, iterations=5, rpca_iters=50, tol=1e-6, lambda0=1.0, sigma_theta=15.0,
-              tau=1e-6, scale="rms", side_gate=0.0)
+              tau=1e-6, scale="rms", side_gate=0.0, density_ref=0.0)
 _FAITHFUL_ALGO = dict(init="canonical", solver="procrustes", scale="bbox",
                       normal_source="centre", outlier_rule="lambda", boundary_blur=0.0,
                       fit_ratio=0.0, curvature_sigma=0.0, similarity="angle", crease_k=0,
-                      spread_iterations=0, side_gate=0.0)
+                      spread_iterations=0, side_gate=0.0, density_ref=0.0)
 
 #: The paper's Table 1: K, lambda0, r, t, tol, sigma_theta, tau per model.
 TABLE1: dict[str, dict[str, float]] = {
@@ -313,6 +322,7 @@ class Params:
     crease_k: int = _SPECS["crease_k"].default
     side_gate: float = _SPECS["side_gate"].default
     spread_iterations: int = _SPECS["spread_iterations"].default
+    density_ref: float = _SPECS["density_ref"].default
     engine: str = field(default=_SPECS["engine"].default, compare=False)
 
     def __post_init__(self) -> None:

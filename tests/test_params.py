@@ -26,6 +26,7 @@ INVALID = [
     ("tau", -1e-6, ["tau", ">= 0"]),
     ("tau", math.nan, ["tau", ">= 0"]),
     ("tau", math.inf, ["tau", ">= 0"]),
+    ("density_ref", -1.0, ["density_ref", ">= 0"]),
     ("lambda0", -0.5, ["lambda0", ">= 0"]),
     ("lambda0", math.nan, ["lambda0", ">= 0"]),
     ("lambda0", "lots", ["lambda0", "number"]),
@@ -221,7 +222,8 @@ def test_a_frame_keeps_an_explicit_k_and_refuses_an_auto_it_cannot_resolve():
     assert bare.noise is None
     with pytest.raises(ValueError, match="k, iterations, sigma_theta, similarity, "
                                          "normal_source, boundary_blur, curvature_sigma, "
-                                         "crease_k, side_gate, spread_iterations='auto' "
+                                         "crease_k, side_gate, spread_iterations, "
+                                         "density_ref='auto' "
                                          "needs"):
         bare.resolve(Params())
 

@@ -235,7 +235,9 @@ def test_the_density_rule_grows_k_as_the_density_to_the_power_gamma():
 def test_the_in_plane_density_reads_the_sampling_not_the_noise():
     """benchmarks/density.py: the density read in the surface's plane tells a thinned
     cloud from a noisy one, where the distance to the 16th nearest mixes the two."""
-    from benchmarks.density import SPREAD_GATE, density_spread, inplane_density
+    from mrpca.core.density import SPREAD_GATE
+
+    from benchmarks.density import density_spread, inplane_density
 
     rng = np.random.default_rng(5)
     dense = np.c_[rng.uniform(0, 1, (8000, 2)), np.zeros(8000)]

@@ -217,3 +217,27 @@ def test_the_two_sides_test_with_crease_fits_wider_than_its_query_is_exact_in_ti
     got = denoise_tiled(pts, params, client, tile_points=1_000, split="2d")
     assert got.tiles >= 6 and got.params.crease_k == 100
     assert_same_result(got, ref, pts)
+
+
+@cache
+def scanned_planes():
+    """Two noisy planes at 150 deg as a scanner off a corner sees them: each point kept
+    with probability (r_min / r)^2, so that the density varies past the per-point K's
+    gate (about 7K of the 40K kept)."""
+    pts = synthetic.two_planes(40_000, 150.0, noise=0.005, seed=6).points
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    r = np.linalg.norm(pts - (lo - 0.2 * (hi - lo)), axis=1)
+    return pts[np.random.default_rng(6).random(len(r)) < (r.min() / r) ** 2]
+
+
+def test_per_point_k_levels_are_the_same_in_tiles(client):
+    """Where the density varies, each point's K level is read in the first stage on the
+    input, from balls two hops wide (its 16 nearest's 64 nearest) that the halo must
+    hold, and carried through the later stages: the tiled result is the untiled one."""
+    pts = scanned_planes()
+    params = Params(iterations=2)
+    ref = denoise(pts, params)
+    assert ref.params.density_ref > 0, "the scanned planes' density should vary enough"
+    got = denoise_tiled(pts, params, client, tile_points=len(pts) // 6)
+    assert got.tiles >= 6 and got.params.density_ref == ref.params.density_ref
+    assert_same_result(got, ref, pts)

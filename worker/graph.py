@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from mrpca.core import IterationStats
+from mrpca.core.density import LEVELS, level_k
 from mrpca.core.mrpca import keeps_first_score
 from mrpca.core.sides import side_width
 
@@ -298,7 +299,10 @@ class _Driver:
                 found[t] = s
             else:
                 # the halo is sized by the balls the neighbourhoods are chosen from
-                k = side_width(self.params.k, self.params.side_gate)
+                # (the widest K level's, where the K is per point: mrpca.core.density)
+                k = self.params.k if not self.params.density_ref else \
+                    level_k(self.params.k, LEVELS[1])
+                k = side_width(k, self.params.side_gate)
                 spec = PrepareSpec(root=str(self.run.root), tile=t, k=k,
                                    eps=self.eps, cloud=self.cloud, axes=self.axes)
                 self._submit(prepare_tile, spec, f"prep-t{t}", t)

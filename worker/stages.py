@@ -155,7 +155,7 @@ def _gather(spec: StageSpec, run: RunDir, box: Bounds):
     recs = load_array(run.tile(spec.tile), mmap=False)
     ids_o = recs["id"]
     original = np.ascontiguousarray(recs["xyz"])
-    score_o = None
+    score_o = lev_o = None
     if spec.own is None:
         pos_o, nrm_o, fit_o = original, None, None
     else:
@@ -165,25 +165,29 @@ def _gather(spec: StageSpec, run: RunDir, box: Bounds):
                                f"tile {spec.tile}")
         pos_o, nrm_o = np.ascontiguousarray(own["xyz"]), np.ascontiguousarray(own["normal"])
         fit_o = np.ascontiguousarray(own["fit"])
-        score_o = own["score"]
-    parts = [(ids_o, pos_o, nrm_o, fit_o)]
+        score_o, lev_o = own["score"], own["level"]
+    later = nrm_o is not None  # past stage 1: the neighbours' outputs, not their rims
+    parts = [(ids_o, pos_o, nrm_o, fit_o, lev_o)]
     for src in spec.sources:
         a = load_array(run.root / src)
         sel = np.flatnonzero(halo.in_halo(box, spec.h, a["xyz"]))
         if len(sel):
             a = a[sel]
-            parts.append((a["id"], a["xyz"], None if nrm_o is None else a["normal"],
-                          None if nrm_o is None else a["fit"]))
+            parts.append((a["id"], a["xyz"], a["normal"] if later else None,
+                          a["fit"] if later else None, a["level"] if later else None))
     ids = np.concatenate([p[0] for p in parts])
     order = np.argsort(ids, kind="stable")
     ids = ids[order]
     if len(ids) > 1 and not (np.diff(ids) > 0).all():
         raise RuntimeError(f"internal error: a point of tile {spec.tile}'s halo is owned twice")
     pos = np.concatenate([p[1] for p in parts])[order]
-    nrm = None if nrm_o is None else np.concatenate([p[2] for p in parts])[order]
-    fit = None if nrm_o is None else np.concatenate([p[3] for p in parts])[order]
+
+    def joined(i):
+        return np.concatenate([p[i] for p in parts])[order] if later else None
+
+    nrm, fit, lev = joined(2), joined(3), joined(4)
     targets = np.flatnonzero(order < len(ids_o))  # owned, in ascending id order
-    return ids_o, original, pos_o, score_o, ids, pos, nrm, fit, targets
+    return ids_o, original, pos_o, score_o, ids, pos, nrm, fit, lev, targets
 
 
 def _boxes(spec: StageSpec, run: RunDir) -> tuple[np.ndarray, Bounds]:
@@ -222,10 +226,10 @@ def run_stage(spec: StageSpec) -> dict:
     threads = task_threads()
     _limit_threads(threads)
     box = Bounds.from_list(spec.box)
-    ids_o, original, pos_o, score_o, ids, pos, nrm, fit, targets = _gather(spec, run, box)
+    ids_o, original, pos_o, score_o, ids, pos, nrm, fit, lev, targets = _gather(spec, run, box)
     if spec.stage > spec.params.iterations:
         return _spread_stage(spec, run, box, t0, started, threads,
-                             ids_o, pos_o, score_o, ids, pos, nrm, fit, targets)
+                             ids_o, pos_o, score_o, ids, pos, nrm, fit, lev, targets)
 
     def centre_filter(cand: np.ndarray, radius: np.ndarray) -> np.ndarray:
         return halo.reaches(box, pos[cand], radius, spec.eps)
@@ -233,7 +237,8 @@ def run_stage(spec: StageSpec) -> dict:
     cand = halo.centre_candidates(box, spec.h, pos)  # the rest of the halo is context
     res = iterate(pos, original, nrm, spec.lam, spec.params, ids=ids, targets=targets,
                   centre_filter=centre_filter, candidates=cand, workers=threads,
-                  iteration=spec.stage, prev_fit=fit, n_total=spec.n_points or None)
+                  iteration=spec.stage, prev_fit=fit, n_total=spec.n_points or None,
+                  levels=lev)
     boxes, cloud = _boxes(spec, run)
     solved = halo.reaches(box, pos, res.radius, spec.eps)
     need_own = halo.halo_needed_own(box, pos[solved], res.radius[solved], spec.eps, cloud)
@@ -244,6 +249,12 @@ def run_stage(spec: StageSpec) -> dict:
         # stage only, so they need not steer a next stage's halo through need_fit)
         need_own = np.maximum(need_own, halo.halo_needed_own(
             box, pos[targets], res.crease_radius, spec.eps, cloud))
+    if res.level_radius is not None:
+        # the K levels, read this stage (the first), decide every candidate's K and so
+        # whether its ball reaches the tile: each candidate's must be read whole
+        near = np.isfinite(res.level_radius)
+        need_own = np.maximum(need_own, halo.halo_needed_own(
+            box, pos[near], res.level_radius[near], spec.eps, cloud))
     radius_o = res.radius[targets]
     need_of = _needs_of_others(spec, boxes, box, pos_o, radius_o)
 
@@ -255,6 +266,7 @@ def run_stage(spec: StageSpec) -> dict:
     out["id"], out["xyz"], out["score"] = ids_o, res.positions, score
     out["normal"] = res.own_normals if last else res.normals
     out["fit"] = np.inf if res.best_fit is None else res.best_fit
+    out["level"] = 0 if res.levels is None else res.levels[targets]
     return _finish(spec, run, t0, started, out, pos_o, len(ids) - len(ids_o), len(cand),
                    int(res.n_solved), need_own, need_fit, need_of, res.rpca_iters,
                    res.outlier_score)
@@ -287,7 +299,8 @@ def _finish(spec: StageSpec, run: RunDir, t0: float, started: float, out: np.nda
 
 
 def _spread_stage(spec: StageSpec, run: RunDir, box: Bounds, t0: float, started: float,
-                  threads: int, ids_o, pos_o, score_o, ids, pos, nrm, fit, targets) -> dict:
+                  threads: int, ids_o, pos_o, score_o, ids, pos, nrm, fit, lev,
+                  targets) -> dict:
     """A stage after the last outer iteration: one move of
     :func:`mrpca.core.spread.spread_once` of the owned points, from the previous stage's
     positions and normals of the tile and its halo. A move depends only on the points
@@ -303,6 +316,6 @@ def _spread_stage(spec: StageSpec, run: RunDir, box: Bounds, t0: float, started:
     need_fit = halo.halo_needed_own(box, pos[targets], radius, spec.eps)
     out = np.zeros(len(ids_o), OUT_DTYPE)
     out["id"], out["xyz"], out["score"] = ids_o, moved[targets], score_o
-    out["normal"], out["fit"] = nrm[targets], fit[targets]
+    out["normal"], out["fit"], out["level"] = nrm[targets], fit[targets], lev[targets]
     return _finish(spec, run, t0, started, out, pos_o, len(ids) - len(ids_o), len(targets),
                    0, need_own, need_fit, {}, np.zeros(0, dtype=np.int64), score_o)

@@ -57,10 +57,10 @@ TILE_DTYPE = np.dtype([("id", "<i8"), ("xyz", "<f8", (3,))])
 #: thinnest fit among the neighbourhoods containing the point (the next stage's
 #: fit_ratio reference, inf where none)
 OUT_DTYPE = np.dtype([("id", "<i8"), ("xyz", "<f8", (3,)), ("normal", "<f8", (3,)),
-                      ("score", "<f8"), ("fit", "<f8")])
+                      ("score", "<f8"), ("fit", "<f8"), ("level", "i1")])
 
 #: bump when the layout or the meaning of a file changes (old work dirs are then ignored)
-LAYOUT_VERSION = 2
+LAYOUT_VERSION = 3
 
 
 def _tmp_name(path: Path) -> Path:
