@@ -259,6 +259,12 @@ class CloudFrame:
             changes["side_gate"] = auto_side_gate(self.noise)
         if params.spread_iterations == "auto":
             changes["spread_iterations"] = auto_spread_iterations(self.noise.ratio)
+        if params.curvature_sigma != "auto" and params.curvature_sigma > self.bbox_diagonal:
+            # sigma^2 x H of a noise wider than the cloud overflows, and means nothing
+            raise InvalidParameters(f"curvature_sigma {params.curvature_sigma:g} is wider than "
+                                    f"the whole cloud (its bounding box's diagonal: "
+                                    f"{self.bbox_diagonal:.6g}); it is a noise width in the "
+                                    "cloud's units")
         if params.density_ref == "auto":
             # a K given is every point's: the per-point K scales the automatic one only
             # (automatic() does not count it then: no noise estimate needed for it)

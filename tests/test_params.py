@@ -26,6 +26,7 @@ INVALID = [
     ("tau", -1e-6, ["tau", ">= 0"]),
     ("tau", math.nan, ["tau", ">= 0"]),
     ("tau", math.inf, ["tau", ">= 0"]),
+    ("tau", 1e308, ["tau", "<= 1e+09"]),  # (P6) would overflow: the job failing at 99%
     ("density_ref", -1.0, ["density_ref", ">= 0"]),
     ("lambda0", -0.5, ["lambda0", ">= 0"]),
     ("lambda0", math.nan, ["lambda0", ">= 0"]),
@@ -80,7 +81,7 @@ def test_boundary_values_are_accepted():
 
 
 EXTREMES = [dict(k=3), dict(rpca_iters=1), dict(tol=0.0, rpca_iters=3),
-            dict(lambda0=0.0, tau=0.0), dict(lambda0=1e300), dict(tau=1e300),
+            dict(lambda0=0.0, tau=0.0), dict(lambda0=1e300), dict(tau=1e9),
             dict(sigma_theta=1e9), dict(sigma_theta=1e-9, tau=0.0),
             dict(sigma_theta=1e-300, tau=0.0)]
 
@@ -96,6 +97,15 @@ def test_every_accepted_parameter_value_gives_a_finite_result(extreme):
     assert np.isfinite(res.positions).all()
     assert np.isfinite(res.normals).all()
     assert np.isfinite(res.outlier_score).all()
+
+
+def test_a_curvature_noise_wider_than_the_cloud_is_refused_before_the_work():
+    """curvature_sigma is a width in the cloud's units: one past the cloud's own size is
+    a mistake (1e308 overflowed sigma^2 x H and failed the job at its end)."""
+    pts = synthetic.two_planes(500, 150.0, noise=0.01, seed=0).points
+    with pytest.raises(InvalidParameters, match="curvature_sigma 1e\\+308 is wider than the "
+                                                "whole cloud"):
+        denoise(pts, Params(k=10, iterations=1, curvature_sigma=1e308))
 
 
 def test_numpy_numbers_and_whole_floats_are_normalised_to_python_types():
