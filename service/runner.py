@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import re
 import shutil
 import threading
 import warnings
@@ -227,7 +228,9 @@ class JobRunner:
             return
         self._drop_work(job)
         report = _report(result, tally.counts(self.store.stage_runs(job_id)))
-        report["warnings"] = list(dict.fromkeys(said))  # each once, in order
+        # each once, in order, in the caller's words (not the job folder's file names)
+        report["warnings"] = list(dict.fromkeys(
+            _callers_words(w, src.name, job.input_name, dst.name) for w in said))
         self.store.succeed(job_id, str(dst), report)
 
     def _drop_work(self, job: JobRecord) -> None:
@@ -292,6 +295,14 @@ def _report(result, counts: tuple[dict[int, int], int]) -> dict:
     d["tile_stages_by_start"] = {str(k): v for k, v in sorted(by_start.items())}
     d["tile_stages_unrecorded"] = unrecorded
     return _jsonable(d)
+
+
+def _callers_words(message: str, held: str, given: str, result: str) -> str:
+    """A warning in the caller's words: the job folder's link to the input (``held``,
+    ``input.laz``) by the name the caller gave it, the result file (``result.laz``, which
+    the caller downloads under a name of its own) as "the result"."""
+    message = re.sub(rf"(?<![\w.]){re.escape(held)}(?![\w.])", given, message)
+    return re.sub(rf"(?<![\w.]){re.escape(result)}(?![\w.])", "the result", message)
 
 
 def _named(message: str, held: str, given: str) -> str:

@@ -212,6 +212,10 @@ def test_what_a_job_s_output_format_changes_reaches_the_user(server, http, tmp_p
         assert doc["status"] == "successful" and len(doc["report"]["stats"]) == 2
         assert len(doc["report"]["warnings"]) == 1 and "rounded" in doc["report"]["warnings"][0]
         assert doc["message"].startswith("finished with 1 warning: ")
+        # in the caller's words: not the job folder's input.txt / result.las
+        said = doc["report"]["warnings"][0] + doc["message"]
+        assert "result.las" not in said and "input.txt" not in said, said
+        assert "the result" in said or "scan.txt" in said, said
         assert set(laspy.read(tmp_path / name).intensity) <= {0, 1}
     # a job whose format changes nothing: no warning, and the message as before
     assert main(["submit", str(src), *remote, "--k", "10", "--iterations", "1", "--wait",
