@@ -223,6 +223,12 @@ def test_what_a_job_s_output_format_changes_reaches_the_user(server, http, tmp_p
     out, err = capsys.readouterr()
     assert "warning" not in err and json.loads(out)["report"]["warnings"] == []
     assert json.loads(out)["message"] == "finished"
+    # --wait -q without -o: the job's ID alone, the one way to its result
+    assert main(["submit", str(src), *remote, "--k", "10", "--iterations", "1", "--wait",
+                 "-q"]) == 0
+    job_id = capsys.readouterr().out.strip()
+    assert job_id and " " not in job_id
+    assert main(["status", job_id, *remote]) == 0 and "successful" in capsys.readouterr().out
     # without --wait, --json prints the submitted job's status
     assert main(["submit", str(src), *remote, "--k", "10", "--iterations", "1", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["status"] in ("accepted", "running")

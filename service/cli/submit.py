@@ -105,4 +105,6 @@ def run(args: argparse.Namespace) -> int:
         elif not args.quiet:
             where = f" -> {args.out}" if args.out is not None else ""
             print(f"job {remote.id} {st.status}{where}")
+        elif args.out is None:  # the job's ID is the one way to its result: as without --wait
+            print(remote.id)
     return 0
