@@ -16,7 +16,12 @@ each point gets a *level* from its density read in its surface's plane on the in
 positions (:func:`inplane_density`), and its neighbourhood holds K x 2^(level / 2)
 points (:func:`level_k`), K the automatic one, the density's median the reference:
 
-    level = round(2 log2((rho / rho_ref)^GAMMA)), clipped to LEVELS.
+    level = round(2 log2((rho / rho_ref)^GAMMA)), clipped to LEVELS (0 ... 3).
+
+K grows where the cloud is denser than its median and is never made smaller: levels
+below 0 (x0.5, x0.71 where it is sparser) gained a little more on organic meshes but
+lost 4-13% on a sphere, two planes and a cube, where the sparse part's variance is what
+a smaller K adds (docs/benchmarks/README.md, "Clouds whose density varies").
 
 The levels are read once, in the first iteration, and kept for the others. A point's
 level needs its :data:`SMOOTH_K` nearest's densities, each from its own
@@ -48,8 +53,8 @@ SMOOTH_K = 16
 SPREAD_GATE = 2.6
 #: K grows as the density to this power
 GAMMA = 2.0 / 3.0
-#: the levels (K x 2^(level / 2)): x0.5 ... x2.83
-LEVELS = (-2, 3)
+#: the levels (K x 2^(level / 2)): x1 ... x2.83 (see the module docstring)
+LEVELS = (0, 3)
 #: the gate and the reference read the densities of at most this many of the sample's
 #: points (evenly strided)
 MAX_GATE_CENTRES = 2_000

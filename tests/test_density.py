@@ -33,12 +33,15 @@ def scanned_planes(seed: int = 6):
 
 def test_levels_follow_the_density_to_the_power_gamma():
     pts, inner = two_densities()
-    got = levels_of(KnnIndex(pts), np.arange(len(pts)), reference=8000.0)
+    got = levels_of(KnnIndex(pts), np.arange(len(pts)), reference=2000.0)
     dense, sparse = got.level[:8000][inner[:8000]], got.level[8000:][inner[8000:]]
-    # at the reference density: K itself; a quarter as dense: K x 4^-(2/3), the level
-    # round(2 x (2/3) x log2(1/4)) = -3, held at the smallest level
-    assert np.median(dense) == 0
-    assert np.median(sparse) == max(round(2 * GAMMA * np.log2(0.25)), LEVELS[0])
+    # at the reference density: K itself; four times as dense: K x 4^(2/3), the level
+    # round(2 x (2/3) x log2(4)) = 3
+    assert np.median(sparse) == 0
+    assert np.median(dense) == min(round(2 * GAMMA * np.log2(4.0)), LEVELS[1]) == 3
+    # sparser than the reference: K itself, never smaller (the module docstring)
+    low = levels_of(KnnIndex(pts), np.arange(len(pts)), reference=8000.0).level
+    assert np.median(low[8000:][inner[8000:]]) == LEVELS[0] == 0
     assert (got.radius > 0).all()
     assert [level_k(40, j) for j in (-2, -1, 0, 1, 2, 3)] == [20, 28, 40, 57, 80, 113]
     assert level_k(40, 3, m=100) == 100 and level_k(10, -2) == 8

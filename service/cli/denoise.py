@@ -268,7 +268,7 @@ def run(args: argparse.Namespace) -> int:
         its = len(out.stats)
         moved = out.stats[-1].mean_displacement if out.stats else 0.0
         tiles = f", {out.tiles} tiles" if out.tiles > 1 else ""
-        # where the density varies, K is the median density's (x0.5 to x2.8 per point)
+        # where the density varies, K is the median density's (x1 to x2.8 per point)
         k = f"K={out.params.k}" + (" at the median density, scaled by each point's"
                                    if out.params.density_ref else "")
         print(f"denoised {out.count} points in {out.seconds:.2f} s ({k}, {its} "
