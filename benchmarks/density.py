@@ -38,7 +38,7 @@ from scipy.spatial import cKDTree
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mrpca.core import Params, denoise  # noqa: E402
+from mrpca.core import CloudFrame, Params, denoise  # noqa: E402
 from mrpca.core import density as core_density  # noqa: E402
 from mrpca.core.density import SPREAD_GATE  # noqa: E402
 from mrpca.core.knn import KnnIndex  # noqa: E402
@@ -91,14 +91,19 @@ def table_spread() -> int:
     gross outliers included (what the default would read)."""
     from benchmarks.accuracy import full_cases
 
-    worst = 0.0
+    worst, on = 0.0, 0
     for case in full_cases():
-        plane, knn = density_spread(make_cloud(case).points)
+        points = make_cloud(case).points
+        plane, knn = density_spread(points)
         worst = max(worst, plane)
+        # what the default decides, from the frame's own sample (mrpca.core.density)
+        gate = CloudFrame.of(points, Params()).noise.density > 0
+        on += gate
         print(f"  {case.dataset:18s} {case.n:6d} {case.noise_kind:9s} {case.sigma:.3f} "
               f"outliers {case.outliers:g}: in-plane {plane:.2f}, from the 16th nearest "
-              f"{knn:.2f}", flush=True)
-    print(f"  the table's largest in-plane spread: {worst:.2f} (gate {SPREAD_GATE})")
+              f"{knn:.2f}; K per point {'on' if gate else 'off'}", flush=True)
+    print(f"  the table's largest in-plane spread: {worst:.2f} (gate {SPREAD_GATE}); K per "
+          f"point on in {on} of its clouds")
     return 0
 
 
