@@ -160,6 +160,25 @@ def test_text_reader_streams_in_order_past_comments(tmp_path):
     assert [s for s, _ in chunks][:3] == [0, 128, 256]
 
 
+@pytest.mark.parametrize("head, sep, extra", [
+    ("", " ", ""),          # no header, the comment on the first row
+    ("", ",", ",4"),        # a comma and a semicolon in the comment: not separators
+    ("x y z\n", " ", ""),  # after a header
+])
+def test_a_comment_after_a_rows_values_is_dropped_on_every_row(head, sep, extra, tmp_path):
+    """'#' after the values opens a comment on the first data row as on any other: not
+    columns (nor a separator) to count, and not in the output."""
+    rows = [sep.join(map(str, (i, i % 7, i % 3))) + extra for i in range(1, 51)]
+    rows[0] += " # a note, or two; three"
+    rows[30] += " # later"
+    src = tmp_path / "in.csv"
+    src.write_text(head + "\n".join(rows) + "\n")
+    cloud = read_cloud(src)
+    assert len(cloud) == 50 and cloud.points[0].tolist() == [1, 1, 1]
+    write_cloud(tmp_path / "out.csv", cloud, cloud.points)
+    assert "#" not in (tmp_path / "out.csv").read_text()
+
+
 @pytest.mark.parametrize("text, match", [
     ("", "the file is empty"),
     ("# only a comment\n\n", "no points"),

@@ -8,7 +8,8 @@ that names no column of an axis is refused, naming the columns it has. Without a
 header the coordinates are the first three columns. Numbers in quotes (``"1.5"``, as
 spreadsheets write CSV) are read as numbers where the first data row quotes them (a file
 that quotes only later rows is refused at the first such row). Lines starting with ``#`` are
-comments. Every other column is written back exactly as its input text (the header line,
+comments, kept in the output; a ``#`` after a row's values opens a comment too, which the
+output does not keep. Every other column is written back exactly as its input text (the header line,
 the comment lines and the separator too: a tab-separated file stays tab-separated), so
 IDs keep their leading zeros and big integers every digit; their values as numbers are
 what other formats get, and a text column, which they cannot hold, is dropped there with
@@ -198,6 +199,11 @@ class TextReader(CloudReader):
         self._fh.close()
 
 
+def _uncommented(line: str) -> str:
+    """A data line without the comment a '#' after its values opens."""
+    return line.split("#", 1)[0]
+
+
 def _first_lines(path: Path) -> tuple[list[str], list[tuple[int, str]]]:
     """Comment lines at the top and the first two other lines with their numbers."""
     preamble: list[str] = []
@@ -256,8 +262,14 @@ class TextCodec(Codec):
         if not found:
             raise CorruptInput(f"{path.name}: no points in the file")
         at, first = found[0]
-        delimiter = next((d for d in (";", ",") if d in first), None)
-        tokens = _split(first.strip(), delimiter)
+        # a '#' after a row's values opens a comment (the rows' parser drops it too):
+        # not columns, nor a separator
+        bare = _uncommented(first)
+        delimiter = next((d for d in (";", ",") if d in bare), None)
+        tokens = _split(bare.strip(), delimiter)
+        if not all(column_kinds(tokens)[0][:3]):  # a header: its names as they are
+            delimiter = next((d for d in (";", ",") if d in first), None)
+            tokens = _split(first.strip(), delimiter)
         if len(tokens) < 3:
             raise CorruptInput(f"{path.name}: line {at + 1} has {len(tokens)} column(s); "
                                "a point needs x, y and z")
@@ -279,7 +291,7 @@ class TextCodec(Codec):
             skip, rows = at + 1, rows - 1
             if len(found) < 2:
                 raise CorruptInput(f"{path.name}: no points in the file")
-            data = _split(found[1][1].strip(), delimiter)
+            data = _split(_uncommented(found[1][1]).strip(), delimiter)
         # the types of the columns come from the first data row
         numeric, intlike = column_kinds(data)
         blank = "\t" if delimiter is None and "\t" in first.strip() else " "
