@@ -19,9 +19,10 @@ points (:func:`level_k`), K the automatic one, the density's median the referenc
     level = round(2 log2((rho / rho_ref)^GAMMA)), clipped to LEVELS (0 ... 3).
 
 K grows where the cloud is denser than its median and is never made smaller: levels
-below 0 (x0.5, x0.71 where it is sparser) gained a little more on organic meshes but
-lost 4-13% on a sphere, two planes and a cube, where the sparse part's variance is what
-a smaller K adds (docs/benchmarks/README.md, "Clouds whose density varies").
+below 0 (x0.5, x0.71 where it is sparser) gained 2-8% more on three organic meshes but
+lost as much or more on the rest, and put a sphere, two planes and a cube 3-13% behind
+one K, where the sparse part's variance is what a smaller K adds
+(docs/benchmarks/README.md, "Clouds whose density varies").
 
 The levels are read once, in the first iteration, and kept for the others. A point's
 level needs its :data:`SMOOTH_K` nearest's densities, each from its own
@@ -37,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .errors import InvalidParameters
 from .interrupts import tree_query
 from .knn import KnnIndex
 
@@ -78,14 +80,21 @@ def _raw_density(points: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return out
 
 
-def inplane_density(index: KnnIndex, rows: np.ndarray | None = None
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def inplane_density(index: KnnIndex, rows: np.ndarray | None = None,
+                    n_total: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The in-plane density of the indexed points ``rows`` (default all): the median over
     each one's SMOOTH_K nearest of their :func:`_raw_density` (of their PLANE_K
     nearest); and the radius of the ball that holds all it read (each of the SMOOTH_K
-    nearest's distance plus its own PLANE_K-th neighbour's)."""
+    nearest's distance plus its own PLANE_K-th neighbour's). The counts are held to the
+    whole cloud's ``n_total`` points (default: the indexed), not a tile's: a tile that
+    holds fewer is refused by the query, not read with fewer."""
     rows = np.arange(index.n) if rows is None else np.asarray(rows, dtype=np.intp)
-    kp, ks = min(PLANE_K, index.n), min(SMOOTH_K, index.n)
+    n = n_total or index.n
+    kp, ks = min(PLANE_K, n), min(SMOOTH_K, n)
+    if kp > index.n:
+        raise InvalidParameters(f"a tile and its halo hold {index.n} points, fewer than the "
+                                f"{kp} nearest that the K per point (density_ref) reads a "
+                                "density from: use larger tiles (tile_points, --tile-points)")
     near = index.query(ks, rows)
     need, inv = np.unique(near.idx, return_inverse=True)
     wide = index.query(kp, need)
@@ -148,12 +157,14 @@ class Levels:
     radius: np.ndarray
 
 
-def levels_of(index: KnnIndex, rows: np.ndarray, reference: float) -> Levels:
+def levels_of(index: KnnIndex, rows: np.ndarray, reference: float,
+              n_total: int | None = None) -> Levels:
     """The levels of the indexed points ``rows`` for the frame's ``reference`` density
-    (see the module docstring)."""
-    density, radius = inplane_density(index, rows)
+    (see the module docstring; ``n_total`` as for :func:`inplane_density`)."""
+    density, radius = inplane_density(index, rows, n_total)
     with np.errstate(divide="ignore", invalid="ignore"):
         want = 2.0 * GAMMA * np.log2(density / reference)
-    want = np.where(np.isfinite(want), want, 0.0)
+    # a stack of copies (l1 + l2 = 0) is as dense as it gets; nothing read, K itself
+    want = np.nan_to_num(want, nan=0.0, posinf=LEVELS[1], neginf=LEVELS[0])
     level = np.clip(np.rint(want), *LEVELS).astype(np.int8)
     return Levels(level=level, radius=radius)

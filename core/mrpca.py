@@ -525,7 +525,7 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     density_ref = 0.0 if params.density_ref == "auto" else float(params.density_ref)
     level_radius = None
     if density_ref > 0 and levels is None:
-        read = levels_of(index, centres, density_ref)
+        read = levels_of(index, centres, density_ref, n_total)
         levels = np.zeros(m, dtype=np.int8)
         levels[centres] = read.level
         level_radius = np.full(m, np.nan)
@@ -561,9 +561,16 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         target_row[np.asarray(targets)] = np.arange(len(targets))
     base_k, base_crease, caller_chunk = k, crease_k, chunk
     for level, members in groups:
-        k = level_k(base_k, level, m)
+        # held to the whole cloud's count, not the tile's: a tile and halo of fewer
+        # points than a level's K must not solve it with fewer (the untiled would not)
+        k = level_k(base_k, level, n_total or m)
         crease_k = base_crease if not level or not base_crease else \
-            min(max(int(round(base_crease * k / base_k)), CREASE_MIN_MEMBERS), m)
+            min(max(int(round(base_crease * k / base_k)), CREASE_MIN_MEMBERS), n_total or m)
+        if k > m:
+            raise InvalidParameters(
+                f"a tile and its halo hold {m} points, fewer than the {k} nearest that "
+                f"the K per point (density_ref) gives its densest points: use larger tiles "
+                f"(tile_points, --tile-points)")
         width = max(k, side_width(k, params.side_gate, n_total or m))
         if width > max(k, m):  # a level's test past the tile and halo: as for K's, above
             raise ValueError(f"iterate(): the two-sides test reads each centre's {width} "
@@ -644,6 +651,10 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
             own_fit[c] = res.fit
             iters[c] = res.iters
 
+    if crease_radius is not None:
+        # a level whose crease fits lie within its query: their ball is the query's
+        crease_radius = np.where(np.isnan(crease_radius), radius[np.asarray(targets)],
+                                 crease_radius)
     t = np.asarray(targets)
     tau = params.tau
     pos = (acc.num[t] + tau * np.asarray(original, dtype=np.float64)) / (acc.den[t] + tau)[:, None]

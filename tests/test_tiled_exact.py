@@ -241,3 +241,21 @@ def test_per_point_k_levels_are_the_same_in_tiles(client):
     got = denoise_tiled(pts, params, client, tile_points=len(pts) // 6)
     assert got.tiles >= 6 and got.params.density_ref == ref.params.density_ref
     assert_same_result(got, ref, pts)
+
+
+def test_a_tile_too_small_for_its_densest_k_is_refused_not_solved_with_fewer(client):
+    """A far patch of 40 points alone in its tile, read four times denser than the
+    reference: its K level wants more points than the tile and its halo hold. The
+    untiled run takes them from the rest of the cloud; a tile must not take fewer, so the
+    run is refused, naming the remedy (with tiles of 1000 the result is the untiled)."""
+    from mrpca.core.errors import InvalidParameters
+
+    rng = np.random.default_rng(1)
+    plane = np.c_[rng.random((1960, 2)), 0.003 * rng.standard_normal(1960)]
+    patch = np.c_[5 + 0.05 * rng.random((40, 2)), 5 + 0.0005 * rng.standard_normal(40)]
+    pts = np.r_[plane, patch]
+    params = Params(k=20, iterations=1, spread_iterations=0, density_ref=2000.0)
+    with pytest.raises(InvalidParameters, match="fewer than the .* nearest .* larger tiles"):
+        denoise_tiled(pts, params, client, tile_points=40)
+    assert_same_result(denoise_tiled(pts, params, client, tile_points=1000),
+                       denoise(pts, params), pts)
