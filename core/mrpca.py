@@ -512,12 +512,6 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
                                            and prev_normals is not None) else 0
     if crease_k < CREASE_MIN_MEMBERS:
         crease_k = 0  # too few members for the step (nor a query wider than K for it)
-    # the two-sides test reads each centre's SIDE_WIDTH x K nearest (mrpca.core.sides):
-    # they are the query, and their ball is the neighbourhood's for the tiled halos
-    width = max(k, side_width(k, params.side_gate, n_total or m))
-    if width > max(k, m):  # K itself past m: the kNN query's own error, as without it
-        raise ValueError(f"iterate(): the two-sides test reads each centre's {width} "
-                         f"nearest points, and only {m} are available")
     index = KnnIndex(current, ids=ids, workers=workers)
     centres = np.arange(m) if candidates is None else np.asarray(candidates, dtype=np.intp)
     if len(centres) > 1 and not (np.diff(centres) > 0).all():
@@ -566,13 +560,15 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         k = level_k(base_k, level, n_total or m)
         crease_k = base_crease if not level or not base_crease else \
             min(max(int(round(base_crease * k / base_k)), CREASE_MIN_MEMBERS), n_total or m)
-        if k > m:
+        if level and k > m:
             raise InvalidParameters(
                 f"a tile and its halo hold {m} points, fewer than the {k} nearest that "
                 f"the K per point (density_ref) gives its densest points: use larger tiles "
                 f"(tile_points, --tile-points)")
+        # the two-sides test reads each centre's SIDE_WIDTH x K nearest (mrpca.core.sides):
+        # they are the query, and their ball is the neighbourhood's for the tiled halos
         width = max(k, side_width(k, params.side_gate, n_total or m))
-        if width > max(k, m):  # a level's test past the tile and halo: as for K's, above
+        if width > max(k, m):  # K itself past m: the kNN query's own error, as without it
             raise ValueError(f"iterate(): the two-sides test reads each centre's {width} "
                              f"nearest points, and only {m} are available")
         # fits wider than that need their own query (and a halo that holds it): the
