@@ -9,8 +9,9 @@ header the coordinates are the first three columns. Numbers in quotes (``"1.5"``
 spreadsheets write CSV) are read as numbers where the first data row quotes them (a file
 that quotes only later rows is refused at the first such row). Lines starting with ``#`` are
 comments, kept in the output; a ``#`` after a row's values opens a comment too, which the
-output does not keep. Every other column is written back exactly as its input text (the header line,
-the comment lines and the separator too: a tab-separated file stays tab-separated), so
+output does not keep. Every other column is written back exactly as its input text (the
+header line, the comment lines and the separator too: a tab-separated file stays
+tab-separated), so
 IDs keep their leading zeros and big integers every digit; their values as numbers are
 what other formats get, and a text column, which they cannot hold, is dropped there with
 a warning. Positions are written to full double precision.
@@ -199,6 +200,12 @@ class TextReader(CloudReader):
         self._fh.close()
 
 
+def _fields(line: str) -> tuple[str | None, list[str]]:
+    """A line's separator (';' or ',' where it has one, else whitespace) and fields."""
+    delimiter = next((d for d in (";", ",") if d in line), None)
+    return delimiter, _split(line.strip(), delimiter)
+
+
 def _uncommented(line: str) -> str:
     """A data line without the comment a '#' after its values opens."""
     return line.split("#", 1)[0]
@@ -264,12 +271,9 @@ class TextCodec(Codec):
         at, first = found[0]
         # a '#' after a row's values opens a comment (the rows' parser drops it too):
         # not columns, nor a separator
-        bare = _uncommented(first)
-        delimiter = next((d for d in (";", ",") if d in bare), None)
-        tokens = _split(bare.strip(), delimiter)
+        delimiter, tokens = _fields(_uncommented(first))
         if not all(column_kinds(tokens)[0][:3]):  # a header: its names as they are
-            delimiter = next((d for d in (";", ",") if d in first), None)
-            tokens = _split(first.strip(), delimiter)
+            delimiter, tokens = _fields(first)
         if len(tokens) < 3:
             raise CorruptInput(f"{path.name}: line {at + 1} has {len(tokens)} column(s); "
                                "a point needs x, y and z")
