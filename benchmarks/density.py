@@ -139,6 +139,12 @@ def rmse(dist: np.ndarray, where: np.ndarray | None = None) -> float:
     return float(np.sqrt(np.mean((dist if where is None else dist[where]) ** 2)))
 
 
+def by_quartile(dist: np.ndarray, band: np.ndarray) -> str:
+    """The RMSE of ``dist`` in each density quartile (``band`` 0..3) and over all."""
+    return (" ".join(f"{rmse(dist, band == b):6.3f}" for b in range(4))
+            + f" | all {rmse(dist):.3f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--dataset", default="fandisk")
@@ -182,8 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         k0 = k0 or res.params.k
         dist[m] = cloud.surface.distance(res.positions) / unit
         print(f"  K {res.params.k:4d} (x{m:g}): RMSE by quartile, densest first "
-              + " ".join(f"{rmse(dist[m], band == b):6.3f}" for b in range(4))
-              + f" | all {rmse(dist[m]):.3f}  ({time.perf_counter() - t0:.0f} s)", flush=True)
+              f"{by_quartile(dist[m], band)}  ({time.perf_counter() - t0:.0f} s)", flush=True)
     best = [min(dist, key=lambda m, b=b: rmse(dist[m], band == b)) for b in range(4)]
     oracle = np.choose(band, [dist[m] for m in best])
     print("  best multiplier per quartile: " + " ".join(f"x{m:g}" for m in best)
@@ -194,8 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     own = cloud.surface.distance(res.positions) / unit
     print(f"  the default, K per point (density_ref {res.params.density_ref:.4g}"
           f"{': off, the density varies too little' if not res.params.density_ref else ''})"
-          ": RMSE by quartile " + " ".join(f"{rmse(own, band == b):6.3f}" for b in range(4))
-          + f" | all {rmse(own):.3f}  ({time.perf_counter() - t0:.0f} s)", flush=True)
+          f": RMSE by quartile {by_quartile(own, band)}  ({time.perf_counter() - t0:.0f} s)",
+          flush=True)
     # a rule, no oracle: K x (median spacing / own spacing)^(2 gamma), i.e. K growing as
     # density^gamma, each point taking the run whose multiplier is nearest its own (in log)
     runs = np.array(sorted(dist))
@@ -204,8 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         pick = np.abs(want[:, None] - np.log(runs)[None, :]).argmin(axis=1)
         ruled = np.array([dist[m] for m in runs])[pick, np.arange(len(d))]
         print(f"  K x density^{gamma:g} (x{runs[0]:g}-x{runs[-1]:g}): RMSE by quartile "
-              + " ".join(f"{rmse(ruled, band == b):6.3f}" for b in range(4))
-              + f" | all {rmse(ruled):.3f}")
+              f"{by_quartile(ruled, band)}")
     return 0
 
 
