@@ -56,25 +56,30 @@ def test_worker_killed_while_the_graph_runs_does_not_change_the_result(client):
     assert_same(got, ref)
 
 
-def test_cancelled_run_resumes_from_its_work_directory(client, tmp_path):
+@pytest.mark.parametrize("stop_after", [4, 12], ids=["in-stage-1", "in-stage-2"])
+def test_cancelled_run_resumes_from_its_work_directory(client, tmp_path, stop_after):
+    # 10 tiles: after 4 tile-stages the first stage is unfinished (no stage recorded
+    # done), after 12 the second; either way what was finished is not computed again
     pts, ref = planes()
     cancel = threading.Event()
     when = []
 
-    def stop_after_twelve(done, total, info):
-        if done >= 12 and not cancel.is_set():
+    def stop(done, total, info):
+        if done >= stop_after and not cancel.is_set():
             cancel.set()
             when.append(time.monotonic())
 
     with pytest.raises(Cancelled, match="resume"):
         denoise_tiled(pts, PARAMS, client, tile_points=TILE, work_dir=tmp_path,
-                      progress=stop_after_twelve, cancel=cancel)
+                      progress=stop, cancel=cancel)
     assert time.monotonic() - when[0] < 5.0, "cancel was not prompt"
     seen = []
     got = denoise_tiled(pts, PARAMS, client, tile_points=TILE, work_dir=tmp_path,
                         progress=lambda done, total, info: seen.append(info))
     reused = [i for i in seen if i["reused"]]
-    assert len(reused) >= 12 and got.reused == len(reused)
+    assert len(reused) >= stop_after and got.reused == len(reused)
+    if stop_after < got.tiles:
+        assert {i["stage"] for i in reused} == {1}
     stages = PARAMS.iterations + got.params.spread_iterations  # then the spreading moves
     assert len(reused) < got.tiles * stages, "nothing was left to compute"
     assert {(i["tile"], i["stage"]) for i in seen} == {

@@ -455,7 +455,11 @@ class _Driver:
 
     # -- the whole run -------------------------------------------------------------------
     def resume_point(self) -> tuple[int, dict | None]:
-        """The last stage recorded done whose outputs are all still on disk."""
+        """The last stage recorded done whose outputs are all still on disk.
+
+        With no stage recorded done, the run stopped during the first: its finished
+        tile-stages are kept (``stage`` reuses every complete attempt it finds), as a
+        later stage's are after its predecessor's record."""
         for k in range(self.stages, 0, -1):
             rec = read_json(self.run.done(k))
             if rec is None:
@@ -465,6 +469,8 @@ class _Driver:
                    for f in ("out", "rim")):
                 return k, rec
             break
+        else:
+            return 0, None
         for k in range(1, self.stages + 1):  # inconsistent: start afresh
             self.run.drop_stage(k)
             self.run.done(k).unlink(missing_ok=True)
