@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import InvalidParameters
+from .errors import TooFewPoints
 from .interrupts import tree_query
 from .knn import KnnIndex
 
@@ -87,14 +87,12 @@ def inplane_density(index: KnnIndex, rows: np.ndarray | None = None,
     nearest); and the radius of the ball that holds all it read (each of the SMOOTH_K
     nearest's distance plus its own PLANE_K-th neighbour's). The counts are held to the
     whole cloud's ``n_total`` points (default: the indexed), not a tile's: a tile that
-    holds fewer is refused by the query, not read with fewer."""
+    holds fewer raises TooFewPoints (its halo is widened), it is not read with fewer."""
     rows = np.arange(index.n) if rows is None else np.asarray(rows, dtype=np.intp)
     n = n_total or index.n
     kp, ks = min(PLANE_K, n), min(SMOOTH_K, n)
     if kp > index.n:
-        raise InvalidParameters(f"a tile and its halo hold {index.n} points, fewer than the "
-                                f"{kp} nearest that the K per point (density_ref) reads a "
-                                "density from: use larger tiles (tile_points, --tile-points)")
+        raise TooFewPoints(kp, index.n)
     near = index.query(ks, rows)
     need, inv = np.unique(near.idx, return_inverse=True)
     wide = index.query(kp, need)

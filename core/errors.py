@@ -22,6 +22,7 @@ __all__ = [
     "InvalidInput",
     "UnsupportedFormat",
     "CorruptInput",
+    "TooFewPoints",
 ]
 
 
@@ -55,3 +56,16 @@ class CorruptInput(MRPCAError, ValueError):
     """A file that claims a supported format but cannot be read."""
 
     exit_code = 5
+
+
+class TooFewPoints(Exception):
+    """Not a failure: a tile and its halo hold fewer points than a query of the whole
+    cloud's count needs (``needed`` of them; ``held``). The tiled stage answers it by
+    widening the halo and running again (``mrpca.worker.stages``), never by solving
+    with fewer points than the untiled run; an untiled run, which holds every point,
+    never raises it."""
+
+    def __init__(self, needed: int, held: int):
+        super().__init__(f"a tile and its halo hold {held} points, fewer than the {needed} "
+                         f"nearest a query needs")
+        self.needed, self.held = int(needed), int(held)

@@ -33,7 +33,7 @@ from .crease import MIN_MEMBERS as CREASE_MIN_MEMBERS
 from .crease import auto_crease_k, crease_models, crease_project
 from .curvature import curvature_shift, curvature_vectors
 from .density import level_k, levels_of
-from .errors import InvalidInput, InvalidParameters
+from .errors import InvalidInput, InvalidParameters, TooFewPoints
 from .knn import KnnIndex, Neighbourhoods
 from .moments import CloudMoments
 from .noise import (
@@ -478,8 +478,10 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
         without ``prev_normals``, no neighbourhood is down-weighted for its fit.
     n_total : int, optional
         the whole cloud's point count, where ``current`` is a tile and its halo (default
-        M): the two-sides test reads min(3K, n_total) nearest, so a tile must hold that
-        many (else ValueError, not a neighbourhood chosen from fewer than the untiled).
+        M): every query's count is held to it (the K, the two-sides test's min(3K,
+        n_total), the crease fits, the K levels' densities), and where M is fewer than
+        one needs, TooFewPoints is raised (the caller widens the halo), never a
+        neighbourhood chosen from fewer points than the untiled run's.
     levels : (M,) int8, optional
         every available point's K level (:mod:`mrpca.core.density`), read in an earlier
         iteration (the result's ``levels``); where ``params.density_ref`` > 0 and they
@@ -508,8 +510,11 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     curvature = params.curvature_sigma if iteration == params.iterations else 0.0
     # the crease step too, on the previous iteration's positions and normals of each
     # target's crease_k nearest (mrpca.core.crease)
-    crease_k = min(params.crease_k, m) if (iteration == params.iterations
-                                           and prev_normals is not None) else 0
+    # every query's count is held to the whole cloud's, not the tile's (a tile and halo
+    # of fewer points than a query needs raise TooFewPoints: its halo is widened)
+    n_cloud = n_total or m
+    crease_k = min(params.crease_k, n_cloud) if (iteration == params.iterations
+                                                 and prev_normals is not None) else 0
     if crease_k < CREASE_MIN_MEMBERS:
         crease_k = 0  # too few members for the step (nor a query wider than K for it)
     index = KnnIndex(current, ids=ids, workers=workers)
@@ -557,20 +562,14 @@ def iterate(current: np.ndarray, original: np.ndarray, prev_normals: np.ndarray 
     for level, members in groups:
         # held to the whole cloud's count, not the tile's: a tile and halo of fewer
         # points than a level's K must not solve it with fewer (the untiled would not)
-        k = level_k(base_k, level, n_total or m)
+        k = level_k(base_k, level, n_cloud)
         crease_k = base_crease if not level or not base_crease else \
-            min(max(int(round(base_crease * k / base_k)), CREASE_MIN_MEMBERS), n_total or m)
-        if level and k > m:
-            raise InvalidParameters(
-                f"a tile and its halo hold {m} points, fewer than the {k} nearest that "
-                f"the K per point (density_ref) gives its densest points: use larger tiles "
-                f"(tile_points, --tile-points)")
+            min(max(int(round(base_crease * k / base_k)), CREASE_MIN_MEMBERS), n_cloud)
         # the two-sides test reads each centre's SIDE_WIDTH x K nearest (mrpca.core.sides):
         # they are the query, and their ball is the neighbourhood's for the tiled halos
-        width = max(k, side_width(k, params.side_gate, n_total or m))
-        if width > max(k, m):  # K itself past m: the kNN query's own error, as without it
-            raise ValueError(f"iterate(): the two-sides test reads each centre's {width} "
-                             f"nearest points, and only {m} are available")
+        width = max(k, side_width(k, params.side_gate, n_cloud))
+        if max(width, crease_k) > m:
+            raise TooFewPoints(max(width, crease_k), m)
         # fits wider than that need their own query (and a halo that holds it): the
         # targets' crease_k nearest, whose first `width` are their width-nearest bit for
         # bit (mrpca.core.knn orders by a total order), so it replaces their query

@@ -124,13 +124,17 @@ def test_off_is_the_k_nearest():
 def test_a_tile_that_cannot_hold_the_3k_nearest_is_refused_not_answered_from_fewer():
     """A tile and its halo with fewer points than the test reads (3K, capped at the
     whole cloud's count) would choose its neighbourhoods from fewer points than the
-    untiled run: iterate() refuses instead of returning a result that differs."""
+    untiled run: iterate() says how many it needs (the tiled stage widens the halo)
+    instead of returning a result that differs."""
+    from mrpca.core.errors import TooFewPoints
+
     pts = slab(1_000, 3 * SIGMA)
     frame = CloudFrame.of(pts, Params())
     params = frame.resolve(ON).replace(k=30)
     part = pts[:60]
-    with pytest.raises(ValueError, match="reads each centre's 90 nearest points, and only 60"):
+    with pytest.raises(TooFewPoints, match="hold 60 points, fewer than the 90 nearest") as e:
         iterate(part, part, None, frame.lam, params, n_total=len(pts))
+    assert (e.value.needed, e.value.held) == (90, 60)
     # the whole cloud of 60 points: 60 is all there is, the same as untiled
     assert iterate(part, part, None, frame.lam, params).positions.shape == part.shape
 

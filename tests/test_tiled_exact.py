@@ -243,19 +243,47 @@ def test_per_point_k_levels_are_the_same_in_tiles(client):
     assert_same_result(got, ref, pts)
 
 
-def test_a_tile_too_small_for_its_densest_k_is_refused_not_solved_with_fewer(client):
+def test_a_tile_too_small_for_its_densest_k_widens_its_halo(client):
     """A far patch of 40 points alone in its tile, read four times denser than the
     reference: its K level wants more points than the tile and its halo hold. The
-    untiled run takes them from the rest of the cloud; a tile must not take fewer, so the
-    run is refused, naming the remedy (with tiles of 1000 the result is the untiled)."""
-    from mrpca.core.errors import InvalidParameters
-
+    untiled run takes them from the rest of the cloud; the tile's halo is widened until
+    it holds them, never solved with fewer."""
     rng = np.random.default_rng(1)
     plane = np.c_[rng.random((1960, 2)), 0.003 * rng.standard_normal(1960)]
     patch = np.c_[5 + 0.05 * rng.random((40, 2)), 5 + 0.0005 * rng.standard_normal(40)]
     pts = np.r_[plane, patch]
     params = Params(k=20, iterations=1, spread_iterations=0, density_ref=2000.0)
-    with pytest.raises(InvalidParameters, match="fewer than the .* nearest .* larger tiles"):
-        denoise_tiled(pts, params, client, tile_points=40)
-    assert_same_result(denoise_tiled(pts, params, client, tile_points=1000),
-                       denoise(pts, params), pts)
+    got = denoise_tiled(pts, params, client, tile_points=40)
+    assert got.reruns > 0
+    assert_same_result(got, denoise(pts, params), pts)
+
+
+def wall_and_stray(n_stray: int, seed: int) -> np.ndarray:
+    """A face sampled exactly on x = 0 (3000 points: the split's ties put a tile's face
+    on it) and a small tilted clump of ``n_stray`` points far off at x = 5, which tiles
+    of 1500 leave alone in a tile of their own."""
+    rng = np.random.default_rng(seed)
+    wall = np.c_[np.zeros(3000), rng.random((3000, 2))]
+    u = rng.random((n_stray, 2)) * 0.08
+    a = np.deg2rad(60)
+    clump = np.c_[5 + u[:, 0] * np.cos(a), 0.5 + u[:, 1], 0.5 + u[:, 0] * np.sin(a)]
+    return np.r_[wall, clump + 0.0005 * rng.standard_normal((n_stray, 3))]
+
+
+@pytest.mark.parametrize("n_stray, params", [
+    # fewer points than K: the query itself needs the halo (was a bare ValueError)
+    (3, Params(k=30, iterations=1, spread_iterations=0, crease_k=0)),
+    # fewer than the crease fits' 24: the step was cut to the tile's 12, i.e. skipped
+    (12, Params(k=5, iterations=2, spread_iterations=0, crease_k=24, side_gate=0.0)),
+    # between 16 and the fits' 60: they were read from the tile's 30 alone
+    (30, Params(k=5, iterations=2, spread_iterations=0, crease_k=60, side_gate=0.0)),
+], ids=["k", "crease-skipped", "crease-cut"])
+def test_a_tile_of_fewer_points_than_a_query_widens_its_halo(client, n_stray, params):
+    """Found by review: every query's count is the whole cloud's (min(K, N), the crease
+    fits' min(crease_k, N)), never the tile's, and a tile and halo holding fewer points
+    than one needs is run again with a wider halo."""
+    pts = wall_and_stray(n_stray, seed=n_stray)
+    ref = denoise(pts, params)
+    got = denoise_tiled(pts, params, client, tile_points=1500)
+    assert got.tiles == 3 and got.reruns > 0
+    assert_same_result(got, ref, pts)

@@ -37,8 +37,8 @@ import numpy as np
 from .bounds import Bounds, distance, grow, within
 
 __all__ = ["TIE", "GROWTH", "INITIAL_FACTOR", "CENTRE_SHARE", "reaches", "in_halo",
-           "centre_candidates", "halo_needed_own", "halo_needed_by", "border_radius",
-           "shared_faces", "next_halo", "rim_mask"]
+           "centre_candidates", "halo_needed_own", "halo_needed_by", "halo_to_hold_more",
+           "border_radius", "shared_faces", "next_halo", "rim_mask"]
 
 #: relative band on radii within which "reaches" / "inside" are decided conservatively
 TIE = 1e-9
@@ -120,9 +120,27 @@ def halo_needed_own(box: Bounds, points: np.ndarray, radius: np.ndarray, eps: fl
     fit = _ball_excess(box, points, radius) + (TIE * radius + eps)[:, None]
     if cloud is None:
         return np.maximum(fit.max(axis=0), 0.0)
+    return np.maximum(np.minimum(fit, _to_edge(box, cloud, eps)).max(axis=0), 0.0)
+
+
+def _to_edge(box: Bounds, cloud: Bounds, eps: float) -> np.ndarray:
+    """Per face, the halo width that passes the whole cloud's edge (0 on a face that is
+    the cloud's)."""
     edge = np.r_[box.lo_array - cloud.lo_array, cloud.hi_array - box.hi_array]
-    edge = np.where(edge > 0, edge + eps, 0.0)
-    return np.maximum(np.minimum(fit, edge).max(axis=0), 0.0)
+    return np.where(edge > 0, edge + eps, 0.0)
+
+
+def halo_to_hold_more(box: Bounds, h, eps: float, cloud: Bounds) -> np.ndarray:
+    """Per face, the next halo to try where the tile and its halo ``h`` hold fewer
+    points than a query needs (:class:`mrpca.core.errors.TooFewPoints`: no ball is
+    known, so check (b) has no radius to read): twice ``h``, at least the tile's extent
+    along the face's axis and 1/1024 of the cloud's diagonal, at most past the cloud's
+    edge. The widths only grow, so the reruns end, at the latest with the whole cloud."""
+    h = np.asarray(h, dtype=np.float64)
+    extent = np.tile(box.hi_array - box.lo_array, 2)
+    floor = float(np.linalg.norm(cloud.hi_array - cloud.lo_array)) / 1024.0
+    want = np.maximum(np.maximum(2.0 * h, extent), floor) + eps
+    return np.minimum(want, _to_edge(box, cloud, eps))
 
 
 def halo_needed_by(box: Bounds, points: np.ndarray, radius: np.ndarray,

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from mrpca.core import iterate
+from mrpca.core.errors import TooFewPoints
 from mrpca.core.knn import KnnIndex
 from mrpca.core.spread import spread_once
 
@@ -235,11 +236,14 @@ def run_stage(spec: StageSpec) -> dict:
         return halo.reaches(box, pos[cand], radius, spec.eps)
 
     cand = halo.centre_candidates(box, spec.h, pos)  # the rest of the halo is context
-    res = iterate(pos, original, nrm, spec.lam, spec.params, ids=ids, targets=targets,
-                  centre_filter=centre_filter, candidates=cand, workers=threads,
-                  iteration=spec.stage, prev_fit=fit, n_total=spec.n_points or None,
-                  levels=lev)
     boxes, cloud = _boxes(spec, run)
+    try:
+        res = iterate(pos, original, nrm, spec.lam, spec.params, ids=ids, targets=targets,
+                      centre_filter=centre_filter, candidates=cand, workers=threads,
+                      iteration=spec.stage, prev_fit=fit, n_total=spec.n_points or None,
+                      levels=lev)
+    except TooFewPoints:
+        return _too_few(spec, box, cloud, t0, started)
     solved = halo.reaches(box, pos, res.radius, spec.eps)
     need_own = halo.halo_needed_own(box, pos[solved], res.radius[solved], spec.eps, cloud)
     # what the balls need regardless of the cloud's edge: steadier from stage to stage
@@ -270,6 +274,20 @@ def run_stage(spec: StageSpec) -> dict:
     return _finish(spec, run, t0, started, out, pos_o, len(ids) - len(ids_o), len(cand),
                    int(res.n_solved), need_own, need_fit, need_of, res.rpca_iters,
                    res.outlier_score)
+
+
+def _too_few(spec: StageSpec, box: Bounds, cloud: Bounds, t0: float, started: float) -> dict:
+    """The summary of an attempt whose tile and halo hold fewer points than a query of
+    the whole cloud's count needs: nothing written, a wider halo asked for on every face
+    short of the cloud's edge (:func:`.halo.halo_to_hold_more`), so that the driver runs
+    the tile again (never with fewer points than the untiled run)."""
+    need = halo.halo_to_hold_more(box, spec.h, spec.eps, cloud)
+    if not (need > np.asarray(spec.h)).any():
+        raise RuntimeError(f"internal error: tile {spec.tile}'s halo holds the whole cloud "
+                           f"and still too few points for a query")
+    return {"tile": spec.tile, "stage": spec.stage, "h": list(spec.h), "too_few": True,
+            "need_own": need.tolist(), "need_fit": need.tolist(), "need_of": {},
+            "seconds": time.perf_counter() - t0, "started": started, "finished": time.time()}
 
 
 def _finish(spec: StageSpec, run: RunDir, t0: float, started: float, out: np.ndarray,
