@@ -259,12 +259,14 @@ class CloudFrame:
             changes["side_gate"] = auto_side_gate(self.noise)
         if params.spread_iterations == "auto":
             changes["spread_iterations"] = auto_spread_iterations(self.noise.ratio)
-        if params.curvature_sigma != "auto" and params.curvature_sigma > self.bbox_diagonal:
-            # sigma^2 x H of a noise wider than the cloud overflows, and means nothing
-            raise InvalidParameters(f"curvature_sigma {params.curvature_sigma:g} is wider than "
-                                    f"the whole cloud (its bounding box's diagonal: "
-                                    f"{self.bbox_diagonal:.6g}); it is a noise width in the "
-                                    "cloud's units")
+        for name in ("curvature_sigma", "boundary_blur"):
+            # a noise wider than the cloud means nothing (sigma^2 x H of it overflows; a
+            # blur as wide moves every point of an open boundary by a cloud's width)
+            width = getattr(params, name)
+            if width != "auto" and width > self.bbox_diagonal:
+                raise InvalidParameters(f"{name} {width:g} is wider than the whole cloud (its "
+                                        f"bounding box's diagonal: {self.bbox_diagonal:.6g}); "
+                                        "it is a noise width in the cloud's units")
         if params.density_ref == "auto":
             # a K given is every point's: the per-point K scales the automatic one only
             # (automatic() does not count it then: no noise estimate needed for it)
@@ -412,14 +414,32 @@ def validate_points(points, params: Params) -> np.ndarray:
     n = len(pts)
     check_finite(pts)
     check_point_count(n, params)
-    if (pts.max(axis=0) == pts.min(axis=0)).all():
-        raise InvalidInput("all points are identical: there is no surface to fit")
+    check_extent(pts.min(axis=0), pts.max(axis=0))
     check_spread(np.cov(pts, rowvar=False))
     return pts
 
 
 #: a cloud whose second principal spread is below this fraction of its first is a line
 LINE_RATIO = 1e-7
+#: the extents of a cloud's bounding box it computes with: beyond them the squared
+#: distances, and their sums over a neighbourhood, leave float64's range (a cloud
+#: 2^120 or 2^-120 times a unit one gives its result scaled, 2^130 or 2^-130 does not)
+EXTENT_RANGE = (1e-30, 1e30)
+
+
+def check_extent(lo, hi, name: str | None = None) -> None:
+    """InvalidInput where a cloud's bounding box (``lo``, ``hi``) is a point (all its
+    points identical), or its largest extent lies outside :data:`EXTENT_RANGE` (the
+    file's ``name`` opens the message)."""
+    extent = float(np.max(np.asarray(hi, dtype=np.float64) - np.asarray(lo, dtype=np.float64)))
+    if extent == 0:
+        raise InvalidInput(f"{_named(name)}all points are identical: there is no surface "
+                           "to fit")
+    if not EXTENT_RANGE[0] <= extent <= EXTENT_RANGE[1]:
+        raise InvalidInput(f"{_named(name)}the cloud is {extent:.3g} units across, outside "
+                           f"the {EXTENT_RANGE[0]:g} to {EXTENT_RANGE[1]:g} that float64 "
+                           f"distances are computed with here: rescale the coordinates "
+                           f"(to metres, say)")
 
 
 def check_spread(covariance: np.ndarray, name: str | None = None) -> None:
@@ -427,7 +447,9 @@ def check_spread(covariance: np.ndarray, name: str | None = None) -> None:
     second principal standard deviation under :data:`LINE_RATIO` of its first, beyond
     what float coordinates resolve; planes fitted to it would be any plane through the
     line, and the output the input unchanged (the file's ``name`` opens the message)."""
-    ev = np.linalg.eigvalsh(covariance)   # ascending
+    covariance = np.asarray(covariance, dtype=np.float64)
+    scale = float(np.max(np.diag(covariance)))  # the test in the cloud's own units
+    ev = np.linalg.eigvalsh(covariance / scale if scale > 0 else covariance)   # ascending
     if ev[1] <= LINE_RATIO ** 2 * ev[2]:
         raise InvalidInput(f"{_named(name)}the points lie on one line: there is no "
                            "surface to fit")

@@ -122,7 +122,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               choices=("auto", "curved", "angle")),
     ParamSpec("tau", "τ", float, 1e-6, "data-fidelity weight pulling each point toward its "
               "original position (P6); at most 1e9 (the paper's largest is 100; past about "
-              "1e3 the points hardly move)", minimum=0.0, maximum=1e9),
+              "1e3 the RPCA average hardly moves the points, the open-boundary, crease and "
+              "spreading steps still do)", minimum=0.0, maximum=1e9),
     ParamSpec("init", "U₀", str, "pca", "RPCA start: 'pca' (local PCA, rotation invariant) or "
               "'canonical' (the paper's [e1, e2])", choices=("pca", "canonical")),
     ParamSpec("solver", "", str, "irls", "RPCA update: 'irls' (reweighted least-squares "

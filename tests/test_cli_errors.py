@@ -162,6 +162,22 @@ def test_points_on_one_line_are_refused(kind, tiled, tmp_path, capsys):
     assert not (tmp_path / "o.xyz").exists()
 
 
+@pytest.mark.parametrize("tiled", [[], ["--tile-points", "100", "--workers", "1"]])
+@pytest.mark.parametrize("scale", [1e-40, 1e40, 1e160])
+def test_coordinates_too_small_or_too_large_to_compute_with_are_refused(
+        scale, tiled, tmp_path, capsys):
+    """Found by review: a cloud scaled by 1e160 failed in the eigensolver ('did not
+    converge'), one by 1e-200 was called a line, and between them runs failed inside.
+    The cloud's extent is held to what float64 squared distances compute with."""
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.random((300, 2)), 0.01 * rng.random(300)] * scale
+    np.savetxt(tmp_path / "s.xyz", pts)
+    fails(_denoise(tmp_path, tmp_path / "s.xyz", *tiled, out="o.xyz"), capsys,
+          InvalidInput.exit_code, f"s.xyz: the cloud is {np.ptp(pts, axis=0).max():.3g} "
+          f"units across, outside the 1e-30 to 1e+30")
+    assert not (tmp_path / "o.xyz").exists()
+
+
 def test_a_strip_a_millionth_as_wide_as_long_is_a_surface(tmp_path):
     rng = np.random.default_rng(0)
     pts = np.c_[rng.uniform(0, 1000, 400), rng.uniform(0, 1e-3, 400), np.zeros(400)]

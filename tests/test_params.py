@@ -99,13 +99,16 @@ def test_every_accepted_parameter_value_gives_a_finite_result(extreme):
     assert np.isfinite(res.outlier_score).all()
 
 
-def test_a_curvature_noise_wider_than_the_cloud_is_refused_before_the_work():
-    """curvature_sigma is a width in the cloud's units: one past the cloud's own size is
-    a mistake (1e308 overflowed sigma^2 x H and failed the job at its end)."""
+@pytest.mark.parametrize("name", ["curvature_sigma", "boundary_blur"])
+def test_a_noise_width_wider_than_the_cloud_is_refused_before_the_work(name):
+    """curvature_sigma and boundary_blur are widths in the cloud's units: one past the
+    cloud's own size is a mistake (curvature_sigma 1e308 overflowed sigma^2 x H and
+    failed the job at its end; boundary_blur 1e300 moved the open boundaries' points
+    three times as far as the default)."""
     pts = synthetic.two_planes(500, 150.0, noise=0.01, seed=0).points
-    with pytest.raises(InvalidParameters, match="curvature_sigma 1e\\+308 is wider than the "
-                                                "whole cloud"):
-        denoise(pts, Params(k=10, iterations=1, curvature_sigma=1e308))
+    with pytest.raises(InvalidParameters, match=f"{name} 1e\\+300 is wider than the whole "
+                                                "cloud"):
+        denoise(pts, Params(k=10, iterations=1, **{name: 1e300}))
 
 
 def test_numpy_numbers_and_whole_floats_are_normalised_to_python_types():

@@ -30,7 +30,7 @@ import numpy as np
 from mrpca.core import CloudFrame
 from mrpca.core.errors import CorruptInput, InvalidInput
 from mrpca.core.moments import CloudMoments
-from mrpca.core.mrpca import check_point_count, check_spread
+from mrpca.core.mrpca import check_extent, check_point_count, check_spread
 from mrpca.core.noise import (
     cell_every,
     distinct_positions,
@@ -251,8 +251,7 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
                                        tile_points=tile_points,
                                        cells=CloudFrame.needs_sample(params))
     n, lo, hi = info.count, info.bounds.lo_array, info.bounds.hi_array
-    if (lo == hi).all():
-        raise InvalidInput(f"{src.name}: all points are identical: there is no surface to fit")
+    check_extent(lo, hi, src.name)
     origin = 0.5 * (lo + hi)
     plan = plan_tiles(sample - origin, n, tile_points, split)
 
