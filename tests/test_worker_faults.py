@@ -103,9 +103,38 @@ def test_a_work_directory_of_other_code_is_not_resumed(client, tmp_path, monkeyp
     with pytest.raises(Cancelled, match="resume"):
         denoise_tiled(pts, PARAMS, client, tile_points=TILE, work_dir=tmp_path,
                       progress=stop_after_six, cancel=cancel)
-    monkeypatch.setattr(storage, "code_version", lambda: "another version")
+    # another version's run key (its code version is part of it; the workers' own code
+    # must stay this process's, or the run is refused: the test below)
+    monkeypatch.setattr(storage, "LAYOUT_VERSION", storage.LAYOUT_VERSION + 1000)
     seen = []
     got = denoise_tiled(pts, PARAMS, client, tile_points=TILE, work_dir=tmp_path,
                         progress=lambda done, total, info: seen.append(info))
     assert not any(i["reused"] for i in seen), "files of another code version were reused"
     assert_same(got, ref)
+
+
+@pytest.mark.parametrize("differs", ["code", "numba"])
+def test_workers_that_would_compute_otherwise_are_refused_before_the_work(
+        client, tmp_path, monkeypatch, differs):
+    """Found by review: a worker running other mrpca code, or the numpy kernels where
+    this process runs numba's (they agree only to rounding), would give tiles of
+    another result, silently. The run is refused, naming the workers."""
+    from mrpca.core import rpca
+    from mrpca.worker import ClusterUnavailable, storage
+
+    if differs == "code":
+        monkeypatch.setattr(storage, "code_version", lambda: "another version")
+        match = "run other mrpca code than this process .* install this mrpca on every worker"
+    else:
+        if not rpca.numba_available():
+            pytest.skip("the workers have no numba to differ from")
+        monkeypatch.setattr(rpca, "numba_available", lambda: False)
+        match = "have numba, which this process lacks"
+    pts, _ = planes()
+    with pytest.raises(ClusterUnavailable, match=match):
+        denoise_tiled(pts, PARAMS, client, tile_points=TILE, work_dir=tmp_path)
+    # engine='numpy' runs the same kernels whatever is installed
+    if differs == "numba":
+        got = denoise_tiled(pts[:4000], PARAMS.replace(engine="numpy"), client,
+                            tile_points=TILE, work_dir=tmp_path)
+        assert got.tiles >= 2

@@ -152,7 +152,7 @@ def tiled_job(identity: dict, ingest: Callable[[RunDir], Ingested], params: Para
 def run_stages(run: RunDir, ing: Ingested, params: Params, runner, *, progress, cancel,
                halo) -> Outcome:
     """Drive every stage of an ingested job."""
-    check_workers(runner, run.root)
+    check_workers(runner, run.root, params.engine)
     origin = np.asarray(ing.frame.origin)
     cloud = (*(np.asarray(ing.frame.lower) - origin), *(np.asarray(ing.frame.upper) - origin))
     return drive(run, n_tiles=ing.n_tiles, n_points=ing.n, params=params,

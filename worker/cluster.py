@@ -189,29 +189,61 @@ def local_client(workers: int | None = None, *, set_as_default: bool = True):
         yield c
 
 
-def _read_probe(path: str) -> str:
+def _probe(path: str) -> tuple[str, str, bool]:
+    """What a worker sees: the probe file's text ('' where it cannot read it), the
+    version of its mrpca code, whether it has numba."""
+    from mrpca.core.rpca import numba_available
+
+    from .storage import code_version
     try:
-        return Path(path).read_text()
+        text = Path(path).read_text()
     except OSError:
-        return ""
+        text = ""
+    return text, code_version(), numba_available()
 
 
-def check_workers(runner, root: Path) -> None:
+def check_workers(runner, root: Path, engine: str = "auto") -> None:
     """Make sure the workers see the work directory (a local temporary folder is
-    invisible to a remote cluster): raise InvalidParameters naming it otherwise."""
+    invisible to a remote cluster: InvalidParameters naming it), and compute as this
+    process would: the same mrpca code (:func:`.storage.code_version`) and, for
+    ``engine``, the same kernels (numba's and numpy's agree only to rounding), else
+    ClusterUnavailable naming the workers that differ. The tiled result is the untiled
+    one only where every worker runs what this process runs."""
     if not isinstance(runner, DaskRunner):
         return
+    from mrpca.core.rpca import numba_available
+
+    from . import storage
     probe = root / f".probe-{uuid.uuid4().hex[:8]}"
     token = uuid.uuid4().hex
     probe.write_text(token)
     try:
         info = runner.client.scheduler_info()
         addrs = list(info.get("workers", {}))
-        seen = runner.client.run(_read_probe, str(probe), workers=addrs or None)
+        seen = runner.client.run(_probe, str(probe), workers=addrs or None)
     finally:
         probe.unlink(missing_ok=True)
-    blind = [a for a, v in seen.items() if v != token]
+    blind = [a for a, v in seen.items() if v[0] != token]
     if blind:
         raise InvalidParameters(
             f"the work directory {root.parent} is not visible to Dask worker(s) "
             f"{', '.join(blind)}: pass work_dir= a path every worker can reach")
+    mine = storage.code_version()
+    other = {a: v[1] for a, v in seen.items() if v[1] != mine}
+    if other:
+        raise ClusterUnavailable(
+            f"Dask worker(s) {', '.join(other)} run other mrpca code than this process "
+            f"(code version {', '.join(sorted(set(other.values())))}; here {mine}), and "
+            f"their tiles would not give this version's result: install this mrpca on "
+            f"every worker")
+
+    def compiled(has: bool) -> bool:  # 'numba' where it is not installed: refused there
+        return has and engine in ("auto", "numba")
+    here = compiled(numba_available())
+    odd = [a for a, v in seen.items() if compiled(v[2]) != here]
+    if odd:
+        raise ClusterUnavailable(
+            f"Dask worker(s) {', '.join(odd)} {'lack' if here else 'have'} numba, which "
+            f"this process {'has' if here else 'lacks'}: engine {engine!r} would run other "
+            f"kernels there, which agree with these only to rounding: install numba on "
+            f"every worker or on none, or pass engine='numpy'")

@@ -26,7 +26,9 @@ class Cancelled(MRPCAError):
 
 
 class ClusterUnavailable(MRPCAError):
-    """The Dask scheduler given by address cannot be reached, or has no workers."""
+    """The Dask scheduler given by address cannot be reached, or has no workers, or its
+    workers would not compute as this process does (other mrpca code; numba on one side
+    only)."""
 
     exit_code = 6
 
