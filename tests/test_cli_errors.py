@@ -295,9 +295,12 @@ def test_ctrl_c_exits_130_without_traceback(tmp_path, capsys, monkeypatch):
                    "command to resume\n")
 
 
-def test_sigterm_cleans_up_like_ctrl_c_and_exits_143(tmp_path):
+@pytest.mark.parametrize("how", ["SIGTERM", "Ctrl-C"])
+def test_sigterm_and_ctrl_c_clean_up_with_one_line(how, tmp_path):
     """A container stop or a batch time limit sends SIGTERM: the run stops with one line,
-    exit 128 + 15, and leaves no temporary work folder behind (a tiled run's shards)."""
+    exit 128 + 15, and leaves no temporary work folder behind (a tiled run's shards). A
+    terminal's Ctrl-C sends SIGINT to the whole process group, the Dask workers
+    included: one line too, exit 130 (each worker printed a KeyboardInterrupt traceback)."""
     import os
     import signal
     import subprocess
@@ -310,19 +313,25 @@ def test_sigterm_cleans_up_like_ctrl_c_and_exits_143(tmp_path):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     cmd = [sys.executable, "-m", "mrpca.service.cli", "denoise", str(tmp_path / "in.xyz"),
-           str(tmp_path / "out.xyz"), "--tile-points", "1500", "--workers", "1",
+           str(tmp_path / "out.xyz"), "--tile-points", "1500", "--workers", "2",
            "--iterations", "30"]
     proc = subprocess.Popen(cmd, env=dict(os.environ, TMPDIR=str(tmp)), text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 60
-    while not any(tmp.glob("mrpca-*")) and proc.poll() is None:  # the work has begun
-        assert time.monotonic() < deadline, "no work folder appeared"
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    deadline = time.monotonic() + 90
+    # the workers are up: a tile-stage is done
+    while not any(tmp.glob("mrpca-*/**/s001/t*.json")) and proc.poll() is None:
+        assert time.monotonic() < deadline, "no tile-stage was done"
         time.sleep(0.1)
-    time.sleep(1.0)
-    proc.send_signal(signal.SIGTERM)
+    if how == "SIGTERM":
+        proc.send_signal(signal.SIGTERM)
+    else:
+        os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 128 + signal.SIGTERM, err
-    assert err.strip().splitlines()[-1] == "mrpca: terminated", err
+    sig, line = (signal.SIGTERM, "terminated") if how == "SIGTERM" else \
+        (signal.SIGINT, "interrupted")
+    assert proc.returncode == 128 + sig, err
+    assert err.strip().splitlines() == [f"mrpca: {line}"], err
     assert not list(tmp.glob("mrpca-*")), "the work folder was left behind"
     assert not (tmp_path / "out.xyz").exists()
 

@@ -184,7 +184,9 @@ def local_client(workers: int | None = None, *, set_as_default: bool = True):
                       # CRITICAL: a worker's heartbeat racing the shutdown logs a
                       # CommClosedError traceback at ERROR; task errors reach us anyway,
                       # through the futures
-                      dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL) as cluster, \
+                      dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL,
+                      # the workers ignore a terminal's Ctrl-C, which this process handles
+                      preload=["mrpca.worker._sigint"]) as cluster, \
             Client(cluster, set_as_default=set_as_default) as c:
         yield c
 
