@@ -90,6 +90,35 @@ def test_text_intensity_of_any_case_is_the_las_dimension_and_rounding_warns(tmp_
         write_cloud(tmp_path / "o.las", cloud, cloud.points)
 
 
+def test_nan_and_infinities_in_a_las_integer_field_warn_saying_what_was_stored(tmp_path):
+    """An integer field has no NaN: a text column's 'nan' stored as 0 (and an infinity as
+    the field's bound) is said, with how many, as a clipped or rounded value is; counted
+    over the whole file when it is written in chunks."""
+    src = tmp_path / "in.csv"
+    src.write_text("x,y,z,intensity,classification\n0,0,0,5,2\n1,0,0,nan,nan\n"
+                   "0,1,0,inf,-inf\n1,1,0,nan,nan\n")
+    cloud = read_cloud(src)
+    with pytest.warns(FormatWarning) as said:
+        write_cloud(tmp_path / "o.las", cloud, cloud.points)
+    text = sorted(str(w.message) for w in said)
+    assert text == [
+        "o.las: classification is an integer field of LAS point format 0: 2 NaN values "
+        "stored as 0, 1 -inf value stored as 0 (under another name they would stay, in a "
+        "float extra dimension)",
+        "o.las: intensity is an integer field of LAS point format 0: 2 NaN values stored "
+        "as 0, 1 +inf value stored as 65535 (under another name they would stay, in a "
+        "float extra dimension)"]
+    out = laspy.read(tmp_path / "o.las")
+    np.testing.assert_array_equal(out.intensity, [5, 0, 65535, 0])
+    np.testing.assert_array_equal(out.classification, [2, 0, 0, 0])
+    bounds = (cloud.points.min(axis=0), cloud.points.max(axis=0))
+    with pytest.warns(FormatWarning) as said:
+        with open_reader(src) as r, open_writer(tmp_path / "s.las", src, bounds=bounds) as w:
+            for _, xyz in r.iter_chunks(1):
+                w.write(xyz)
+    assert sorted(str(w.message) for w in said) == [t.replace("o.las", "s.las") for t in text]
+
+
 @pytest.mark.parametrize("names", [("red", "green", "blue"), ("Red", "Green", "Blue")])
 def test_8_bit_ply_colours_are_scaled_for_las_and_come_back_as_uchar(tmp_path, names):
     rgb = {c: ("uchar", [0, 7, 128, 255]) for c in names}
@@ -102,6 +131,33 @@ def test_8_bit_ply_colours_are_scaled_for_las_and_come_back_as_uchar(tmp_path, n
     for c in ("red", "green", "blue"):  # LAS's names, whatever the PLY's case
         assert back.attributes[c].dtype == np.uint8
         np.testing.assert_array_equal(back.attributes[c], [0, 7, 128, 255])
+
+
+@pytest.mark.parametrize("head, sep", [("//X Y Z R G B", " "), ("x,y,z,r,g,b", ","),
+                                       ("x,y,z,red,green,blue", ",")])
+def test_8_bit_text_colours_are_las_colours_scaled_to_16_bits(head, sep, tmp_path):
+    """CloudCompare's '//X Y Z R G B' header and r/g/b columns are LAS's colours; text
+    colours that are all whole numbers 0..255 are 8-bit ones, scaled as PLY's uchar (not
+    stored as near-black 16-bit values), read through the streaming writer alike; one
+    value outside 0..255 or not whole: 16-bit values, stored as they are."""
+    rows = ["0 0 0 255 0 9", "1 0 0 0 128 9", "0 1 0 7 255 9"]
+    src = tmp_path / "in.txt"
+    src.write_text("\n".join([head, *(r.replace(" ", sep) for r in rows)]) + "\n")
+    cloud = read_cloud(src)
+    _no_warnings(lambda: write_cloud(tmp_path / "c.las", cloud, cloud.points))
+    las = laspy.read(tmp_path / "c.las")
+    assert las.header.point_format.id == 2 and not list(las.point_format.extra_dimension_names)
+    np.testing.assert_array_equal(np.c_[las.red, las.green, las.blue],
+                                  np.array([[255, 0, 9], [0, 128, 9], [7, 255, 9]]) * 257)
+    bounds = (cloud.points.min(axis=0), cloud.points.max(axis=0))
+    with open_writer(tmp_path / "s.las", src, bounds=bounds) as w:
+        w.write(cloud.points)
+    np.testing.assert_array_equal(laspy.read(tmp_path / "s.las").red, las.red)
+    src.write_text("\n".join([head, *(r.replace(" ", sep) for r in rows),
+                              sep.join("0 0 1 256 0 0".split())]) + "\n")
+    cloud = read_cloud(src)
+    _no_warnings(lambda: write_cloud(tmp_path / "c.las", cloud, cloud.points))
+    np.testing.assert_array_equal(laspy.read(tmp_path / "c.las").red, [255, 0, 7, 256])
 
 
 def test_16_bit_las_colours_stay_16_bit_in_ply(tmp_path):
@@ -281,5 +337,19 @@ def test_las_to_las_keeps_its_records_without_a_warning(tmp_path):
 def test_integers_are_rounded_and_clipped_never_wrapped(values, dtype, want, clipped):
     from mrpca.core.io.base import to_integers
 
-    got, n_clipped, _ = to_integers(np.array(values), dtype)
-    assert got.tolist() == want and n_clipped == clipped
+    got, n_clipped, _, nonfinite = to_integers(np.array(values), dtype)
+    assert got.tolist() == want and n_clipped == clipped and nonfinite == {}
+
+
+@pytest.mark.parametrize("dtype, lo, hi, want", [
+    ("u2", None, None, [0, 65535, 0, 7]),
+    ("i8", None, None, [0, 2**63 - 1024, -2**63, 7]),
+    ("u1", 1, 31, [1, 31, 1, 7]),   # NaN: the bound nearest 0 where 0 is not in the range
+])
+def test_nan_and_infinities_are_counted_with_the_value_stored(dtype, lo, hi, want):
+    from mrpca.core.io.base import to_integers
+
+    got, clipped, rounded, nonfinite = to_integers(
+        np.array([np.nan, np.inf, -np.inf, 7.0]), dtype, lo, hi)
+    assert got.tolist() == want and (clipped, rounded) == (0, 0)
+    assert nonfinite == {"NaN": (1, want[0]), "+inf": (1, want[1]), "-inf": (1, want[2])}

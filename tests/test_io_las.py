@@ -254,6 +254,31 @@ def test_laz_points_a_little_outside_stale_header_bounds_are_read(tmp_path):
     np.testing.assert_array_equal(read_cloud(stale).points, ref.points)
 
 
+@pytest.mark.parametrize("ext", [".las", ".laz"])
+def test_points_far_outside_stale_header_bounds_read_alike_in_las_and_laz(ext, tmp_path):
+    """A header left with the bounds of a tenth of the data (x 500000 .. 500010 over
+    points to 500100: nine times the header's extent outside it) is stale, not corrupt:
+    LAS and LAZ read the same points (decoder garbage lies ~1e9 quanta off: the test of
+    corrupt compressed points above)."""
+    import struct
+
+    las = laspy.LasData(laspy.LasHeader(version="1.2", point_format=0))
+    las.header.scales, las.header.offsets = [0.001] * 3, [500000.0, 0.0, 0.0]
+    x = np.linspace(500000.0, 500100.0, 50)
+    las.x, las.y, las.z = x, np.zeros(50), np.linspace(0, 1, 50)
+    las.write(tmp_path / f"ok{ext}")
+    data = bytearray((tmp_path / f"ok{ext}").read_bytes())
+    # LAS header: max x, min x, max y, min y, max z, min z as doubles from byte 179
+    data[179:227] = struct.pack("<6d", 500010.0, 500000.0, 0.0, 0.0, 0.1, 0.0)
+    stale = tmp_path / f"stale{ext}"
+    stale.write_bytes(bytes(data))
+    assert laspy.open(stale).header.maxs[0] == 500010.0
+    cloud = read_cloud(stale)
+    np.testing.assert_allclose(cloud.points[:, 0], x, rtol=0, atol=5e-4)
+    write_cloud(tmp_path / f"out{ext}", cloud, cloud.points)  # the bounds: the points'
+    assert laspy.open(tmp_path / f"out{ext}").header.maxs[0] == cloud.points[:, 0].max()
+
+
 def test_reader_streams_las_in_file_order(tmp_path):
     src = shared_file("las/autzen_trim.laz")
     whole = read_cloud(src).points

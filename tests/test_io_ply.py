@@ -3,6 +3,7 @@ element; truncated and malformed files give a reason."""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -119,9 +120,6 @@ def test_truncated_ply_is_rejected_with_reason(encoding, tmp_path):
      "unknown property type"),
     (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
      b"property float z\nend_header\n1 2 3\n1 2 oops\n", "line 9: cannot read"),
-    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
-     b"property float z\nproperty float x\nend_header\n1 2 3 4\n",
-     "the vertex element has property 'x' more than once"),
     (b"ply\nformat binary_little_endian 1.0\ncomment cut\nelement ver",
      r"truncated: the file ends in the middle of the PLY header \(line 4\)"),
 ])
@@ -129,11 +127,53 @@ def test_malformed_ply_is_corrupt_input_naming_the_problem(text, match, tmp_path
     assert_unreadable(tmp_path / "bad.ply", text, match)
 
 
+def test_a_property_named_twice_is_kept_under_a_distinct_name_said_where_written(tmp_path):
+    """Two vertex properties of one name (the second 'x' too) are both attributes, the
+    second as 'a_2': a PLY written back has the input's header; another format has both,
+    with a warning naming the property's places and the name written."""
+    src = tmp_path / "in.ply"
+    src.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\n"
+                    b"property float y\nproperty float z\nproperty uchar a\nproperty float a"
+                    b"\nproperty float x\nend_header\n1 2 3 4 5.5 9\n6 7 8 9 10.5 9\n")
+    cloud = read_cloud(src)
+    np.testing.assert_array_equal(cloud.points, [[1, 2, 3], [6, 7, 8]])
+    assert {k: v.tolist() for k, v in cloud.attributes.items()} == {
+        "a": [4, 9], "a_2": [5.5, 10.5], "x_2": [9, 9]}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        write_cloud(tmp_path / "out.ply", cloud, cloud.points)
+    assert (tmp_path / "out.ply").read_bytes().split(b"end_header")[0] == \
+        src.read_bytes().split(b"end_header")[0]
+    with pytest.warns(FormatWarning) as said:
+        write_cloud(tmp_path / "out.csv", cloud, cloud.points)
+    assert [str(w.message) for w in said] == [
+        "in.ply: the vertex element names 'x' in properties 1 and 6: property 6 is written "
+        "as 'x_2' (rename them to choose the names)",
+        "in.ply: the vertex element names 'a' in properties 4 and 5: property 5 is written "
+        "as 'a_2' (rename them to choose the names)"]
+    assert (tmp_path / "out.csv").read_text().splitlines() == [
+        "x,y,z,a,a_2,x_2", "1.0,2.0,3.0,4,5.5,9.0", "6.0,7.0,8.0,9,10.5,9.0"]
+
+
 def assert_unreadable(path: Path, content: bytes, match: str, error=CorruptInput) -> None:
     """A file with ``content`` is rejected with ``error`` whose message matches."""
     path.write_bytes(content)
     with pytest.raises(error, match=match):
         read_cloud(path)
+
+
+@pytest.mark.parametrize("prop", ["property int64 x", "property list uint64 int faces",
+                                  "property float16 quality"])
+def test_a_numeric_type_ply_does_not_have_is_unsupported_not_corrupt(prop, tmp_path):
+    """int64 and the like are types other tools' PLY writers use, not damage."""
+    element = "element face 1\n" if "list" in prop else ""
+    text = (f"ply\nformat ascii 1.0\nelement vertex 1\nproperty float y\nproperty float z"
+            f"\nproperty float w\n{element}{prop}\nend_header\n1 2 3\n")
+    name, t = prop.split()[-1], prop.split()[-2 if "list" not in prop else 2]
+    assert_unreadable(tmp_path / "odd.ply", text.encode(),
+                      rf"^odd.ply: property '{name}' has type '{t}', which PLY does not have "
+                      r"\(PLY's: char, uchar, short, ushort, int, uint, float, double\): "
+                      r"write it as int or double$", UnsupportedFormat)
 
 
 def test_unknown_ply_format_is_unsupported(tmp_path):

@@ -3,11 +3,13 @@ normals and scores added or overwritten by name, bad lines reported by number.""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from conftest import shared_file
 from mrpca.core.errors import CorruptInput, UnsupportedFormat
-from mrpca.core.io import open_reader, read_cloud, write_cloud
+from mrpca.core.io import FormatWarning, open_reader, read_cloud, write_cloud
 from test_io_ply import assert_unreadable
 
 
@@ -144,6 +146,46 @@ def test_quoted_numbers_of_a_spreadsheet_csv_are_read_as_numbers(tmp_path):
     bare = tmp_path / "bare.csv"
     bare.write_text('"1","2","3"\n"4","5","6"\n')
     np.testing.assert_array_equal(read_cloud(bare).points, [[1, 2, 3], [4, 5, 6]])
+
+
+@pytest.mark.parametrize("ext", [".las", ".ply"])
+def test_a_column_name_repeated_in_the_header_keeps_both_columns(ext, tmp_path):
+    """'a' twice: both columns are attributes, the second as 'a_2' (a dict by name kept
+    the last alone), written as such to another format with a warning naming the
+    columns; written back as text, the header is the input's, without a warning."""
+    src = tmp_path / "in.csv"
+    src.write_text("x,y,z,a,a,a_2,a\n0,0,0,1,2,3,4\n1,0,0,5,6,7,8\n0,1,0,9,10,11,12\n")
+    cloud = read_cloud(src)
+    assert {k: v.tolist() for k, v in cloud.attributes.items()} == {
+        "a": [1, 5, 9], "a_3": [2, 6, 10], "a_2": [3, 7, 11], "a_4": [4, 8, 12]}
+    with pytest.warns(FormatWarning, match=r"^in.csv: the header names 'a' in columns 4, 5 "
+                                           r"and 7: column 5 is written as 'a_3', column 7 "
+                                           r"is written as 'a_4' \(rename them to choose "
+                                           r"the names\)$"):
+        write_cloud(tmp_path / f"o{ext}", cloud, cloud.points)
+    back = read_cloud(tmp_path / f"o{ext}").attributes
+    for k, v in cloud.attributes.items():
+        np.testing.assert_array_equal(back[k], v)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        write_cloud(tmp_path / "o.csv", cloud, cloud.points)
+    assert _lines(tmp_path / "o.csv")[0] == "x,y,z,a,a,a_2,a"
+
+
+@pytest.mark.parametrize("head", ["", "# a\nx y z\n"])
+def test_comment_lines_among_the_rows_are_not_kept_and_a_warning_says_so(head, tmp_path):
+    """Comment lines above the first row are written back; those among the rows (after
+    a header line too) are not, and one warning counts them (a comment after a row's
+    values is not a comment line: it is not counted)."""
+    src = tmp_path / "in.xyz"
+    src.write_text(f"# top\n{head}0 0 0\n# mid\n1 0 0 # inline\n  # indented\n0 1 0\n")
+    cloud = read_cloud(src)
+    with pytest.warns(FormatWarning, match=r"^out.xyz: 2 comment lines of in.xyz among its "
+                                           r"rows not kept \(only those above its first "
+                                           r"row are: move them there to keep them\)$"):
+        write_cloud(tmp_path / "out.xyz", cloud, cloud.points)
+    assert _lines(tmp_path / "out.xyz") == [
+        "# top", *head.splitlines(), "0.0 0.0 0.0", "1.0 0.0 0.0", "0.0 1.0 0.0"]
 
 
 def test_text_reader_streams_in_order_past_comments(tmp_path):

@@ -40,7 +40,9 @@ __all__ = [
     "has_normals",
     "require_normals",
     "COLOURS",
+    "distinct_names",
     "renamed_columns",
+    "repeated_names",
     "source_chunks",
     "to_integers",
     "open_reader",
@@ -125,6 +127,12 @@ class Codec:
         dtype = next((t for n, t in self.schema(header).items() if n.lower() == "red"), None)
         return 257.0 if dtype is not None and np.dtype(dtype) == np.uint8 else None
 
+    def renamed(self, header: Any) -> list[str]:
+        """Attributes that go by another name than the file gives them, one line each
+        (a text header's second ``a`` is ``a_2``): said where a conversion writes the
+        new name."""
+        return []
+
     def check(self, opts: WriteOptions) -> None:
         """Refuse, before anything is written, outputs the format cannot hold."""
 
@@ -136,13 +144,18 @@ class Codec:
         raise NotImplementedError
 
     # -- shared by the writers ---------------------------------------------------------
-    def foreign(self, source: Source) -> tuple[dict[str, np.dtype], dict[str, str]]:
+    def foreign(self, source: Source, kept: bool = True
+                ) -> tuple[dict[str, np.dtype], dict[str, str]]:
         """The schema of another format's source under this format's names (normals are
         renamed so that they are recognised as normals; a name with a character the
         format cannot hold, :attr:`name_forbidden`, gets ``_`` for it, with a
-        FormatWarning), and the renaming itself."""
+        FormatWarning, as does a name the source's own file does not give, ``kept``
+        being that the writer keeps the attributes), and the renaming itself."""
         rename = dict(zip(source.codec.normal_names, self.normal_names, strict=True))
         theirs = source.schema()
+        for line in source.codec.renamed(source.header) if kept else ():
+            warnings.warn(f"{source.name}: {line} (rename them to choose the names)",
+                          FormatWarning, stacklevel=4)
         if self.name_forbidden:
             taken = {rename.get(k, k) for k in theirs}
             changed = []
@@ -333,6 +346,34 @@ class Cloud:
 COLOURS = ("red", "green", "blue")
 
 
+def distinct_names(names: list[str]) -> tuple[list[str], list[tuple[str, list[int]]]]:
+    """``names`` with every repeat of a name made distinct (``a, a`` -> ``a, a_2``: a
+    file's attributes are kept by name, and a second ``a`` would replace the first), and
+    each repeated name with its places (1-based), for :func:`repeated_names`."""
+    taken, out, twice = {n.lower() for n in names}, list(names), []
+    for n in dict.fromkeys(names):
+        at = [i for i, m in enumerate(names) if m == n]
+        for i in at[1:]:
+            k = 2
+            while f"{n}_{k}".lower() in taken:
+                k += 1
+            out[i] = f"{n}_{k}"
+            taken.add(out[i].lower())
+        if len(at) > 1:
+            twice.append((n, [i + 1 for i in at]))
+    return out, twice
+
+
+def repeated_names(twice: list[tuple[str, list[int]]], names: list[str], where: str,
+                   what: str, whats: str) -> list[str]:
+    """One line for each repeated name of :func:`distinct_names`: where the file gives
+    it (``what``, ``whats``: the word for one place and for several) and what the repeats
+    are written as (:meth:`Codec.renamed`)."""
+    return [f"{where} names {n!r} in {whats} {', '.join(map(str, at[:-1]))} and {at[-1]}: "
+            + ", ".join(f"{what} {i} is written as {names[i - 1]!r}" for i in at[1:])
+            for n, at in twice]
+
+
 def renamed_columns(source, rec, rename: dict[str, str]) -> dict[str, np.ndarray]:
     """``source``'s columns of the records ``rec`` under the names ``rename`` gives them
     (a writer's names for a foreign source's attributes, :meth:`Codec.foreign`)."""
@@ -457,11 +498,15 @@ def read_cloud(path: str | os.PathLike) -> Cloud:
 # -- writing ------------------------------------------------------------------------------
 
 def to_integers(values, dtype, lo: float | None = None,
-                hi: float | None = None) -> tuple[np.ndarray, int, int]:
-    """``values`` stored in the integer ``dtype``: rounded to the nearest integer (NaN as
-    0) and clipped to ``lo..hi`` (the dtype's range by default), never truncated or
-    wrapped. Returns the array, how many values were clipped and how many were not
-    integers (for the caller's warning)."""
+                hi: float | None = None
+                ) -> tuple[np.ndarray, int, int, dict[str, tuple[int, int]]]:
+    """``values`` stored in the integer ``dtype``: rounded to the nearest integer and
+    clipped to ``lo..hi`` (the dtype's range by default), never truncated or wrapped; NaN
+    is stored as 0 (or the bound of ``lo..hi`` nearest it), +inf as ``hi`` and -inf as
+    ``lo``. Returns the array, how many finite values were clipped, how many were not
+    integers, and the values that were no numbers at all, ``{"NaN": (count, stored)}``
+    and the like for "+inf" and "-inf" (for the caller's warning: an integer field has
+    no NaN, and what takes its place must be said, not left a silent 0)."""
     dtype = np.dtype(dtype)
     info = np.iinfo(dtype)
     lo = info.min if lo is None else lo
@@ -469,9 +514,12 @@ def to_integers(values, dtype, lo: float | None = None,
     v = np.asarray(values)
     if v.dtype.kind == "b":
         v = v.astype(np.uint8)
-    rounded = 0
+    rounded, masks = 0, {}
     if v.dtype.kind == "f":
-        v = np.nan_to_num(v, nan=0.0)
+        bad = ~np.isfinite(v)
+        if bad.any():
+            masks = {"NaN": np.isnan(v), "+inf": np.isposinf(v), "-inf": np.isneginf(v)}
+            v = np.where(masks["NaN"], min(max(0, lo), hi), v)  # infinities: clipped below
         r = np.rint(v)
         rounded = int(np.count_nonzero(r != v))
         v = r
@@ -480,11 +528,16 @@ def to_integers(values, dtype, lo: float | None = None,
             hi = np.nextafter(float(hi), -np.inf)
         if float(lo) < lo:
             lo = np.nextafter(float(lo), np.inf)
+        if bad.any():
+            v = np.where(bad, np.clip(v, lo, hi), v)
     out_of_range = (v < lo) | (v > hi)
     clipped = int(np.count_nonzero(out_of_range))
     if clipped:
         v = np.clip(v, lo, hi)
-    return v.astype(dtype), clipped, rounded
+    out = v.astype(dtype)
+    nonfinite = {what: (int(np.count_nonzero(m)), int(out[m][0]))
+                 for what, m in masks.items() if m.any()}
+    return out, clipped, rounded, nonfinite
 
 
 def _column(values, m: int | None, what: str, width: int | None) -> np.ndarray:

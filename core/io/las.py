@@ -9,9 +9,15 @@ file's offset, the offset is moved (on the file's own quantisation grid) and a
 A file made from another format is LAS 1.2 (point format 0-3, by whether it has colours
 and GPS time), or LAS 1.4 (6-8) when it has a dimension only LAS 1.4 has or values a LAS
 1.2 field cannot hold (classes above 31 ...: the source is read once more to know);
-attributes named like a standard dimension, in any case, are stored in it; 8-bit colours
-(PLY uchar, OFF) are scaled to LAS's 16 bits. What is still clipped or rounded to fit an
-integer field, and what is dropped, is said by a warning.
+attributes named like a standard dimension, in any case, are stored in it (``r``, ``g``,
+``b`` as the colours); 8-bit colours (PLY uchar, OFF's integers, text colours whose every
+value is a whole number 0..255) are scaled to LAS's 16 bits. What is still clipped or
+rounded to fit an integer field, NaN and infinities stored in one (as 0 or a bound: the
+field has no NaN), and what is dropped, is said by a warning.
+
+Header bounds are not trusted to hold the points (a tool may leave them stale; an
+output's are its points'): only LAZ points decoded far outside them, further than stale
+bounds explain, are refused, as damaged compressed data (:func:`_far_outside`).
 
 COPC input is written as plain LAS/LAZ: its hierarchy EVLR indexes compressed chunks by
 octree node, which new positions invalidate, so the COPC info VLR and hierarchy EVLR
@@ -92,15 +98,23 @@ class _LasReader(CloudReader):
         self._fh.close()
 
 
+#: how far outside the header's bounds (in quanta of the scale) a LAZ point may lie: a
+#: sixteenth of what the 32-bit integers span. lazrs decodes some damaged stretches
+#: without an error, to integers anywhere in that span (2e9 quanta off), which only the
+#: bounds can tell; a header a tool left stale is off by the data's own size, far less
+#: (1342 km at a scale of 1 cm): a margin of the header's own extent refused those.
+_GARBAGE_QUANTA = 2.0 ** 28
+
+
 def _far_outside(header: laspy.LasHeader, rec) -> str | None:
-    """What of ``rec`` lies further outside the header's bounds than the bounds' own
-    largest side (at least 1000 quanta), if anything: more than a stale header explains.
-    None where the header has no usable bounds (all zero, or max < min)."""
+    """What of ``rec`` lies further outside the header's bounds than stale bounds explain
+    (:data:`_GARBAGE_QUANTA`, or the bounds' own largest side where that is more), if
+    anything. None where the header has no usable bounds (all zero, or max < min)."""
     lo, hi = np.asarray(header.mins, float), np.asarray(header.maxs, float)
     if not len(rec) or (hi < lo).any() or not (lo.any() or hi.any()):
         return None
     scales, offsets = np.asarray(rec.scales), np.asarray(rec.offsets)
-    margin = np.maximum((hi - lo).max(), 1000 * scales)
+    margin = np.maximum((hi - lo).max(), _GARBAGE_QUANTA * scales)
     for d, dim in enumerate(_XYZ):
         raw = rec.array[dim]
         v0, v1 = (float(raw.min()) * scales[d] + offsets[d],
@@ -229,9 +243,11 @@ class LasCodec(Codec):
 def _survey(source, names: list[str], rename: dict[str, str]):
     """One pass over a source (a second reader of its file): the bounds of its positions,
     padded by 5% of the extent (the scale for a file made from another format without
-    given bounds), and the (min, max) of the columns ``names`` (by their new names)."""
+    given bounds), the (min, max) of the finite values of the columns ``names`` (by
+    their new names), and whether those values are all whole numbers."""
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     ranges = {n: (np.inf, -np.inf) for n in names}
+    whole = dict.fromkeys(names, True)
     for xyz, rec in source_chunks(source):
         if len(xyz):
             lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
@@ -239,13 +255,17 @@ def _survey(source, names: list[str], rename: dict[str, str]):
             continue
         cols = renamed_columns(source, rec, rename)
         for n in names:
+            # NaN and infinities are stored as 0 or a bound of any field: no reason for
+            # a LAS 1.4 point format
             v = np.asarray(cols[n], dtype=np.float64)
-            if np.isnan(v).all():
+            v = v[np.isfinite(v)]
+            if not len(v):
                 continue
             a, b = ranges[n]
-            ranges[n] = (min(a, float(np.nanmin(v))), max(b, float(np.nanmax(v))))
+            ranges[n] = (min(a, float(v.min())), max(b, float(v.max())))
+            whole[n] = whole[n] and bool((v == np.round(v)).all())
     pad = 0.05 * (hi - lo).max()
-    return (lo - pad, hi + pad), ranges
+    return (lo - pad, hi + pad), ranges, whole
 
 
 def _fit_offsets(header: laspy.LasHeader, bounds, name: str) -> None:
@@ -308,6 +328,7 @@ class _LasWriter(FormatWriter):
         self.codec, self.name, self.source = codec, opts.dst.name, source
         self.same = source.codec is codec
         self.evlrs: list = []
+        self.fit: dict[str, dict] = {}
         if self.same:
             header = self._same_header(source, opts)
         else:
@@ -352,6 +373,10 @@ class _LasWriter(FormatWriter):
         lower = {n.lower(): n for n in _STANDARD}
         case = {n: lower[n.lower()] for n in schema
                 if n.lower() in lower and n not in _STANDARD and lower[n.lower()] not in schema}
+        # colours as R G B (CloudCompare's '//X Y Z R G B'), all three and no red/green/blue
+        short = {n.lower(): n for n in schema if n.lower() in ("r", "g", "b")}
+        if len(short) == 3 and not {n.lower() for n in schema} & set(COLOURS):
+            case.update({short[c[0]]: c for c in COLOURS})
         self.rename = {k: case.get(rename.get(k, k), rename.get(k, k))
                        for k in source.schema()}
         schema = {case.get(n, n): dt for n, dt in schema.items()}
@@ -365,11 +390,18 @@ class _LasWriter(FormatWriter):
         # numbers above 7), or dimensions only LAS 1.4 has: a LAS 1.4 point format
         scan = [n for n, (lo, hi) in limits.items()
                 if wider.get(n) != (lo, hi) and _may_exceed(schema[n], lo, hi)]
+        # colours in floating point (text columns) that are all whole numbers 0..255 are
+        # 8-bit ones, as PLY's uchar: scaled to LAS's 16 bits too (a value read)
+        scale = source.codec.colour_scale(source.header) if rgb else None
+        guess = [n for n in COLOURS if rgb and scale is None and schema[n].kind == "f"]
         bounds = opts.bounds
         ranges: dict[str, tuple[float, float]] = {}
-        if scan or bounds is None:
-            found, ranges = _survey(source, scan, self.rename)
+        if scan or guess or bounds is None:
+            found, ranges, whole = _survey(source, scan + guess, self.rename)
             bounds = found if bounds is None else bounds
+            if guess and all(whole[n] and ranges[n][0] >= 0 and ranges[n][1] <= 255
+                             for n in guess):
+                scale = 257.0
         if _ONLY_14 & set(schema) or any(ranges[n][0] < limits[n][0] or
                                          ranges[n][1] > limits[n][1] for n in scan):
             pf = (8 if "nir" in schema else 7) if rgb else 6
@@ -396,9 +428,7 @@ class _LasWriter(FormatWriter):
             h.add_extra_dims(extras)
         self.kept = self.standard | {e.name for e in extras}
         h.scales, h.offsets = _foreign_scale(bounds)
-        scale = source.codec.colour_scale(source.header) if rgb else None
         self.colour_scale = {n: scale for n in COLOURS if scale and n in self.standard}
-        self.warned: set[str] = set()
         return h
 
     # -- points ------------------------------------------------------------------------
@@ -436,8 +466,8 @@ class _LasWriter(FormatWriter):
                     continue
                 # bit fields hold less than their byte: clip to what they hold
                 lo, hi = _field_range(field)
-                field[:], clipped, rounded = to_integers(v, kind, lo, hi)
-                self._warn_fit(n, clipped, rounded, lo, hi)
+                field[:], clipped, rounded, nonfinite = to_integers(v, kind, lo, hi)
+                self._count_fit(n, clipped, rounded, nonfinite, lo, hi)
         q = self._quantise(xyz)
         for a, d in enumerate(_XYZ):
             arr[d] = q[:, a]
@@ -446,20 +476,41 @@ class _LasWriter(FormatWriter):
         self.stats.grow(arr)
         self._w.write_points(out)
 
-    def _warn_fit(self, n: str, clipped: int, rounded: int, lo, hi) -> None:
-        """One warning per dimension whose values its LAS field cannot hold as they are."""
-        if n in self.warned or not (clipped or rounded):
-            return
-        self.warned.add(n)
-        what = []
-        if clipped:
-            what.append(f"values outside {lo}..{hi} clipped")
-        if rounded:
-            what.append("non-integer values rounded")
-        warnings.warn(f"{self.name}: {n} is an integer field of LAS point format "
-                      f"{self.pf.id}: {' and '.join(what)}", FormatWarning, stacklevel=4)
+    def _count_fit(self, n: str, clipped: int, rounded: int,
+                   nonfinite: dict[str, tuple[int, int]], lo, hi) -> None:
+        """Add one chunk's values of dimension ``n`` that its LAS field cannot hold as
+        they are to the counts :meth:`_warn_fit` reports (at the end: a chunk's counts
+        would not be the file's)."""
+        fit = self.fit.setdefault(n, {"clipped": 0, "rounded": 0, "range": (lo, hi)})
+        fit["clipped"] += clipped
+        fit["rounded"] += rounded
+        for what, (k, stored) in nonfinite.items():
+            fit[what] = (fit.get(what, (0, stored))[0] + k, stored)
+
+    def _warn_fit(self) -> None:
+        """One warning per dimension whose values its LAS field could not hold as they
+        were: how many were clipped, rounded, and NaN or infinite (an integer field has
+        no value for "none": what was stored in their place is said, not left a silent
+        0)."""
+        for n, fit in sorted(self.fit.items()):
+            lo, hi = fit["range"]
+            what = []
+            if fit["clipped"]:
+                what.append(f"{plural(fit['clipped'], 'value')} outside {lo}..{hi} clipped")
+            if fit["rounded"]:
+                what.append(f"{plural(fit['rounded'], 'non-integer value')} rounded")
+            lost = [f"{plural(fit[w][0], f'{w} value')} stored as {fit[w][1]}"
+                    for w in ("NaN", "+inf", "-inf") if w in fit]
+            if lost:  # an attribute of another name is a float extra dimension
+                lost[-1] += " (under another name they would stay, in a float extra dimension)"
+            what += lost
+            if what:
+                warnings.warn(f"{self.name}: {n} is an integer field of LAS point format "
+                              f"{self.pf.id}: {', '.join(what)}", FormatWarning,
+                              stacklevel=4)
 
     def finish(self, source) -> None:
+        self._warn_fit()
         self.stats.store()
         if self.evlrs:
             self._w.write_evlrs(VLRList(self.evlrs))

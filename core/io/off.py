@@ -186,7 +186,7 @@ class OffCodec(TextCodec):
             layout += [("tok", i) for i in range(6 if h.n else 3, h.ncols)]
             head = [h.keyword(opts.normals), f"{h.nv} {h.nf} {h.ne}"]
             return _OffWriter(self, path, source, layout, head, " ")
-        schema, _ = self.foreign(source)
+        schema, _ = self.foreign(source, kept=False)
         kept = [n for n in schema if n not in self.normal_names or not opts.normals]
         lost = source.codec.dropped(source.header)
         if kept or lost:

@@ -7,7 +7,9 @@ input's encoding. Positions are stored in the type the file declares for x, y, z
 with a :class:`~mrpca.core.io.FormatWarning`). Files made from another format are binary
 little-endian with double x, y, z; 16-bit colours (LAS) that are all 8-bit values times
 257 become uchar again, others stay ushort; an OFF mesh's faces become a face element
-(``list uchar int vertex_indices``).
+(``list uchar int vertex_indices``). A property name the vertex element repeats is made
+distinct for the attributes (``a``, ``a_2``; a PLY written back keeps the header's), and
+a type PLY does not have (``int64`` ...) is :class:`~mrpca.core.errors.UnsupportedFormat`.
 """
 
 from __future__ import annotations
@@ -30,8 +32,10 @@ from .base import (
     FormatWarning,
     FormatWriter,
     WriteOptions,
+    distinct_names,
     register,
     renamed_columns,
+    repeated_names,
     source_chunks,
     to_integers,
 )
@@ -45,6 +49,9 @@ _TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2
           "float64": "f8"}
 _NAMES = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int",
           "u4": "uint", "f4": "float", "f8": "double"}
+#: numeric types some writers put in a PLY header that the PLY format does not have
+_FOREIGN_TYPES = {"int64", "uint64", "long", "ulong", "longlong", "ulonglong", "float16",
+                  "half", "float128", "longdouble"}
 _ENCODINGS = {"ascii": "=", "binary_little_endian": "<", "binary_big_endian": ">"}
 _MAX_HEADER = 1 << 20
 
@@ -60,9 +67,15 @@ class PlyElement:
     def has_lists(self) -> bool:
         return any(p[2] is not None for p in self.props)
 
+    def names(self) -> list[str]:
+        """The properties' names, a repeated one made distinct (``a``, ``a_2``: numpy's
+        fields, and the attributes, are by name; the header written keeps its own)."""
+        return distinct_names([p[0] for p in self.props])[0]
+
     def dtype(self, encoding: str) -> np.dtype:
         order = _ENCODINGS[encoding]
-        return np.dtype([(n, order + _TYPES[t]) for n, t, _ in self.props])
+        return np.dtype([(n, order + _TYPES[t])
+                         for n, (_, t, _) in zip(self.names(), self.props, strict=True)])
 
     def lines(self) -> list[str]:
         out = [f"element {self.name} {self.count}"]
@@ -91,6 +104,15 @@ class PlyHeader:
         for e in self.elements:
             lines += e.lines()
         return ("\n".join(lines) + "\nend_header\n").encode("ascii")
+
+
+def _check_type(name: str, t: str, prop: str) -> None:
+    """UnsupportedFormat for a numeric type some writers use that PLY has not (int64 ...):
+    a variant of the format, not damage (an unknown word is a malformed header)."""
+    if t.lower() in _FOREIGN_TYPES:
+        raise UnsupportedFormat(f"{name}: property {prop!r} has type {t!r}, which PLY does "
+                                f"not have (PLY's: {', '.join(dict.fromkeys(_NAMES.values()))}"
+                                "): write it as int or double")
 
 
 def read_header(fh, name: str) -> PlyHeader:
@@ -136,10 +158,13 @@ def read_header(fh, name: str) -> PlyHeader:
                     raise ValueError("a property before any element")
                 if words[1] == "list":
                     c, t, n = words[2], words[3], words[4]
+                    _check_type(name, c, n)
+                    _check_type(name, t, n)
                     if c not in _TYPES or t not in _TYPES:
                         raise ValueError(f"unknown type in {line!r}")
                     elements[-1].props.append((n, t, c))
                 else:
+                    _check_type(name, words[1], words[2])
                     if words[1] not in _TYPES:
                         raise ValueError(f"unknown property type {words[1]!r}")
                     elements[-1].props.append((words[2], words[1], None))
@@ -154,12 +179,6 @@ def read_header(fh, name: str) -> PlyHeader:
             raise CorruptInput(f"{name}: malformed PLY header: {exc}") from None
     if encoding is None:
         raise CorruptInput(f"{name}: the PLY header has no format line")
-    for e in elements:
-        seen = [p[0] for p in e.props]
-        twice = sorted({n for n in seen if seen.count(n) > 1})
-        if twice:
-            raise CorruptInput(f"{name}: malformed PLY header: the {e.name} element has "
-                               f"property {twice[0]!r} more than once")
     names = [e.name for e in elements]
     if "vertex" not in names:
         raise CorruptInput(f"{name}: the PLY file has no vertex element")
@@ -266,6 +285,11 @@ class PlyCodec(Codec):
     def schema(self, header) -> dict[str, np.dtype]:
         dt = header.vertices.dtype(header.encoding)
         return {n: dt[n] for n in dt.names if n not in ("x", "y", "z")}
+
+    def renamed(self, header) -> list[str]:
+        vert = header.vertices
+        return repeated_names(distinct_names([p[0] for p in vert.props])[1], vert.names(),
+                              f"the {vert.name} element", "property", "properties")
 
     def dropped(self, header) -> str | None:
         others = [plural(e.count, e.name) for i, e in enumerate(header.elements)
@@ -393,7 +417,7 @@ class _PlyWriter(FormatWriter):
                 arr[n] = xyz[:, a]
                 continue
             # integer coordinates: the nearest value, never truncated or wrapped
-            arr[n], clipped, _ = to_integers(xyz[:, a], self.dtype[n])
+            arr[n], clipped, _, _ = to_integers(xyz[:, a], self.dtype[n])
             if clipped and not self.clipped:
                 self.clipped = True
                 info = np.iinfo(self.dtype[n])

@@ -7,19 +7,27 @@ or where a header has none of one, the names surveys and GIS exports use
 that names no column of an axis is refused, naming the columns it has. Without a
 header the coordinates are the first three columns. Numbers in quotes (``"1.5"``, as
 spreadsheets write CSV) are read as numbers where the first data row quotes them (a file
-that quotes only later rows is refused at the first such row). Lines starting with ``#`` are
-comments, kept in the output; a ``#`` after a row's values opens a comment too, which the
-output does not keep. Every other column is written back exactly as its input text (the
-header line, the comment lines and the separator too: a tab-separated file stays
-tab-separated), so
-IDs keep their leading zeros and big integers every digit; their values as numbers are
-what other formats get, and a text column, which they cannot hold, is dropped there with
-a warning. Positions are written to full double precision.
+that quotes only later rows is refused at the first such row; a quoted field holding the
+separator, ``"a,b"``, is not read). Lines starting with ``#`` are comments: those above
+the first row (the header line, or the first data row) are kept in a text output, those
+among the rows are not (the rows are read in blocks, which keep no place for them), with
+a :class:`~mrpca.core.io.FormatWarning` saying how many; a ``#`` after a row's values
+opens a comment too, which the output does not keep. A repeated name of the header
+(``a,a``) is made distinct for the attributes (``a``, ``a_2``): a text output has the
+header as written, another format the new names, with a warning. Every other column is
+written back exactly as its input text (the header line, the comment lines kept and the
+separator too: a tab-separated file stays tab-separated; quotes around the values of
+the other columns stay, the new x, y and z are written without), so IDs keep their
+leading zeros and big integers every digit; their values as numbers are what other
+formats get, and a text column, which they cannot hold, is dropped there with a warning.
+Positions are written to full double precision. Lines end in ``\n`` (LF) in the output
+whatever the input's (``\r\n`` is read as well).
 """
 
 from __future__ import annotations
 
 import re
+import warnings
 from dataclasses import dataclass, field
 from itertools import islice
 from pathlib import Path
@@ -33,15 +41,18 @@ from .base import (
     FormatWarning,
     FormatWriter,
     WriteOptions,
+    distinct_names,
     point_count,
     register,
     renamed_columns,
+    repeated_names,
 )
 from .tables import RowReader, as_text, first_bad_row, format_rows, plural
 
 __all__ = ["Rows", "TextCodec", "TextHeader", "TextReader", "TableWriter", "column_kinds"]
 
 _DATA_LINE = re.compile(rb"^[ \t]*[^\s#]", re.M)
+_COMMENT_LINE = re.compile(rb"^[ \t]*#", re.M)
 _INTEGER = re.compile(r"^[+-]?\d+$")
 
 
@@ -84,6 +95,10 @@ class TextHeader:
     blank: str = " "                    # the whitespace between columns ("\t" if tabs)
     labels: list[str] | None = None     # the header line's names as written (quotes...)
     quoted: bool = False                # the first data row has quoted tokens
+    later_comments: int = 0             # comment lines after the preamble (not kept)
+    #: names the header gives more than one column, each with those columns (1-based;
+    #: :attr:`names` has ``a_2`` ... for the second and later)
+    twice: list[tuple[str, list[int]]] = field(default_factory=list)
 
     def column_names(self) -> list[str]:
         return self.names or [f"col{i}" for i in range(self.ncols)]
@@ -122,14 +137,16 @@ class Rows:
                     None if self.numbers is None else self.numbers[s])
 
 
-def count_rows(path: Path) -> int:
-    """Non-blank, non-comment lines of a text file, counted in 4 MiB blocks."""
-    n = 0
+def count_rows(path: Path) -> tuple[int, int]:
+    """Non-blank, non-comment lines of a text file, and its comment lines, counted in 4
+    MiB blocks."""
+    n = comments = 0
     with open(path, "rb") as fh:
         while block := fh.read(1 << 22):
             block += fh.readline()
             n += len(_DATA_LINE.findall(block))
-    return n
+            comments += len(_COMMENT_LINE.findall(block))
+    return n, comments
 
 
 def _split(line: str, delimiter: str | None) -> list[str]:
@@ -277,11 +294,12 @@ class TextCodec(Codec):
         if len(tokens) < 3:
             raise CorruptInput(f"{path.name}: line {at + 1} has {len(tokens)} column(s); "
                                "a point needs x, y and z")
-        names, labels, skip, rows, data = None, None, at, count_rows(path), tokens
+        (rows, comments), names, labels, skip, data = count_rows(path), None, None, at, tokens
+        twice: list[tuple[str, list[int]]] = []
         xyz = (0, 1, 2)
         if not all(column_kinds(tokens)[0][:3]):
             labels = tokens
-            names = [_header_name(t) for t in tokens]
+            names, twice = distinct_names([_header_name(t) for t in tokens])
             low = [n.lower() for n in names]
             at_axis = {a: _axis_column(low, a) for a in "xyz"}
             missing = [a for a, i in at_axis.items() if i is None]
@@ -300,7 +318,10 @@ class TextCodec(Codec):
         numeric, intlike = column_kinds(data)
         blank = "\t" if delimiter is None and "\t" in first.strip() else " "
         header = TextHeader(path.name, len(tokens), xyz, names, delimiter, numeric,
-                            preamble, intlike, blank, labels, any(map(_quoted, data)))
+                            preamble, intlike, blank, labels, any(map(_quoted, data)),
+                            twice=twice,
+                            later_comments=comments - sum(line.lstrip().startswith("#")
+                                                          for line in preamble))
         return TextReader(self, path, header, rows, skip, "xyz")
 
     def xyz(self, header, rec: Rows) -> np.ndarray:
@@ -328,6 +349,14 @@ class TextCodec(Codec):
         names = header.column_names()
         return {names[i]: np.dtype(np.float64) for i in header.others if header.numeric[i]}
 
+    def renamed(self, header) -> list[str]:
+        """The repeated names of the header (numeric columns: a text one is dropped by
+        another format, as :meth:`dropped` says)."""
+        names = header.column_names()
+        return repeated_names([(n, at) for n, at in header.twice
+                               if any(header.numeric[i - 1] for i in at[1:])],
+                              names, "the header", "column", "columns")
+
     def dropped(self, header) -> str | None:
         names = header.column_names()
         text = [names[i] for i in header.others if not header.numeric[i]]
@@ -353,6 +382,12 @@ class TextCodec(Codec):
             if opts.suffix == ".csv" and h.delimiter is None and h.fast:
                 sep = ","
             head = h.preamble + ([sep.join((h.labels or names) + added)] if h.names else [])
+            if h.later_comments:
+                # where among the rows each was is not kept by a reader of blocks of rows
+                warnings.warn(f"{opts.dst.name}: {plural(h.later_comments, 'comment line')} "
+                              f"of {source.name} among its rows not kept (only those above "
+                              "its first row are: move them there to keep them)",
+                              FormatWarning, stacklevel=4)
             return TableWriter(self, path, source, layout, head, sep)
         schema, rename = self.foreign(source)
         wanted = self.outputs_names(opts)
@@ -374,8 +409,6 @@ class TextCodec(Codec):
 def _warn_dropped(source, opts: WriteOptions) -> None:
     lost = source.codec.dropped(source.header)
     if lost:
-        import warnings
-
         warnings.warn(f"{opts.dst.name}: not representable in {opts.suffix[1:].upper()}, "
                       f"dropped: {lost}", FormatWarning, stacklevel=4)
 
