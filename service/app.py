@@ -1,7 +1,8 @@
 """The FastAPI application: OGC API - Processes routes over the job store and runner.
 
 :func:`create_app` checks the settings (the auth rule, the data root) at once, so a
-server that must not start never starts; its lifespan opens the store, connects to the
+server that must not start never starts; its lifespan locks the data directory (one
+server each: :func:`hold_data_dir`), opens the store, connects to the
 Dask scheduler (or starts an embedded ``LocalCluster``, closed at shutdown), and
 resumes the jobs a stop left unfinished.
 
@@ -20,6 +21,7 @@ import contextlib
 import logging
 import os
 import shutil
+import socket
 import threading
 from collections.abc import Iterator
 from contextlib import asynccontextmanager
@@ -33,6 +35,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, StreamingResponse
 from mrpca.core.errors import InvalidParameters, MRPCAError
 from mrpca.core.io import make_folder
+from mrpca.worker.storage import lock_file
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -110,7 +113,13 @@ class Service:
         made = [] if db.exists() or db.is_symlink() else \
             [f for f in (db, db.with_name(db.name + "-wal"), db.with_name(db.name + "-shm"))
              if not (f.exists() or f.is_symlink())]
+        lock = data / LOCK_NAME
+        if not (lock.exists() or lock.is_symlink()):
+            made.append(lock)
         make_folder(data, "--data-dir")
+        # first, so that it is released last, and before the store and the cluster: a
+        # second server refused here touches no job and starts no worker
+        self._stack.enter_context(hold_data_dir(data))
         self.store = JobStore(db)
         self._stack.callback(self.store.close)
         try:
@@ -152,6 +161,43 @@ class Service:
 
     def close(self) -> None:
         self._stack.close()
+
+
+#: the file in the data directory that a server holds locked while it runs
+LOCK_NAME = "server.lock"
+
+
+@contextlib.contextmanager
+def hold_data_dir(data: Path) -> Iterator[None]:
+    """Hold ``<data>/server.lock`` (an exclusive flock) for the block: one data directory
+    belongs to one server. A second server on it would resume the first one's running
+    jobs (the store says ``running`` for both), fail them on their locked work folders
+    and lose the results the first one goes on to write. InvalidParameters (the exit
+    status of the other refusals to start) when another process holds it; where the
+    file system has no locks (as :meth:`mrpca.worker.storage.RunDir.locked`) the block
+    runs unlocked, with a warning. The holder's process ID and host are written in the
+    file, for the refusal to name."""
+    try:
+        fd = lock_file(data / LOCK_NAME, f"--data-dir {data}", "run one server on it: a "
+                       "second one would take over this one's running jobs")
+    except BlockingIOError:
+        with open(data / LOCK_NAME, "rb") as f:
+            holder = " ".join(f.read(200).decode("utf-8", "replace").split())
+        raise InvalidParameters(
+            f"cannot serve from --data-dir {data}: another mrpca serve"
+            f"{f' ({holder})' if holder else ''} is using it, and one data directory "
+            f"belongs to one server: stop that one, or give another --data-dir "
+            f"(MRPCA_DATA_DIR)") from None
+    if fd is None:  # no file locks there
+        yield
+        return
+    try:
+        with contextlib.suppress(OSError):  # only what the refusal names
+            os.ftruncate(fd, 0)
+            os.write(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode())
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 @contextlib.contextmanager
@@ -422,7 +468,10 @@ def create_app(settings: Settings) -> FastAPI:
         if offset + len(found) < total:
             links.append(Link(href=page(offset + limit), rel="next", type="application/json"))
         if offset > 0:
-            links.append(Link(href=page(max(0, offset - limit)), rel="prev",
+            # past the end, the last page of this paging that has jobs (or the first),
+            # not the page before, which would be empty too
+            back = 1 if offset < total else (offset - total) // limit + 1
+            links.append(Link(href=page(max(0, offset - back * limit)), rel="prev",
                               type="application/json"))
         return JobList(jobs=[status_info(b, j) for j in found], links=links,
                        numberMatched=total)

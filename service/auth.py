@@ -44,6 +44,11 @@ class Auth:
         scheme, _, token = request.headers.get("authorization", "").partition(" ")
         if not key and scheme.lower() == "bearer":
             key = token.strip()
+        if not key and scheme.strip() and scheme.lower() != "bearer":
+            # 'Authorization: KEY' or another scheme ('Basic ...'): a key was meant to be
+            # sent, so say what is wrong with it (and never repeat it)
+            raise AuthError("the Authorization header needs the Bearer scheme: send the "
+                            "API key as 'Authorization: Bearer <key>' or 'X-API-Key: <key>'")
         if not key:
             raise AuthError("an API key is required: send 'Authorization: Bearer <key>' or "
                             "'X-API-Key: <key>'")

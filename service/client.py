@@ -529,11 +529,13 @@ def _raise_for(r: httpx.Response) -> None:
         code, ctype = r.status_code, r.headers.get("content-type", "no Content-Type")
         where = f"{r.request.method} {r.request.url}: HTTP {code} with a body that is not " \
             f"JSON ({shown(ctype)}: {shown(repr(r.text[:200]))})"
-        if code in (502, 503, 504):
+        # a 5xx is ServerUnavailable, as a JSON one is (error_from_problem): a crash
+        # page (500) too; 501 is another program's answer to a method it does not know
+        if code == 500:
+            raise ServerUnavailable(f"{where}: the server failed on the request") from None
+        if code >= 500 and code != 501:
             raise ServerUnavailable(f"{where}: the server, or a proxy in front of it, "
                                     "cannot answer now") from None
-        if code == 500:
-            raise ServiceError(f"{where}: the server failed on the request") from None
         raise InvalidResponse(f"{where}; is {r.request.url.scheme}://"
                               f"{r.request.url.netloc.decode()} an mrpca server?") from None
     raise error_from_problem(r.status_code, doc)

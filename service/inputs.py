@@ -21,8 +21,8 @@ from pathlib import Path, PurePosixPath
 from urllib.parse import unquote, urlsplit
 
 from mrpca.core import Params
-from mrpca.core.errors import MRPCAError
-from mrpca.core.io import codec_for
+from mrpca.core.errors import InvalidInput, MRPCAError
+from mrpca.core.io import codec_for, open_reader, require_normals
 from mrpca.core.mrpca import check_point_count
 from mrpca.worker import check_input
 
@@ -30,8 +30,8 @@ from .errors import BadRequest, Forbidden, UploadNotFound, shown
 from .settings import Settings
 from .store import JobStore, UploadRecord
 
-__all__ = ["MEDIA_TYPES", "CloudInfo", "Resolved", "check_count", "formats",
-           "inspect_cloud", "media_type", "resolve_href", "safe_name"]
+__all__ = ["MEDIA_TYPES", "CloudInfo", "Resolved", "check_count", "check_own_normals",
+           "formats", "inspect_cloud", "media_type", "resolve_href", "safe_name"]
 
 #: media type of each point-cloud extension the service names
 MEDIA_TYPES = {
@@ -108,6 +108,17 @@ def check_count(points: int, params: Params, shown: str) -> None:
     check_point_count(points, params, shown)
 
 
+def check_own_normals(path: Path, shown: str) -> None:
+    """Refuse a cloud without normals of its own for orient 'input' (which keeps their
+    sides): the worker's check (:func:`mrpca.core.io.require_normals`, as ``mrpca
+    denoise --orient input`` refuses at once), now rather than in the job."""
+    try:
+        with open_reader(path) as reader:
+            require_normals(reader)
+    except MRPCAError as exc:
+        raise _restate(exc, path, shown) from None
+
+
 @dataclass(frozen=True)
 class Resolved:
     """The file a job will read, and the name shown to its owner."""
@@ -159,6 +170,9 @@ def _under_root(path: str, settings: Settings) -> Path:
         resolved = (p if p.is_absolute() else root / p).resolve()
     except (OSError, ValueError, RuntimeError):  # RuntimeError: a symlink loop
         raise Forbidden(f"{text}: not a path under the data root") from None
-    if not resolved.is_relative_to(root) or resolved == root:
+    if not resolved.is_relative_to(root):
         raise Forbidden(f"{text}: outside the server's data root")
+    if resolved == root:  # inside it, and a folder (as any other folder under it is)
+        raise InvalidInput(f"{text}: is the data root itself, a folder, not a point-cloud "
+                           f"file: give the path of a file under it")
     return resolved

@@ -8,8 +8,9 @@ range). Words are case-insensitive: every choice (``"solver": "IRLS"``, ``"forma
 "LAZ"``, ``"orient": "Up"``) and ``"auto"``; an integer parameter takes a whole number
 (``10`` or ``10.0``), never ``1.5`` nor a float too large to be one exactly (``1e30``).
 The cloud is resolved (:mod:`.inputs`), opened and counted; the output format
-and options are checked as the writer would check them. Only then is the job recorded
-and queued.
+and options are checked as the writer would check them, and orient 'input' against the
+cloud's own normals (as ``mrpca denoise`` checks them before the work). Only then is the
+job recorded and queued.
 """
 
 from __future__ import annotations
@@ -30,7 +31,14 @@ from mrpca.core.orient import METHODS, written_normals
 from mrpca.core.params import PARAMETERS
 from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema, create_model
 
-from .inputs import MEDIA_TYPES, check_count, formats, inspect_cloud, resolve_href
+from .inputs import (
+    MEDIA_TYPES,
+    check_count,
+    check_own_normals,
+    formats,
+    inspect_cloud,
+    resolve_href,
+)
 from .ogc import PRESETS, PROCESS_ID, option_schemas, param_schema
 from .runner import JobRunner
 from .settings import Settings
@@ -254,6 +262,8 @@ def create_job(req: ExecuteRequest, owner: str, store: JobStore, runner: JobRunn
             f"orient 'mst' propagates signs across the whole cloud and needs a cloud of one "
             f"tile ({settings.tile_points} points on this server); this one has {points}: "
             f"use orient 'up' or 'viewpoint'")
+    if options["orient"] == "input":
+        check_own_normals(src.path, src.shown)
     job_id = uuid.uuid4().hex
     folder = runner.job_dir(job_id)
     folder.mkdir(parents=True)

@@ -14,7 +14,7 @@ from typing import Any, Literal
 
 from mrpca.core.orient import METHODS
 from mrpca.core.params import PARAMETERS, PRESETS, ParamSpec
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
 from .inputs import formats, media_type
 from .store import JobRecord, UploadRecord
@@ -39,6 +39,12 @@ class Link(BaseModel):
     rel: str
     type: str | None = None
     title: str | None = None
+
+    @model_serializer(mode="wrap")
+    def _without_unset(self, handler):
+        """A link without a type or title leaves the field out (``"title": null`` is
+        not a title), on every document, as the job routes' links always did."""
+        return {k: v for k, v in handler(self).items() if v is not None}
 
 
 class ExceptionDoc(BaseModel):

@@ -182,6 +182,7 @@ class JobRunner:
         assert job is not None
         src = Path(job.input_path)
         if not src.is_file():
+            self._drop_work(job)  # what an earlier start left
             self.store.fail(job_id, f"the input {job.input_ref} is gone: it was removed "
                                     f"before the job could finish")
             return
@@ -214,13 +215,19 @@ class JobRunner:
                                            "the next start")
             return
         except RunBusy as exc:
-            # another server on this data dir runs the job: its work files are not ours
-            self.store.fail(job_id, " ".join(str(exc).split()))
+            # another process holds the job's work folder (a server that does not lock
+            # the data dir, a `mrpca denoise --work-dir` given it): its files are not
+            # ours to remove. The caller gets the reason, not the server's paths; the
+            # log has them.
+            log.warning("job %s: %s", job_id, " ".join(str(exc).split()))
+            self.store.fail(job_id, "another process is running this job (a second "
+                                    "server on the same data directory?): run one server "
+                                    "per data directory, and submit the job again")
             return
         except MRPCAError as exc:
-            self.store.fail(job_id, _named(" ".join(str(exc).split()), src.name,
-                                           job.input_name))
-            self._drop_work(job)
+            self._drop_work(job)  # first: a poll that sees it failed sees its files gone
+            self.store.fail(job_id, _callers_words(" ".join(str(exc).split()), src,
+                                                   job.input_name, dst))
             return
         except Exception as exc:  # a bug, not the user's input: keep the traceback in the log
             log.exception("job %s failed", job_id)
@@ -230,16 +237,19 @@ class JobRunner:
         report = _report(result, tally.counts(self.store.stage_runs(job_id)))
         # each once, in order, in the caller's words (not the job folder's file names)
         report["warnings"] = list(dict.fromkeys(
-            _callers_words(w, src.name, job.input_name, dst.name) for w in said))
+            _callers_words(w, src, job.input_name, dst) for w in said))
         self.store.succeed(job_id, str(dst), report)
 
     def _drop_work(self, job: JobRecord) -> None:
         """Free what a finished job no longer needs: its work files and its own link to
-        an uploaded input (the result stays)."""
+        an uploaded input (the result stays), and the job's folder once that leaves it
+        empty (a failed job's: it has no result)."""
         folder = self.job_dir(job.id)
         shutil.rmtree(folder / "work", ignore_errors=True)
         if Path(job.input_path).parent == folder:
             Path(job.input_path).unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # not empty: it holds the result
+            folder.rmdir()
 
 
 class StageTally:
@@ -297,18 +307,14 @@ def _report(result, counts: tuple[dict[int, int], int]) -> dict:
     return _jsonable(d)
 
 
-def _callers_words(message: str, held: str, given: str, result: str) -> str:
-    """A warning in the caller's words: the job folder's link to the input (``held``,
-    ``input.laz``) by the name the caller gave it, the result file (``result.laz``, which
-    the caller downloads under a name of its own) as "the result"."""
-    message = re.sub(rf"(?<![\w.]){re.escape(held)}(?![\w.])", given, message)
-    return re.sub(rf"(?<![\w.]){re.escape(result)}(?![\w.])", "the result", message)
-
-
-def _named(message: str, held: str, given: str) -> str:
-    """A failure's message in the caller's words: an upload runs from the job's own link
-    (``input.xyz``), so a message that opens with that name opens with the name the
-    caller gave the file instead."""
-    if held != given and message.startswith(f"{held}:"):
-        return given + message[len(held):]
+def _callers_words(message: str, held: Path, given: str, result: Path) -> str:
+    """A warning's or a failure's message in the caller's words: the job's input
+    (``held``: the job folder's link to an upload, ``input.laz``, or a data-root file)
+    by the name the caller gave it, the result file (``result.laz``, which the caller
+    downloads under a name of its own) as "the result"; each wherever the message names
+    it, by its path or its name alone (one function for both: a failure once kept the
+    link's name where it did not open the message)."""
+    for path, words in ((held, given), (result, "the result")):
+        message = message.replace(str(path), words)
+        message = re.sub(rf"(?<![\w.]){re.escape(path.name)}(?![\w.])", words, message)
     return message

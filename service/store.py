@@ -228,7 +228,10 @@ class JobStore:
                      total: int, message: str) -> None:
         """A finished tile-stage (one row per stage and tile: the start that computed it
         last; ``reused`` ones were computed by an earlier start and keep its row) and the
-        progress it brings: ``done`` of ``total`` tile-stages."""
+        progress it brings: ``done`` of ``total`` tile-stages, whatever an earlier start
+        had reached (a restart with another ``--tile-points`` plans other tiles and
+        counts from its first: the progress follows the message's count, never the old
+        percentage)."""
         now = time.time()
         pct = 0 if total <= 0 else min(99, int(100 * done / total))
         with self._tx() as db:
@@ -236,7 +239,7 @@ class JobStore:
                 db.execute("INSERT OR REPLACE INTO tile_stages (job_id, stage, tile, run, "
                            "finished) SELECT id, ?, ?, runs, ? FROM jobs WHERE id = ?",
                            (stage, tile, now, job_id))
-            db.execute("UPDATE jobs SET progress = MAX(progress, ?), stages_done = ?, "
+            db.execute("UPDATE jobs SET progress = ?, stages_done = ?, "
                        "stages_total = ?, message = ?, updated = ? "
                        "WHERE id = ? AND state = 'running'",
                        (pct, done, total, message, now, job_id))

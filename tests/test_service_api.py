@@ -114,6 +114,16 @@ def test_no_key_or_a_wrong_key_is_401_on_every_job_route(server, alices_job, hea
         assert a.get(f"/jobs/{alices_job['id']}").json()["status"] == "successful"
 
 
+@pytest.mark.parametrize("value", [KEY_A, f"Token {KEY_A}"], ids=["bare-key", "token"])
+def test_an_authorization_header_without_the_bearer_scheme_says_so(server, value):
+    import httpx
+
+    with httpx.Client(base_url=server.url, headers={"Authorization": value}) as h:
+        detail = problem(h.get("/jobs"), 401, "needs the Bearer scheme",
+                         "'Authorization: Bearer <key>'")
+    assert "is required" not in detail and KEY_A not in detail, detail
+
+
 def test_either_header_carries_the_key(server, alices_job):
     import httpx
 
@@ -227,9 +237,39 @@ def test_invalid_parameters_are_422_naming_them(alice, inputs, words):
 
 @pytest.mark.parametrize("href", ["../outside/secret.laz", "sub/../../outside/secret.laz",
                                   "escape.laz", "escape-dir/secret.laz", "/etc/hostname",
-                                  "file:///etc/hostname", "."])
+                                  "file:///etc/hostname"])
 def test_path_outside_the_data_root_is_403(alice, href):
     problem(execute(alice, href, **SMALL), 403, "outside the server's data root")
+
+
+@pytest.mark.parametrize("href", [".", "sub/..", "./"])
+def test_the_data_root_itself_is_named_a_folder_not_outside_it(alice, root, href):
+    detail = problem(execute(alice, href, **SMALL), 422, "the data root itself, a folder",
+                     "a file under it")
+    assert "outside" not in detail and str(root) not in detail, detail
+
+
+def test_orient_input_on_a_cloud_without_normals_is_422_before_a_job(alice, root):
+    before = alice.get("/jobs").json()["numberMatched"]
+    # a data-root file and an upload: both named as the caller named them
+    detail = problem(execute(alice, "sub/simple.laz", orient="input", **SMALL), 422,
+                     "orient 'input'", "simple.laz has none")
+    assert str(root) not in detail, detail
+    up = upload(alice, shared_file("las/simple.laz"), "scan-1.laz").json()
+    detail = problem(execute(alice, up["href"], orient="Input", **SMALL), 422,
+                     "scan-1.laz has none", "use orient 'up'")
+    assert up["id"] not in detail and str(root.parent) not in detail, detail
+    assert alice.get("/jobs").json()["numberMatched"] == before, "a job was accepted"
+    # a cloud with normals of its own is accepted
+    rng = np.random.default_rng(5)
+    rows = "\n".join(f"{x:.6f} {y:.6f} 0 0 0 1" for x, y in rng.random((60, 2)))
+    (root / "with-normals.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 60\n" + "".join(
+            f"property double {n}\n" for n in ("x", "y", "z", "nx", "ny", "nz"))
+        + f"end_header\n{rows}\n")
+    r = execute(alice, "with-normals.ply", orient="input", **SMALL)
+    assert r.status_code == 201, r.text
+    wait_job(alice, r.json()["jobID"])
 
 
 def test_a_path_under_the_data_root_runs(alice):
@@ -369,6 +409,7 @@ def test_a_job_that_fails_says_why_and_has_no_results(alice, root):
     for path in ("results", "results/cloud", "results/report"):
         problem(alice.get(f"/jobs/{job_id}/{path}"), 409, "failed", "identical")
     assert not (root.parent / "data" / "jobs" / job_id / "work").exists(), "work files kept"
+    assert not (root.parent / "data" / "jobs" / job_id).exists(), "an empty job folder kept"
     # dismissed afterwards, it keeps its reason and its finishing time
     gone = alice.delete(f"/jobs/{job_id}").json()
     assert gone["status"] == "dismissed", gone
@@ -474,6 +515,17 @@ def test_job_list_links_keep_every_query_parameter(alice, alices_job):
     after = alice.get(links["next"]).json()
     assert after["numberMatched"] == doc["numberMatched"]
     assert after["jobs"][0]["status"] in ("successful", "failed")
+    # past the end, prev is the last page of the same paging that has jobs
+    total = alice.get("/jobs").json()["numberMatched"]
+    for limit, offset in ((1, 1000), (2, total + 7), (1000, total)):
+        past = alice.get("/jobs", params={"limit": limit, "offset": offset}).json()
+        assert past["jobs"] == [] and past["numberMatched"] == total, past
+        prev = {link["rel"]: link["href"] for link in past["links"]}["prev"]
+        at = int(parse_qs(urlsplit(prev).query)["offset"][0])
+        # the last page of its paging (offsets a limit apart), or the first
+        aligned = (offset - at) % limit == 0 or at == 0
+        assert at < total and aligned and at + limit >= total, (limit, offset, at)
+        assert alice.get(prev).json()["jobs"], prev
     # the pages through the client and the command line
     from mrpca.service.client import Client
 
@@ -625,6 +677,12 @@ def test_discovery_documents_follow_ogc_api_processes(server, alice):
             key = "exclusiveMinimum" if spec.exclusive_minimum else "minimum"
             assert schema.get(key) == spec.minimum
     assert set(desc["outputs"]) == {"cloud", "report"}
+    # a link without a title leaves it out, as the job routes' links do
+    for path in ("/", "/processes", "/processes/mrpca"):
+        doc = h.get(path).json()
+        links = doc["links"] + [link for p in doc.get("processes", ())
+                                for link in p["links"]]
+        assert links and all(None not in link.values() for link in links), (path, links)
     assert h.get("/docs").status_code == 200
     assert h.get("/openapi.json").json()["paths"]["/jobs/{jobID}"]
     assert h.get("/healthz").json() == {"status": "ok", "workers": 1}

@@ -23,6 +23,7 @@ from mrpca.service.errors import (
     JobTimeout,
     ServerUnavailable,
     ServiceError,
+    error_from_problem,
 )
 from starlette.applications import Starlette
 from starlette.responses import JSONResponse, PlainTextResponse
@@ -97,13 +98,17 @@ def test_an_error_page_that_is_not_json_is_an_invalid_response_not_its_status(fa
         c._json("GET", f"/other/{code}")
 
 
-@pytest.mark.parametrize("code, kind", [(502, ServerUnavailable), (503, ServerUnavailable),
-                                        (500, ServiceError)])
-def test_a_gateway_or_crash_page_is_the_server_unavailable_or_failing(fake, code, kind):
-    with Client(fake) as c, pytest.raises(kind, match=f"HTTP {code} with a body that is "
-                                          "not JSON") as e:
+@pytest.mark.parametrize("code, why", [(502, "cannot answer now"), (503, "cannot answer now"),
+                                       (507, "cannot answer now"),
+                                       (500, "the server failed on the request")])
+def test_a_gateway_or_crash_page_is_the_server_unavailable(fake, code, why):
+    # a 5xx that is not JSON is what a JSON one is (error_from_problem): a crash page of
+    # the server's too, and the commands' exit status is the same for both
+    with Client(fake) as c, pytest.raises(ServerUnavailable, match=f"HTTP {code} with a "
+                                          f"body that is not JSON.*{why}") as e:
         c._json("GET", f"/other/{code}")
     assert not isinstance(e.value, InvalidResponse)
+    assert type(error_from_problem(code, {"detail": "x"})) is type(e.value)
 
 
 @pytest.mark.parametrize("value, what", [
@@ -224,6 +229,22 @@ def test_submit_names_the_input_it_cannot_read(tmp_path, capsys, monkeypatch):
     assert list(tmp_path.iterdir()) == [big], "nothing is written where the user is"
 
 
+def test_submit_orient_input_refuses_a_cloud_without_normals_before_sending(tmp_path,
+                                                                            capsys):
+    src = tmp_path / "flat.xyz"
+    src.write_text("0 0 0\n1 0 0\n0 1 0\n" * 20)
+    url = "http://127.0.0.1:9"  # refused before anything is sent
+    assert main(["submit", str(src), "--orient", "input", "--server", url]) == \
+        InvalidParameters.exit_code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["mrpca: error: orient 'input' keeps the sides of the input's own "
+                   "normals, and flat.xyz has none (nx/ny/nz): use orient 'up', "
+                   "'viewpoint' or 'mst'"], err
+    # as mrpca denoise says it
+    assert main(["denoise", str(src), str(tmp_path / "o.xyz"), "--orient", "input"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == err
+
+
 # -- the report's tile-stages per start ----------------------------------------------------
 
 class _Result:
@@ -235,22 +256,13 @@ class _Result:
                 "reused": self.reused}
 
 
-def _run(tmp_path, monkeypatch, job_id: str, events: list[tuple[int, int, bool]],
-         tiles: int):
-    """Run the job once through the JobRunner, its worker replaced by one that reports
-    ``events`` (stage, tile, reused); return the job's report."""
+def _run_job(tmp_path, monkeypatch, job_id: str, fake_denoise):
+    """Run the job once through the JobRunner, its worker replaced by ``fake_denoise``;
+    return the job's record once it has finished."""
     import mrpca.service.runner as runner_mod
     from mrpca.service.runner import JobRunner
     from mrpca.service.settings import Settings
     from mrpca.service.store import JobStore
-
-    def fake_denoise(src, dst, params, *, progress, cancel, **kw):
-        for i, (stage, tile, reused) in enumerate(events):
-            progress(i + 1, len(events), {"stage": stage, "tile": tile, "reused": reused,
-                                          "rerun": False, "iterations": 2})
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        dst.write_bytes(b"result")
-        return _Result(tiles, sum(r for _, _, r in events))
 
     monkeypatch.setattr(runner_mod, "denoise_file", fake_denoise)
     store = JobStore(tmp_path / "jobs.sqlite")
@@ -259,13 +271,30 @@ def _run(tmp_path, monkeypatch, job_id: str, events: list[tuple[int, int, bool]]
         store.requeue(job_id, "resumed")
         runner.submit(job_id)
         deadline = time.monotonic() + 30
-        while (job := store.get_job(job_id)).state != "successful":
-            assert job.state in ("accepted", "running") and time.monotonic() < deadline, job
+        while (job := store.get_job(job_id)).state in ("accepted", "running"):
+            assert time.monotonic() < deadline, job
             time.sleep(0.02)
-        return store.get_job(job_id).report
+        return job
     finally:
         runner.close()
         store.close()
+
+
+def _run(tmp_path, monkeypatch, job_id: str, events: list[tuple[int, int, bool]],
+         tiles: int):
+    """Run the job once through the JobRunner, its worker replaced by one that reports
+    ``events`` (stage, tile, reused); return the job's report."""
+    def fake_denoise(src, dst, params, *, progress, cancel, **kw):
+        for i, (stage, tile, reused) in enumerate(events):
+            progress(i + 1, len(events), {"stage": stage, "tile": tile, "reused": reused,
+                                          "rerun": False, "iterations": 2})
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.write_bytes(b"result")
+        return _Result(tiles, sum(r for _, _, r in events))
+
+    job = _run_job(tmp_path, monkeypatch, job_id, fake_denoise)
+    assert job.state == "successful", job
+    return job.report
 
 
 def test_tile_stages_by_start_counts_every_stage_of_the_result_once(tmp_path, monkeypatch):
@@ -300,3 +329,77 @@ def test_tile_stages_by_start_counts_every_stage_of_the_result_once(tmp_path, mo
     report = _run(tmp_path, monkeypatch, JOB, events, tiles=5)
     assert report["tile_stages_by_start"] == {"3": 10}, report
     assert report["tile_stages_unrecorded"] == 0
+
+
+# -- failures in the caller's words ------------------------------------------------------
+
+def _uploaded_job(tmp_path, name: str = "scan.ply"):
+    """A job of an upload the caller named ``name``: it runs from its own link,
+    ``jobs/<id>/input.ply``."""
+    from mrpca.service.store import JobRecord, JobStore
+
+    folder = tmp_path / "jobs" / JOB
+    folder.mkdir(parents=True)
+    (folder / "input.ply").write_text("ply\n")
+    store = JobStore(tmp_path / "jobs.sqlite")
+    store.add_job(JobRecord(id=JOB, owner="o", process="mrpca", params={}, options={
+        "format": "ply", "normals": False, "outlier_score": False, "orient": "none"},
+        input_ref="/uploads/u", input_path=str(folder / "input.ply"), input_name=name))
+    store.close()
+    return folder
+
+
+def test_a_failure_names_the_uploaded_file_wherever_the_message_names_it(tmp_path,
+                                                                         monkeypatch):
+    from mrpca.core.errors import InvalidInput
+
+    folder = _uploaded_job(tmp_path)
+
+    def fake_denoise(src, dst, params, **kw):
+        (folder / "work").mkdir()
+        raise InvalidInput(f"the normals of input.ply cannot be oriented: {src} has 3 "
+                           f"sheets; {dst.name} was not written")
+
+    job = _run_job(tmp_path, monkeypatch, JOB, fake_denoise)
+    assert job.state == "failed", job
+    assert job.error == ("the normals of scan.ply cannot be oriented: scan.ply has 3 "
+                         "sheets; the result was not written"), job.error
+    assert not folder.exists(), "a failed job's folder is kept, empty"
+
+
+def test_a_busy_work_folder_fails_the_job_without_the_servers_paths(tmp_path, monkeypatch,
+                                                                   caplog):
+    from mrpca.worker import RunBusy
+
+    folder = _uploaded_job(tmp_path)
+
+    def fake_denoise(src, dst, params, *, work_dir, **kw):
+        raise RunBusy(f"another run of the same input and parameters is using {work_dir}: "
+                      f"wait for it to finish, or give another work_dir")
+
+    with caplog.at_level("WARNING", logger="mrpca.service"):
+        job = _run_job(tmp_path, monkeypatch, JOB, fake_denoise)
+    assert job.state == "failed", job
+    assert str(tmp_path) not in job.error, job.error
+    assert "one server per data directory" in job.error, job.error
+    assert str(folder / "work") in caplog.text, "the log names the folder"
+    assert folder.is_dir(), "another process's files are not the job's to remove"
+
+
+def test_progress_follows_the_tile_stages_of_a_restart_with_another_tiling(tmp_path):
+    from mrpca.service.store import JobRecord, JobStore
+
+    store = JobStore(tmp_path / "jobs.sqlite")
+    store.add_job(JobRecord(id=JOB, owner="o", process="mrpca", params={}, options={},
+                            input_ref="a.laz", input_path="a.laz", input_name="a.laz"))
+    store.begin(JOB)
+    store.record_stage(JOB, stage=1, tile=11, reused=False, done=12, total=20,
+                       message="iteration 1 of 2: 12/20 tile-stages")
+    assert store.get_job(JOB).progress == 60
+    store.requeue(JOB, "resumed after a server restart")
+    store.begin(JOB)  # with --tile-points halved: 10 tiles, none reused
+    store.record_stage(JOB, stage=1, tile=0, reused=False, done=1, total=10,
+                       message="iteration 1 of 2: 1/10 tile-stages")
+    job = store.get_job(JOB)
+    store.close()
+    assert (job.progress, job.stages_done, job.stages_total) == (10, 1, 10), job

@@ -48,8 +48,9 @@ from mrpca.core.errors import InvalidParameters
 from .errors import RunBusy
 
 __all__ = ["TILE_DTYPE", "OUT_DTYPE", "RunDir", "RowReader", "code_version", "run_key",
-           "file_identity", "array_identity", "halo_key", "save_array", "save_raw", "append_raw",
-           "load_array", "write_json", "read_json", "write_pickle", "read_pickle"]
+           "lock_file", "file_identity", "array_identity", "halo_key", "save_array",
+           "save_raw", "append_raw", "load_array", "write_json", "read_json", "write_pickle",
+           "read_pickle"]
 
 #: a tile shard: global id (index in the input) and original position in the local frame
 TILE_DTYPE = np.dtype([("id", "<i8"), ("xyz", "<f8", (3,))])
@@ -240,6 +241,36 @@ def halo_key(h) -> str:
 _NO_FLOCK = {errno.ENOSYS, errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL}
 
 
+def lock_file(path: Path, where: str, risk: str) -> int | None:
+    """Open ``path`` (created) and take an exclusive flock on it without waiting: the
+    descriptor, whose closing releases it. BlockingIOError when another process holds
+    it; InvalidParameters (``where`` its opening words) when it cannot be written. Where
+    flock is missing (not POSIX, or a file system without locks: Lustre without -o flock,
+    some FUSE and CIFS mounts: ENOSYS, ENOLCK, EOPNOTSUPP) None, with a RuntimeWarning
+    saying the ``risk`` of going on unlocked."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - POSIX everywhere mrpca is tested
+        return None
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise InvalidParameters(f"{where}: cannot write {path.name} there "
+                                f"({exc.strerror or exc})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        os.close(fd)
+        if isinstance(exc, BlockingIOError):
+            raise
+        if exc.errno not in _NO_FLOCK:
+            raise
+        warnings.warn(f"{where}: its file system has no file locks ({exc.strerror}); "
+                      f"{risk}", RuntimeWarning, stacklevel=4)
+        return None
+    return fd
+
+
 class RunDir:
     """Paths of one run's work directory (see the module docstring)."""
 
@@ -324,34 +355,16 @@ class RunDir:
         when another process holds it, InvalidParameters when the folder cannot be
         written. Where flock is missing (not POSIX, or a file system without locks:
         ENOSYS, ENOLCK, EOPNOTSUPP) the block runs unlocked, with a warning."""
-        try:
-            import fcntl
-        except ImportError:  # pragma: no cover - POSIX everywhere mrpca is tested
-            yield
-            return
         path = self.root / "lock"
         while True:
             try:
-                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-            except OSError as exc:
-                raise InvalidParameters(f"work_dir {self.root}: cannot write there "
-                                        f"({exc.strerror or exc})") from None
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                fd = lock_file(path, f"work_dir {self.root}", "two runs of one job there at "
+                               "once would remove each other's files")
             except BlockingIOError:
-                os.close(fd)
                 raise RunBusy(f"another run of the same input and parameters is using "
                               f"{self.root}: wait for it to finish, or give another "
                               f"work_dir") from None
-            except OSError as exc:
-                # a file system without flock (Lustre without -o flock, some FUSE and
-                # CIFS mounts): run unlocked, as before there was a lock
-                os.close(fd)
-                if exc.errno not in _NO_FLOCK:
-                    raise
-                warnings.warn(f"work_dir {self.root}: its file system has no file locks "
-                              f"({exc.strerror}); two runs of one job there at once would "
-                              f"remove each other's files", RuntimeWarning, stacklevel=3)
+            if fd is None:  # no file locks here: run unlocked, as before there was a lock
                 yield
                 return
             try:

@@ -4,7 +4,8 @@ Every option is also an environment variable (:data:`mrpca.service.settings.SETT
 the option wins. The port is bound first, then the store, the cluster and the resumed
 jobs are started, then the server listens on that socket: a server that cannot work (a
 port in use, no scheduler, keys missing on a public address) stops at once with one
-line saying why, before any worker process is started for nothing.
+line saying why, before any worker process is started for nothing; so does one whose
+``--data-dir`` another server is using (:func:`mrpca.service.app.hold_data_dir`).
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 
 from mrpca.core.errors import UnsupportedFormat
-from mrpca.core.io import check_source, codec_for
+from mrpca.core.io import check_source, codec_for, open_reader, require_normals
 
 from . import denoise
 from .remote import (
@@ -68,9 +68,19 @@ def _job(args: argparse.Namespace) -> denoise.DenoiseJob:
         return denoise.job_from_args(args)
 
 
+def _check_own_normals(job: denoise.DenoiseJob, on_server: bool) -> None:
+    """--orient input keeps the sides of IN's own normals: an IN here without them is
+    refused before the upload, as ``mrpca denoise`` refuses it before the work (the
+    server checks a path of its own)."""
+    if job.orient == "input" and not on_server:
+        with open_reader(job.src) as reader:
+            require_normals(reader)
+
+
 def run(args: argparse.Namespace) -> int:
     """Validate like ``mrpca denoise``, submit, and with --wait or -o follow the job."""
     job = _job(args)
+    _check_own_normals(job, args.on_server)
     # what was given only: the server's own defaults for the rest (and a server of
     # another version takes every parameter this one does not know it has)
     preset, inputs = denoise.given_params(args)
