@@ -24,6 +24,7 @@ PARAMS = Params(k=10, iterations=1)
     (dict(tile_points=0), "tile_points must be an integer >= 1, got 0"),
     (dict(split="4d"), "split must be one of auto, 2d, 3d, got '4d'"),
     (dict(halo=-1.0), "halo must be a finite number > 0"),
+    (dict(halo=True), "halo must be a finite number > 0"),
     (dict(workers=0, tile_points=500), "workers must be an integer >= 1, got 0"),
 ])
 def test_bad_tiling_options_are_rejected_with_reason(options, message):
@@ -247,3 +248,17 @@ def test_a_work_dir_without_file_locks_runs_unlocked_with_a_warning(tmp_path, mo
     with pytest.warns(RuntimeWarning, match="has no file locks"):
         with open_run(tmp_path / "work", "job") as (run, _):
             assert run.root.is_dir()
+
+
+def test_tiles_whose_halos_outweigh_them_warn_and_numpy_widths_are_widths():
+    """Found by a user test: tiles of one point ran for minutes with no word. Tiles
+    whose first-stage halos hold more than HALO_WARN times their own points warn
+    (the result is still the untiled one); a halo given as a numpy number is a width."""
+    pts = synthetic.two_planes(2000, 150.0, noise=0.01, seed=0).points
+    params = Params(k=10, iterations=1, spread_iterations=0)
+    with pytest.warns(UserWarning, match=r"the tiles' halos hold [0-9.]+ times the points the "
+                                         r"tiles own \(40 tiles of about 50 points\)"):
+        got = denoise_tiled(pts, params, tile_points=50, workers=1)
+    assert got.halo_overhead[0] > 4
+    wide = denoise_tiled(pts, params, tile_points=1000, workers=1, halo=np.float32(0.2))
+    np.testing.assert_array_equal(wide.positions, got.positions)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import contextlib
+import numbers
 import tempfile
 import time
 import warnings
@@ -87,8 +88,8 @@ def check_options(tile_points, split, halo, workers, scheduler=None) -> None:
     check_worker_count(workers)
     if scheduler is not None:
         probe_scheduler(scheduler)  # MRPCA_CONNECT_TIMEOUT and the address too
-    if halo is not None and not (isinstance(halo, (int, float)) and halo > 0
-                                 and np.isfinite(halo)):
+    if halo is not None and not (isinstance(halo, numbers.Real) and not isinstance(halo, bool)
+                                 and halo > 0 and np.isfinite(halo)):
         raise InvalidParameters(f"halo must be a finite number > 0 (a width in the cloud's units), "
                                 f"got {halo!r}")
 

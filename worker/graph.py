@@ -28,6 +28,7 @@ import logging
 import threading
 import time
 import uuid
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -45,6 +46,10 @@ from .storage import RunDir, halo_key, read_json, save_array, write_json
 
 __all__ = ["InlineRunner", "DaskRunner", "Outcome", "drive", "stage_name"]
 
+#: the first stage's halo points per owned point past which the run warns that its tiles
+#: are too small (tiles of 5,000 points cut in 17, 50 and 167: 7, 21 and 39 of them, the
+#: run 2.0, 2.5 and 11 times the untiled one's 9.8 s on 2 workers)
+HALO_WARN = 4.0
 #: progress(done, total, info): info has ``tile``, ``stage``, ``reused``, ``rerun``,
 #: ``iterations`` (the run's outer iteration count, resolved: the job's may be 'auto'),
 #: ``spreading`` (the stage is one of the spreading moves after the last iteration,
@@ -521,6 +526,13 @@ class _Driver:
                 "halo_width": width})
             self.run.drop_attempts(k, {s["out"] for s in chosen.values()})
             self.run.drop_stage(k - 1)
+            if k == 1 and over > HALO_WARN:
+                warnings.warn(
+                    f"the tiles' halos hold {over:.1f} times the points the tiles own "
+                    f"({self.n_tiles} tiles of about {self.n_points // self.n_tiles} points):"
+                    f" each point is gathered and queried that many times more in every "
+                    f"stage, and the run is slower than with fewer, larger tiles "
+                    f"(tile_points, --tile-points)", UserWarning, stacklevel=2)
             if k <= self.params.iterations:
                 stats.append(IterationStats(**st))
             overhead.append(over)
