@@ -5,6 +5,7 @@ Run from the repository root::
     python -m benchmarks.scale                       # the 2e7-point file (hours on 2 cores)
     python -m benchmarks.scale --n 1e6 --n 4e6       # what fits in a few minutes
     python -m benchmarks.scale --n 1e6 --iterations 2 --workers 1 --workers 2
+    python -m benchmarks.scale --n 5e3 --workers 2 --tile-points 5000 --tile-points 30
     python -m benchmarks.scale --noise-sample --n 2e7 --n 1e8 --n 1e9 --n 1e10   # seconds
 
 For each size N it writes a synthetic aerial LAZ (rolling terrain with flat-roofed
@@ -183,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="points in the synthetic file (repeatable; default 2e7)")
     ap.add_argument("--workers", type=int, action="append",
                     help="worker counts to time (repeatable; default 1 and 2)")
-    ap.add_argument("--tile-points", type=int, default=DEFAULT_TILE_POINTS)
+    ap.add_argument("--tile-points", type=int, action="append",
+                    help=f"target points per tile (repeatable; default {DEFAULT_TILE_POINTS:,})")
     ap.add_argument("--iterations", type=int, default=None,
                     help="outer iterations (default: the default parameters')")
     ap.add_argument("--k", type=int, default=None, help="neighbourhood size (default auto)")
@@ -219,10 +221,11 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.perf_counter()
             synthetic_aerial(src, n)
             print(f"# wrote {n:,} points in {time.perf_counter() - t0:.1f} s", flush=True)
-            for w in counts:
-                rows.append(run_once(src, tmp / "out.laz", params, w, args.tile_points,
-                                     tmp / "work"))
-                print(f"# {rows[-1]}", flush=True)
+            for tiles in args.tile_points or [DEFAULT_TILE_POINTS]:
+                for w in counts:
+                    rows.append(run_once(src, tmp / "out.laz", params, w, tiles,
+                                         tmp / "work"))
+                    print(f"# {rows[-1]}", flush=True)
             src.unlink()
     print_table(rows)
     return 0

@@ -47,9 +47,11 @@ from .storage import RunDir, halo_key, read_json, save_array, write_json
 __all__ = ["InlineRunner", "DaskRunner", "Outcome", "drive", "stage_name"]
 
 #: the first stage's halo points per owned point past which the run warns that its tiles
-#: are too small (tiles of 5,000 points cut in 17, 50 and 167: 7, 21 and 39 of them, the
-#: run 2.0, 2.5 and 11 times the untiled one's 9.8 s on 2 workers)
-HALO_WARN = 4.0
+#: are too small: a synthetic aerial cloud of 5,000 points in 1, 17, 50 and 167 tiles ran
+#: 4.5, 5.1, 10.1 and 34.3 s on 2 workers, its halos 0, 5.8, 14 and 47 times its points
+#: over the stages (``python -m benchmarks.scale --n 5e3 --workers 2 --tile-points 5000
+#: --tile-points 300 --tile-points 100 --tile-points 30``)
+HALO_WARN = 10.0
 #: progress(done, total, info): info has ``tile``, ``stage``, ``reused``, ``rerun``,
 #: ``iterations`` (the run's outer iteration count, resolved: the job's may be 'auto'),
 #: ``spreading`` (the stage is one of the spreading moves after the last iteration,
