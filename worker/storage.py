@@ -210,9 +210,14 @@ def array_identity(points: np.ndarray) -> dict:
 
 @functools.lru_cache(maxsize=1)
 def code_version() -> str:
-    """A hash of the source of mrpca.core and mrpca.worker: what computes a run's files.
-    A work directory left by other code (another automatic K, another stage) is then
-    never resumed, where its frame and stage files would mix two versions' results."""
+    """A hash of the source of mrpca.core and mrpca.worker and of the versions of the
+    libraries their figures come from (numpy, scipy; numba's kernels are checked by
+    engine): what computes a run's files. A work directory left by other code (another
+    automatic K, another stage, a numpy upgraded in between) is then never resumed,
+    where its frame and stage files would mix two versions' results; and a Dask worker
+    of other code is refused (:func:`mrpca.worker.cluster.check_workers`)."""
+    import importlib.metadata
+
     import mrpca.core
 
     h = hashlib.sha256()
@@ -220,6 +225,12 @@ def code_version() -> str:
         for p in sorted(pkg.rglob("*.py")):
             h.update(f"{pkg.name}/{p.relative_to(pkg).as_posix()}\0".encode())
             h.update(p.read_bytes())
+    for lib in ("numpy", "scipy"):
+        try:
+            version = importlib.metadata.version(lib)
+        except importlib.metadata.PackageNotFoundError:
+            version = "-"
+        h.update(f"{lib} {version}\0".encode())
     return h.hexdigest()[:16]
 
 
