@@ -326,3 +326,15 @@ def test_survey_and_gis_coordinate_names_are_read(tmp_path, head, order):
     src = tmp_path / "survey.csv"
     src.write_text(head + "\n" + "\n".join(lines) + "\n")
     np.testing.assert_array_equal(read_cloud(src).points, rows)
+
+
+@pytest.mark.parametrize("header", ["", "x,y,z\n"], ids=["no-header", "header"])
+def test_a_byte_order_mark_before_a_comment_is_no_row(tmp_path, header):
+    """A spreadsheet's UTF-8 file opens with a byte-order mark: on a '#' line it was
+    counted as a row, and the file refused as truncated (found by a user test)."""
+    sep = "," if header else " "
+    rows = "".join(f"{i}{sep}{i % 7}{sep}{i % 3}\n" for i in range(20))
+    (tmp_path / "bom.csv").write_text("# exported\n" + header + rows, encoding="utf-8-sig")
+    cloud = read_cloud(tmp_path / "bom.csv")
+    assert len(cloud.points) == 20
+    np.testing.assert_array_equal(cloud.points[:, 0], np.arange(20))

@@ -26,6 +26,7 @@ whatever the input's (``\r\n`` is read as well).
 
 from __future__ import annotations
 
+import codecs
 import re
 import warnings
 from dataclasses import dataclass, field
@@ -142,6 +143,8 @@ def count_rows(path: Path) -> tuple[int, int]:
     MiB blocks."""
     n = comments = 0
     with open(path, "rb") as fh:
+        if fh.read(3) != codecs.BOM_UTF8:  # a byte-order mark is no data (read as utf-8-sig)
+            fh.seek(0)
         while block := fh.read(1 << 22):
             block += fh.readline()
             n += len(_DATA_LINE.findall(block))
