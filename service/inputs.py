@@ -16,6 +16,7 @@ accepted here passes the job's own.
 from __future__ import annotations
 
 import re
+import unicodedata
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from urllib.parse import unquote, urlsplit
@@ -64,14 +65,19 @@ def media_type(fmt: str) -> str:
 
 
 def safe_name(name: str) -> str:
-    """A file name safe to create (the last part of ``name``, odd characters replaced,
-    at most 120 characters), keeping the extension that gives the format: a name cut
-    short or without a stem (``..laz``) keeps its extension."""
-    base = PurePosixPath(str(name).replace("\\", "/")).name
-    base = re.sub(r"[^A-Za-z0-9._-]", "_", base)
-    suffix = PurePosixPath(base).suffix[:16]
+    """A file name safe to create (the last part of ``name``, in NFC, with every
+    character but letters and digits of any script, ``.``, ``_`` and ``-`` replaced by
+    ``_``, at most 120 characters and 240 bytes of UTF-8), keeping the extension that
+    gives the format: a name cut short or without a stem (``..laz``) keeps its
+    extension. ``été.xyz`` stays ``été.xyz`` (it was ``_t_.xyz``)."""
+    base = PurePosixPath(unicodedata.normalize("NFC", str(name)).replace("\\", "/")).name
+    base = re.sub(r"[^\w.-]", "_", base)
+    suffix = re.sub(r"[^A-Za-z0-9._-]", "_", PurePosixPath(base).suffix[:16])
     stem = (base[:-len(PurePosixPath(base).suffix)] if suffix else base).lstrip(".")
-    return (stem[:120 - len(suffix)] or "cloud") + suffix
+    stem = stem[:120 - len(suffix)]
+    while len((stem + suffix).encode()) > 240:  # file systems count bytes (255 at most)
+        stem = stem[:-1]
+    return (stem or "cloud") + suffix
 
 
 @dataclass(frozen=True)

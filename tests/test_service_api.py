@@ -734,3 +734,17 @@ def test_fuzzed_requests_find_no_500_and_no_schema_violation(server, alice):
         one()
         ran += 1
     assert ran >= 15, f"only {ran} operations in the schema"
+
+
+def test_an_upload_keeps_the_letters_of_its_name_in_any_script():
+    """Found by a user test: 'été.XYZ' was stored, named and downloaded as '_t_.XYZ'.
+    Letters and digits of any script stay; the rest, and what a file system cannot
+    hold (a path, 255 bytes), does not."""
+    from mrpca.service.inputs import safe_name
+
+    assert safe_name("été.XYZ") == "été.XYZ"
+    assert safe_name("e\u0301te\u0301.xyz") == "été.xyz"  # one spelling (NFC)
+    assert safe_name('../x/雪 "a".laz') == "雪__a_.laz"
+    long = safe_name("é" * 300 + ".laz")
+    assert long.endswith(".laz") and len(long.encode()) <= 240
+    assert safe_name("..laz") == "cloud.laz"
