@@ -338,3 +338,13 @@ def test_a_byte_order_mark_before_a_comment_is_no_row(tmp_path, header):
     cloud = read_cloud(tmp_path / "bom.csv")
     assert len(cloud.points) == 20
     np.testing.assert_array_equal(cloud.points[:, 0], np.arange(20))
+
+
+def test_numbers_with_a_decimal_comma_are_named_so(tmp_path):
+    """A European spreadsheet's '500000,856;5000004,635;100,227' was refused as 'a header
+    without x, y, z columns' (found by a user test): the message says what it is."""
+    rows = "".join(f"5000{i},856;500000{i},635;10{i},227\n" for i in range(5))
+    (tmp_path / "eu.csv").write_text(rows)
+    with pytest.raises(CorruptInput, match=r"eu.csv: line 1 holds numbers with a decimal "
+                                           r"comma \(50000,856; 5000000,635; 100,227\).*'\.'"):
+        read_cloud(tmp_path / "eu.csv")

@@ -55,6 +55,8 @@ __all__ = ["Rows", "TextCodec", "TextHeader", "TextReader", "TableWriter", "colu
 _DATA_LINE = re.compile(rb"^[ \t]*[^\s#]", re.M)
 _COMMENT_LINE = re.compile(rb"^[ \t]*#", re.M)
 _INTEGER = re.compile(r"^[+-]?\d+$")
+#: a number written with a decimal comma (500000,856), as European spreadsheets export
+_DECIMAL_COMMA = re.compile(r"^[+-]?\d+,\d+$")
 
 
 def _quoted(token: str) -> bool:
@@ -306,6 +308,11 @@ class TextCodec(Codec):
             low = [n.lower() for n in names]
             at_axis = {a: _axis_column(low, a) for a in "xyz"}
             missing = [a for a, i in at_axis.items() if i is None]
+            if missing and all(map(_DECIMAL_COMMA.match, tokens[:3])):
+                raise CorruptInput(
+                    f"{path.name}: line {at + 1} holds numbers with a decimal comma "
+                    f"({'; '.join(tokens[:3])}), which are not read: export the file with "
+                    f"'.' as the decimal mark")
             if missing:
                 raise CorruptInput(
                     f"{path.name}: line {at + 1} is a header without "
