@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import functools
 import hashlib
 import json
 import os
@@ -208,14 +207,19 @@ def array_identity(points: np.ndarray) -> dict:
                                                                digest_size=16).hexdigest()}
 
 
-@functools.lru_cache(maxsize=1)
 def code_version() -> str:
     """A hash of the source of mrpca.core and mrpca.worker and of the versions of the
     libraries their figures come from (numpy, scipy; numba's kernels are checked by
     engine): what computes a run's files. A work directory left by other code (another
     automatic K, another stage, a numpy upgraded in between) is then never resumed,
     where its frame and stage files would mix two versions' results; and a Dask worker
-    of other code is refused (:func:`mrpca.worker.cluster.check_workers`)."""
+    of other code is refused (:func:`mrpca.worker.cluster.check_workers`). Read when
+    this module is imported, so that it is the code the process runs, not what an
+    upgrade since has put on disk."""
+    return _CODE_VERSION
+
+
+def _code_version() -> str:
     import importlib.metadata
 
     import mrpca.core
@@ -232,6 +236,9 @@ def code_version() -> str:
             version = "-"
         h.update(f"{lib} {version}\0".encode())
     return h.hexdigest()[:16]
+
+
+_CODE_VERSION = _code_version()
 
 
 def run_key(**parts) -> str:
