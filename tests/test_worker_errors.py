@@ -254,11 +254,14 @@ def test_tiles_whose_halos_outweigh_them_warn_and_numpy_widths_are_widths():
     """Found by a user test: tiles of one point ran for minutes with no word. Tiles
     whose first-stage halos hold more than HALO_WARN (10) times their own points warn
     (the result is still the untiled one); a halo given as a numpy number is a width."""
-    pts = synthetic.two_planes(2000, 150.0, noise=0.01, seed=0).points
-    params = Params(k=10, iterations=1, spread_iterations=0)
-    with pytest.warns(UserWarning, match=r"the tiles' halos hold [0-9.]+ times the points the "
-                                         r"tiles own \(100 tiles of about 20 points\)"):
-        got = denoise_tiled(pts, params, tile_points=20, workers=1)
-    assert got.halo_overhead[0] > 10
-    wide = denoise_tiled(pts, params, tile_points=1000, workers=1, halo=np.float32(0.2))
+    pts = synthetic.two_planes(1000, 150.0, noise=0.01, seed=0).points
+    params = Params(k=20, iterations=1, spread_iterations=0)
+    from mrpca.worker import local_client
+
+    with local_client(1) as client:
+        with pytest.warns(UserWarning, match=r"the tiles' halos hold [0-9.]+ times the points "
+                                             r"the tiles own \(25 tiles of about 40 points\)"):
+            got = denoise_tiled(pts, params, client, tile_points=40)
+        assert got.halo_overhead[0] > 10
+        wide = denoise_tiled(pts, params, client, tile_points=500, halo=np.float32(0.2))
     np.testing.assert_array_equal(wide.positions, got.positions)
