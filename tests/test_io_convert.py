@@ -160,6 +160,20 @@ def test_8_bit_text_colours_are_las_colours_scaled_to_16_bits(head, sep, tmp_pat
     np.testing.assert_array_equal(laspy.read(tmp_path / "c.las").red, [255, 0, 7, 256])
 
 
+def test_r_g_b_columns_that_hold_no_colours_stay_extra_dimensions(tmp_path):
+    """Found by review: r, g, b taken for colours whatever they held put floats 0..1
+    into 16-bit colour fields as 0 and 1. Where they are not whole numbers 0..65535
+    they stay what they were, float extra dimensions, bit for bit."""
+    src = tmp_path / "in.txt"
+    src.write_text("x y z r g b\n0 0 0 0.25 0.5 1\n1 0 0 0 0.75 0.125\n0 1 0 1 1 0\n")
+    cloud = read_cloud(src)
+    _no_warnings(lambda: write_cloud(tmp_path / "c.las", cloud, cloud.points))
+    las = laspy.read(tmp_path / "c.las")
+    assert las.header.point_format.id == 0
+    assert list(las.point_format.extra_dimension_names) == ["r", "g", "b"]
+    np.testing.assert_array_equal(las.r, [0.25, 0, 1])
+
+
 def test_16_bit_las_colours_stay_16_bit_in_ply(tmp_path):
     rgb = {c: ("ushort", [0, 1000, 65535]) for c in ("red", "green", "blue")}
     cloud = read_cloud(_ply(tmp_path / "c.ply", {**_xyz(3), **rgb}))

@@ -268,6 +268,17 @@ def _survey(source, names: list[str], rename: dict[str, str]):
     return (lo - pad, hi + pad), ranges, whole
 
 
+def _colour_values(source, names: list[str], schema: dict, rename: dict[str, str]) -> bool:
+    """Whether the columns ``names`` (by their new names) hold colours: integers, or
+    floating-point values that are all whole numbers 0..65535 (one pass over a source
+    whose columns are floats, as a text file's are)."""
+    floats = [n for n in names if schema[n].kind == "f"]
+    if not floats:
+        return all(schema[n].kind in "iub" for n in names)
+    _, ranges, whole = _survey(source, floats, rename)
+    return all(whole[n] and ranges[n][0] >= 0 and ranges[n][1] <= 65535 for n in floats)
+
+
 def _fit_offsets(header: laspy.LasHeader, bounds, name: str) -> None:
     """Move the offsets (on the scale's grid) when ``bounds`` would overflow 32 bits."""
     lo, hi = bounds
@@ -373,9 +384,12 @@ class _LasWriter(FormatWriter):
         lower = {n.lower(): n for n in _STANDARD}
         case = {n: lower[n.lower()] for n in schema
                 if n.lower() in lower and n not in _STANDARD and lower[n.lower()] not in schema}
-        # colours as R G B (CloudCompare's '//X Y Z R G B'), all three and no red/green/blue
+        # colours as R G B (CloudCompare's '//X Y Z R G B'), all three and no red/green/blue,
+        # where they hold colours: whole numbers 0..65535 (floats 0..1, say, stay extra
+        # dimensions, which a 16-bit colour field would round to 0 and 1)
         short = {n.lower(): n for n in schema if n.lower() in ("r", "g", "b")}
-        if len(short) == 3 and not {n.lower() for n in schema} & set(COLOURS):
+        if len(short) == 3 and not {n.lower() for n in schema} & set(COLOURS) and \
+                _colour_values(source, [short[c[0]] for c in COLOURS], schema, rename):
             case.update({short[c[0]]: c for c in COLOURS})
         self.rename = {k: case.get(rename.get(k, k), rename.get(k, k))
                        for k in source.schema()}
