@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import re
 import shutil
 import socket
 import threading
@@ -517,9 +518,9 @@ def create_app(settings: Settings) -> FastAPI:
         fmt = job.options["format"]
         name = f"{Path(job.input_name).stem}-denoised.{fmt}"
         # a header is Latin-1 and a quoted string ends at '"': the name as ASCII letters,
-        # digits and ._- (what an upload's name is made), and where that changes it, the
-        # name itself in RFC 6266's filename* (a data-root file may be called anything)
-        plain = safe_name(name)
+        # digits and ._- (an upload's name keeps letters of any script), and where that
+        # changes it, the name itself in RFC 6266's filename* (été-denoised.xyz, 雪.laz)
+        plain = re.sub(r"[^A-Za-z0-9._-]", "_", safe_name(name))
         disposition = f'attachment; filename="{plain}"'
         if plain != name:
             disposition += f"; filename*=UTF-8''{quote(name, safe='')}"

@@ -748,3 +748,20 @@ def test_an_upload_keeps_the_letters_of_its_name_in_any_script():
     long = safe_name("é" * 300 + ".laz")
     assert long.endswith(".laz") and len(long.encode()) <= 240
     assert safe_name("..laz") == "cloud.laz"
+
+
+@pytest.mark.parametrize("name, plain, star", [
+    ("été.xyz", "_t_-denoised.xyz", "%C3%A9t%C3%A9-denoised.xyz"),
+    ("雪.xyz", "_-denoised.xyz", "%E9%9B%AA-denoised.xyz")])
+def test_an_upload_named_in_any_script_is_downloaded_under_its_name(alice, tmp_path, name,
+                                                                     plain, star):
+    # found by review: the name went into the Latin-1 header as it was (a 500 for 雪)
+    rng = np.random.default_rng(0)
+    np.savetxt(tmp_path / "c.xyz", np.c_[rng.random((60, 2)), 0.01 * rng.random(60)])
+    href = upload(alice, tmp_path / "c.xyz", name=name).json()["href"]
+    job_id = execute(alice, href, **SMALL).json()["jobID"]
+    assert wait_job(alice, job_id)["status"] == "successful"
+    got = alice.get(f"/jobs/{job_id}/results/cloud")
+    assert got.status_code == 200, got.text
+    assert got.headers["content-disposition"] == (
+        f"attachment; filename=\"{plain}\"; filename*=UTF-8''{star}")
