@@ -113,7 +113,7 @@ def test_a_work_directory_of_other_code_is_not_resumed(client, tmp_path, monkeyp
     assert_same(got, ref)
 
 
-@pytest.mark.parametrize("differs", ["code", "numba"])
+@pytest.mark.parametrize("differs", ["code", "numba", "libraries", "no probe"])
 def test_workers_that_would_compute_otherwise_are_refused_before_the_work(
         client, tmp_path, monkeypatch, differs):
     """Found by review: a worker running other mrpca code, or the numpy kernels where
@@ -125,6 +125,17 @@ def test_workers_that_would_compute_otherwise_are_refused_before_the_work(
     if differs == "code":
         monkeypatch.setattr(storage, "code_version", lambda: "another version")
         match = "run other mrpca code than this process .* install this mrpca on every worker"
+    elif differs == "libraries":
+        monkeypatch.setattr(storage, "library_versions",
+                            lambda: {"numpy": "1.0", "scipy": "1.0"})
+        match = r"run numpy [^,]+, scipy .* and this process numpy 1.0, scipy 1.0"
+    elif differs == "no probe":
+        # a worker of an older mrpca cannot unpickle the probe: what Client.run raises
+        def old_workers(*args, **kwargs):
+            raise AttributeError("Can't get attribute '_probe' on <module "
+                                 "'mrpca.worker.cluster'>")
+        monkeypatch.setattr(client, "run", old_workers)
+        match = "could not run this mrpca's check of them .* install this mrpca"
     else:
         if not rpca.numba_available():
             pytest.skip("the workers have no numba to differ from")

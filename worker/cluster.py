@@ -9,6 +9,7 @@ import contextlib
 import logging
 import math
 import os
+import pickle
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -191,17 +192,17 @@ def local_client(workers: int | None = None, *, set_as_default: bool = True):
         yield c
 
 
-def _probe(path: str) -> tuple[str, str, bool]:
+def _probe(path: str) -> tuple[str, str, bool, dict[str, str]]:
     """What a worker sees: the probe file's text ('' where it cannot read it), the
-    version of its mrpca code, whether it has numba."""
+    version of its mrpca code, whether it has numba, its numpy and scipy versions."""
     from mrpca.core.rpca import numba_available
 
-    from .storage import code_version
+    from .storage import code_version, library_versions
     try:
         text = Path(path).read_text()
     except OSError:
         text = ""
-    return text, code_version(), numba_available()
+    return text, code_version(), numba_available(), library_versions()
 
 
 def check_workers(runner, root: Path, engine: str = "auto") -> None:
@@ -222,7 +223,14 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
     try:
         info = runner.client.scheduler_info()
         addrs = list(info.get("workers", {}))
-        seen = runner.client.run(_probe, str(probe), workers=addrs or None)
+        try:
+            seen = runner.client.run(_probe, str(probe), workers=addrs or None)
+        except (AttributeError, ImportError, TypeError, pickle.UnpicklingError) as exc:
+            # a worker of an older mrpca has no _probe to unpickle (or another one)
+            raise ClusterUnavailable(
+                f"the Dask workers could not run this mrpca's check of them "
+                f"({type(exc).__name__}: {exc}): they run other mrpca code than this "
+                f"process; install this mrpca on every worker") from None
     finally:
         probe.unlink(missing_ok=True)
     blind = [a for a, v in seen.items() if v[0] != token]
@@ -230,6 +238,15 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
         raise InvalidParameters(
             f"the work directory {root.parent} is not visible to Dask worker(s) "
             f"{', '.join(blind)}: pass work_dir= a path every worker can reach")
+    libs = storage.library_versions()
+    other_libs = {a: v[3] for a, v in seen.items() if v[3] != libs}
+    if other_libs:
+        theirs = sorted({", ".join(f"{k} {x}" for k, x in v.items()) for v in other_libs.values()})
+        raise ClusterUnavailable(
+            f"Dask worker(s) {', '.join(other_libs)} run {'; '.join(theirs)}, and this process "
+            f"{', '.join(f'{k} {x}' for k, x in libs.items())}: their tiles would not "
+            f"give this process's result bit for bit; install the same versions on every "
+            f"worker")
     mine = storage.code_version()
     other = {a: v[1] for a, v in seen.items() if v[1] != mine}
     if other:

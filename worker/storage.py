@@ -47,9 +47,9 @@ from mrpca.core.errors import InvalidParameters
 from .errors import RunBusy
 
 __all__ = ["TILE_DTYPE", "OUT_DTYPE", "RunDir", "RowReader", "code_version", "run_key",
-           "lock_file", "file_identity", "array_identity", "halo_key", "save_array",
-           "save_raw", "append_raw", "load_array", "write_json", "read_json", "write_pickle",
-           "read_pickle"]
+           "library_versions", "lock_file", "file_identity", "array_identity", "halo_key",
+           "save_array", "save_raw", "append_raw", "load_array", "write_json", "read_json",
+           "write_pickle", "read_pickle"]
 
 #: a tile shard: global id (index in the input) and original position in the local frame
 TILE_DTYPE = np.dtype([("id", "<i8"), ("xyz", "<f8", (3,))])
@@ -219,9 +219,25 @@ def code_version() -> str:
     return _CODE_VERSION
 
 
-def _code_version() -> str:
+def library_versions() -> dict[str, str]:
+    """The versions of the libraries a run's figures come from (numpy, scipy), as this
+    process imported them; part of :func:`code_version`."""
+    return dict(_LIBRARIES)
+
+
+def _library_versions() -> dict[str, str]:
     import importlib.metadata
 
+    out = {}
+    for lib in ("numpy", "scipy"):
+        try:
+            out[lib] = importlib.metadata.version(lib)
+        except importlib.metadata.PackageNotFoundError:
+            out[lib] = "-"
+    return out
+
+
+def _code_version() -> str:
     import mrpca.core
 
     h = hashlib.sha256()
@@ -229,15 +245,12 @@ def _code_version() -> str:
         for p in sorted(pkg.rglob("*.py")):
             h.update(f"{pkg.name}/{p.relative_to(pkg).as_posix()}\0".encode())
             h.update(p.read_bytes())
-    for lib in ("numpy", "scipy"):
-        try:
-            version = importlib.metadata.version(lib)
-        except importlib.metadata.PackageNotFoundError:
-            version = "-"
+    for lib, version in _LIBRARIES.items():
         h.update(f"{lib} {version}\0".encode())
     return h.hexdigest()[:16]
 
 
+_LIBRARIES = _library_versions()
 _CODE_VERSION = _code_version()
 
 
