@@ -314,7 +314,8 @@ def _callers_words(message: str, held: Path, given: str, result: Path) -> str:
     downloads under a name of its own) as "the result"; each wherever the message names
     it, by its path or its name alone (one function for both: a failure once kept the
     link's name where it did not open the message)."""
-    for path, words in ((held, given), (result, "the result")):
+    # the result's first: an input the caller named like it (result.xyz) stays their name
+    for path, words in ((result, "the result"), (held, given)):
         message = message.replace(str(path), words)
         message = re.sub(rf"(?<![\w.]){re.escape(path.name)}(?![\w.])", words, message)
     return message

@@ -180,9 +180,10 @@ def test_comment_lines_among_the_rows_are_not_kept_and_a_warning_says_so(head, t
     src = tmp_path / "in.xyz"
     src.write_text(f"# top\n{head}0 0 0\n# mid\n1 0 0 # inline\n  # indented\n0 1 0\n")
     cloud = read_cloud(src)
-    with pytest.warns(FormatWarning, match=r"^out.xyz: 2 comment lines of in.xyz among its "
-                                           r"rows not kept \(only those above its first "
-                                           r"row are: move them there to keep them\)$"):
+    above = "header line" if head else "first row"
+    with pytest.warns(FormatWarning, match=rf"^out.xyz: 2 comment lines of in.xyz below its "
+                                           rf"{above} not kept \(only those above it are: "
+                                           rf"move them there to keep them\)$"):
         write_cloud(tmp_path / "out.xyz", cloud, cloud.points)
     assert _lines(tmp_path / "out.xyz") == [
         "# top", *head.splitlines(), "0.0 0.0 0.0", "1.0 0.0 0.0", "0.0 1.0 0.0"]

@@ -349,6 +349,18 @@ def _uploaded_job(tmp_path, name: str = "scan.ply"):
     return folder
 
 
+def test_an_input_named_like_the_result_keeps_its_name_in_messages():
+    # found by review: 'result.xyz' uploaded became "the result" in its job's messages
+    from pathlib import Path
+
+    from mrpca.service.runner import _callers_words
+
+    job = Path("/data/jobs/1")
+    said = _callers_words(f"{job}/input.xyz: 1 comment line of input.xyz not kept in "
+                          f"result.xyz", job / "input.xyz", "result.xyz", job / "result.xyz")
+    assert said == "result.xyz: 1 comment line of result.xyz not kept in the result"
+
+
 def test_a_failure_names_the_uploaded_file_wherever_the_message_names_it(tmp_path,
                                                                          monkeypatch):
     from mrpca.core.errors import InvalidInput

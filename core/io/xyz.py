@@ -394,9 +394,10 @@ class TextCodec(Codec):
             head = h.preamble + ([sep.join((h.labels or names) + added)] if h.names else [])
             if h.later_comments:
                 # where among the rows each was is not kept by a reader of blocks of rows
+                above = "its header line" if h.names else "its first row"
                 warnings.warn(f"{opts.dst.name}: {plural(h.later_comments, 'comment line')} "
-                              f"of {source.name} among its rows not kept (only those above "
-                              "its first row are: move them there to keep them)",
+                              f"of {source.name} below {above} not kept (only those above "
+                              f"it are: move them there to keep them)",
                               FormatWarning, stacklevel=4)
             return TableWriter(self, path, source, layout, head, sep)
         schema, rename = self.foreign(source)
