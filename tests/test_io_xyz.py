@@ -224,8 +224,6 @@ def test_a_comment_after_a_rows_values_is_dropped_on_every_row(head, sep, extra,
 
 @pytest.mark.parametrize("text, match", [
     ("", "the file is empty"),
-    ("# only a comment\n\n", "no points"),
-    ("x y z\n", "no points"),
     ("1 2\n3 4\n", "has 2 column"),
     ("1 2 3\n4 5 6\n7 8\n9 9 9\n", "line 3: cannot read '7 8'"),
     ("1 2 3\n4 5 six\n", "line 2: cannot read '4 5 six'"),
@@ -235,6 +233,16 @@ def test_a_comment_after_a_rows_values_is_dropped_on_every_row(head, sep, extra,
 ])
 def test_malformed_text_is_corrupt_input_naming_the_line(text, match, tmp_path):
     assert_unreadable(tmp_path / "bad.xyz", text.encode(), match)
+
+
+@pytest.mark.parametrize("text, what", [("# only a comment\n\n", "has no rows"),
+                                        ("x y z\n", "has a header line and no rows")])
+def test_a_text_file_of_no_rows_is_an_empty_cloud_as_a_ply_of_none_is(text, what, tmp_path):
+    # it was CorruptInput (exit 5) where a PLY or LAS of 0 points is InvalidInput (exit 3)
+    from mrpca.core.errors import InvalidInput
+
+    assert_unreadable(tmp_path / "none.xyz", text.encode(),
+                      f"none.xyz: the cloud is empty \\(the file {what}\\)", InvalidInput)
 
 
 def test_binary_garbage_with_a_text_extension_is_corrupt_input(tmp_path):

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import CorruptInput
+from ..errors import CorruptInput, InvalidInput
 from .base import (
     CloudReader,
     Codec,
@@ -288,8 +288,8 @@ class TextCodec(Codec):
         if path.stat().st_size == 0:
             raise CorruptInput(f"{path.name}: the file is empty")
         preamble, found = _first_lines(path)
-        if not found:
-            raise CorruptInput(f"{path.name}: no points in the file")
+        if not found:  # comments only: a cloud of no points, as a PLY or LAS of 0
+            raise InvalidInput(f"{path.name}: the cloud is empty (the file has no rows)")
         at, first = found[0]
         # a '#' after a row's values opens a comment (the rows' parser drops it too):
         # not columns, nor a separator
@@ -322,7 +322,8 @@ class TextCodec(Codec):
             xyz = (at_axis["x"], at_axis["y"], at_axis["z"])
             skip, rows = at + 1, rows - 1
             if len(found) < 2:
-                raise CorruptInput(f"{path.name}: no points in the file")
+                raise InvalidInput(f"{path.name}: the cloud is empty (the file has a header "
+                                   f"line and no rows)")
             data = _split(_uncommented(found[1][1]).strip(), delimiter)
         # the types of the columns come from the first data row
         numeric, intlike = column_kinds(data)
