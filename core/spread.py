@@ -52,6 +52,8 @@ AUTO_RATIO = 0.5
 SPREAD_K = 10
 #: width of the repulsion kernel, in units of the local spacing s
 REACH = 0.5
+#: a neighbour nearer than this many local spacings is the point itself (a copy of it)
+COINCIDENT = 1e-9
 #: largest move per iteration, in units of s
 STEP = 0.25
 #: points whose moves are computed at a time (temporaries of CHUNK x SPREAD_K x 3 floats)
@@ -114,10 +116,15 @@ def _moves(pos: np.ndarray, n: np.ndarray, ok_normal: np.ndarray, rows: np.ndarr
     their neighbours ``others`` (rows x k) and local spacings ``s``."""
     d = pos[rows, None, :] - pos[others]                  # (R, k, 3) neighbour -> point
     r = np.sqrt(np.einsum("mkj,mkj->mk", d, d))
+    # a duplicate point has no direction, nor one that rounding put a few ulps away (the
+    # copies of a point denoised alike up to the last bits): a full unit vector each
+    # would push the copies apart by a step
+    same = r <= COINCIDENT * s[:, None]
+    d[same] = 0.0
     with np.errstate(invalid="ignore", divide="ignore"):
         w = np.exp(-(r / (REACH * s[:, None])) ** 2)
         u = d / r[..., None]
-    u[~np.isfinite(u)] = 0.0                              # a duplicate point: no direction
+    u[~np.isfinite(u)] = 0.0  # d is 0 there: 0 / 0
     f = np.einsum("mk,mkj->mj", w, u) / np.maximum(w.sum(axis=1), 1e-300)[:, None]
     nr = n[rows]
     f -= np.einsum("mj,mj->m", f, nr)[:, None] * nr

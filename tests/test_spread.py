@@ -126,6 +126,21 @@ def test_a_duplicate_neighbour_closes_no_gap():
     assert _largest_gap(np.zeros((1, 4, 3)), n)[0] == 2 * np.pi  # nothing but copies
 
 
+def test_copies_a_few_ulps_apart_move_as_one_point():
+    """Found by a user test: the copies of a point, denoised alike but for their last
+    bits, were each pushed a step away from the other by a full unit vector between
+    them (a doubled cloud's twins up to 0.9 sigma apart after five moves). A neighbour
+    within a billionth of the spacing is the point itself: no direction."""
+    rng = np.random.default_rng(3)
+    pts = np.c_[rng.uniform(0, 1, (500, 2)), np.zeros(500)]
+    twins = pts * (1 + 4 * np.finfo(float).eps)  # a few ulps off
+    both = np.vstack([pts, twins])
+    nrm = np.tile([0.0, 0.0, 1.0], (len(both), 1))
+    moved = spread(both, nrm, 3)
+    assert np.abs(moved[:500] - moved[500:]).max() < 1e-12
+    assert np.abs(moved - both).max() > 1e-3  # and they do move, as one
+
+
 def test_ids_not_the_input_order_decide_the_result():
     pts, nrm = clumped_sheet(3000, seed=4)
     ref = spread(pts, nrm, 2)
