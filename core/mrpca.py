@@ -405,6 +405,10 @@ def check_finite(xyz: np.ndarray, what: str = "point(s)", name: str | None = Non
 
 def validate_points(points, params: Params) -> np.ndarray:
     """Check a cloud can be denoised with ``params``; return it as (N, 3) float64."""
+    kind = getattr(points, "dtype", np.asarray(points).dtype).kind
+    if kind in "bcUSMm":  # booleans, complex numbers, text, dates: not coordinates
+        raise InvalidInput(f"points must be an (N, 3) array of real numbers, got "
+                           f"{np.asarray(points).dtype} values")
     try:
         pts = np.asarray(points, dtype=np.float64)
     except (TypeError, ValueError) as exc:

@@ -33,6 +33,9 @@ def written_normals(orient: str, normals: bool | None, orient_said: str,
     Python)."""
     if normals is None:
         return orient != "none"
+    if not isinstance(normals, (bool, np.bool_)):  # "no" would be a yes
+        raise InvalidParameters(f"normals must be True, False or None (as the orientation "
+                                f"says), got {normals!r}")
     if orient != "none" and not normals:
         raise InvalidParameters(f"{orient_said} orients the written normals; it cannot go "
                                 f"with {false_said}")
@@ -77,6 +80,7 @@ def orient_normals(points, normals, method: str = "mst", *, viewpoint=None,
     >>> orient_normals(np.zeros((2, 3)), [[0, 0, -1.0], [0, 0, 1.0]], "up")[:, 2]
     array([1., 1.])
     """
+    method = method.lower() if isinstance(method, str) else method  # words in any case
     if method not in METHODS:
         raise InvalidParameters(f"orientation method must be one of {', '.join(METHODS)}, "
                                 f"got {method!r}")

@@ -95,8 +95,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "point itself included; 'auto' picks it from the measured noise-to-spacing ratio, "
               "kept below the scales where features, curvature or thin parts show and up to 1.5x "
               "wider where the normals say the cloud is made of flat faces (20-400; down to "
-              "16 on sparse clouds with thin parts; times the points per position where the "
-              "cloud repeats points exactly; at most the cloud's point count)",
+              "16 where the flat-plane cap asks for 10 or fewer; times the points per "
+              "position where the cloud repeats points exactly; at most the cloud's point "
+              "count)",
               minimum=3, auto=True),
     ParamSpec("iterations", "r", int, "auto", "outer MRPCA iterations (Algorithm 2); 'auto' "
               "is 6, or 8 where the normals say the cloud is made of flat faces (as for K), or 4 "
@@ -124,8 +125,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "original position (P6); at most 1e9 (the paper's largest is 100; past about "
               "1e3 the RPCA average hardly moves the points, the open-boundary, crease and "
               "spreading steps still do)", minimum=0.0, maximum=1e9),
-    ParamSpec("init", "U₀", str, "pca", "RPCA start: 'pca' (local PCA, rotation invariant) or "
-              "'canonical' (the paper's [e1, e2])", choices=("pca", "canonical")),
+    ParamSpec("init", "U₀", str, "pca", "RPCA start of the procrustes solver (the others "
+              "start from local PCA whatever it says): 'pca' (local PCA, rotation invariant) "
+              "or 'canonical' (the paper's [e1, e2])", choices=("pca", "canonical")),
     ParamSpec("solver", "", str, "irls", "RPCA update: 'irls' (reweighted least-squares "
               "planes, the fastest), 'exact' (closed-form block updates of m, U, S and of O) or "
               "'procrustes' (the paper's single Procrustes step); all three minimise (P5)",
@@ -282,7 +284,7 @@ def _check(spec: ParamSpec, value: Any) -> Any:
             raise InvalidParameters(bad)
         try:
             value = float(value)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):  # 10**400 is no float
             raise InvalidParameters(bad) from None
         if not math.isfinite(value):
             raise InvalidParameters(bad)

@@ -91,3 +91,11 @@ def test_bad_orientation_arguments_are_rejected(kwargs, error, match):
 def test_mismatched_shapes_are_invalid_input():
     with pytest.raises(InvalidInput, match="both be"):
         orient_normals(np.zeros((5, 3)), np.zeros((4, 3)), "up")
+
+
+def test_the_method_is_a_word_in_any_case_as_everywhere_else():
+    # found by a user test: Params and the CLI took 'UP', orient_normals refused it
+    rng = np.random.default_rng(0)
+    n = rng.normal(size=(50, 3))
+    np.testing.assert_array_equal(orient_normals(np.zeros((50, 3)), n, "UP"),
+                                  orient_normals(np.zeros((50, 3)), n, "up"))

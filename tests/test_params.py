@@ -308,3 +308,9 @@ def test_a_frame_or_progress_that_does_not_fit_the_call_is_invalid_parameters():
     fitting = Params(k=20, iterations=1)
     same = denoise(pts, fitting, frame=CloudFrame.of(pts, fitting)).positions
     np.testing.assert_array_equal(same, denoise(pts, fitting).positions)
+
+
+def test_an_integer_too_large_for_a_float_is_a_parameter_error():
+    # found by a user test: OverflowError from float(10**400)
+    with pytest.raises(InvalidParameters, match="tol .* must be a finite number"):
+        Params(tol=10**400)

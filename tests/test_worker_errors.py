@@ -265,3 +265,33 @@ def test_tiles_whose_halos_outweigh_them_warn_and_numpy_widths_are_widths():
         assert got.halo_overhead[0] > 10
         wide = denoise_tiled(pts, params, client, tile_points=500, halo=np.float32(0.2))
     np.testing.assert_array_equal(wide.positions, got.positions)
+
+
+@pytest.mark.parametrize("options, match", [
+    (dict(normals="no"), "normals must be True, False or None .* got 'no'"),
+    (dict(outlier_score="false"), "outlier_score must be True or False, got 'false'"),
+    (dict(orient="SIDEWAYS"), "orientation method must be one of"),
+])
+def test_denoise_file_takes_its_switches_as_booleans_only(tmp_path, options, match):
+    """Found by a user test: normals="no" and outlier_score="false" wrote the very
+    attributes asked to be left out (any truthy value was a yes)."""
+    with pytest.raises(InvalidParameters, match=match):
+        denoise_file(shared_file("las/simple.las"), tmp_path / "o.las", PARAMS, **options)
+    assert not (tmp_path / "o.las").exists()
+
+
+@pytest.mark.parametrize("params", [{"k": 3}, "faithful", 5])
+def test_check_input_takes_params_or_says_what_they_must_be(params):
+    # found by a user test: an AttributeError from inside
+    with pytest.raises(InvalidParameters, match="params must be an mrpca.core.Params"):
+        check_input(shared_file("las/simple.las"), params)
+
+
+@pytest.mark.parametrize("kind", ["bool", "complex", "str"])
+def test_points_that_are_no_real_numbers_are_refused(kind):
+    """Found by a user test: booleans ran as 0/1 coordinates, complex numbers lost their
+    imaginary parts with only numpy's warning, text was parsed."""
+    pts = synthetic.cube(2_000, seed=0).points
+    bad = {"bool": pts > 0, "complex": pts.astype(complex), "str": pts.astype(str)}[kind]
+    with pytest.raises(InvalidInput, match="points must be an \\(N, 3\\) array of real numbers"):
+        denoise_tiled(bad, PARAMS, tile_points=500)

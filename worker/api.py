@@ -192,7 +192,8 @@ def denoise_tiled(points, params: Params | None = None, client=None, *,
         speed setting: a halo too narrow is detected and widened.
     progress : callable(done, total, info), optional
         called after each finished tile-stage; info has tile, stage, reused, rerun,
-        iterations (the outer iteration count).
+        iterations (the outer iteration count), spreading (whether the stage is one of
+        the spreading moves after the last iteration) and spread_iterations (their count).
     cancel : threading.Event, optional
         set it to stop the run (raises :class:`mrpca.worker.Cancelled`).
     keep_work : bool
@@ -336,6 +337,9 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     params = as_params(params)
     check_options(tile_points, split, halo, workers, scheduler)
     check_callers(client, progress, cancel)
+    if not isinstance(outlier_score, (bool, np.bool_)):  # "false" would be a yes
+        raise InvalidParameters(f"outlier_score must be True or False, got {outlier_score!r}")
+    orient = orient.lower() if isinstance(orient, str) else orient  # words in any case
     src, dst = Path(src), Path(dst)
     count = check_input(src, params, scan=False).count
     n_tiles_planned = max(1, -(-count // int(tile_points)))

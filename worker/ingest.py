@@ -38,6 +38,7 @@ from mrpca.core.noise import (
     patch_cells,
     sample_stride,
 )
+from mrpca.core.params import as_params
 
 from .bounds import Bounds
 from .storage import (
@@ -232,8 +233,9 @@ def check_input(src: str | Path, params=None, *, scan: bool = True) -> InputSumm
     Raises
     ------
     UnsupportedFormat, CorruptInput, InvalidInput
-        naming the file.
+        naming the file; InvalidParameters for ``params`` that are no Params.
     """
+    params = None if params is None else as_params(params)
     return _pass1(Path(src), params, scan=scan, chunk=CHUNK_POINTS)[0]
 
 

@@ -271,7 +271,9 @@ def run(args: argparse.Namespace) -> int:
         # where the density varies, K is the median density's (x1 to x2.8 per point)
         k = f"K={out.params.k}" + (" at the median density, scaled by each point's"
                                    if out.params.density_ref else "")
+        sp = out.params.spread_iterations
+        spread = f", before {sp} spreading move{'s' if sp != 1 else ''}" if sp else ""
         print(f"denoised {out.count} points in {out.seconds:.2f} s ({k}, {its} "
-              f"iteration{'s' if its != 1 else ''}{tiles}; the last moved points by "
-              f"{moved:.4g} on average) -> {job.dst}")
+              f"iteration{'s' if its != 1 else ''}{tiles}; the last iteration moved points "
+              f"by {moved:.4g} on average{spread}) -> {job.dst}")
     return 0
