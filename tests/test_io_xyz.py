@@ -351,9 +351,14 @@ def test_a_byte_order_mark_before_a_comment_is_no_row(tmp_path, header):
 
 def test_numbers_with_a_decimal_comma_are_named_so(tmp_path):
     """A European spreadsheet's '500000,856;5000004,635;100,227' was refused as 'a header
-    without x, y, z columns' (found by a user test): the message says what it is."""
+    without x, y, z columns' (found by a user test): the message says what it is, with
+    a header line too."""
     rows = "".join(f"5000{i},856;500000{i},635;10{i},227\n" for i in range(5))
     (tmp_path / "eu.csv").write_text(rows)
     with pytest.raises(CorruptInput, match=r"eu.csv: line 1 holds numbers with a decimal "
                                            r"comma \(50000,856; 5000000,635; 100,227\).*'\.'"):
+        read_cloud(tmp_path / "eu.csv")
+    (tmp_path / "eu.csv").write_text("Easting;Northing;Elevation\n" + rows)
+    with pytest.raises(CorruptInput, match=r"eu.csv: point 1: coordinates .* are not "
+                                           r"numbers: they have a decimal comma"):
         read_cloud(tmp_path / "eu.csv")

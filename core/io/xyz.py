@@ -210,8 +210,11 @@ class TextReader(CloudReader):
             pos = coords.astype(np.float64)
         except ValueError:
             i = first_bad_row(coords)
+            comma = all(_DECIMAL_COMMA.match(str(t)) for t in coords[i])
             raise CorruptInput(f"{self.name}: point {self.position + i + 1}: coordinates "
-                               f"{' '.join(coords[i])!r} are not numbers") from None
+                               f"{' '.join(coords[i])!r} are not numbers"
+                               + (": they have a decimal comma; export the file with '.' "
+                                  "as the decimal mark" if comma else "")) from None
         return Rows(rows[:, others], pos)
 
     def copy_rest(self, out) -> None:
