@@ -34,6 +34,7 @@ import json
 import math
 import os
 import platform
+import shlex
 import sys
 import time
 from collections.abc import Iterable, Sequence
@@ -658,8 +659,11 @@ def write_reports(rows: Sequence[dict], stem: str, command: str,
                   "best-fit normals; curved surfaces: the curved similarity, 20, own "
                   "normals), K, the outer iterations, the in-plane blur and normal "
                   "excess of steps 9 and 11 in units of the case's sigma, the crease "
-                  "step's neighbourhood of step 13 (0: off) and the two-sides gate of "
-                  "step 15 (0: off).", "",
+                  "step's neighbourhood of step 13 (0: off), the two-sides gate of "
+                  "step 15 (0: off), the spreading moves of step 14 and the reference "
+                  "density of step 16's K per point (0: off; '–' in a row run before "
+                  "it, which `python -m benchmarks.density --spread` reads off on every "
+                  "cloud of the table).", "",
                   choices_table(rows), ""]
     parts += ["## Chosen baseline settings", "", settings_table(rows), "",
               "## Sweep grids", "", "(o3d_laplacian and o3d_taubin grids are unions of "
@@ -728,7 +732,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{len(rows)} rows in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     if not args.no_write:
         stem = _report_stem(args)
-        cmd = "python -m benchmarks.accuracy " + " ".join(
+        cmd = "python -m benchmarks.accuracy " + shlex.join(  # quoted: pasted as it is
             sys.argv[1:] if argv is None else argv)
         for p in write_reports(rows, stem, cmd.strip()):
             print(f"wrote {p.relative_to(REPO)}", file=sys.stderr)

@@ -10,10 +10,13 @@ iteration is scored like a report row (RMSE, Chamfer, edge RMSE in 1e-3 x d_bb; 
 split into its halves: "to-surf", the mean distance from an output point to the nearest
 reference sample of the true surface, and "cover", from a reference sample to the nearest
 output point, which grows where parts of the surface are left without points); "move" is
-the RMS distance the iteration moved the points, over the measured noise sigma. With
-the curvature step off (the default) the figures after iteration k are those of a run
-with ``iterations=k``. docs/benchmarks/README.md quotes this table: smooth organic shapes
-are best after 2-3 iterations, flat faces and creases keep gaining to 8.
+the RMS distance the iteration moved the points, over the measured noise sigma. The
+figures after an iteration k before the last are not those of a run with
+``iterations=k``: a run's last iteration also makes the steps that only the last makes
+(the crease step, the curvature correction; and the spreading moves after it), so the
+last row is the run's result and the rows before it the clouds it passed through.
+docs/benchmarks/README.md quotes this table (with an earlier default): smooth organic
+shapes are best after 2-3 iterations, flat faces and creases keep gaining to 8.
 """
 
 from __future__ import annotations

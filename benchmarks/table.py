@@ -28,7 +28,11 @@ if __package__ in (None, ""):
 
 from benchmarks.accuracy import OUT_DIR, SCORED, behind, case_from, compare  # noqa: E402
 from benchmarks.baselines import BASELINES  # noqa: E402
+from benchmarks.datasets import DataUnavailable  # noqa: E402
 from benchmarks.scoring import Output, Truth, prepare, score  # noqa: E402
+
+#: width of the row label column (the longest: 'punet_icosahedron nrm 1.0% +5% outl.')
+LABEL = 37
 
 TABLE = OUT_DIR / "accuracy.json"
 
@@ -95,7 +99,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         lost = behind(mine, base)
         if not (lost or args.all):
             continue
-        truth = prepare(case_from(key))
+        try:
+            truth = prepare(case_from(key))
+        except DataUnavailable as exc:  # a mesh of ../shared/data missing: said, not a crash
+            print(f"{mine['label']:{LABEL}s} skipped: {exc}", flush=True)
+            continue
         thin = float(truth.thin.mean())
         edge = ("-" if truth.edge is None else f"{truth.thin[truth.edge].mean():.3f}")
         band = bands[min(int(np.searchsorted(THIN_BANDS, thin, "right")) - 1,
@@ -103,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         band[0] += 1
         band[1] += bool(lost)
         what = ", ".join(f"{f} {r:.2f}x {who}" for f, (r, who) in lost.items())
-        print(f"{mine['label']:34s} thin {thin:.3f}  edge band {edge:>5s}  "
+        print(f"{mine['label']:{LABEL}s} thin {thin:.3f}  edge band {edge:>5s}  "
               f"{what or 'ahead'}", flush=True)
     if args.all:
         print("\nthin share    rows behind")
