@@ -5,7 +5,9 @@ Each generator returns a :class:`SyntheticCloud`: the noisy points, the clean po
 came from, the true normals, the true surface (exact distances), the sharp creases (for
 edge error) and which points are gross outliers. Noise is Gaussian with standard
 deviation ``noise`` times the clean cloud's bounding-box diagonal, along the true normals
-(the paper's protocol) or isotropic.
+(the paper's protocol) or isotropic. ``outliers`` adds that fraction of ``n`` points
+scattered uniformly over the clean cloud's box padded by 5% (the cloud then holds
+``n + round(outliers * n)`` points), marked in ``is_outlier``.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import InvalidParameters
 from .metrics import TriangleSurface, _segment_sq
 
 __all__ = ["SyntheticCloud", "Sphere", "two_planes", "cube", "octahedron", "sphere",
@@ -59,6 +62,21 @@ def crease_distance(points: np.ndarray, creases: np.ndarray) -> np.ndarray:
     return np.sqrt(best)
 
 
+def _check(n, noise, noise_kind, outliers) -> None:
+    """InvalidParameters naming a generator's argument outside its range."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise InvalidParameters(f"n must be an integer >= 1 (points on the surface), got {n!r}")
+    if not (isinstance(noise, (int, float, np.number)) and math.isfinite(noise) and noise >= 0):
+        raise InvalidParameters(f"noise must be a finite number >= 0 (a fraction of the "
+                                f"bounding box's diagonal), got {noise!r}")
+    if noise_kind not in ("normal", "isotropic"):
+        raise InvalidParameters(f"noise_kind must be 'normal' or 'isotropic', got "
+                                f"{noise_kind!r}")
+    if not (isinstance(outliers, (int, float, np.number)) and 0 <= outliers <= 1):
+        raise InvalidParameters(f"outliers must be a fraction of n from 0 to 1, got "
+                                f"{outliers!r}")
+
+
 def _finish(clean, normals, surface, creases, noise, noise_kind, outliers, rng, name):
     n = len(clean)
     d_bb = float(np.linalg.norm(clean.max(axis=0) - clean.min(axis=0)))
@@ -98,6 +116,7 @@ def _quads_to_mesh(quads):
 def from_mesh(surface: TriangleSurface, n: int, *, noise=0.01, noise_kind="normal",
               outliers=0.0, seed=0, crease_angle=30.0, name="mesh") -> SyntheticCloud:
     """Sample a triangle mesh uniformly by area and add noise (ground truth: the mesh)."""
+    _check(n, noise, noise_kind, outliers)
     rng = np.random.default_rng(seed)
     clean, normals = surface.sample(n, rng)
     creases = sharp_edges(surface, crease_angle)
@@ -126,6 +145,7 @@ def sharp_edges(surface: TriangleSurface, angle_deg: float = 30.0) -> np.ndarray
 def two_planes(n: int = 20000, angle: float = 150.0, *, noise=0.01, noise_kind="normal",
                outliers=0.0, seed=0) -> SyntheticCloud:
     """Two unit squares meeting along a crease at dihedral ``angle`` degrees (a roof)."""
+    _check(n, noise, noise_kind, outliers)
     rng = np.random.default_rng(seed)
     beta = math.radians((180.0 - angle) / 2.0)
     d1 = np.array([-math.cos(beta), 0.0, -math.sin(beta)])
@@ -176,6 +196,7 @@ def cloud_from_surface(surf, n, noise, noise_kind, outliers, seed, name):
 def sphere(n: int = 20000, *, noise=0.01, noise_kind="normal", outliers=0.0,
            seed=0) -> SyntheticCloud:
     """The unit sphere (no creases)."""
+    _check(n, noise, noise_kind, outliers)
     rng = np.random.default_rng(seed)
     x = rng.standard_normal((n, 3))
     x /= np.linalg.norm(x, axis=1, keepdims=True)

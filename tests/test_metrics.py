@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import shared_file
+from mrpca.core import synthetic
 from mrpca.core.metrics import chamfer, chamfer_halves
 from scipy.spatial.distance import cdist
 
@@ -51,3 +52,19 @@ def test_evaluate_measures_a_clean_sample_of_the_mesh_against_another_sample():
         rep = evaluate(clean, surface.vertices, surface)
         assert rep.rmse < 1e-9
         assert rep.chamfer > 0.02, (seed, rep.chamfer)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(n=0), "n must be an integer >= 1"),
+    (dict(n=100, noise=-0.01), "noise must be a finite number >= 0"),
+    (dict(n=100, outliers=2.0), "outliers must be a fraction of n from 0 to 1"),
+    (dict(n=100, noise_kind="gaussian"), "noise_kind must be 'normal' or 'isotropic'"),
+])
+def test_the_generators_refuse_arguments_outside_their_range(kw, match):
+    # found by a user test: a negative noise ran (sigma < 0), n=0 was a numpy error
+    from mrpca.core.errors import InvalidParameters
+
+    for make in (synthetic.two_planes, synthetic.sphere, synthetic.cube):
+        with pytest.raises(InvalidParameters, match=match):
+            make(**kw)
+    assert len(synthetic.two_planes(1000, outliers=0.1).points) == 1100  # n + the outliers
