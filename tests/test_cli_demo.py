@@ -25,7 +25,8 @@ def test_the_demo_denoises_through_tiles_and_reports_what_it_chose():
     # two planes are flat faces: the facet gain's K and iteration count (docs/algorithm.md)
     assert isinstance(fig["k"], int) and fig["iterations"] == 8, fig
     assert fig["rmse_after"] < fig["rmse_before"] / 4, fig
-    line = _demo("--points", "8000", "--tiles", "2", "--workers", "2", "--shape", "cube")
+    # the line a person reads, on another shape (small: only its words are checked)
+    line = _demo("--points", "2000", "--tiles", "2", "--workers", "2", "--shape", "cube")
     assert line.returncode == 0, line.stderr
     assert "tiles, K=" in line.stdout and "x lower" in line.stdout, line.stdout
 
