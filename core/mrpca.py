@@ -405,14 +405,15 @@ def check_finite(xyz: np.ndarray, what: str = "point(s)", name: str | None = Non
 
 def validate_points(points, params: Params) -> np.ndarray:
     """Check a cloud can be denoised with ``params``; return it as (N, 3) float64."""
-    kind = getattr(points, "dtype", np.asarray(points).dtype).kind
-    if kind in "bcUSMm":  # booleans, complex numbers, text, dates: not coordinates
-        raise InvalidInput(f"points must be an (N, 3) array of real numbers, got "
-                           f"{np.asarray(points).dtype} values")
     try:
-        pts = np.asarray(points, dtype=np.float64)
+        raw = np.asarray(points)  # (no copy of an array)
+        if raw.dtype.kind not in "bcUSMm":  # booleans, complex, text, dates: no coordinates
+            pts = raw.astype(np.float64, copy=False)
     except (TypeError, ValueError) as exc:
         raise InvalidInput(f"points must be an (N, 3) array of numbers: {exc}") from None
+    if raw.dtype.kind in "bcUSMm":
+        raise InvalidInput(f"points must be an (N, 3) array of real numbers, got "
+                           f"{raw.dtype} values")
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise InvalidInput(f"points must be an (N, 3) array, got shape {pts.shape}")
     n = len(pts)

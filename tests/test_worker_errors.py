@@ -287,11 +287,14 @@ def test_check_input_takes_params_or_says_what_they_must_be(params):
         check_input(shared_file("las/simple.las"), params)
 
 
-@pytest.mark.parametrize("kind", ["bool", "complex", "str"])
+@pytest.mark.parametrize("kind", ["bool", "complex", "str", "ragged"])
 def test_points_that_are_no_real_numbers_are_refused(kind):
     """Found by a user test: booleans ran as 0/1 coordinates, complex numbers lost their
-    imaginary parts with only numpy's warning, text was parsed."""
+    imaginary parts with only numpy's warning, text was parsed; rows of unequal length
+    are no array at all."""
     pts = synthetic.cube(2_000, seed=0).points
-    bad = {"bool": pts > 0, "complex": pts.astype(complex), "str": pts.astype(str)}[kind]
-    with pytest.raises(InvalidInput, match="points must be an \\(N, 3\\) array of real numbers"):
+    bad = {"bool": pts > 0, "complex": pts.astype(complex), "str": pts.astype(str),
+           "ragged": [[0.0, 1.0, 2.0], [3.0, 4.0]] * 50}[kind]
+    what = "of numbers: setting an array element" if kind == "ragged" else "of real numbers"
+    with pytest.raises(InvalidInput, match=f"points must be an \\(N, 3\\) array {what}"):
         denoise_tiled(bad, PARAMS, tile_points=500)
