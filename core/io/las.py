@@ -268,15 +268,19 @@ def _survey(source, names: list[str], rename: dict[str, str]):
     return (lo - pad, hi + pad), ranges, whole
 
 
-def _colour_values(source, names: list[str], schema: dict, rename: dict[str, str]) -> bool:
+def _colour_values(source, names: list[str], schema: dict, rename: dict[str, str]
+                   ) -> tuple[bool, dict[str, tuple[float, float]], dict[str, bool]]:
     """Whether the columns ``names`` (by their new names) hold colours: integers, or
     floating-point values that are all whole numbers 0..65535 (one pass over a source
-    whose columns are floats, as a text file's are)."""
+    whose columns are floats, as a text file's are); and what that pass read of them
+    (:func:`_survey`'s ranges and whole-number flags, empty without a pass), which the
+    8-bit test then reuses."""
     floats = [n for n in names if schema[n].kind == "f"]
     if not floats:
-        return all(schema[n].kind in "iub" for n in names)
+        return all(schema[n].kind in "iub" for n in names), {}, {}
     _, ranges, whole = _survey(source, floats, rename)
-    return all(whole[n] and ranges[n][0] >= 0 and ranges[n][1] <= 65535 for n in floats)
+    ok = all(whole[n] and ranges[n][0] >= 0 and ranges[n][1] <= 65535 for n in floats)
+    return ok, ranges, whole
 
 
 def _fit_offsets(header: laspy.LasHeader, bounds, name: str) -> None:
@@ -388,9 +392,15 @@ class _LasWriter(FormatWriter):
         # where they hold colours: whole numbers 0..65535 (floats 0..1, say, stay extra
         # dimensions, which a 16-bit colour field would round to 0 and 1)
         short = {n.lower(): n for n in schema if n.lower() in ("r", "g", "b")}
-        if len(short) == 3 and not {n.lower() for n in schema} & set(COLOURS) and \
-                _colour_values(source, [short[c[0]] for c in COLOURS], schema, rename):
-            case.update({short[c[0]]: c for c in COLOURS})
+        read_ranges: dict[str, tuple[float, float]] = {}  # colours read already, by
+        read_whole: dict[str, bool] = {}                  # their LAS names
+        if len(short) == 3 and not {n.lower() for n in schema} & set(COLOURS):
+            ok, r_ranges, r_whole = _colour_values(source, [short[c[0]] for c in COLOURS],
+                                                   schema, rename)
+            if ok:
+                case.update({short[c[0]]: c for c in COLOURS})
+                read_ranges = {c: r_ranges[short[c[0]]] for c in COLOURS if short[c[0]] in r_ranges}
+                read_whole = {c: r_whole[short[c[0]]] for c in COLOURS if short[c[0]] in r_whole}
         self.rename = {k: case.get(rename.get(k, k), rename.get(k, k))
                        for k in source.schema()}
         schema = {case.get(n, n): dt for n, dt in schema.items()}
@@ -408,14 +418,17 @@ class _LasWriter(FormatWriter):
         # 8-bit ones, as PLY's uchar: scaled to LAS's 16 bits too (a value read)
         scale = source.codec.colour_scale(source.header) if rgb else None
         guess = [n for n in COLOURS if rgb and scale is None and schema[n].kind == "f"]
+        unread = [n for n in guess if n not in read_ranges]
         bounds = opts.bounds
         ranges: dict[str, tuple[float, float]] = {}
-        if scan or guess or bounds is None:
-            found, ranges, whole = _survey(source, scan + guess, self.rename)
+        whole: dict[str, bool] = {}
+        if scan or unread or bounds is None:
+            found, ranges, whole = _survey(source, scan + unread, self.rename)
             bounds = found if bounds is None else bounds
-            if guess and all(whole[n] and ranges[n][0] >= 0 and ranges[n][1] <= 255
-                             for n in guess):
-                scale = 257.0
+        ranges, whole = {**read_ranges, **ranges}, {**read_whole, **whole}
+        if guess and all(whole[n] and ranges[n][0] >= 0 and ranges[n][1] <= 255
+                         for n in guess):
+            scale = 257.0
         if _ONLY_14 & set(schema) or any(ranges[n][0] < limits[n][0] or
                                          ranges[n][1] > limits[n][1] for n in scan):
             pf = (8 if "nir" in schema else 7) if rgb else 6

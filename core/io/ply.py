@@ -288,8 +288,9 @@ class PlyCodec(Codec):
 
     def renamed(self, header) -> list[str]:
         vert = header.vertices
-        return repeated_names(distinct_names([p[0] for p in vert.props])[1], vert.names(),
-                              f"the {vert.name} element", "property", "properties")
+        names, twice = distinct_names([p[0] for p in vert.props])
+        return repeated_names(twice, names, f"the {vert.name} element", "property",
+                              "properties")
 
     def dropped(self, header) -> str | None:
         others = [plural(e.count, e.name) for i, e in enumerate(header.elements)
