@@ -23,7 +23,7 @@ from urllib.parse import unquote, urlsplit
 
 from mrpca.core import Params
 from mrpca.core.errors import InvalidInput, MRPCAError
-from mrpca.core.io import codec_for, open_reader, require_normals
+from mrpca.core.io import codec_for, require_file_normals
 from mrpca.core.mrpca import check_point_count
 from mrpca.worker import check_input
 
@@ -116,11 +116,10 @@ def check_count(points: int, params: Params, shown: str) -> None:
 
 def check_own_normals(path: Path, shown: str) -> None:
     """Refuse a cloud without normals of its own for orient 'input' (which keeps their
-    sides): the worker's check (:func:`mrpca.core.io.require_normals`, as ``mrpca
+    sides): the worker's check (:func:`mrpca.core.io.require_file_normals`, as ``mrpca
     denoise --orient input`` refuses at once), now rather than in the job."""
     try:
-        with open_reader(path) as reader:
-            require_normals(reader)
+        require_file_normals(path)
     except MRPCAError as exc:
         raise _restate(exc, path, shown) from None
 

@@ -21,7 +21,7 @@ from mrpca.core.io import (
     has_normals,
     make_folder,
     open_reader,
-    require_normals,
+    require_file_normals,
 )
 from mrpca.core.mrpca import validate_points
 from mrpca.core.orient import orient_normals, written_normals
@@ -267,10 +267,10 @@ def _check_normals(src: Path, normals: bool, orient: str) -> None:
     (orient 'none'), whose sides 'input' would keep."""
     if not normals or orient not in ("none", "input"):
         return
+    if orient == "input":
+        require_file_normals(src)
+        return
     with open_reader(src) as reader:
-        if orient == "input":
-            require_normals(reader)
-            return
         own = has_normals(reader)
         names = "/".join(reader.codec.normal_names)
     if own:

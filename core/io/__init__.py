@@ -28,6 +28,7 @@ from .base import (
     open_reader,
     open_writer,
     read_cloud,
+    require_file_normals,
     require_normals,
     write_cloud,
 )
@@ -48,6 +49,7 @@ __all__ = [
     "open_writer",
     "read_cloud",
     "read_truth",
+    "require_file_normals",
     "require_normals",
     "write_cloud",
 ]

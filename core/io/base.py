@@ -39,6 +39,7 @@ __all__ = [
     "codec_for",
     "has_normals",
     "require_normals",
+    "require_file_normals",
     "COLOURS",
     "distinct_names",
     "renamed_columns",
@@ -450,6 +451,12 @@ def require_normals(source: Source) -> None:
             f"orient 'input' keeps the sides of the input's own normals, and "
             f"{source.name} has none ({'/'.join(source.codec.normal_names)}): use orient "
             "'up', 'viewpoint' or 'mst'")
+
+
+def require_file_normals(path: str | os.PathLike) -> None:
+    """:func:`require_normals` of the file at ``path`` (its header only is read)."""
+    with open_reader(path) as reader:
+        require_normals(reader)
 
 
 def source_normals(source: Source, rec: Any) -> np.ndarray:

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 
 from mrpca.core.errors import UnsupportedFormat
-from mrpca.core.io import check_source, codec_for, open_reader, require_normals
+from mrpca.core.io import check_source, codec_for, require_file_normals
 
 from . import denoise
 from .remote import (
@@ -73,8 +73,7 @@ def _check_own_normals(job: denoise.DenoiseJob, on_server: bool) -> None:
     refused before the upload, as ``mrpca denoise`` refuses it before the work (the
     server checks a path of its own)."""
     if job.orient == "input" and not on_server:
-        with open_reader(job.src) as reader:
-            require_normals(reader)
+        require_file_normals(job.src)
 
 
 def run(args: argparse.Namespace) -> int:
