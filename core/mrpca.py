@@ -273,6 +273,13 @@ class CloudFrame:
             changes["density_ref"] = self.noise.density if params.k == "auto" else 0.0
         return params.replace(**changes) if changes else params
 
+    def holding(self, resolved: Params) -> CloudFrame:
+        """This frame with the values ``resolved`` (:meth:`resolve`'s result) gave its own
+        fields ``k``, ``boundary_blur`` and ``curvature_sigma``: a frame reused with other
+        params reports what the run used, not what it was built with."""
+        return replace(self, k=int(resolved.k), boundary_blur=float(resolved.boundary_blur),
+                       curvature_sigma=float(resolved.curvature_sigma))
+
     @staticmethod
     def needs_sample(params: Params) -> bool:
         """Whether building the frame needs the noise subsample (see :mod:`.noise`)."""
@@ -322,10 +329,7 @@ class CloudFrame:
                                    "'faithful' preset, which leaves none)") from None
         frame = cls(n=int(n), origin=tuple(origin.tolist()), lower=tuple(lower.tolist()),
                     upper=tuple(upper.tolist()), rms_radius=rms, lam=lam, k=0, noise=noise)
-        # the values these params resolve to, by the one rule resolve() applies
-        got = frame.resolve(params)
-        return replace(frame, k=int(got.k), boundary_blur=float(got.boundary_blur),
-                       curvature_sigma=float(got.curvature_sigma))
+        return frame.holding(frame.resolve(params))
 
     @classmethod
     def of(cls, points: np.ndarray, params: Params) -> CloudFrame:
@@ -789,7 +793,8 @@ def _prepare(points, params: Params | None, frame: CloudFrame | None
         frame = CloudFrame.of(pts, params)
     else:
         _check_frame(frame, pts, params)
-    return frame.resolve(params), frame, pts
+    resolved = frame.resolve(params)
+    return resolved, frame.holding(resolved), pts
 
 
 def _check_frame(frame: CloudFrame, pts: np.ndarray, params: Params) -> None:

@@ -310,6 +310,18 @@ def test_a_frame_or_progress_that_does_not_fit_the_call_is_invalid_parameters():
     np.testing.assert_array_equal(same, denoise(pts, fitting).positions)
 
 
+def test_a_frame_reused_with_other_params_reports_what_the_run_used():
+    # found by a user test: the result's frame kept the K and blur it was built with
+    pts = synthetic.two_planes(2000, 150.0, noise=0.01, seed=0).points
+    frame = CloudFrame.of(pts, Params(k=20, iterations=1))
+    other = Params(k=30, iterations=1, boundary_blur=0.002)
+    got = denoise(pts, other, frame=frame)
+    assert (got.frame.k, got.frame.boundary_blur) == (30, 0.002) == \
+        (got.params.k, got.params.boundary_blur)
+    assert got.frame.curvature_sigma == got.params.curvature_sigma
+    assert got.frame == CloudFrame.of(pts, other)
+
+
 def test_an_integer_too_large_for_a_float_is_a_parameter_error():
     # found by a user test: OverflowError from float(10**400)
     with pytest.raises(InvalidParameters, match="tol .* must be a finite number"):
