@@ -12,7 +12,14 @@ Public names::
 """
 
 from . import io, metrics, synthetic
-from .errors import CorruptInput, InvalidInput, InvalidParameters, MRPCAError, UnsupportedFormat
+from .errors import (
+    CorruptInput,
+    InvalidInput,
+    InvalidParameters,
+    MRPCAError,
+    MRPCAWarning,
+    UnsupportedFormat,
+)
 from .mrpca import CloudFrame, DenoiseResult, IterationStats, denoise, denoise_steps, iterate
 from .orient import orient_normals
 from .params import PARAMETERS, Params
@@ -25,6 +32,7 @@ __all__ = [
     "InvalidParameters",
     "IterationStats",
     "MRPCAError",
+    "MRPCAWarning",
     "PARAMETERS",
     "Params",
     "UnsupportedFormat",

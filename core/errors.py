@@ -8,6 +8,11 @@
     ├── UnsupportedFormat   a file extension or format variant mrpca cannot read or write
     └── CorruptInput        a file that claims a format but cannot be read (truncated...)
 
+    MRPCAWarning            base of every warning mrpca gives on purpose: the run goes on,
+    │                       and the user should know (the CLI prints it as one line, the
+    │                       service puts it on the job)
+    └── FormatWarning       something of a file changed or dropped to write it (mrpca.core.io)
+
 Higher layers add their own subclasses (the service's ``JobNotFound``, ``AuthError`` ...),
 always under :class:`MRPCAError`, so that one ``except MRPCAError`` catches every
 expected failure; the CLI maps each to an exit code and one line, the service to an
@@ -23,6 +28,7 @@ __all__ = [
     "UnsupportedFormat",
     "CorruptInput",
     "TooFewPoints",
+    "MRPCAWarning",
 ]
 
 
@@ -56,6 +62,12 @@ class CorruptInput(MRPCAError, ValueError):
     """A file that claims a supported format but cannot be read."""
 
     exit_code = 5
+
+
+class MRPCAWarning(UserWarning):
+    """Base class of every warning mrpca gives deliberately: the run goes on, and its user
+    should know (a noise width far above the measured noise, tiles whose halos cost more
+    than they own, a file's attribute dropped to write it)."""
 
 
 class TooFewPoints(Exception):

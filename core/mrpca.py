@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, replace
 
@@ -33,7 +34,7 @@ from .crease import MIN_MEMBERS as CREASE_MIN_MEMBERS
 from .crease import auto_crease_k, crease_models, crease_project
 from .curvature import curvature_shift, curvature_vectors
 from .density import level_k, levels_of
-from .errors import InvalidInput, InvalidParameters, TooFewPoints
+from .errors import InvalidInput, InvalidParameters, MRPCAWarning, TooFewPoints
 from .knn import KnnIndex, Neighbourhoods
 from .moments import CloudMoments
 from .noise import (
@@ -357,6 +358,36 @@ def automatic(params: Params) -> list[str]:
     decides (:meth:`CloudFrame.resolve`)."""
     return [name for name in AUTOMATIC if getattr(params, name) == "auto"
             and not (name == "density_ref" and params.k != "auto")]  # then 0: resolve()
+
+
+#: an explicit noise width (curvature_sigma, boundary_blur) over this many times the noise
+#: the cloud measures is warned of: the curvature correction moves a point by sigma^2 x H
+#: (at 3x the noise, 9x the bias it takes back; on a sphere of 1% noise, curvature_sigma
+#: 2.9x the measured noise made the RMSE 1.7x and 8.6x made it 15x), the open-boundary step
+#: moves edge points back by up to that width
+WIDTH_WARN = 3.0
+
+_WIDTH_EFFECT = {"curvature_sigma": "the curvature correction moves points along their "
+                                    "normals by its square times the curvature",
+                 "boundary_blur": "the open-boundary step moves points at open edges back by "
+                                  "up to that width"}
+
+
+def width_warnings(frame: CloudFrame, params: Params) -> list[str]:
+    """Sentences, one per explicit noise width of ``params`` (``curvature_sigma``,
+    ``boundary_blur``) over :data:`WIDTH_WARN` times the noise ``frame`` measured (none
+    where it measured none: no parameter was 'auto')."""
+    if frame.noise is None or not frame.noise.measured_sigma > 0:
+        return []
+    sigma = frame.noise.measured_sigma
+    out = []
+    for name, effect in _WIDTH_EFFECT.items():
+        width = getattr(params, name)
+        if width != "auto" and width > WIDTH_WARN * sigma:
+            out.append(f"{name} {width:g} is {width / sigma:.3g} times the noise this cloud "
+                       f"measures ({sigma:.3g}): {effect}, so a width far above the noise "
+                       f"moves them off the surface ('auto' uses the measured noise)")
+    return out
 
 
 def _normal_excess(noise: NoiseEstimate, blur: float) -> float:
@@ -793,6 +824,8 @@ def _prepare(points, params: Params | None, frame: CloudFrame | None
         frame = CloudFrame.of(pts, params)
     else:
         _check_frame(frame, pts, params)
+    for line in width_warnings(frame, params):
+        warnings.warn(line, MRPCAWarning, stacklevel=3)
     resolved = frame.resolve(params)
     return resolved, frame.holding(resolved), pts
 

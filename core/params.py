@@ -161,7 +161,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "the edge of the surface is moved back onto it, in the first two iterations (a "
               "departure from the paper); 'auto' uses the measured noise (isotropic noise "
               "assumed), 0 says the noise is along the normals only (range noise), which "
-              "turns the step off and the curvature correction fully on",
+              "turns the step off and the curvature correction fully on; a width over 3 × the "
+              "measured noise is warned of",
               minimum=0.0, auto=True),
     ParamSpec("curvature_sigma", "σc", float, "auto", "curvature-bias correction (a "
               "departure from the paper): a kNN ball around a noisy point holds more of the "
@@ -169,7 +170,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "σc² × H that way (H the mean curvature), and the last iteration moves each "
               "point back by it; in-plane noise moves points the other way by as much, so "
               "'auto' is the part of the measured noise beyond boundary_blur, √(σ² − σb²): "
-              "0 for isotropic noise (the default), σ with boundary_blur=0; 0 turns it off",
+              "0 for isotropic noise (the default), σ with boundary_blur=0; 0 turns it off; a "
+              "width over 3 × the measured noise is warned of",
               minimum=0.0, auto=True),
     ParamSpec("crease_k", "Kc", int, "auto", "crease step (a departure from the paper): in "
               "the last iteration, a point whose Kc nearest neighbours hold two flat faces "

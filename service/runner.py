@@ -12,8 +12,10 @@ each call is one small transaction of the store (the tile-stage's record and the
 progress), so a poll sees the work within a fraction of a second.
 
 Warnings: what the output format drops or changes (a PLY's extra element, intensities
-rounded to LAS's integers; :class:`mrpca.core.io.FormatWarning`, which ``mrpca denoise``
-prints) is collected per job, in the job's thread, and kept in the report's
+rounded to LAS's integers; :class:`mrpca.core.io.FormatWarning`) and every other warning
+mrpca gives of a run (:class:`mrpca.core.MRPCAWarning`: a noise width far above the
+measured noise, tiles whose halos cost more than they own), which ``mrpca denoise``
+prints, is collected per job, in the job's thread, and kept in the report's
 ``warnings`` and the finished job's status message; the server's log has them too.
 
 Resume: a job is restarted with the same work folder, where the worker finds every
@@ -43,8 +45,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from mrpca.core import Params
-from mrpca.core.errors import MRPCAError
-from mrpca.core.io import FormatWarning
+from mrpca.core.errors import MRPCAError, MRPCAWarning
 from mrpca.worker import Cancelled, RunBusy, denoise_file
 from mrpca.worker.graph import stage_name
 
@@ -55,17 +56,17 @@ __all__ = ["JobRunner"]
 
 log = logging.getLogger("mrpca.service")
 
-#: the FormatWarnings of the job running in this thread (``sink``: a list, or absent)
+#: the MRPCAWarnings of the job running in this thread (``sink``: a list, or absent)
 _job_warnings = threading.local()
 _shown = [warnings.showwarning]  # what shows every other warning (as installed over)
 _routed = threading.Lock()
 
 
 def _route_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    """``warnings.showwarning`` of the server: a FormatWarning raised in a job's thread
+    """``warnings.showwarning`` of the server: an MRPCAWarning raised in a job's thread
     goes to that job (and the log); anything else is shown as before."""
     sink = getattr(_job_warnings, "sink", None)
-    if sink is not None and issubclass(category, FormatWarning):
+    if sink is not None and issubclass(category, MRPCAWarning):
         text = " ".join(str(message).split())
         sink.append(text)
         log.warning("%s", text)
@@ -74,18 +75,18 @@ def _route_warning(message, category, filename, lineno, file=None, line=None) ->
 
 
 def _install_routing() -> None:
-    """Route the jobs' FormatWarnings (once per process), each of them every time: a
+    """Route the jobs' MRPCAWarnings (once per process), each of them every time: a
     second job's conversion warns as the first's did."""
     with _routed:
         if warnings.showwarning is not _route_warning:
-            warnings.filterwarnings("always", category=FormatWarning)
+            warnings.filterwarnings("always", category=MRPCAWarning)
             _shown[0] = warnings.showwarning
             warnings.showwarning = _route_warning
 
 
 @contextlib.contextmanager
 def collected_warnings():
-    """The FormatWarnings this thread raises inside the block, in a list."""
+    """The MRPCAWarnings this thread raises inside the block, in a list."""
     _install_routing()
     sink: list[str] = []
     _job_warnings.sink = sink

@@ -4,9 +4,11 @@ shrinks MRPCA's output by sigma^2 x H; the last iteration takes it back."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
-from mrpca.core import CloudFrame, Params, denoise, synthetic
+from mrpca.core import CloudFrame, MRPCAWarning, Params, denoise, synthetic
 from mrpca.core.curvature import WAVINESS, curvature_shift, curvature_vectors, mean_curvature
 from mrpca.core.synthetic import crease_distance
 
@@ -131,7 +133,17 @@ def test_auto_is_the_normal_part_of_the_noise_beyond_the_in_plane_part():
     assert resolve(boundary_blur=0) == pytest.approx(measured)     # range noise
     b = 0.6 * measured
     assert resolve(boundary_blur=b) == pytest.approx(np.sqrt(measured ** 2 - b * b))
-    assert resolve(boundary_blur=0, curvature_sigma=0.5) == 0.5    # given: as given
+    # given: as given, with a word where it is far above the measured noise (found by a
+    # user test: 0.5 on this sphere of radius 1 was taken without one, and wrecks it)
+    with pytest.warns(MRPCAWarning, match=r"^curvature_sigma 0.5 is [0-9.]+ times the noise "
+                                          r"this cloud measures \([0-9.]+\): the curvature "
+                                          r"correction moves points"):
+        assert resolve(boundary_blur=0, curvature_sigma=0.5) == 0.5
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MRPCAWarning)               # at the noise: no word
+        assert resolve(boundary_blur=0, curvature_sigma=measured) == measured
+    with pytest.warns(MRPCAWarning, match=r"^boundary_blur 0.3 is .* the open-boundary step"):
+        resolve(boundary_blur=0.3)
     # a frame built for other parameters resolves it from the parameters it is used with
     frame = CloudFrame.of(cloud.points, Params())
     assert frame.resolve(Params(boundary_blur=0)).curvature_sigma == pytest.approx(measured)

@@ -223,6 +223,15 @@ def test_what_a_job_s_output_format_changes_reaches_the_user(server, http, tmp_p
     out, err = capsys.readouterr()
     assert "warning" not in err and json.loads(out)["report"]["warnings"] == []
     assert json.loads(out)["message"] == "finished"
+    # what the run warns of reaches the job as a format's warning does: a noise width
+    # far above the measured one (found by a user test: accepted without a word)
+    assert main(["submit", str(src), *remote, "--k", "10", "--iterations", "1", "--wait",
+                 "--json", "--curvature-sigma", "0.2", "-o", str(tmp_path / "w.xyz")]) == 0
+    out, err = capsys.readouterr()
+    said = json.loads(out)["report"]["warnings"]
+    assert len(said) == 1 and said[0].startswith("curvature_sigma 0.2 is ") and \
+        "times the noise this cloud measures" in said[0], said
+    assert f"mrpca: warning: {said[0]}" in err, err
     # --wait -q without -o: the job's ID alone, the one way to its result
     assert main(["submit", str(src), *remote, "--k", "10", "--iterations", "1", "--wait",
                  "-q"]) == 0

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import shared_file
-from mrpca.core import Params, synthetic
+from mrpca.core import MRPCAWarning, Params, synthetic
 from mrpca.core.errors import CorruptInput, InvalidInput, InvalidParameters, MRPCAError
 from mrpca.core.mrpca import min_points
 from mrpca.worker import ClusterUnavailable, check_input, denoise_file, denoise_tiled
@@ -263,6 +263,9 @@ def test_tiles_whose_halos_outweigh_them_warn_and_numpy_widths_are_widths():
                                              r"the tiles own \(25 tiles of about 40 points\)"):
             got = denoise_tiled(pts, params, client, tile_points=40)
         assert got.halo_overhead[0] > 10
+        # the tiled run warns of a noise width far above the measured one, as denoise does
+        with pytest.warns(MRPCAWarning, match=r"^boundary_blur 0.5 is [0-9.]+ times the noise"):
+            denoise_tiled(pts, params.replace(boundary_blur=0.5), client, tile_points=500)
         wide = denoise_tiled(pts, params, client, tile_points=500, halo=np.float32(0.2))
     np.testing.assert_array_equal(wide.positions, got.positions)
 

@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from mrpca.core import CloudFrame, DenoiseResult, IterationStats, Params
+from mrpca.core import CloudFrame, DenoiseResult, IterationStats, MRPCAWarning, Params
 from mrpca.core.errors import InvalidParameters
 from mrpca.core.io import (
     FormatWarning,
@@ -23,7 +23,7 @@ from mrpca.core.io import (
     open_reader,
     require_file_normals,
 )
-from mrpca.core.mrpca import validate_points
+from mrpca.core.mrpca import validate_points, width_warnings
 from mrpca.core.orient import orient_normals, written_normals
 from mrpca.core.params import as_params
 from mrpca.core.rpca import use_numba
@@ -142,6 +142,8 @@ def tiled_job(identity: dict, ingest: Callable[[RunDir], Ingested], params: Para
     with open_run(work_dir, key) as (run, temporary):
         t0 = time.perf_counter()
         ing = load_ingested(run) or ingest(run)
+        for line in width_warnings(ing.frame, params):
+            warnings.warn(line, MRPCAWarning, stacklevel=4)
         t1 = time.perf_counter()
         with runner_for(client, scheduler, workers, ing.n_tiles) as runner:
             out = run_stages(run, ing, ing.frame.resolve(params), runner, progress=progress,

@@ -33,7 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from mrpca.core import IterationStats
+from mrpca.core import IterationStats, MRPCAWarning
 from mrpca.core.density import LEVELS, level_k
 from mrpca.core.mrpca import keeps_first_score
 from mrpca.core.sides import side_width
@@ -534,7 +534,7 @@ class _Driver:
                     f"({self.n_tiles} tiles of about {self.n_points // self.n_tiles} points):"
                     f" each point is gathered and queried that many times more in every "
                     f"stage, and the run is slower than with fewer, larger tiles "
-                    f"(tile_points, --tile-points)", UserWarning, stacklevel=4)
+                    f"(tile_points, --tile-points)", MRPCAWarning, stacklevel=4)
             if k <= self.params.iterations:
                 stats.append(IterationStats(**st))
             overhead.append(over)

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InvalidInput, InvalidParameters, MRPCAError, UnsupportedFormat
+from ..errors import InvalidInput, InvalidParameters, MRPCAError, MRPCAWarning, UnsupportedFormat
 from .atomic import AtomicFile
 
 __all__ = [
@@ -57,7 +57,7 @@ __all__ = [
 OUTLIER_NAME = "mrpca_outlier"
 
 
-class FormatWarning(UserWarning):
+class FormatWarning(MRPCAWarning):
     """Something about a file was changed or dropped to write it (an offset moved, COPC
     index dropped, an attribute the target format cannot hold)."""
 

@@ -17,8 +17,7 @@ import sys
 import warnings
 from collections.abc import Sequence
 
-from mrpca.core.errors import MRPCAError
-from mrpca.core.io import FormatWarning
+from mrpca.core.errors import MRPCAError, MRPCAWarning
 
 from . import demo, denoise, dismiss, jobs, result, serve, status, submit
 from . import eval as evaluate
@@ -115,7 +114,7 @@ def _main(argv: Sequence[str] | None) -> int:
     except SystemExit as exc:  # --help, --version (0) and usage errors (2)
         return int(exc.code or 0)
     with warnings.catch_warnings():
-        warnings.simplefilter("always", FormatWarning)
+        warnings.simplefilter("always", MRPCAWarning)
         warnings.showwarning = _show_warning
         restore = _on_sigterm() if args.command != "serve" else None  # serve has its own
         try:
