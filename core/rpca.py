@@ -91,6 +91,16 @@ def numba_available() -> bool:
     return True
 
 
+def numba_version() -> str:
+    """The installed numba's version, '' without numba: the compiled kernels' results are
+    the same bit for bit only under the same numba (and LLVM it ships)."""
+    if not numba_available():
+        return ""
+    import numba
+
+    return str(numba.__version__)
+
+
 def use_numba(engine: str) -> bool:
     """Whether ``engine`` ('auto', 'numba', 'numpy') runs the compiled kernels: 'auto'
     does where numba is installed; 'numba' where it is not is an InvalidParameters."""

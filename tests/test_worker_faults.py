@@ -113,7 +113,8 @@ def test_a_work_directory_of_other_code_is_not_resumed(client, tmp_path, monkeyp
     assert_same(got, ref)
 
 
-@pytest.mark.parametrize("differs", ["code", "numba", "libraries", "no probe"])
+@pytest.mark.parametrize("differs", ["code", "numba", "numba version", "libraries",
+                                     "no probe"])
 def test_workers_that_would_compute_otherwise_are_refused_before_the_work(
         client, tmp_path, monkeypatch, differs):
     """Found by review: a worker running other mrpca code, or the numpy kernels where
@@ -136,6 +137,11 @@ def test_workers_that_would_compute_otherwise_are_refused_before_the_work(
                                  "'mrpca.worker.cluster'>")
         monkeypatch.setattr(client, "run", old_workers)
         match = "could not run this mrpca's check of them .* install this mrpca"
+    elif differs == "numba version":
+        if not rpca.numba_available():
+            pytest.skip("the workers have no numba to differ from")
+        monkeypatch.setattr(rpca, "numba_version", lambda: "0.1.0")
+        match = r"run numba [0-9.]+, and this process numba 0.1.0: .* install numba 0.1.0"
     else:
         if not rpca.numba_available():
             pytest.skip("the workers have no numba to differ from")
@@ -145,7 +151,7 @@ def test_workers_that_would_compute_otherwise_are_refused_before_the_work(
     with pytest.raises(ClusterUnavailable, match=match):
         denoise_tiled(pts, PARAMS, client, tile_points=TILE, work_dir=tmp_path)
     # engine='numpy' runs the same kernels whatever is installed
-    if differs == "numba":
+    if differs.startswith("numba"):
         got = denoise_tiled(pts[:4000], PARAMS.replace(engine="numpy"), client,
                             tile_points=TILE, work_dir=tmp_path)
         assert got.tiles >= 2

@@ -26,7 +26,7 @@ from mrpca.core.io import (
 from mrpca.core.mrpca import validate_points, width_warnings
 from mrpca.core.orient import orient_normals, written_normals
 from mrpca.core.params import as_params
-from mrpca.core.rpca import use_numba
+from mrpca.core.rpca import numba_version, use_numba
 
 from .cluster import (
     check_worker_count,
@@ -136,9 +136,10 @@ def tiled_job(identity: dict, ingest: Callable[[RunDir], Ingested], params: Para
     outcome, seconds per phase) for the merge, then removes the work files unless asked
     to keep them."""
     # the kernels too: numba's and numpy's agree only to rounding, so a run resumed
-    # where the other one runs (engine 'auto', numba installed or removed) starts afresh
+    # where the other one runs (engine 'auto', numba installed, removed or upgraded)
+    # starts afresh
     key = run_key(input=identity, params=params.to_dict(), tile_points=int(tile_points),
-                  split=split, numba=use_numba(params.engine))
+                  split=split, numba=numba_version() if use_numba(params.engine) else "")
     with open_run(work_dir, key) as (run, temporary):
         t0 = time.perf_counter()
         ing = load_ingested(run) or ingest(run)

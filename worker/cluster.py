@@ -192,17 +192,17 @@ def local_client(workers: int | None = None, *, set_as_default: bool = True):
         yield c
 
 
-def _probe(path: str) -> tuple[str, str, bool, dict[str, str]]:
+def _probe(path: str) -> tuple[str, str, str, dict[str, str]]:
     """What a worker sees: the probe file's text ('' where it cannot read it), the
-    version of its mrpca code, whether it has numba, its numpy and scipy versions."""
-    from mrpca.core.rpca import numba_available
+    version of its mrpca code, of its numba ('' without), its numpy and scipy versions."""
+    from mrpca.core.rpca import numba_version
 
     from .storage import code_version, library_versions
     try:
         text = Path(path).read_text()
     except OSError:
         text = ""
-    return text, code_version(), numba_available(), library_versions()
+    return text, code_version(), numba_version(), library_versions()
 
 
 def check_workers(runner, root: Path, engine: str = "auto") -> None:
@@ -214,7 +214,7 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
     one only where every worker runs what this process runs."""
     if not isinstance(runner, DaskRunner):
         return
-    from mrpca.core.rpca import numba_available
+    from mrpca.core.rpca import numba_version
 
     from . import storage
     probe = root / f".probe-{uuid.uuid4().hex[:8]}"
@@ -256,9 +256,10 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
             f"their tiles would not give this version's result: install this mrpca on "
             f"every worker")
 
-    def compiled(has: bool) -> bool:  # 'numba' where it is not installed: refused there
-        return has and engine in ("auto", "numba")
-    here = compiled(numba_available())
+    def compiled(version: str) -> bool:  # 'numba' where it is not installed: refused there
+        return bool(version) and engine in ("auto", "numba")
+    numba = numba_version()
+    here = compiled(numba)
     odd = [a for a, v in seen.items() if compiled(v[2]) != here]
     if odd:
         raise ClusterUnavailable(
@@ -266,3 +267,11 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
             f"this process {'has' if here else 'lacks'}: engine {engine!r} would run other "
             f"kernels there, which agree with these only to rounding: install numba on "
             f"every worker or on none, or pass engine='numpy'")
+    other_numba = {a: v[2] for a, v in seen.items() if here and v[2] != numba}
+    if other_numba:
+        raise ClusterUnavailable(
+            f"Dask worker(s) {', '.join(other_numba)} run numba "
+            f"{', '.join(sorted(set(other_numba.values())))}, and this process numba "
+            f"{numba}: engine {engine!r} runs its compiled kernels, which another numba "
+            f"need not compile to the same bits; install numba {numba} on every worker, "
+            f"or pass engine='numpy'")
