@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
 import uuid
 from dataclasses import dataclass
@@ -190,8 +191,22 @@ class Execution:
     options: dict[str, Any]
 
 
+#: the values Python spells otherwise than the JSON the caller sent
+_PYTHON_WORDS = re.compile(r"\bgot (True|False|None)\b")
+_JSON_WORDS = {"True": "true", "False": "false", "None": "null"}
+
+
 def parse(req: ExecuteRequest) -> Execution:
-    """Validate everything but the cloud itself."""
+    """Validate everything but the cloud itself; an InvalidParameters names a value as
+    the request's JSON spells it (``got true``, not Python's ``got True``)."""
+    try:
+        return _parse(req)
+    except InvalidParameters as exc:
+        text = _PYTHON_WORDS.sub(lambda m: f"got {_JSON_WORDS[m.group(1)]}", str(exc))
+        raise InvalidParameters(text) from None
+
+
+def _parse(req: ExecuteRequest) -> Execution:
     if req.mode == "sync":
         raise InvalidParameters("mode 'sync' is not offered: the execution is always "
                                 "asynchronous (poll GET /jobs/{id})")

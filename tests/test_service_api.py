@@ -230,6 +230,9 @@ def test_k_larger_than_the_cloud_is_422(alice):
     (dict(orient="viewpoint"), ["needs viewpoint"]),
     (dict(normals="yes"), ["normals must be true or false"]),
     (dict(preset="magic"), ["preset must be one of"]),
+    # the value as the caller's JSON spells it (found by a user test: "got True")
+    (dict(k=True), ["k (K) must be", "got true"]),
+    (dict(orient=False), ["orient must be one of", "got false"]),
 ])
 def test_invalid_parameters_are_422_naming_them(alice, inputs, words):
     problem(execute(alice, "sub/simple.laz", **inputs), 422, *words)
