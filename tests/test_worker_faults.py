@@ -150,6 +150,9 @@ def test_workers_that_would_compute_otherwise_are_refused_before_the_work(
     pts, _ = planes()
     with pytest.raises(ClusterUnavailable, match=match):
         denoise_tiled(pts, PARAMS, client, tile_points=TILE, work_dir=tmp_path)
+    # before the input is read into tiles, which on a huge file takes long
+    written = [p.name for p in tmp_path.rglob("*") if p.is_file() and p.name != "lock"]
+    assert not written, written
     # engine='numpy' runs the same kernels whatever is installed
     if differs.startswith("numba"):
         got = denoise_tiled(pts[:4000], PARAMS.replace(engine="numpy"), client,

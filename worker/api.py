@@ -141,12 +141,22 @@ def tiled_job(identity: dict, ingest: Callable[[RunDir], Ingested], params: Para
     key = run_key(input=identity, params=params.to_dict(), tile_points=int(tile_points),
                   split=split, numba=numba_version() if use_numba(params.engine) else "")
     with open_run(work_dir, key) as (run, temporary):
-        t0 = time.perf_counter()
-        ing = load_ingested(run) or ingest(run)
-        for line in width_warnings(ing.frame, params):
-            warnings.warn(line, MRPCAWarning, stacklevel=4)
-        t1 = time.perf_counter()
-        with runner_for(client, scheduler, workers, ing.n_tiles) as runner:
+        with contextlib.ExitStack() as cluster:
+            runner = None
+            if client is not None or scheduler is not None:
+                # a cluster of its own is checked before the input is read into tiles,
+                # which on a huge file takes long (the embedded one runs this code)
+                runner = cluster.enter_context(runner_for(client, scheduler, workers))
+                check_workers(runner, run.root, params.engine)
+            t0 = time.perf_counter()
+            ing = load_ingested(run) or ingest(run)
+            for line in width_warnings(ing.frame, params):
+                warnings.warn(line, MRPCAWarning, stacklevel=5)
+            t1 = time.perf_counter()
+            if runner is None:
+                runner = cluster.enter_context(runner_for(client, scheduler, workers,
+                                                          ing.n_tiles))
+                check_workers(runner, run.root, params.engine)
             out = run_stages(run, ing, ing.frame.resolve(params), runner, progress=progress,
                              cancel=cancel, halo=halo)
         phases = {"ingest": t1 - t0, "stages": time.perf_counter() - t1,
@@ -158,8 +168,7 @@ def tiled_job(identity: dict, ingest: Callable[[RunDir], Ingested], params: Para
 
 def run_stages(run: RunDir, ing: Ingested, params: Params, runner, *, progress, cancel,
                halo) -> Outcome:
-    """Drive every stage of an ingested job."""
-    check_workers(runner, run.root, params.engine)
+    """Drive every stage of an ingested job on a checked runner (:func:`check_workers`)."""
     origin = np.asarray(ing.frame.origin)
     cloud = (*(np.asarray(ing.frame.lower) - origin), *(np.asarray(ing.frame.upper) - origin))
     return drive(run, n_tiles=ing.n_tiles, n_points=ing.n, params=params,
