@@ -5,7 +5,10 @@ A neighbourhood is the point itself followed by its K-1 nearest other points, or
 the choice of neighbours is a function of the coordinates and the ids alone: neither the
 k-d tree's internal order nor which other points share a tile can change it. Exact ties
 (quantised LAS coordinates, duplicate points) and near-ties within rounding of the tree's
-own distances are resolved by querying further until the K-th member is unambiguous.
+own distances are resolved by querying further until the K-th member is unambiguous;
+a point that is one of K or more exact copies (a pile of returns at one spot, a repeated
+row) takes its K-1 lowest-id copies at once, from the points sorted by (position, id),
+instead of querying until the tree returns every copy (quadratic in their number).
 """
 
 from __future__ import annotations
@@ -23,6 +26,13 @@ __all__ = ["Neighbourhoods", "KnnIndex"]
 # Relative band within which two squared distances may be ordered differently by the
 # k-d tree and by our arithmetic (both are correctly rounded sums of three squares).
 _NEAR_TIE = 1e-9
+
+#: the rows queried again (wider) past this many candidates are sorted by numpy's
+#: lexsort, not the compiled insertion sort: the tree returns rows nearly in order, but a
+#: row queried again is one with ties, and where many candidates tie (a pile of copies at
+#: one distance, their ids in any order) insertion is quadratic in the row's length (the
+#: two give the same order)
+_INSERTION_MAX = 256
 
 
 @dataclass
@@ -87,6 +97,50 @@ class KnnIndex:
         self.workers = workers
         self.compiled = numba_available()
         self.tree = cKDTree(self.points, leafsize=16, balanced_tree=False, compact_nodes=False)
+        self._copies: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._x_run: int | None = None  # the most points that share one x coordinate
+
+    def _copy_groups(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every point's exact copies (itself included): (order, start, size, rank), the
+        points sorted by (position, id), and for each point where its group starts in
+        that order, how many it holds and where the point itself stands in it. Made on
+        the first query that meets a pile of copies."""
+        if self._copies is None:
+            p = self.points
+            order = np.lexsort((self.ids, p[:, 2], p[:, 1], p[:, 0]))
+            q = p[order]
+            new = np.ones(self.n, dtype=bool)
+            new[1:] = np.any(q[1:] != q[:-1], axis=1)
+            first = np.flatnonzero(new)
+            group = np.cumsum(new) - 1
+            sizes = np.diff(np.append(first, self.n))
+            start, size, rank = (np.empty(self.n, dtype=np.intp) for _ in range(3))
+            start[order] = first[group]
+            size[order] = sizes[group]
+            rank[order] = np.arange(self.n) - first[group]
+            self._copies = (order, start, size, rank)
+        return self._copies
+
+    def _piled(self, c: np.ndarray, k: int) -> np.ndarray:
+        """Which centres ``c`` are one of K or more exact copies of a position (the tree
+        would scan every copy for each of them: their number squared). A cheap test
+        first: no x coordinate shared by K points, no such pile."""
+        if self._x_run is None:
+            x = np.sort(self.points[:, 0])
+            change = np.flatnonzero(np.diff(x) != 0)
+            self._x_run = int(np.diff(np.concatenate([[-1], change, [self.n - 1]])).max())
+        if self._x_run < k:
+            return np.zeros(len(c), dtype=bool)
+        return self._copy_groups()[2][c] >= k
+
+    def _from_copies(self, c: np.ndarray, k: int) -> np.ndarray:
+        """The K-neighbourhoods of centres ``c``, each one of K or more exact copies: the
+        centre, then its K-1 lowest-id copies, all at distance 0, which the (distance,
+        id) order puts before any other point."""
+        order, start, _, rank = self._copy_groups()
+        j = np.arange(k - 1)[None, :]
+        at = start[c][:, None] + j + (j >= rank[c][:, None])   # skip the centre itself
+        return np.concatenate([c[:, None], order[at]], axis=1)
 
     def query(self, k: int, centres: np.ndarray | None = None,
               inner: int | None = None) -> Neighbourhoods:
@@ -106,13 +160,21 @@ class KnnIndex:
         if inner is not None and not 1 <= inner <= k:
             raise ValueError(f"inner={inner} must lie in 1..k={k}")
         inner_radius = None if inner is None else np.empty(q, dtype=np.float64)
-        todo = np.arange(q)
-        kk = min(k + 1, self.n)
+        piled = self._piled(centres, k)
+        if piled.any():
+            rows = np.flatnonzero(piled)
+            idx[rows] = self._from_copies(centres[rows], k)
+            radius[rows] = 0.0
+            if inner is not None:
+                inner_radius[rows] = 0.0
+        todo = np.flatnonzero(~piled)
+        first = kk = min(k + 1, self.n)
         while len(todo):
             c = centres[todo]
             _, cand = tree_query(self.tree, self.points[c], k=kk, workers=self.workers)
             cand = cand.reshape(len(todo), kk).astype(np.intp, copy=False)
-            cand, d2 = _order_rows(self.points, self.ids, c, cand, self.compiled)
+            cand, d2 = _order_rows(self.points, self.ids, c, cand, self.compiled and (
+                kk == first or kk <= _INSERTION_MAX))
             if kk == self.n:
                 ok = np.ones(len(todo), dtype=bool)
             else:

@@ -63,6 +63,33 @@ def test_more_duplicates_than_k_come_self_first_then_by_id():
     np.testing.assert_array_equal(nbh.idx, brute_force_knn(pts, 10)[copies])
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["numba-order", "numpy-order"])
+def test_a_pile_of_copies_is_answered_from_the_copies_not_by_scanning_them(compiled):
+    """Found by review: 5000 returns at one spot (and 2500 at another) made the query
+    quadratic in their number (each copy queried until the tree returned every copy:
+    about 100 s and 1 GB for 4000 copies on 20K points). The copies take their lowest-id
+    copies at once, and the points next to a pile, whose candidates tie, are sorted
+    without the insertion sort's quadratic cost; the order is the brute-force one."""
+    rng = np.random.default_rng(4)
+    plane = np.c_[rng.uniform(-1, 1, (6000, 2)), 0.005 * rng.standard_normal(6000)]
+    pts = np.vstack([plane, np.zeros((5000, 3)), np.full((2500, 3), 0.5)])
+    pts = pts[rng.permutation(len(pts))]
+    ids = rng.permutation(len(pts)) * 3 + 7                 # global ids, in no order
+    index = KnnIndex(pts, ids=ids)
+    index.compiled = index.compiled and compiled
+    nbh = index.query(30, inner=10)
+    near = np.argsort(np.linalg.norm(pts[:, :2], axis=1) + (pts == 0).all(1))[:40]
+    rows = np.r_[np.flatnonzero((pts == 0).all(1))[:30],
+                 np.flatnonzero((pts == 0.5).all(1))[:30], near, rng.choice(len(pts), 30)]
+    for r in rows:
+        d2 = ((pts - pts[r]) ** 2).sum(1)
+        d2[r] = -1.0
+        want = np.lexsort((ids, d2))[:30]
+        np.testing.assert_array_equal(nbh.idx[r], want)
+        assert nbh.radius[r] == np.sqrt(max(d2[want[-1]], 0.0))
+        assert nbh.inner_radius[r] == np.sqrt(max(d2[want[9]], 0.0))
+
+
 @pytest.mark.parametrize("shuffle", [False, True], ids=["ascending-ids", "shuffled-ids"])
 def test_subset_with_global_ids_gives_the_whole_cloud_neighbourhoods_inside(shuffle):
     """The tiling case: a tile indexes only its points (and halo), carrying their global
