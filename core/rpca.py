@@ -374,6 +374,12 @@ _OMEGA_SUM_MIN = 3.0
 
 #: a fit whose smaller in-plane spread is below this fraction of the larger is a needle
 _NEEDLE = 1e-6
+#: the least relative thickness a fit scores: a noise-free flat patch scores its rounding
+#: (1e-16 or so), which differs between the engines and decides nothing about the
+#: surface, yet the best fit, the swaps of normals and the fit tolerance compare it; at
+#: the floor such fits tie and their ids decide, in either engine (a real cloud's planes,
+#: noise or quantisation over their spread, score 1e-4 and more)
+_FIT_FLOOR = 1e-8
 
 
 def _fit_quality(Yd: np.ndarray, nrm: np.ndarray) -> np.ndarray:
@@ -395,7 +401,8 @@ def _fit_quality(Yd: np.ndarray, nrm: np.ndarray) -> np.ndarray:
     lo = np.maximum(0.5 * (saa + sbb) - root, 0.0)
     hi = 0.5 * (saa + sbb) + root
     ok = lo > _NEEDLE * hi
-    return np.where(ok, thick / np.sqrt(np.where(ok, lo, 1.0) / K), np.inf)
+    return np.where(ok, np.maximum(thick / np.sqrt(np.where(ok, lo, 1.0) / K), _FIT_FLOOR),
+                    np.inf)
 
 
 def _shrink(R: np.ndarray, lam: np.ndarray):

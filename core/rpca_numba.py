@@ -16,6 +16,7 @@ import numpy as np
 
 from .rpca import (
     _DEGENERATE,
+    _FIT_FLOOR,
     _NEEDLE,
     _OMEGA_FLOOR,
     _OMEGA_SUM_MIN,
@@ -211,7 +212,7 @@ def _fit_quality(Yb, K, m0, m1, m2, n0, n1, n2, scratch):
     hi = 0.5 * (saa + sbb) + root
     if not lo > _NEEDLE * hi:
         return np.inf
-    return thick / math.sqrt(lo / K)
+    return max(thick / math.sqrt(lo / K), _FIT_FLOOR)
 
 
 @nb.njit(**_opts)

@@ -71,6 +71,31 @@ def test_numba_and_numpy_engines_agree(solver, init):
         assert np.abs(np.abs(res.normals[-1200:, 0]) - 1.0).max() <= 1e-12
 
 
+def test_noise_free_flat_faces_are_judged_alike_by_both_engines():
+    """Found by review: on an exact lattice the planes' relative thickness is rounding
+    (1e-16), which the engines round differently (best fits 6.5x apart), and the best
+    fit, the normals' swaps and the fit tolerance compared it: 7 points of two lattices
+    at 150 degrees took normals up to 30 degrees apart and positions drifted 2.6e-6
+    apart by iteration 8. Thickness is floored (rpca._FIT_FLOOR), so such fits tie and
+    their ids decide: the best fits agree bit for bit, and what is left is a crease point
+    whose own neighbourhood is symmetric across the crease (its plane has two equal
+    eigenvalues, which each engine resolves its own way)."""
+    from mrpca.core.mrpca import CloudFrame, iterate
+
+    g = np.arange(40) * 0.01
+    X, Y = (a.ravel() for a in np.meshgrid(g, g))
+    c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
+    pts = np.unique(np.vstack([np.c_[X, Y, 0 * X], np.c_[X, -Y * c, Y * s]]), axis=0)
+    frame = CloudFrame.of(pts, Params())
+    local = pts - np.asarray(frame.origin)
+    a, b = (iterate(local, local, None, frame.lam, frame.resolve(Params(engine=e)),
+                    iteration=1) for e in ("numpy", "numba"))
+    np.testing.assert_array_equal(a.best_fit, b.best_fit)
+    off = np.abs(np.abs((a.normals * b.normals).sum(1)) - 1)
+    assert off.max() <= 1e-12, off.max()
+    assert np.abs(a.positions - b.positions).max() <= 1e-15
+
+
 @pytest.mark.parametrize("shape", ["cube", "sphere", "roof with outliers"])
 def test_default_steps_agree(shape):
     """Every step of the default (K from the noise, the fit tolerance, the open-boundary
