@@ -16,8 +16,8 @@
 #   MRPCA_JOBS              jobs the api runs at the same time (default 2)
 #   MRPCA_TILE_POINTS       target points per tile of every job (default 1000000)
 #   MRPCA_MAX_UPLOAD_BYTES  largest upload accepted, bytes (default 16 GiB)
-#   MRPCA_WORKER_MEMORY     memory of each worker container, also its Dask memory limit
-#                           (default 6g). A task holds one tile and its halo: a worker
+#   MRPCA_WORKER_MEMORY     memory of each worker container (its limit and reservation),
+#                           also its Dask memory limit (default 6g). A task holds one tile and its halo: a worker
 #                           grows by at most about 4 KB per tile point over its idle size
 #                           (~0.3 GB), so 4.3 GB at the default 1e6 points per tile, and
 #                           Dask pauses a worker at 80% of its limit. Scale it with
@@ -68,7 +68,7 @@ services:
           memory: ${MRPCA_WORKER_MEMORY:-6g}
           cpus: "${MRPCA_WORKER_CPUS:-1}"
         reservations:
-          memory: 4g
+          memory: ${MRPCA_WORKER_MEMORY:-6g}
     healthcheck:
       test: ["CMD", "mrpca-healthcheck", "http://127.0.0.1:8788/health"]
       interval: 10s

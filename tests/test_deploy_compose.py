@@ -130,10 +130,14 @@ def test_every_dask_command_is_accepted_by_dask_with_its_flags():
     assert worker.params["nthreads"] == 1
 
 
-def test_a_worker_container_holds_its_dask_memory_limit():
+@pytest.mark.parametrize("memory", [None, "2g", "16g"])
+def test_a_worker_container_holds_its_dask_memory_limit(memory):
+    """At the default and at the sizes the docs suggest (found by a docs audit: a fixed
+    4g reservation over MRPCA_WORKER_MEMORY=2g, a limit below it, which Docker refuses)."""
     from dask.utils import parse_bytes
 
-    w = compose()["services"]["worker"]
+    env = {"MRPCA_API_KEYS": KEY, **({"MRPCA_WORKER_MEMORY": memory} if memory else {})}
+    w = compose(env)["services"]["worker"]
     res = w["deploy"]["resources"]
     dask_limit = parse_bytes(option(w["command"], "--memory-limit"))
 
@@ -144,10 +148,12 @@ def test_a_worker_container_holds_its_dask_memory_limit():
 
     limit, reserved = docker_bytes(res["limits"]["memory"]), \
         docker_bytes(res["reservations"]["memory"])
-    # Dask restarts a worker at 95% of its limit: that must come before the kernel's kill
-    assert reserved <= dask_limit <= limit
+    # Dask restarts a worker at 95% of its limit: that must come before the kernel's kill;
+    # Docker refuses a reservation over the limit
+    assert dask_limit <= limit and reserved <= limit
     # the tested bound (tests/test_worker_memory.py): 4 KB a tile point over the idle size
-    assert 0.8 * dask_limit > 4_000 * 1_000_000 + 300e6, "a default tile would pause it"
+    if memory is None:
+        assert 0.8 * dask_limit > 4_000 * 1_000_000 + 300e6, "a default tile would pause it"
 
 
 def test_api_keys_come_only_from_the_environment():
