@@ -269,7 +269,7 @@ def create_job(req: ExecuteRequest, owner: str, store: JobStore, runner: JobRunn
         result = Path(f"result.{options['format']}")
         codec_for(result).check(WriteOptions(result, normals=options["normals"],
                                              outlier_score=options["outlier_score"]))
-    except UnsupportedFormat as exc:
+    except (UnsupportedFormat, InvalidParameters) as exc:
         raise InvalidParameters(f"format {options['format']!r}: "
                                 f"{str(exc).partition(': ')[2] or exc}") from None
     if options["orient"] == "mst" and points > settings.tile_points:

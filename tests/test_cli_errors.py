@@ -99,8 +99,10 @@ def test_a_ply_whose_vertices_are_not_its_first_element_is_refused_before_any_wo
 
 
 def test_outlier_score_into_off_is_refused_before_any_work(tmp_path, capsys):
+    # a parameter error, as the service's 422 says (found by a docs audit: exit 4 here,
+    # which says "a format mrpca does not read or write", and OFF is one it writes)
     fails(_denoise(tmp_path, tmp_path / "missing.xyz", "--outlier-score", out="o.off"),
-          capsys, UnsupportedFormat.exit_code, "OFF has no place for the outlier score")
+          capsys, InvalidParameters.exit_code, "OFF has no place for the outlier score")
 
 
 def test_format_warnings_are_one_line_each(tmp_path, capsys):

@@ -8,7 +8,7 @@ import warnings
 import numpy as np
 import pytest
 from conftest import shared_file
-from mrpca.core.errors import CorruptInput, UnsupportedFormat
+from mrpca.core.errors import CorruptInput, InvalidParameters, UnsupportedFormat
 from mrpca.core.io import FormatWarning, open_reader, read_cloud, write_cloud
 from test_io_ply import assert_unreadable
 
@@ -288,7 +288,7 @@ def test_bad_off_headers_name_the_problem(text, match, error, tmp_path):
 
 def test_off_cannot_store_an_outlier_score(tmp_path):
     cloud = read_cloud(shared_file("pointclouds/sfpcd_cube_clean_normals.off"))
-    with pytest.raises(UnsupportedFormat, match="outlier score"):
+    with pytest.raises(InvalidParameters, match="outlier score"):
         write_cloud(tmp_path / "c.off", cloud, cloud.points,
                     outlier_score=np.zeros(len(cloud)))
     assert list(tmp_path.iterdir()) == []

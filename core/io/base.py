@@ -135,7 +135,8 @@ class Codec:
         return []
 
     def check(self, opts: WriteOptions) -> None:
-        """Refuse, before anything is written, outputs the format cannot hold."""
+        """Refuse, before anything is written, options the format cannot hold
+        (InvalidParameters: the format itself is written, not with them)."""
 
     def check_from(self, source: Path) -> None:
         """Refuse, before any work, a ``source`` file this format's writer would refuse

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import CorruptInput, UnsupportedFormat
+from ..errors import CorruptInput, InvalidParameters, UnsupportedFormat
 from .base import CloudReader, FormatWarning, FormatWriter, WriteOptions, register
 from .tables import plural
 from .xyz import (
@@ -172,7 +172,7 @@ class OffCodec(TextCodec):
 
     def check(self, opts: WriteOptions) -> None:
         if opts.outlier_score:
-            raise UnsupportedFormat(f"{opts.dst.name}: OFF has no place for the outlier "
+            raise InvalidParameters(f"{opts.dst.name}: OFF has no place for the outlier "
                                     "score; write .ply, .las/.laz or .xyz instead")
 
     def writer(self, path: Path, source, opts: WriteOptions) -> FormatWriter:
