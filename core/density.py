@@ -95,11 +95,22 @@ def inplane_density(index: KnnIndex, rows: np.ndarray | None = None,
         raise TooFewPoints(kp, index.n)
     near = index.query(ks, rows)
     need, inv = np.unique(near.idx, return_inverse=True)
-    wide = index.query(kp, need)
     inv = inv.reshape(near.idx.shape)
-    reach = np.linalg.norm(index.points[near.idx] - index.points[rows][:, None, :], axis=2)
-    radius = (reach + wide.radius[inv]).max(axis=1)
-    return _smoothed(index.points, wide.idx, inv), np.maximum(radius, near.radius)
+    # in blocks of _BLOCK members, as the iterations' own queries (found by review: the
+    # whole tile's PLANE_K neighbourhoods at once took about 3 KB a point)
+    raw, wide_radius = np.empty(len(need)), np.empty(len(need))
+    step = max(1, _BLOCK // kp)
+    for s in range(0, len(need), step):
+        wide = index.query(kp, need[s:s + step])
+        raw[s:s + step] = _raw_density(index.points, wide.idx)
+        wide_radius[s:s + step] = wide.radius
+    radius = np.empty(len(rows))
+    step = max(1, _BLOCK // ks)
+    for s in range(0, len(rows), step):
+        members = index.points[near.idx[s:s + step]]
+        reach = np.linalg.norm(members - index.points[rows[s:s + step]][:, None, :], axis=2)
+        radius[s:s + step] = (reach + wide_radius[inv[s:s + step]]).max(axis=1)
+    return np.median(raw[inv], axis=1), np.maximum(radius, near.radius)
 
 
 def _smoothed(points: np.ndarray, wide: np.ndarray, inv: np.ndarray) -> np.ndarray:

@@ -47,6 +47,20 @@ def test_levels_follow_the_density_to_the_power_gamma():
     assert level_k(40, 3, m=100) == 100 and level_k(10, -2) == 8
 
 
+def test_the_density_read_in_blocks_is_the_density_read_at_once(monkeypatch):
+    """Found by review: the whole tile's 64-neighbourhoods at once took about 3 KB a
+    point; read a block of members at a time, the densities and radii are the same."""
+    from mrpca.core import density
+
+    pts, _ = two_densities()
+    rows = np.random.default_rng(0).permutation(len(pts))[:6000]
+    whole = density.inplane_density(KnnIndex(pts), rows)
+    monkeypatch.setattr(density, "_BLOCK", 3000)   # blocks of 46 and 187 rows
+    blocks = density.inplane_density(KnnIndex(pts), rows)
+    for a, b in zip(whole, blocks, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("cloud", [
     synthetic.sphere(20_000, noise=0.01, seed=1).points,
     synthetic.two_planes(20_000, 150.0, noise=0.01, seed=2).points,
