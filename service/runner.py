@@ -232,6 +232,8 @@ class JobRunner:
             return
         except Exception as exc:  # a bug, not the user's input: keep the traceback in the log
             log.exception("job %s failed", job_id)
+            # its files too (found by review: a disk-full job kept ~190 bytes a point)
+            self._drop_work(job)
             self.store.fail(job_id, f"internal error: {type(exc).__name__}: {exc}")
             return
         self._drop_work(job)

@@ -415,3 +415,30 @@ def test_progress_follows_the_tile_stages_of_a_restart_with_another_tiling(tmp_p
     job = store.get_job(JOB)
     store.close()
     assert (job.progress, job.stages_done, job.stages_total) == (10, 1, 10), job
+
+
+def test_a_job_failed_by_an_internal_error_leaves_no_work_files(tmp_path, monkeypatch):
+    """Found by review: a job failed by anything but an mrpca error (a full disk here)
+    kept its work folder, about 190 bytes a point, until it was dismissed."""
+    from mrpca.service.store import JobRecord, JobStore
+
+    src = tmp_path / "in.xyz"
+    src.write_text("0 0 0\n")
+    store = JobStore(tmp_path / "jobs.sqlite")
+    store.add_job(JobRecord(id=JOB, owner="o", process="mrpca", params={}, options={
+        "format": "xyz", "normals": False, "outlier_score": False, "orient": "none"},
+        input_ref="in.xyz", input_path=str(src), input_name="in.xyz"))
+    store.begin(JOB)
+    store.close()
+    seen = []
+
+    def disk_full(src, dst, params, *, work_dir, **kw):
+        (work_dir / "run").mkdir(parents=True)
+        (work_dir / "run" / "t00000.bin").write_bytes(b"shard")
+        seen.append(work_dir)
+        raise OSError(28, "No space left on device")
+
+    job = _run_job(tmp_path, monkeypatch, JOB, disk_full)
+    assert job.state == "failed" and "No space left on device" in job.message, job
+    assert seen and not seen[0].exists(), list(seen[0].rglob("*"))
+    assert src.exists()                     # the caller's input is not the job's to remove
