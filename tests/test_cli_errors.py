@@ -213,6 +213,16 @@ def test_bad_parameters_are_rejected_before_reading(args, match, tmp_path, capsy
     fails(argv, capsys, InvalidParameters.exit_code, match)
 
 
+def test_workers_with_a_scheduler_is_refused_before_the_scheduler_is_tried(tmp_path, capsys):
+    # found by a user test: --workers was ignored; nothing listens at port 9
+    src = tmp_path / "in.xyz"
+    src.write_text("0 0 0\n1 0 0\n0 1 0\n1 1 0.1\n")
+    argv = ["denoise", str(src), str(tmp_path / "o.xyz"), "--scheduler", "tcp://127.0.0.1:9",
+            "--workers", "7"]
+    fails(argv, capsys, InvalidParameters.exit_code,
+          "workers (--workers) sizes the embedded cluster; with a scheduler")
+
+
 def test_missing_input_file(tmp_path, capsys):
     fails(_denoise(tmp_path, tmp_path / "missing.laz"), capsys, InvalidInput.exit_code,
           "missing.laz: no such file")

@@ -158,3 +158,15 @@ def test_workers_that_would_compute_otherwise_are_refused_before_the_work(
         got = denoise_tiled(pts[:4000], PARAMS.replace(engine="numpy"), client,
                             tile_points=TILE, work_dir=tmp_path)
         assert got.tiles >= 2
+
+
+def test_a_relative_work_directory_is_the_callers_not_each_workers(client, tmp_path,
+                                                                   monkeypatch):
+    """Found by a user test: a relative work_dir, resolved by each worker against its own
+    working directory, was refused as "not visible to the workers" once the input was
+    read. It is the caller's folder, as a path given anywhere else."""
+    pts, _ = planes()
+    monkeypatch.chdir(tmp_path)                 # the workers started elsewhere
+    got = denoise_tiled(pts[:4000], PARAMS, client, tile_points=TILE, work_dir="wd",
+                        keep_work=True)
+    assert got.tiles >= 2 and any((tmp_path / "wd").rglob("manifest.json"))

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from conftest import shared_file
 from mrpca.core import CloudFrame, Params, denoise
-from mrpca.core.errors import InvalidParameters
+from mrpca.core.errors import CorruptInput, InvalidParameters
 from mrpca.core.io import read_cloud, write_cloud
 from mrpca.worker import Cancelled, denoise_file, local_client
 
@@ -97,6 +97,24 @@ def test_orient_writes_normals_unless_told_not_to_which_is_refused(tmp_path):
     assert not (tmp_path / "p.las").exists()
 
 
+def test_an_input_changed_during_the_run_is_not_merged_into_the_result(tmp_path):
+    """Found by review: the merge reads the input's attributes again, and a file rewritten
+    while it was denoised (the same count, its rows reversed) paired the new positions
+    with other points' fields, silently."""
+    rows = np.c_[np.random.default_rng(0).random((3000, 3)) * (1, 1, 0.01),
+                 np.arange(3000)]
+    src = tmp_path / "scan.xyz"
+    np.savetxt(src, rows, header="x y z label", comments="", fmt="%.6f")
+
+    def rewrite(done, total, info):
+        if done == 1:
+            np.savetxt(src, rows[::-1], header="x y z label", comments="", fmt="%.6f")
+
+    with pytest.raises(CorruptInput, match="scan.xyz changed while it was denoised"):
+        denoise_file(src, tmp_path / "o.xyz", PARAMS, progress=rewrite)
+    assert not (tmp_path / "o.xyz").exists()
+
+
 def _ply_with_normals(path, normals: bool = True):
     """A noisy sphere as PLY, with its true outward normals (nx/ny/nz) when asked."""
     from mrpca.core import synthetic
@@ -159,3 +177,21 @@ def test_interrupted_file_job_resumes_and_writes_the_same_file(client, tmp_path)
                        tile_points=25_000, work_dir=work)
     assert got.reused >= 6
     assert (tmp_path / "resumed.laz").read_bytes() == whole.read_bytes()
+
+
+@pytest.mark.parametrize("size", [1_500_000, 3_000_000])
+def test_an_edit_past_the_first_mib_changes_the_files_identity(tmp_path, size):
+    """Found by review: a file of 1-2 MiB was identified by its first MiB, so an edit at
+    1.2 MB that kept the size and time resumed a run from stale tiles."""
+    import os
+
+    from mrpca.worker.storage import file_identity
+
+    path = tmp_path / "scan.bin"
+    path.write_bytes(bytes(size))
+    before, st = file_identity(path), path.stat()
+    with open(path, "r+b") as fh:
+        fh.seek(size - 300_000)
+        fh.write(b"edited")
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert file_identity(path) != before

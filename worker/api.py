@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 from mrpca.core import CloudFrame, DenoiseResult, IterationStats, MRPCAWarning, Params
-from mrpca.core.errors import InvalidParameters
+from mrpca.core.errors import CorruptInput, InvalidParameters
 from mrpca.core.io import (
     FormatWarning,
     check_output,
@@ -87,6 +87,11 @@ def check_options(tile_points, split, halo, workers, scheduler=None) -> None:
     check_tile_points(tile_points)
     check_split(split)
     check_worker_count(workers)
+    if workers is not None and scheduler is not None:
+        # found by a user test: taken without a word
+        raise InvalidParameters("workers (--workers) sizes the embedded cluster; with a "
+                                "scheduler (--scheduler) the cluster's own workers run: "
+                                "give one or the other")
     if scheduler is not None:
         probe_scheduler(scheduler)  # MRPCA_CONNECT_TIMEOUT and the address too
     if halo is not None and not (isinstance(halo, numbers.Real) and not isinstance(halo, bool)
@@ -122,7 +127,10 @@ def open_run(work_dir, key: str) -> Iterator[tuple[RunDir, bool]]:
             run.root.mkdir(parents=True)
             yield run, True
         return
-    run = RunDir(make_folder(make_folder(work_dir, "work_dir") / key, "work_dir"))
+    # absolute: a relative path names another folder in a worker of another directory
+    # (found by a user test: refused as "not visible" once the input was read)
+    run = RunDir(make_folder(make_folder(Path(work_dir).absolute(), "work_dir") / key,
+                             "work_dir"))
     with run.locked():
         yield run, False
 
@@ -360,12 +368,18 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     _check_normals(src, normals, orient)
     # not after the work
     check_output(dst, normals=normals, outlier_score=outlier_score, source=src)
-    with tiled_job(file_identity(src),
+    identity = file_identity(src)
+    with tiled_job(identity,
                    lambda run: ingest_file(run, src, params, int(tile_points), split),
                    params, tile_points=tile_points, split=split, work_dir=work_dir,
                    keep_work=keep_work, client=client, scheduler=scheduler, workers=workers,
                    progress=progress, cancel=cancel, halo=halo) as (run, ing, out, phases):
         t_merge = time.perf_counter()
+        if file_identity(src) != identity:
+            # the merge reads the attributes from the file again (found by review: one
+            # rewritten in the run paired the new positions with other points' fields)
+            raise CorruptInput(f"{src.name} changed while it was denoised (its size, time "
+                               f"or content): run again on the file as it is now")
         chunk = ing.n if orient == "mst" else chunk_points(int(tile_points))
         merge_file(run, out.finals, ing.n, ing.frame.origin, src, dst, chunk=chunk,
                    normals=normals, outlier_score=outlier_score, orient=orient,

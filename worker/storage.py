@@ -188,14 +188,14 @@ def read_json(path: str | os.PathLike) -> dict | None:
 
 def file_identity(path: str | os.PathLike) -> dict:
     """What identifies an input file's content cheaply: size, modification time and
-    hashes of its first and last MiB."""
+    hashes of its first and last MiB (all of it up to 2 MiB)."""
     p = Path(path)
     st = p.stat()
     h = hashlib.sha256()
     with open(p, "rb") as f:
         h.update(f.read(1 << 20))
-        if st.st_size > 2 << 20:
-            f.seek(-(1 << 20), os.SEEK_END)
+        if st.st_size > 1 << 20:  # found by review: 1-2 MiB files hashed their first only
+            f.seek(max(1 << 20, st.st_size - (1 << 20)))
             h.update(f.read(1 << 20))
     return {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256_ends": h.hexdigest()}
 
