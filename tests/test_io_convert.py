@@ -139,19 +139,26 @@ def test_8_bit_text_colours_are_las_colours_scaled_to_16_bits(head, sep, tmp_pat
     """CloudCompare's '//X Y Z R G B' header and r/g/b columns are LAS's colours; text
     colours that are all whole numbers 0..255 are 8-bit ones, scaled as PLY's uchar (not
     stored as near-black 16-bit values), read through the streaming writer alike; one
-    value outside 0..255 or not whole: 16-bit values, stored as they are."""
+    value outside 0..255 or not whole: 16-bit values, stored as they are. The scaling is
+    said (found by review: a LAS of 0..255 in its 16-bit fields, through text and back,
+    came back x257 without a word)."""
     rows = ["0 0 0 255 0 9", "1 0 0 0 128 9", "0 1 0 7 255 9"]
     src = tmp_path / "in.txt"
     src.write_text("\n".join([head, *(r.replace(" ", sep) for r in rows)]) + "\n")
     cloud = read_cloud(src)
-    _no_warnings(lambda: write_cloud(tmp_path / "c.las", cloud, cloud.points))
+    with pytest.warns(FormatWarning) as said:
+        write_cloud(tmp_path / "c.las", cloud, cloud.points)
+    assert [str(w.message) for w in said] == [
+        "c.las: red, green and blue are whole numbers 0..255 in in.txt: read as 8-bit "
+        "colours and scaled x257 to LAS's 16 bits"]
     las = laspy.read(tmp_path / "c.las")
     assert las.header.point_format.id == 2 and not list(las.point_format.extra_dimension_names)
     np.testing.assert_array_equal(np.c_[las.red, las.green, las.blue],
                                   np.array([[255, 0, 9], [0, 128, 9], [7, 255, 9]]) * 257)
     bounds = (cloud.points.min(axis=0), cloud.points.max(axis=0))
-    with open_writer(tmp_path / "s.las", src, bounds=bounds) as w:
-        w.write(cloud.points)
+    with pytest.warns(FormatWarning, match="s.las: red, green and blue .* scaled x257"):
+        with open_writer(tmp_path / "s.las", src, bounds=bounds) as w:
+            w.write(cloud.points)
     np.testing.assert_array_equal(laspy.read(tmp_path / "s.las").red, las.red)
     src.write_text("\n".join([head, *(r.replace(" ", sep) for r in rows),
                               sep.join("0 0 1 256 0 0".split())]) + "\n")

@@ -429,6 +429,11 @@ class _LasWriter(FormatWriter):
         if guess and all(whole[n] and ranges[n][0] >= 0 and ranges[n][1] <= 255
                          for n in guess):
             scale = 257.0
+            # said (found by review: a LAS of 0..255 in its 16-bit fields, written as
+            # text and back, came back x257 without a word)
+            warnings.warn(f"{opts.dst.name}: red, green and blue are whole numbers 0..255 "
+                          f"in {source.name}: read as 8-bit colours and scaled x257 to "
+                          f"LAS's 16 bits", FormatWarning, stacklevel=4)
         if _ONLY_14 & set(schema) or any(ranges[n][0] < limits[n][0] or
                                          ranges[n][1] > limits[n][1] for n in scan):
             pf = (8 if "nir" in schema else 7) if rgb else 6
