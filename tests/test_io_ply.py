@@ -122,6 +122,16 @@ def test_truncated_ply_is_rejected_with_reason(encoding, tmp_path):
      b"property float z\nend_header\n1 2 3\n1 2 oops\n", "line 9: cannot read"),
     (b"ply\nformat binary_little_endian 1.0\ncomment cut\nelement ver",
      r"truncated: the file ends in the middle of the PLY header \(line 4\)"),
+    # an integer property's text not wrapped or truncated into its type (found by review:
+    # uchar 300 read as 44, -1 as 255, an int's 1.7 as 1; 0..1 colours as 0)
+    (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+     b"property float z\nproperty uchar red\nend_header\n1 2 3 10\n1 2 3 300\n",
+     r"vertex 2: property red is a uint8 \(0 to 255\), but holds 300"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+     b"property float z\nproperty int id\nend_header\n1 2 3 1.7\n",
+     r"vertex 1: property id is a int32 .* but holds 1.7"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+     b"property float z\nproperty uchar red\nend_header\n1 2 3 -1\n", "holds -1"),
 ])
 def test_malformed_ply_is_corrupt_input_naming_the_problem(text, match, tmp_path):
     assert_unreadable(tmp_path / "bad.ply", text, match)

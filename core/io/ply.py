@@ -245,7 +245,16 @@ class _PlyReader(CloudReader):
                                f"ends after {self.position + len(rows)}")
         arr = np.empty(m, dtype=self.dtype)
         for i, n in enumerate(self.dtype.names):
-            arr[n] = rows[:, i]
+            col, kind = rows[:, i], self.dtype[n]
+            if kind.kind in "iu":  # not wrapped or truncated by the cast (found by review)
+                info = np.iinfo(kind)
+                bad = ~((col == np.floor(col)) & (col >= info.min) & (col <= info.max))
+                if bad.any():
+                    j = int(np.argmax(bad))
+                    raise CorruptInput(f"{self.name}: vertex {self.position + j + 1}: "
+                                       f"property {n} is a {kind.name} ({info.min} to "
+                                       f"{info.max}), but holds {col[j]:.10g}")
+            arr[n] = col
         return arr
 
     def copy_rest(self, out) -> None:
