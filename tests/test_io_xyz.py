@@ -362,3 +362,29 @@ def test_numbers_with_a_decimal_comma_are_named_so(tmp_path):
     with pytest.raises(CorruptInput, match=r"eu.csv: point 1: coordinates .* are not "
                                            r"numbers: they have a decimal comma"):
         read_cloud(tmp_path / "eu.csv")
+
+
+@pytest.mark.parametrize("end", ["\r", "\r\n"], ids=["CR", "CRLF"])
+@pytest.mark.parametrize("header", [True, False], ids=["header", "headerless"])
+def test_every_line_end_gives_every_row(end, header, tmp_path):
+    """Found by review: a file of classic-Mac line ends (CR only) was counted as one line:
+    without a header one point came back, with one 'the cloud is empty'. Rows cross the
+    counter's 4 MiB blocks too."""
+    rows = [f"{i * 0.001:.3f} {i % 97 * 0.01:.2f} {i % 5} {i}" for i in range(300_000)]
+    path = tmp_path / "scan.xyz"
+    path.write_bytes(end.join((["x y z label"] if header else []) + rows + [""]).encode())
+    assert path.stat().st_size > 4 << 20
+    cloud = read_cloud(path)
+    assert len(cloud.points) == 300_000
+    for i in (0, 1, 150_000, 299_999):
+        np.testing.assert_array_equal(cloud.points[i], [float(t) for t in rows[i].split()[:3]])
+
+
+def test_rows_past_the_count_are_corrupt_input_not_left_out(tmp_path, monkeypatch):
+    from mrpca.core.io import xyz
+
+    path = tmp_path / "scan.xyz"
+    path.write_text("0 0 0\n1 0 0\n0 1 0\n1 1 1\n")
+    monkeypatch.setattr(xyz, "count_rows", lambda p: (3, 0))   # a counter that misses one
+    with pytest.raises(CorruptInput, match="scan.xyz: more rows than the 3 counted"):
+        read_cloud(path)

@@ -27,6 +27,7 @@ whatever the input's (``\r\n`` is read as well).
 from __future__ import annotations
 
 import codecs
+import io
 import re
 import warnings
 from dataclasses import dataclass, field
@@ -52,8 +53,10 @@ from .tables import RowReader, as_text, first_bad_row, format_rows, plural
 
 __all__ = ["Rows", "TextCodec", "TextHeader", "TextReader", "TableWriter", "column_kinds"]
 
-_DATA_LINE = re.compile(rb"^[ \t]*[^\s#]", re.M)
-_COMMENT_LINE = re.compile(rb"^[ \t]*#", re.M)
+# a line starts after \n or a lone \r (classic Mac files), as the reader's universal
+# newlines read them (found by review: CR-only files were counted as one line)
+_DATA_LINE = re.compile(rb"(?:^|(?<=\r))[ \t]*[^\s#]", re.M)
+_COMMENT_LINE = re.compile(rb"(?:^|(?<=\r))[ \t]*#", re.M)
 _INTEGER = re.compile(r"^[+-]?\d+$")
 #: a number written with a decimal comma (500000,856), as European spreadsheets export
 _DECIMAL_COMMA = re.compile(r"^[+-]?\d+,\d+$")
@@ -148,7 +151,15 @@ def count_rows(path: Path) -> tuple[int, int]:
         if fh.read(3) != codecs.BOM_UTF8:  # a byte-order mark is no data (read as utf-8-sig)
             fh.seek(0)
         while block := fh.read(1 << 22):
-            block += fh.readline()
+            # to the block's last line end (\n or \r), the rest read again with the next
+            while (end := max(block.rfind(b"\n"), block.rfind(b"\r"))) < 0:
+                if not (more := fh.read(1 << 16)):
+                    end = len(block) - 1
+                    break
+                block += more
+            if end + 1 < len(block):
+                fh.seek(end + 1 - len(block), io.SEEK_CUR)
+                block = block[:end + 1]
             n += len(_DATA_LINE.findall(block))
             comments += len(_COMMENT_LINE.findall(block))
     return n, comments
@@ -197,6 +208,13 @@ class TextReader(CloudReader):
             raise CorruptInput(f"{self.name}: truncated: expected "
                                f"{plural(self.count, 'point')} but the file ends after "
                                f"{self.position + got}")
+        if self.position + m == self.count and self.format != "off":
+            # every row counted is read: one more would be a row the count missed (an
+            # OFF's faces follow its vertices)
+            more = self.rows.read(1, tokens=False)
+            if len(more):
+                raise CorruptInput(f"{self.name}: more rows than the {self.count} counted "
+                                   f"(its line ends read otherwise?): cannot tell its points")
         xyz, others = list(self.header.xyz), list(self.header.others)
         if self.header.fast:
             numbers, text = rows
