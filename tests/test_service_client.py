@@ -442,3 +442,44 @@ def test_a_job_failed_by_an_internal_error_leaves_no_work_files(tmp_path, monkey
     assert job.state == "failed" and "No space left on device" in job.message, job
     assert seen and not seen[0].exists(), list(seen[0].rglob("*"))
     assert src.exists()                     # the caller's input is not the job's to remove
+
+
+def test_a_job_keeps_its_warnings_while_another_thread_reads_a_text_file(tmp_path):
+    """Found by review: the text reader (and the LAS extra-bytes survey) silenced numpy
+    with warnings.catch_warnings, which swaps the process's filters and showwarning, so
+    a job's warnings raised meanwhile in another thread were lost (1251 of 2000 came
+    through beside a CSV read, none missing alone)."""
+    import threading
+    import warnings
+
+    from mrpca.core.errors import MRPCAWarning
+    from mrpca.core.io import open_reader
+    from mrpca.service.runner import collected_warnings
+
+    src = tmp_path / "in.csv"
+    src.write_text("x,y,z,intensity,label\n" + "".join(
+        f"{i * 1e-3},{i % 7},{i % 3},{i},{'ab'[i % 2]}\n" for i in range(5000)))
+    stop = threading.Event()
+
+    def read_again_and_again():
+        while not stop.is_set():
+            with open_reader(src) as r:
+                for _ in r.iter_chunks(500):
+                    pass
+
+    def job() -> int:
+        with collected_warnings() as said:
+            for i in range(1000):
+                warnings.warn(f"values clipped ({i})", MRPCAWarning, stacklevel=1)
+                time.sleep(0.0005)
+        return len(said)
+
+    assert job() == 1000                    # alone (and the routing installed)
+    reader = threading.Thread(target=read_again_and_again)
+    reader.start()
+    try:
+        got = job()
+    finally:
+        stop.set()
+        reader.join()
+    assert got == 1000

@@ -584,11 +584,13 @@ class _ExtraStats:
             if s.no_data is not None:
                 raw = np.where(raw == np.asarray(s.no_data[:k], dtype=np.float64), np.nan,
                                raw)
-            if len(raw) and not np.isnan(raw).all():
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)  # all-nan columns
-                    np.fmin(lo, np.nanmin(raw, axis=0), out=lo)
-                    np.fmax(hi, np.nanmax(raw, axis=0), out=hi)
+            # the columns with a number only: nanmin warns of an all-NaN one, and
+            # catch_warnings would change the process's filters (found by review: it
+            # made concurrent jobs lose their own warnings)
+            some = ~np.isnan(raw).all(axis=0) if len(raw) else np.zeros(k, dtype=bool)
+            if some.any():
+                lo[some] = np.fmin(lo[some], np.nanmin(raw[:, some], axis=0))
+                hi[some] = np.fmax(hi[some], np.nanmax(raw[:, some], axis=0))
 
     def store(self) -> None:
         for s, _, _k, lo, hi in self.items:

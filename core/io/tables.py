@@ -8,7 +8,6 @@ lists of OFF, OBJ and ASCII PLY) are split into a flat token array plus per-row 
 from __future__ import annotations
 
 import io
-import warnings
 from itertools import islice
 
 import numpy as np
@@ -39,32 +38,44 @@ def first_bad_row(tokens: np.ndarray) -> int:
     return lo
 
 
+def _has_data(lines: list[str], comments: str | None) -> bool:
+    """Whether a line is neither blank nor a comment (stops at the first that is not:
+    the first line, but in a block of comments)."""
+    return any((s := line.strip()) and not (comments and s.startswith(comments))
+               for line in lines)
+
+
 def _loadtxt(lines: list[str], dtype, delimiter, comments, ncols, text=None):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
-        rows = np.loadtxt(lines, dtype=dtype, delimiter=delimiter, comments=comments,
-                          ndmin=2)
-        if rows.size == 0:
-            rows = np.empty((0, ncols or 0), dtype=rows.dtype)
-        elif ncols is not None and rows.shape[1] != ncols:
-            raise ValueError(f"{rows.shape[1]} columns instead of {ncols}")
-        if text is None:
-            return rows
-        if not len(rows) or not text:
-            return rows, np.empty((len(rows), len(text)), dtype=str)
-        # the same lines again, for the exact tokens of the columns kept as text, in
-        # blocks, each held as bytes (1 byte a character, not 4) where it is ASCII
-        parts = []
-        for i in range(0, len(lines), _TOKEN_ROWS):
-            t = np.loadtxt(lines[i:i + _TOKEN_ROWS], dtype=str, delimiter=delimiter,
-                           comments=comments, ndmin=2, usecols=text)
-            if delimiter:
-                t = np.char.strip(t)
-            try:
-                t = t.astype("S")
-            except UnicodeEncodeError:
-                pass
-            parts.append(t)
+    # lines of no data make loadtxt warn "input contained no data"; not silenced by
+    # catch_warnings, whose filters are the process's (found by review: it made
+    # concurrent jobs lose their own warnings), but never asked
+    rows = np.loadtxt(lines, dtype=dtype, delimiter=delimiter, comments=comments,
+                      ndmin=2) if _has_data(lines, comments) else \
+        np.empty((0, ncols or 0), dtype=dtype)
+    if rows.size == 0:
+        rows = np.empty((0, ncols or 0), dtype=rows.dtype)
+    elif ncols is not None and rows.shape[1] != ncols:
+        raise ValueError(f"{rows.shape[1]} columns instead of {ncols}")
+    if text is None:
+        return rows
+    if not len(rows) or not text:
+        return rows, np.empty((len(rows), len(text)), dtype=str)
+    # the same lines again, for the exact tokens of the columns kept as text, in
+    # blocks, each held as bytes (1 byte a character, not 4) where it is ASCII
+    parts = []
+    for i in range(0, len(lines), _TOKEN_ROWS):
+        block = lines[i:i + _TOKEN_ROWS]
+        if not _has_data(block, comments):  # a block of comments alone
+            continue
+        t = np.loadtxt(block, dtype=str, delimiter=delimiter, comments=comments, ndmin=2,
+                       usecols=text)
+        if delimiter:
+            t = np.char.strip(t)
+        try:
+            t = t.astype("S")
+        except UnicodeEncodeError:
+            pass
+        parts.append(t)
     # (bytes and str blocks concatenate to str)
     return rows, parts[0] if len(parts) == 1 else np.concatenate(parts)
 
