@@ -5,6 +5,7 @@ is the undisturbed one."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import threading
 import time
@@ -170,3 +171,53 @@ def test_a_relative_work_directory_is_the_callers_not_each_workers(client, tmp_p
     got = denoise_tiled(pts[:4000], PARAMS, client, tile_points=TILE, work_dir="wd",
                         keep_work=True)
     assert got.tiles >= 2 and any((tmp_path / "wd").rglob("manifest.json"))
+
+
+def test_a_worker_that_joins_after_the_check_and_computes_otherwise_is_refused(
+        client, tmp_path, monkeypatch):
+    """Found by a user test: a worker of other code that joined the cluster after the
+    run's check of its workers (an adaptive cluster, a restarted node) computed tiles,
+    and the run exited 0 with a quarter of its points moved. Every task checks the run's
+    code version and numba against its worker's before it writes anything: here the
+    run's is made to differ after the check, as a late worker's would."""
+    from mrpca.worker import ClusterUnavailable, graph
+
+    monkeypatch.setattr(graph, "computes_as", lambda engine: "another version numba -")
+    pts, _ = planes()
+    with pytest.raises(ClusterUnavailable, match=r"Dask worker tcp://127\.0\.0\.1:\d+, which "
+                                                 r"joined the cluster after the run's check"):
+        denoise_tiled(pts[:4000], PARAMS, client, tile_points=TILE, work_dir=tmp_path)
+    written = [p.name for p in tmp_path.rglob("stages/**/*") if p.is_file()]
+    assert not written, written               # the tile shards only: no task wrote a file
+
+
+@pytest.mark.parametrize("kept", [True, False], ids=["work-dir", "no-work-dir"])
+def test_a_scheduler_lost_in_the_run_is_one_error_that_says_what_is_kept(kept):
+    """Found by a user test: the scheduler killed in the middle of a run reached the CLI
+    as an 'unexpected FutureCancelledError' (exit 1) after two logged tracebacks, and an
+    out-of-memory worker's message said the stages were kept where no work directory
+    kept them. The run's own collection of a task (``_Driver._collect``), given what
+    distributed's client raises then: ClusterUnavailable (exit 6), saying what is kept."""
+    from concurrent.futures import Future
+
+    from distributed.client import FutureCancelledError
+    from mrpca.worker import ClusterUnavailable
+    from mrpca.worker.graph import DaskRunner, _Driver
+
+    class Runner:
+        lost, cancelled = staticmethod(DaskRunner.lost), staticmethod(DaskRunner.cancelled)
+
+        def release(self, futures):
+            pass
+
+    future = Future()
+    future.set_exception(FutureCancelledError("mrpca-1-s2-t0", "scheduler-connection-lost"))
+    driver = _Driver(run=None, n_tiles=1, n_points=1, params=PARAMS, lam=0.0, eps=0.0,
+                     runner=Runner(), progress=None, cancel=None, halo_init=None, cloud=(),
+                     axes=(0, 1, 2), kept=kept)
+    driver.inflight[future] = 0
+    said = ("the finished tile-stages are kept in the work directory: run the same job "
+            "again to resume") if kept else "nothing is kept (no work directory"
+    with pytest.raises(ClusterUnavailable, match="^the connection to the Dask scheduler "
+                                                 "was lost during the run; " + re.escape(said)):
+        driver._collect(future)

@@ -166,7 +166,7 @@ def tiled_job(identity: dict, ingest: Callable[[RunDir], Ingested], params: Para
                                                           ing.n_tiles))
                 check_workers(runner, run.root, params.engine)
             out = run_stages(run, ing, ing.frame.resolve(params), runner, progress=progress,
-                             cancel=cancel, halo=halo)
+                             cancel=cancel, halo=halo, kept=not temporary)
         phases = {"ingest": t1 - t0, "stages": time.perf_counter() - t1,
                   "tasks": out.task_seconds}
         yield run, ing, out, phases
@@ -175,14 +175,14 @@ def tiled_job(identity: dict, ingest: Callable[[RunDir], Ingested], params: Para
 
 
 def run_stages(run: RunDir, ing: Ingested, params: Params, runner, *, progress, cancel,
-               halo) -> Outcome:
+               halo, kept: bool = True) -> Outcome:
     """Drive every stage of an ingested job on a checked runner (:func:`check_workers`)."""
     origin = np.asarray(ing.frame.origin)
     cloud = (*(np.asarray(ing.frame.lower) - origin), *(np.asarray(ing.frame.upper) - origin))
     return drive(run, n_tiles=ing.n_tiles, n_points=ing.n, params=params,
                  lam=ing.frame.lam, eps=ing.eps, cloud=cloud, runner=runner,
                  progress=progress, cancel=cancel, halo_init=halo,
-                 axes=(0, 1) if ing.plan.split == "2d" else (0, 1, 2))
+                 axes=(0, 1) if ing.plan.split == "2d" else (0, 1, 2), kept=kept)
 
 
 def denoise_tiled(points, params: Params | None = None, client=None, *,

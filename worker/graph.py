@@ -40,9 +40,9 @@ from mrpca.core.sides import side_width
 
 from . import halo
 from .bounds import Bounds, grow, intersecting
-from .errors import Cancelled, WorkerLost
+from .errors import Cancelled, ClusterUnavailable, WorkerLost
 from .stages import PrepareSpec, StageSpec, prepare_tile, run_stage
-from .storage import RunDir, halo_key, read_json, save_array, write_json
+from .storage import RunDir, computes_as, halo_key, read_json, save_array, write_json
 
 __all__ = ["InlineRunner", "DaskRunner", "Outcome", "drive", "stage_name"]
 
@@ -110,6 +110,10 @@ class InlineRunner:
     @staticmethod
     def lost(exc: BaseException) -> bool:
         return False
+
+    @staticmethod
+    def cancelled(exc: BaseException) -> str:
+        return ""
 
 
 def _busy_keys(prefix: str, dask_worker=None) -> list[str]:
@@ -194,6 +198,18 @@ class DaskRunner:
 
         return isinstance(exc, KilledWorker)
 
+    @staticmethod
+    def cancelled(exc: BaseException) -> str:
+        """Why a task was cancelled, when ``exc`` says it was ('' otherwise): the
+        connection to the scheduler lost, the cluster closed under the run."""
+        from distributed.client import FutureCancelledError
+
+        if not isinstance(exc, FutureCancelledError):
+            return ""
+        if exc.reason == "scheduler-connection-lost":
+            return "the connection to the Dask scheduler was lost during the run"
+        return f"the Dask cluster cancelled the run's tasks ({exc.reason})"
+
 
 @dataclass
 class Outcome:
@@ -223,6 +239,8 @@ class _Driver:
     halo_init: float | None
     cloud: tuple[float, ...]
     axes: tuple[int, ...]
+    computes_as: str = ""  # storage.computes_as(params.engine), which every task checks
+    kept: bool = True      # whether the work directory outlives a failed run
     nonce: str = field(default_factory=lambda: uuid.uuid4().hex[:8])
     done_count: int = 0
     reruns: int = 0
@@ -269,11 +287,23 @@ class _Driver:
             if self.runner.lost(exc):
                 raise WorkerLost(
                     f"the task of tile {meta} killed its worker on every try (out of "
-                    f"memory? try a smaller tile_points); finished tile-stages are kept "
-                    f"for a rerun") from None
+                    f"memory? try a smaller tile_points){self._kept()}") from None
+            gone = self.runner.cancelled(exc)
+            if gone:  # not by this run, which collects none it cancels (found by a user test)
+                raise ClusterUnavailable(f"{gone}{self._kept()}") from None
+            if isinstance(exc, ClusterUnavailable):  # a task's check of its worker
+                raise ClusterUnavailable(f"{exc}{self._kept()}") from None
             raise
         finally:
             self.runner.release([f])
+
+    def _kept(self) -> str:
+        """What a failed run leaves for the next, said after its reason."""
+        if self.kept:
+            return ("; the finished tile-stages are kept in the work directory: run the "
+                    "same job again to resume")
+        return ("; nothing is kept (no work directory: give one, work_dir or --work-dir, "
+                "to keep the finished tile-stages for a rerun)")
 
     def _wait(self) -> list[tuple[int, dict]]:
         """Wait for at least one in-flight task; return (meta, summary) of the finished."""
@@ -311,7 +341,9 @@ class _Driver:
                     level_k(self.params.k, LEVELS[1])
                 k = side_width(k, self.params.side_gate)
                 spec = PrepareSpec(root=str(self.run.root), tile=t, k=k,
-                                   eps=self.eps, cloud=self.cloud, axes=self.axes)
+                                   eps=self.eps, cloud=self.cloud, axes=self.axes,
+                                   computes_as=self.computes_as,
+                                   engine=self.params.engine)
                 self._submit(prepare_tile, spec, f"prep-t{t}", t)
         while self.inflight:
             for t, s in self._wait():
@@ -407,7 +439,7 @@ class _Driver:
                              boxes=self.run.rel(boxes_path), rim_w=rim_w[t], lam=self.lam,
                              params=self.params, eps=self.eps,
                              keep_score=keeps_first_score(self.params),
-                             n_points=self.n_points)
+                             n_points=self.n_points, computes_as=self.computes_as)
             self._submit(run_stage, spec, f"s{k}-t{t}-{halo_key(hh)}", t)
             busy.add(t)
 
@@ -547,7 +579,8 @@ class _Driver:
 
 def drive(run: RunDir, *, n_tiles: int, n_points: int, params, lam: float, eps: float,
           cloud: tuple[float, ...], runner, progress: ProgressFn | None = None, cancel=None,
-          halo_init: float | None = None, axes: tuple[int, ...] = (0, 1, 2)) -> Outcome:
+          halo_init: float | None = None, axes: tuple[int, ...] = (0, 1, 2),
+          kept: bool = True) -> Outcome:
     """Run (or resume) every stage of the tiled job whose tiles are in ``run``.
 
     Parameters
@@ -566,7 +599,10 @@ def drive(run: RunDir, *, n_tiles: int, n_points: int, params, lam: float, eps: 
     cancel : threading.Event, optional
     halo_init : float, optional
         the first stage's halo width (default: measured from the tiles).
+    kept : bool
+        whether ``run`` outlives a failure (a work directory given), for the messages.
     """
     return _Driver(run=run, n_tiles=n_tiles, n_points=n_points, params=params, lam=lam,
                    eps=eps, runner=runner, progress=progress, cancel=cancel,
-                   halo_init=halo_init, cloud=tuple(cloud), axes=tuple(axes)).drive()
+                   halo_init=halo_init, cloud=tuple(cloud), axes=tuple(axes),
+                   computes_as=computes_as(params.engine), kept=kept).drive()

@@ -30,7 +30,7 @@ from mrpca.core.spread import spread_once
 
 from . import halo
 from .bounds import Bounds, grow, intersecting, of_points, union
-from .storage import OUT_DTYPE, RunDir, load_array, save_array, write_json
+from .storage import OUT_DTYPE, RunDir, check_computes_as, load_array, save_array, write_json
 
 __all__ = ["PrepareSpec", "StageSpec", "prepare_tile", "run_stage", "task_threads"]
 
@@ -65,6 +65,8 @@ class PrepareSpec:
     eps: float
     cloud: tuple[float, ...]     # the whole cloud's box (6 floats, local frame)
     axes: tuple[int, ...] = (0, 1, 2)  # the axes the plan split (2-D: x and y)
+    computes_as: str = ""        # the run's storage.computes_as(engine) ('' unchecked)
+    engine: str = "auto"
 
 
 #: points of a tile whose kNN radius sets the band near its faces that prepare_tile measures
@@ -104,6 +106,7 @@ def prepare_tile(spec: PrepareSpec) -> dict:
     owned points), ``r_near`` (:func:`.halo.border_radius`: the largest K-th-neighbour
     distance near the faces shared with other tiles) and the strip's width ``rim_w``.
     """
+    check_computes_as(spec.computes_as, spec.engine)
     started = time.time()
     run = RunDir(spec.root)
     threads = task_threads()
@@ -149,6 +152,7 @@ class StageSpec:
     eps: float
     keep_score: bool = False     # report the first stage's outlier score, not this one's
     n_points: int = 0            # the whole cloud's point count (0: the tile's own)
+    computes_as: str = ""        # the run's storage.computes_as(engine) ('' unchecked)
 
 
 def _gather(spec: StageSpec, run: RunDir, box: Bounds):
@@ -221,6 +225,7 @@ def run_stage(spec: StageSpec) -> dict:
     (``need_of``, check (a)), the tight box of the new positions,
     halo and solve counts, and sums for the iteration's statistics.
     """
+    check_computes_as(spec.computes_as, spec.params.engine)
     t0 = time.perf_counter()
     started = time.time()
     run = RunDir(spec.root)

@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 from mrpca.core.errors import InvalidParameters
 
-from .errors import RunBusy
+from .errors import ClusterUnavailable, RunBusy
 
 __all__ = ["TILE_DTYPE", "OUT_DTYPE", "RunDir", "RowReader", "code_version", "run_key",
            "library_versions", "lock_file", "file_identity", "array_identity", "halo_key",
@@ -217,6 +217,38 @@ def code_version() -> str:
     this module is imported, so that it is the code the process runs, not what an
     upgrade since has put on disk."""
     return _CODE_VERSION
+
+
+def computes_as(engine: str) -> str:
+    """What a task's files depend on besides its inputs, in this process: its mrpca code
+    version (numpy's and scipy's in it) and, where ``engine`` would run numba's kernels
+    here, numba's version. Every task is given the run's and checks it against its
+    worker's (:func:`check_computes_as`)."""
+    from mrpca.core.rpca import numba_version
+
+    numba = numba_version() if engine in ("auto", "numba") else ""
+    return f"{code_version()} numba {numba or '-'}"
+
+
+def check_computes_as(expected: str, engine: str) -> None:
+    """In a task: ClusterUnavailable where this process would compute otherwise than the
+    run's client (``expected``: its :func:`computes_as`). The run's check of the workers
+    (:func:`mrpca.worker.cluster.check_workers`) sees those there at its start; a worker
+    that joins later (an adaptive cluster's, one restarted from another image) is seen
+    here, before it writes anything (found by a user test: its tiles were taken)."""
+    mine = computes_as(engine)
+    if expected and mine != expected:
+        try:
+            from distributed import get_worker
+
+            who = f"Dask worker {get_worker().address}"
+        except (ImportError, ValueError):
+            who = "a worker"
+        raise ClusterUnavailable(
+            f"{who}, which joined the cluster after the run's check of its workers, runs "
+            f"other mrpca code or libraries than the run (code version and numba "
+            f"{mine}; the run's {expected}): its tiles would not give the run's result; "
+            f"install the run's mrpca on every worker")
 
 
 def library_versions() -> dict[str, str]:

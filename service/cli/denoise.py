@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -57,6 +58,10 @@ def execute(job: DenoiseJob, progress: ProgressFn | None = None):
     """Run a job through :func:`mrpca.worker.denoise_file`; returns its FileResult."""
     from mrpca.worker import DEFAULT_TILE_POINTS, denoise_file
 
+    if job.scheduler is not None:
+        # the client's own tracebacks of a lost scheduler (found by a user test: two of
+        # them before the one line that says it; the embedded cluster's are silenced)
+        logging.getLogger("distributed.client").setLevel(logging.CRITICAL)
     try:
         return denoise_file(
             job.src, job.dst, job.params, scheduler=job.scheduler, workers=job.workers,
