@@ -101,6 +101,25 @@ class Service:
     runner: JobRunner | None = None
     client: Any = None
     _stack: contextlib.ExitStack = field(default_factory=contextlib.ExitStack)
+    _connecting: threading.Lock = field(default_factory=threading.Lock)
+
+    def live_client(self):
+        """The Dask client, connected again where it closed itself after losing the
+        scheduler given by address (found by a user test: every later job failed, and
+        /healthz said ok with 0 workers, until the server was restarted);
+        ClusterUnavailable while the scheduler does not answer."""
+        from mrpca.worker.cluster import connect
+
+        with self._connecting:
+            c = self.client
+            if self.settings.scheduler is None or getattr(c, "status", "running") in (
+                    "running", "connecting", "newly-created"):
+                return c
+            log.warning("the Dask client is %s (its scheduler was lost): connecting to "
+                        "%s again", getattr(c, "status", "?"), self.settings.scheduler)
+            self.client = self._stack.enter_context(
+                connect(self.settings.scheduler, set_as_default=True))
+            return self.client
 
     def start(self) -> None:
         """Open the store, connect the cluster, resume unfinished jobs (once)."""
@@ -135,7 +154,7 @@ class Service:
                     d.rmdir()
             raise
         self._drop_orphan_uploads()
-        self.runner = JobRunner(self.store, s, self.client)
+        self.runner = JobRunner(self.store, s, self.client, live_client=self.live_client)
         self._stack.callback(self.runner.close)
         self.runner.resume()
 
@@ -409,7 +428,7 @@ def create_app(settings: Settings) -> FastAPI:
     def healthz() -> Health:
         """Liveness: the store answers and the cluster's worker count."""
         svc.store.unfinished()
-        workers = len(svc.client.scheduler_info().get("workers", {}))
+        workers = len(svc.live_client().scheduler_info().get("workers", {}))
         return Health(status="ok", workers=workers)
 
     @app.get("/processes", response_model=ProcessList, tags=["processes"])

@@ -105,10 +105,14 @@ class JobRunner:
     store : JobStore
     settings : Settings
     client : distributed.Client
+    live_client : callable, optional
+        returns the client to run a job on, connected again where it was lost (the
+        service's :meth:`Service.live_client`); default: ``client`` always.
     """
 
-    def __init__(self, store: JobStore, settings: Settings, client):
+    def __init__(self, store: JobStore, settings: Settings, client, live_client=None):
         self.store, self.settings, self.client = store, settings, client
+        self._live_client = live_client or (lambda: self.client)
         self.jobs_dir = Path(settings.data_dir) / "jobs"
         self._pool = ThreadPoolExecutor(max_workers=settings.jobs,
                                         thread_name_prefix="mrpca-job")
@@ -204,7 +208,7 @@ class JobRunner:
         try:
             with collected_warnings() as said:
                 result = denoise_file(
-                    src, dst, Params.from_dict(job.params), client=self.client,
+                    src, dst, Params.from_dict(job.params), client=self._live_client(),
                     tile_points=self.settings.tile_points,
                     work_dir=self.job_dir(job_id) / "work", progress=progress,
                     cancel=cancel, normals=opts["normals"],

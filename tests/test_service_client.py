@@ -483,3 +483,34 @@ def test_a_job_keeps_its_warnings_while_another_thread_reads_a_text_file(tmp_pat
         stop.set()
         reader.join()
     assert got == 1000
+
+
+def test_a_client_that_lost_its_scheduler_is_connected_again_and_not_blamed_on_workers(
+        tmp_path):
+    """Found by a user test: after its scheduler was killed and restarted, the server's
+    client stayed closed: /healthz said ok with 0 workers and every job failed with
+    "the workers run other mrpca code" (an AttributeError of the closed client). The
+    check of the workers names a closed client as such; the service connects again."""
+    from distributed import Client, LocalCluster
+    from mrpca.service.app import Service
+    from mrpca.service.settings import Settings
+    from mrpca.worker import ClusterUnavailable
+    from mrpca.worker.cluster import check_workers
+    from mrpca.worker.graph import DaskRunner
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://",
+                      host="127.0.0.1", dashboard_address=None) as cluster:
+        lost = Client(cluster.scheduler_address, set_as_default=False)
+        lost.close()
+        with pytest.raises(ClusterUnavailable, match="the Dask client is closed, not "
+                                                     "connected to its scheduler"):
+            check_workers(DaskRunner(lost), tmp_path)
+        svc = Service(settings=Settings(data_dir=tmp_path, scheduler=cluster.scheduler_address),
+                      auth=None, client=lost)
+        try:
+            again = svc.live_client()
+            assert again is not lost and again.status == "running"
+            assert svc.live_client() is again            # a live one is kept
+            assert len(again.scheduler_info()["workers"]) == 1
+        finally:
+            svc._stack.close()

@@ -106,6 +106,7 @@ def test_a_scheduler_that_never_answers_is_given_up_on_in_time(monkeypatch, tmp_
     ("http://127.0.0.1:8786", "unknown address scheme 'http'"),
     ("inproc://x", "pass its client instead"),
     ("", "must be a text such as tcp://host:8786"),
+    ("tcp://127.0.0.1:99999", "port 99999 is not one of 1 to 65535"),  # waited 10 s
 ])
 def test_a_malformed_scheduler_address_is_refused_at_once(address, why):
     pts = synthetic.cube(2_000, seed=0).points

@@ -59,7 +59,9 @@ def check_scheduler_address(address) -> None:
             raise ValueError("an inproc address reaches a scheduler of this process "
                              "only: pass its client instead")
         if scheme in ("tcp", "tls"):
-            parse_host_port(location)
+            _, port = parse_host_port(location)
+            if not 0 < int(port) < 65536:  # found by a user test: 99999 waited 10 s
+                raise ValueError(f"port {port} is not one of 1 to 65535")
     except ValueError as exc:
         raise InvalidParameters(f"the scheduler address {address!r} is not one Dask can "
                                 f"connect to ({exc}); expected tcp://host:port") from None
@@ -214,6 +216,12 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
     one only where every worker runs what this process runs."""
     if not isinstance(runner, DaskRunner):
         return
+    status = getattr(runner.client, "status", "running")
+    if status not in ("running", "connecting", "newly-created"):
+        # found by a user test: a client closed by a lost scheduler failed the check
+        # with an AttributeError, read as "the workers run other mrpca code"
+        raise ClusterUnavailable(f"the Dask client is {status}, not connected to its "
+                                 f"scheduler: connect again (its scheduler was lost?)")
     from mrpca.core.rpca import numba_version
 
     from . import storage
