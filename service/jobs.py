@@ -32,6 +32,7 @@ from mrpca.core.orient import METHODS, written_normals
 from mrpca.core.params import PARAMETERS
 from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema, create_model
 
+from .errors import UploadNotFound
 from .inputs import (
     MEDIA_TYPES,
     check_count,
@@ -243,6 +244,20 @@ def _parse(req: ExecuteRequest) -> Execution:
                                   response=req.response))
 
 
+def _own_link(upload: Path, folder: Path, suffix: str, upload_id: str) -> Path:
+    """The job's own link to (or copy of) an uploaded file, in its new ``folder``;
+    UploadNotFound, and the folder removed, where the upload was deleted since it was
+    checked (found by review: a 500 and an empty job folder)."""
+    path = folder / f"input{suffix.lower()}"
+    try:
+        _link_or_copy(upload, path)
+    except FileNotFoundError:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise UploadNotFound(f"no upload {upload_id}: it was deleted while the job was "
+                             f"being created") from None
+    return path
+
+
 def _link_or_copy(src: Path, dst: Path) -> None:
     try:
         os.link(src, dst)
@@ -284,8 +299,7 @@ def create_job(req: ExecuteRequest, owner: str, store: JobStore, runner: JobRunn
     folder.mkdir(parents=True)
     path = src.path
     if src.upload is not None:  # the job keeps its own link: the upload may go
-        path = folder / f"input{suffix.lower()}"
-        _link_or_copy(src.path, path)
+        path = _own_link(src.path, folder, suffix, src.upload.id)
     job = JobRecord(id=job_id, owner=owner, process=PROCESS_ID, params=ex.params.to_dict(),
                     options=options, input_ref=ex.href, input_path=str(path),
                     input_name=PurePosixPath(src.name or src.shown).name, message="queued")

@@ -514,3 +514,18 @@ def test_a_client_that_lost_its_scheduler_is_connected_again_and_not_blamed_on_w
             assert len(again.scheduler_info()["workers"]) == 1
         finally:
             svc._stack.close()
+
+
+def test_an_upload_deleted_while_its_job_is_made_is_not_found_and_leaves_no_folder(tmp_path):
+    from mrpca.service.errors import UploadNotFound
+    from mrpca.service.jobs import _own_link
+
+    folder = tmp_path / "jobs" / "j1"
+    folder.mkdir(parents=True)
+    with pytest.raises(UploadNotFound, match="no upload u1: it was deleted while the job"):
+        _own_link(tmp_path / "uploads" / "u1.laz", folder, ".LAZ", "u1")
+    assert not folder.exists()
+    (tmp_path / "up.laz").write_bytes(b"points")
+    folder.mkdir()
+    got = _own_link(tmp_path / "up.laz", folder, ".LAZ", "u2")
+    assert got == folder / "input.laz" and got.read_bytes() == b"points"
