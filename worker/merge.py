@@ -22,9 +22,21 @@ def iter_merged(run: RunDir, finals: dict[int, dict], n: int, origin,
     """Yield ``(start, positions, normals, outlier_score)`` for consecutive id ranges
     of ``chunk`` points; positions are back in the input's frame (``+ origin``)."""
     origin = np.asarray(origin, dtype=np.float64)
-    outs = [RowReader(run.root / finals[t]["out"]) for t in sorted(finals)]
     edges = np.arange(0, n + chunk, chunk).clip(max=n)
-    cuts = [o.column_cuts("id", edges, chunk) for o in outs]
+    # each tile's row cuts over the ranges it has points in only, and for each range the
+    # tiles that have (found by review: every tile's cuts of every range, and a read of
+    # each tile for each range, grew with the tiles times the ranges)
+    within: list[list[tuple[RowReader, np.ndarray, int]]] = [[] for _ in edges[:-1]]
+    for t in sorted(finals):
+        o = RowReader(run.root / finals[t]["out"])
+        cuts = o.column_cuts("id", edges, chunk)
+        has = np.flatnonzero(np.diff(cuts) > 0)
+        if not len(has):
+            continue
+        lo, hi = int(has[0]), int(has[-1])
+        span = cuts[lo:hi + 2].copy()
+        for b in range(lo, hi + 1):
+            within[b].append((o, span, lo))
     for b in range(len(edges) - 1):
         start, stop = int(edges[b]), int(edges[b + 1])
         if stop <= start:
@@ -33,8 +45,8 @@ def iter_merged(run: RunDir, finals: dict[int, dict], n: int, origin,
         nrm = np.empty((stop - start, 3))
         score = np.empty(stop - start)
         filled = 0
-        for o, c in zip(outs, cuts, strict=True):
-            part = o.read(int(c[b]), int(c[b + 1]))
+        for o, c, lo in within[b]:
+            part = o.read(int(c[b - lo]), int(c[b - lo + 1]))
             if not len(part):
                 continue
             j = part["id"] - start
