@@ -195,3 +195,28 @@ def test_an_edit_past_the_first_mib_changes_the_files_identity(tmp_path, size):
         fh.write(b"edited")
     os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
     assert file_identity(path) != before
+
+
+def test_a_file_whose_points_alternate_between_regions_gets_tiles_of_the_size_asked(
+        tmp_path, monkeypatch):
+    """Found by review: the planning sample took every stride-th point, so a file whose
+    points alternate between two regions (a scanner's channels in firing order) at an
+    even stride was planned from one region, and a tile held 5.7x the points asked
+    (5.1x the smallest here before). The sample's rows are chosen by a hash of their
+    index."""
+    from mrpca.worker import ingest
+    from mrpca.worker.storage import RunDir
+
+    monkeypatch.setattr(ingest, "SAMPLE_MIN", 4_000)        # stride 10 at 40K points
+    monkeypatch.setattr(ingest, "SAMPLE_PER_TILE", 200)
+    rng = np.random.default_rng(0)
+    pts = np.empty((40_000, 3))
+    pts[0::2] = np.c_[rng.random((20_000, 2)), np.zeros(20_000)]
+    pts[1::2] = np.c_[rng.random((20_000, 2)) + (5, 0), np.zeros(20_000)]
+    src = tmp_path / "ab.xyz"
+    np.savetxt(src, pts, fmt="%.6f")
+    run = RunDir(tmp_path / "run")
+    run.root.mkdir()
+    ing = ingest.ingest_file(run, src, Params(k=10, iterations=1), 2_000, "auto")
+    sizes = [run.tile(t).stat().st_size for t in range(ing.n_tiles)]
+    assert ing.n_tiles == 20 and max(sizes) / min(sizes) < 1.6, sizes

@@ -9,7 +9,7 @@ works on.
 :func:`ingest_array` takes an in-memory cloud. :func:`ingest_file` streams a file in two
 passes and never holds more than a chunk, a planning sample and the noise subsample
 (about ``mrpca.core.noise.MAX_SAMPLE`` positions): pass 1 reads bounds,
-count and a strided sample (the tile plan is made from the sample; past
+count and a planning sample (:func:`planning_rows`; the tile plan is made from it; past
 ``mrpca.core.noise.MAX_SAMPLE`` points also the positions the noise subsample's cells
 are read off); pass 2 computes the
 moments for lambda (and the noise subsample an automatic K is chosen from) and appends
@@ -162,8 +162,8 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None
            cells: bool = False) -> tuple[InputSummary, np.ndarray | None, np.ndarray | None]:
     """Pass 1: the header's count (checked against ``params``), then, if ``scan``, the
     bounds, the finiteness of every coordinate (counted over the whole file), for a run
-    of ``tile_points`` per tile a strided planning sample, and with ``cells`` the rows
-    the noise sample's cells are read off (``in_sample(xyz, cell_every(n))`` of
+    of ``tile_points`` per tile a planning sample (:func:`planning_rows`), and with
+    ``cells`` the rows the noise sample's cells are read off (``in_sample(xyz, cell_every(n))`` of
     :mod:`mrpca.core.noise`, on the coordinates as read)."""
     from mrpca.core.io import open_reader
 
@@ -192,7 +192,7 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None
                 lo = np.minimum(lo, xyz.min(axis=0))
                 hi = np.maximum(hi, xyz.max(axis=0))
                 if stride:
-                    samples.append(xyz[(-start) % stride::stride])
+                    samples.append(xyz[planning_rows(start, len(xyz), stride)])
                 if every:
                     # distinct positions: a position repeated throughout takes a row a chunk
                     cell_samples.append(np.unique(xyz[in_sample(xyz, every)] + 0.0, axis=0))
@@ -203,6 +203,23 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None
                            f"(first at index {first})")
     info = InputSummary(n, fmt, Bounds(tuple(lo.tolist()), tuple(hi.tolist())), True)
     return info, _joined(samples, stride), _joined(cell_samples, every)
+
+
+#: Fibonacci hashing's multiplier (2^64 / the golden ratio)
+_SPREAD = np.uint64(0x9E3779B97F4A7C15)
+
+
+def planning_rows(start: int, m: int, stride: int) -> np.ndarray:
+    """Which of the rows ``start .. start + m - 1`` the planning sample takes: about one
+    in ``stride``, chosen by a hash of the row's index, not every ``stride``-th row
+    (found by review: a file whose points alternate between two regions, as a scanner's
+    channels in firing order, was sampled in one region only at stride 2, and the plan
+    made a tile of 5.7x the points asked for). A function of the index alone: every
+    chunking of the file takes the same rows."""
+    idx = np.arange(start, start + m, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        h = (idx * _SPREAD) >> np.uint64(32)
+    return np.flatnonzero(h % np.uint64(stride) == 0)
 
 
 def _joined(parts: list[np.ndarray], wanted: int) -> np.ndarray | None:
