@@ -220,3 +220,25 @@ def test_a_file_whose_points_alternate_between_regions_gets_tiles_of_the_size_as
     ing = ingest.ingest_file(run, src, Params(k=10, iterations=1), 2_000, "auto")
     sizes = [run.tile(t).stat().st_size for t in range(ing.n_tiles)]
     assert ing.n_tiles == 20 and max(sizes) / min(sizes) < 1.6, sizes
+
+
+def test_a_cancel_stops_the_reading_of_the_input_and_the_writing_of_the_result(tmp_path):
+    """Found by review: cancel was looked at between tile-stages only, so a dismissed
+    job read its whole input twice first (18.6 s and 127 MB of shards for 3M points),
+    and wrote its whole result after the last stage."""
+    src = shared_file("las/autzen_trim.laz")
+    cancel = threading.Event()
+    cancel.set()
+    with pytest.raises(Cancelled, match="cancelled while reading autzen_trim.laz"):
+        denoise_file(src, tmp_path / "o.laz", PARAMS, work_dir=tmp_path / "w", cancel=cancel)
+    assert not list((tmp_path / "w").rglob("*.bin")), "tiles were written after the cancel"
+    cancel.clear()
+
+    def at_the_last_stage(done, total, info):
+        if done == total:
+            cancel.set()
+
+    with pytest.raises(Cancelled, match="cancelled while writing o.laz"):
+        denoise_file(src, tmp_path / "o.laz", PARAMS, tile_points=200_000, cancel=cancel,
+                     progress=at_the_last_stage)
+    assert not (tmp_path / "o.laz").exists()

@@ -370,7 +370,8 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     check_output(dst, normals=normals, outlier_score=outlier_score, source=src)
     identity = file_identity(src)
     with tiled_job(identity,
-                   lambda run: ingest_file(run, src, params, int(tile_points), split),
+                   lambda run: ingest_file(run, src, params, int(tile_points), split,
+                                           cancel=cancel),
                    params, tile_points=tile_points, split=split, work_dir=work_dir,
                    keep_work=keep_work, client=client, scheduler=scheduler, workers=workers,
                    progress=progress, cancel=cancel, halo=halo) as (run, ing, out, phases):
@@ -383,7 +384,7 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
         chunk = ing.n if orient == "mst" else chunk_points(int(tile_points))
         merge_file(run, out.finals, ing.n, ing.frame.origin, src, dst, chunk=chunk,
                    normals=normals, outlier_score=outlier_score, orient=orient,
-                   viewpoint=viewpoint)
+                   viewpoint=viewpoint, cancel=cancel)
         phases["merge"] = time.perf_counter() - t_merge
     return FileResult(src=str(src), dst=str(dst), count=ing.n, tiles=ing.n_tiles,
                       split=ing.plan.split, params=ing.frame.resolve(params),

@@ -41,6 +41,7 @@ from mrpca.core.noise import (
 from mrpca.core.params import as_params
 
 from .bounds import Bounds
+from .errors import Cancelled
 from .storage import (
     TILE_DTYPE,
     RunDir,
@@ -158,8 +159,17 @@ class InputSummary:
     scanned: bool          # every point was read, and every coordinate is finite
 
 
+def check_cancel(cancel, what: str) -> None:
+    """Cancelled where ``cancel`` (a threading.Event, or None) is set: the passes over a
+    file check it each chunk (found by review: a dismissed job read its input twice
+    before it stopped, 18.6 s and 127 MB of shards for 3M points)."""
+    if cancel is not None and cancel.is_set():
+        raise Cancelled(f"cancelled while {what}")
+
+
 def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None = None,
-           cells: bool = False) -> tuple[InputSummary, np.ndarray | None, np.ndarray | None]:
+           cells: bool = False, cancel=None
+           ) -> tuple[InputSummary, np.ndarray | None, np.ndarray | None]:
     """Pass 1: the header's count (checked against ``params``), then, if ``scan``, the
     bounds, the finiteness of every coordinate (counted over the whole file), for a run
     of ``tile_points`` per tile a planning sample (:func:`planning_rows`), and with
@@ -183,6 +193,7 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None
             samples, cell_samples = [], []
             n_bad, first = 0, -1
             for start, xyz in r.iter_chunks(chunk):
+                check_cancel(cancel, f"reading {src.name}")
                 bad = ~np.isfinite(xyz).all(axis=1)
                 if bad.any():  # counted over the whole file, reported after the pass
                     if first < 0:
@@ -257,10 +268,10 @@ def check_input(src: str | Path, params=None, *, scan: bool = True) -> InputSumm
 
 
 def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
-                split: str) -> Ingested:
+                split: str, cancel=None) -> Ingested:
     """Stream a point-cloud file into tile shards in two passes (see the module
     docstring); memory is a chunk plus the planning and noise samples, whatever the
-    file's size."""
+    file's size. ``cancel`` (a threading.Event) is checked each chunk."""
     from mrpca.core.io import open_reader
 
     src = Path(src)
@@ -268,7 +279,7 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     # past MAX_SAMPLE points the noise subsample is whole cells, read off in pass 1
     info, sample, cell_sample = _pass1(src, params, scan=True, chunk=chunk,
                                        tile_points=tile_points,
-                                       cells=CloudFrame.needs_sample(params))
+                                       cells=CloudFrame.needs_sample(params), cancel=cancel)
     n, lo, hi = info.count, info.bounds.lo_array, info.bounds.hi_array
     check_extent(lo, hi, src.name)
     origin = 0.5 * (lo + hi)
@@ -291,6 +302,7 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
         if r.count != n:
             raise CorruptInput(f"{src.name}: the file changed while it was being read")
         for start, xyz in r.iter_chunks(chunk):
+            check_cancel(cancel, f"reading {src.name} into tiles")
             local = xyz - origin
             moments.add(local)
             ids = np.arange(start, start + len(xyz), dtype=np.int64)

@@ -9,9 +9,11 @@ time, holding only that range (and one row index per tile and range).
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 
+from .ingest import check_cancel
 from .storage import RowReader, RunDir
 
 __all__ = ["iter_merged", "merge_arrays", "merge_file"]
@@ -69,7 +71,7 @@ def merge_arrays(run: RunDir, finals: dict[int, dict], n: int, origin):
 
 def merge_file(run: RunDir, finals: dict[int, dict], n: int, origin, src, dst, *,
                chunk: int, normals: bool = False, outlier_score: bool = False,
-               orient: str = "none", viewpoint=None) -> None:
+               orient: str = "none", viewpoint=None, cancel=None) -> None:
     """Write ``dst``: ``src`` with new X/Y/Z (and the optional normal / outlier-score
     dimensions), every other attribute copied, points in the input's order, streamed a
     chunk at a time; the file appears (atomically) only when complete.
@@ -87,6 +89,7 @@ def merge_file(run: RunDir, finals: dict[int, dict], n: int, origin, src, dst, *
     with open_writer(dst, src, normals=normals, outlier_score=outlier_score,
                      bounds=bounds, orient_input=orient == "input") as w:
         for _, pos, nrm, score in iter_merged(run, finals, n, origin, chunk):
+            check_cancel(cancel, f"writing {Path(dst).name}")  # nothing written: atomic
             if normals and orient not in ("none", "input"):  # 'input': by the writer
                 nrm = orient_normals(pos, nrm, orient, viewpoint=viewpoint)
             w.write(pos, normals=nrm if normals else None,
