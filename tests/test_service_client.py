@@ -387,7 +387,8 @@ def test_a_busy_work_folder_fails_the_job_without_the_servers_paths(tmp_path, mo
 
     def fake_denoise(src, dst, params, *, work_dir, **kw):
         raise RunBusy(f"another run of the same input and parameters is using {work_dir}: "
-                      f"wait for it to finish, or give another work_dir")
+                      f"wait for it to finish, or give another work directory (work_dir, "
+                      f"--work-dir)")
 
     with caplog.at_level("WARNING", logger="mrpca.service"):
         job = _run_job(tmp_path, monkeypatch, JOB, fake_denoise)

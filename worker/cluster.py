@@ -245,7 +245,8 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
     if blind:
         raise InvalidParameters(
             f"the work directory {root.parent} is not visible to Dask worker(s) "
-            f"{', '.join(blind)}: pass work_dir= a path every worker can reach")
+            f"{', '.join(blind)}: give a work directory (work_dir, --work-dir) every worker "
+            f"can reach")
     libs = storage.library_versions()
     other_libs = {a: v[3] for a, v in seen.items() if v[3] != libs}
     if other_libs:

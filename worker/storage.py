@@ -426,7 +426,7 @@ class RunDir:
             except BlockingIOError:
                 raise RunBusy(f"another run of the same input and parameters is using "
                               f"{self.root}: wait for it to finish, or give another "
-                              f"work_dir") from None
+                              f"work directory (work_dir, --work-dir)") from None
             if fd is None:  # no file locks here: run unlocked, as before there was a lock
                 yield
                 return
