@@ -302,3 +302,27 @@ def test_points_that_are_no_real_numbers_are_refused(kind):
     what = "of numbers: setting an array element" if kind == "ragged" else "of real numbers"
     with pytest.raises(InvalidInput, match=f"points must be an \\(N, 3\\) array {what}"):
         denoise_tiled(bad, PARAMS, tile_points=500)
+
+
+def test_a_run_folder_removed_just_before_its_lock_is_made_again(tmp_path, monkeypatch):
+    """Found by review: a second run of a job whose first run finished (and removed the
+    folder) between the second's mkdir and its lock's open was refused with "cannot
+    write lock there" (exit 2) instead of running."""
+    import shutil
+
+    from mrpca.worker import storage
+
+    real, calls = storage.lock_file, []
+
+    def first_finds_it_gone(path, where, risk):
+        calls.append(path)
+        if len(calls) == 1:
+            shutil.rmtree(path.parent)            # the other run's clean-up, just now
+        return real(path, where, risk)
+
+    monkeypatch.setattr(storage, "lock_file", first_finds_it_gone)
+    run = storage.RunDir(tmp_path / "work" / "key")
+    run.root.mkdir(parents=True)
+    with run.locked():
+        assert (run.root / "lock").exists()
+    assert len(calls) == 2

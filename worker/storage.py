@@ -420,6 +420,9 @@ class RunDir:
         ENOSYS, ENOLCK, EOPNOTSUPP) the block runs unlocked, with a warning."""
         path = self.root / "lock"
         while True:
+            # again each time: a finished run of the same job may have removed the folder
+            # since it was made (found by review: then "cannot write lock there", exit 2)
+            self.root.mkdir(parents=True, exist_ok=True)
             try:
                 fd = lock_file(path, f"work_dir {self.root}", "two runs of one job there at "
                                "once would remove each other's files")
@@ -427,6 +430,10 @@ class RunDir:
                 raise RunBusy(f"another run of the same input and parameters is using "
                               f"{self.root}: wait for it to finish, or give another "
                               f"work directory (work_dir, --work-dir)") from None
+            except InvalidParameters:
+                if not self.root.is_dir():  # removed between the mkdir and the open
+                    continue
+                raise
             if fd is None:  # no file locks here: run unlocked, as before there was a lock
                 yield
                 return
@@ -438,7 +445,6 @@ class RunDir:
                 break
             # the folder went (a finished run removed it) between the open and the lock
             os.close(fd)
-            self.root.mkdir(parents=True, exist_ok=True)
         try:
             yield
         finally:
