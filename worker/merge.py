@@ -25,10 +25,11 @@ def iter_merged(run: RunDir, finals: dict[int, dict], n: int, origin,
     of ``chunk`` points; positions are back in the input's frame (``+ origin``)."""
     origin = np.asarray(origin, dtype=np.float64)
     edges = np.arange(0, n + chunk, chunk).clip(max=n)
-    # each tile's row cuts over the ranges it has points in only, and for each range the
-    # tiles that have (found by review: every tile's cuts of every range, and a read of
-    # each tile for each range, grew with the tiles times the ranges)
-    within: list[list[tuple[RowReader, np.ndarray, int]]] = [[] for _ in edges[:-1]]
+    # each tile's row cuts from the first to the last range it has points in only, and
+    # for each range a read of the tiles that have points there (found by review: every
+    # tile's cuts of every range were kept, and every tile read for every range; an
+    # input in scan order still has most tiles in most ranges)
+    outs, spans, first, last = [], [], [], []
     for t in sorted(finals):
         o = RowReader(run.root / finals[t]["out"])
         cuts = o.column_cuts("id", edges, chunk)
@@ -36,9 +37,17 @@ def iter_merged(run: RunDir, finals: dict[int, dict], n: int, origin,
         if not len(has):
             continue
         lo, hi = int(has[0]), int(has[-1])
-        span = cuts[lo:hi + 2].copy()
-        for b in range(lo, hi + 1):
-            within[b].append((o, span, lo))
+        outs.append(o)
+        spans.append(cuts[lo:hi + 2].copy())
+        first.append(lo)
+        last.append(hi)
+    first_a, last_a = np.asarray(first, dtype=np.int64), np.asarray(last, dtype=np.int64)
+    # every span in one array: tile i's cut of range b at flat[base[i] + b]
+    flat = np.concatenate(spans) if spans else np.zeros(0, dtype=np.int64)
+    sizes = np.array([len(s) for s in spans], dtype=np.int64)
+    base = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64) - first_a \
+        if spans else np.zeros(0, dtype=np.int64)
+    del spans
     for b in range(len(edges) - 1):
         start, stop = int(edges[b]), int(edges[b + 1])
         if stop <= start:
@@ -47,10 +56,12 @@ def iter_merged(run: RunDir, finals: dict[int, dict], n: int, origin,
         nrm = np.empty((stop - start, 3))
         score = np.empty(stop - start)
         filled = 0
-        for o, c, lo in within[b]:
-            part = o.read(int(c[b - lo]), int(c[b - lo + 1]))
-            if not len(part):
-                continue
+        active = np.flatnonzero((first_a <= b) & (last_a >= b))
+        lo_cut, hi_cut = flat[base[active] + b], flat[base[active] + b + 1]
+        held = hi_cut > lo_cut
+        for i, a, z in zip(active[held].tolist(), lo_cut[held].tolist(), hi_cut[held].tolist(),
+                           strict=True):
+            part = outs[i].read(a, z)
             j = part["id"] - start
             pos[j] = part["xyz"] + origin
             nrm[j] = part["normal"]
