@@ -388,3 +388,15 @@ def test_rows_past_the_count_are_corrupt_input_not_left_out(tmp_path, monkeypatc
     monkeypatch.setattr(xyz, "count_rows", lambda p: (3, 0))   # a counter that misses one
     with pytest.raises(CorruptInput, match="scan.xyz: more rows than the 3 counted"):
         read_cloud(path)
+
+
+def test_a_line_longer_than_the_counters_block_is_counted_once(tmp_path):
+    # found by review: a line without an end was read on and searched again whole, in
+    # 64 KiB steps (80 MiB in 44 s); now in linear time, and counted right
+    from mrpca.core.io.xyz import count_rows
+
+    path = tmp_path / "long.txt"
+    path.write_bytes(b"# a comment\n1 2 3\n" + b"1 " * (5 << 20) + b"\n4 5 6\r7 8 9")
+    assert count_rows(path) == (4, 1)
+    path.write_bytes(b"1 " * (5 << 20))
+    assert count_rows(path) == (1, 0)

@@ -151,12 +151,19 @@ def count_rows(path: Path) -> tuple[int, int]:
         if fh.read(3) != codecs.BOM_UTF8:  # a byte-order mark is no data (read as utf-8-sig)
             fh.seek(0)
         while block := fh.read(1 << 22):
-            # to the block's last line end (\n or \r), the rest read again with the next
-            while (end := max(block.rfind(b"\n"), block.rfind(b"\r"))) < 0:
-                if not (more := fh.read(1 << 16)):
+            # to the block's last line end (\n or \r), the rest read again with the next;
+            # a line longer than the block is read on in pieces, each searched once
+            end = max(block.rfind(b"\n"), block.rfind(b"\r"))
+            if end < 0:
+                parts = [block]
+                while (more := fh.read(1 << 20)) and \
+                        (end := max(more.rfind(b"\n"), more.rfind(b"\r"))) < 0:
+                    parts.append(more)
+                parts.append(more)
+                end += sum(len(p) for p in parts[:-1]) if more else -1
+                block = b"".join(parts)
+                if not more:
                     end = len(block) - 1
-                    break
-                block += more
             if end + 1 < len(block):
                 fh.seek(end + 1 - len(block), io.SEEK_CUR)
                 block = block[:end + 1]
