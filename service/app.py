@@ -102,6 +102,7 @@ class Service:
     client: Any = None
     _stack: contextlib.ExitStack = field(default_factory=contextlib.ExitStack)
     _connecting: threading.Lock = field(default_factory=threading.Lock)
+    _closed: bool = False
 
     def live_client(self):
         """The Dask client, connected again where it closed itself after losing the
@@ -112,8 +113,9 @@ class Service:
 
         with self._connecting:
             c = self.client
-            if self.settings.scheduler is None or getattr(c, "status", "running") in (
-                    "running", "connecting", "newly-created"):
+            if self._closed or self.settings.scheduler is None or \
+                    getattr(c, "status", "running") in ("running", "connecting",
+                                                        "newly-created"):
                 return c
             log.warning("the Dask client is %s (its scheduler was lost): connecting to "
                         "%s again", getattr(c, "status", "?"), self.settings.scheduler)
@@ -180,6 +182,8 @@ class Service:
                      "of the server): %s", len(orphans), names)
 
     def close(self) -> None:
+        with self._connecting:  # no client connected again after this (found by review)
+            self._closed = True
         self._stack.close()
 
 

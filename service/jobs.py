@@ -193,7 +193,7 @@ class Execution:
 
 
 #: the values Python spells otherwise than the JSON the caller sent
-_PYTHON_WORDS = re.compile(r"\bgot (True|False|None)\b")
+_PYTHON_WORDS = re.compile(r"\b(True|False|None)\b")
 _JSON_WORDS = {"True": "true", "False": "false", "None": "null"}
 
 
@@ -203,7 +203,10 @@ def parse(req: ExecuteRequest) -> Execution:
     try:
         return _parse(req)
     except InvalidParameters as exc:
-        text = _PYTHON_WORDS.sub(lambda m: f"got {_JSON_WORDS[m.group(1)]}", str(exc))
+        text = str(exc)
+        at = text.find("got ")
+        if at >= 0:  # the value refused, in a list too ("got [True, None, 1]")
+            text = text[:at] + _PYTHON_WORDS.sub(lambda m: _JSON_WORDS[m.group(1)], text[at:])
         raise InvalidParameters(text) from None
 
 

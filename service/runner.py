@@ -47,7 +47,7 @@ from pathlib import Path
 from mrpca.core import Params
 from mrpca.core.errors import MRPCAError, MRPCAWarning
 from mrpca.worker import Cancelled, RunBusy, denoise_file
-from mrpca.worker.graph import stage_name
+from mrpca.worker.graph import KEPT, stage_name
 
 from .settings import Settings
 from .store import JobRecord, JobStore
@@ -231,8 +231,9 @@ class JobRunner:
             return
         except MRPCAError as exc:
             self._drop_work(job)  # first: a poll that sees it failed sees its files gone
-            self.store.fail(job_id, _callers_words(" ".join(str(exc).split()), src,
-                                                   job.input_name, dst))
+            # not "kept for a rerun": they are gone with it (found by review)
+            text = " ".join(str(exc).replace(KEPT, "").split())
+            self.store.fail(job_id, _callers_words(text, src, job.input_name, dst))
             return
         except Exception as exc:  # a bug, not the user's input: keep the traceback in the log
             log.exception("job %s failed", job_id)

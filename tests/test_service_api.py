@@ -233,6 +233,7 @@ def test_k_larger_than_the_cloud_is_422(alice):
     # the value as the caller's JSON spells it (found by a user test: "got True")
     (dict(k=True), ["k (K) must be", "got true"]),
     (dict(orient=False), ["orient must be one of", "got false"]),
+    (dict(orient="viewpoint", viewpoint=[True, None, 1]), ["got [true, null, 1]"]),
 ])
 def test_invalid_parameters_are_422_naming_them(alice, inputs, words):
     problem(execute(alice, "sub/simple.laz", **inputs), 422, *words)

@@ -418,9 +418,9 @@ def test_progress_follows_the_tile_stages_of_a_restart_with_another_tiling(tmp_p
     assert (job.progress, job.stages_done, job.stages_total) == (10, 1, 10), job
 
 
-def test_a_job_failed_by_an_internal_error_leaves_no_work_files(tmp_path, monkeypatch):
-    """Found by review: a job failed by anything but an mrpca error (a full disk here)
-    kept its work folder, about 190 bytes a point, until it was dismissed."""
+def _running_xyz_job(tmp_path):
+    """A job of a one-point XYZ file in the store, begun (as a restart finds it); its
+    input's path."""
     from mrpca.service.store import JobRecord, JobStore
 
     src = tmp_path / "in.xyz"
@@ -431,6 +431,13 @@ def test_a_job_failed_by_an_internal_error_leaves_no_work_files(tmp_path, monkey
         input_ref="in.xyz", input_path=str(src), input_name="in.xyz"))
     store.begin(JOB)
     store.close()
+    return src
+
+
+def test_a_job_failed_by_an_internal_error_leaves_no_work_files(tmp_path, monkeypatch):
+    """Found by review: a job failed by anything but an mrpca error (a full disk here)
+    kept its work folder, about 190 bytes a point, until it was dismissed."""
+    src = _running_xyz_job(tmp_path)
     seen = []
 
     def disk_full(src, dst, params, *, work_dir, **kw):
@@ -530,3 +537,22 @@ def test_an_upload_deleted_while_its_job_is_made_is_not_found_and_leaves_no_fold
     folder.mkdir()
     got = _own_link(tmp_path / "up.laz", folder, ".LAZ", "u2")
     assert got == folder / "input.laz" and got.read_bytes() == b"points"
+
+
+def test_a_failed_job_does_not_say_its_stages_are_kept_for_a_rerun(tmp_path, monkeypatch):
+    """Found by review: a job failed by a lost scheduler said "the finished tile-stages
+    are kept in the work directory: run the same job again to resume", and the runner
+    removed them with the failed job."""
+    from mrpca.worker import ClusterUnavailable
+    from mrpca.worker.graph import KEPT
+
+    _running_xyz_job(tmp_path)
+
+    def scheduler_lost(src, dst, params, **kw):
+        raise ClusterUnavailable("the connection to the Dask scheduler was lost during the "
+                                 "run" + KEPT)
+
+    job = _run_job(tmp_path, monkeypatch, JOB, scheduler_lost)
+    assert job.state == "failed", job
+    assert job.message.endswith("the connection to the Dask scheduler was lost during the "
+                                "run"), job.message

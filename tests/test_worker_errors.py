@@ -326,3 +326,17 @@ def test_a_run_folder_removed_just_before_its_lock_is_made_again(tmp_path, monke
     with run.locked():
         assert (run.root / "lock").exists()
     assert len(calls) == 2
+
+
+def test_workers_with_a_client_is_refused_not_ignored():
+    # found by review: workers= with client= was ignored, as with a scheduler before
+    from mrpca.worker.cluster import runner_for
+
+    class Client:
+        def submit(self, *args, **kwargs):
+            raise AssertionError("nothing is to run")
+
+    with pytest.raises(InvalidParameters, match="workers sizes the embedded cluster; with a "
+                                                "client the client's cluster runs"):
+        with runner_for(Client(), workers=2):
+            pass

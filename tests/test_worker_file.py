@@ -111,8 +111,10 @@ def test_an_input_changed_during_the_run_is_not_merged_into_the_result(tmp_path)
             np.savetxt(src, rows[::-1], header="x y z label", comments="", fmt="%.6f")
 
     with pytest.raises(CorruptInput, match="scan.xyz changed while it was denoised"):
-        denoise_file(src, tmp_path / "o.xyz", PARAMS, progress=rewrite)
+        denoise_file(src, tmp_path / "o.xyz", PARAMS, progress=rewrite,
+                     work_dir=tmp_path / "w")
     assert not (tmp_path / "o.xyz").exists()
+    assert not any((tmp_path / "w").rglob("*.bin")), "work no run can resume was kept"
 
 
 def _ply_with_normals(path, normals: bool = True):
@@ -232,6 +234,26 @@ def test_a_cancel_stops_the_reading_of_the_input_and_the_writing_of_the_result(t
     with pytest.raises(Cancelled, match="cancelled while reading autzen_trim.laz"):
         denoise_file(src, tmp_path / "o.laz", PARAMS, work_dir=tmp_path / "w", cancel=cancel)
     assert not list((tmp_path / "w").rglob("*.bin")), "tiles were written after the cancel"
+    cancel.clear()
+    # in the second pass (into the tiles): the shards written so far go with it
+    from mrpca.worker import ingest
+
+    real, chunks = ingest.check_cancel, []
+
+    def set_in_the_second_pass(event, what):   # after two chunks' shards are written
+        chunks.extend(["into tiles"] if "into tiles" in what else [])
+        if len(chunks) == 3:
+            cancel.set()
+        real(event, what)
+
+    ingest.check_cancel = set_in_the_second_pass
+    try:
+        with pytest.raises(Cancelled, match="cancelled while reading autzen_trim.laz into"):
+            denoise_file(src, tmp_path / "o.laz", PARAMS, work_dir=tmp_path / "w2",
+                         cancel=cancel, tile_points=20_000)
+    finally:
+        ingest.check_cancel = real
+    assert not list((tmp_path / "w2").rglob("*.bin")), "shards were left by the cancel"
     cancel.clear()
 
     def at_the_last_stage(done, total, info):

@@ -378,7 +378,9 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
         t_merge = time.perf_counter()
         if file_identity(src) != identity:
             # the merge reads the attributes from the file again (found by review: one
-            # rewritten in the run paired the new positions with other points' fields)
+            # rewritten in the run paired the new positions with other points' fields);
+            # its work is of a file that is gone, which no run will resume
+            run.remove()
             raise CorruptInput(f"{src.name} changed while it was denoised (its size, time "
                                f"or content): run again on the file as it is now")
         chunk = ing.n if orient == "mst" else chunk_points(int(tile_points))

@@ -149,6 +149,9 @@ def runner_for(client=None, scheduler: str | None = None, workers: int | None = 
     check_worker_count(workers)
     if client is not None and scheduler is not None:
         raise InvalidParameters("give either client or scheduler, not both")
+    if client is not None and workers is not None:  # found by review: ignored
+        raise InvalidParameters("workers sizes the embedded cluster; with a client the "
+                                "client's cluster runs: give one or the other")
     if client is not None:
         yield DaskRunner(client)
         return

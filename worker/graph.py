@@ -202,13 +202,22 @@ class DaskRunner:
     def cancelled(exc: BaseException) -> str:
         """Why a task was cancelled, when ``exc`` says it was ('' otherwise): the
         connection to the scheduler lost, the cluster closed under the run."""
-        from distributed.client import FutureCancelledError
+        from concurrent.futures import CancelledError
 
-        if not isinstance(exc, FutureCancelledError):
+        if not isinstance(exc, CancelledError):  # distributed's FutureCancelledError too
             return ""
-        if exc.reason == "scheduler-connection-lost":
+        reason = getattr(exc, "reason", "unknown")  # older distributed: no reason
+        if reason == "scheduler-connection-lost":
             return "the connection to the Dask scheduler was lost during the run"
-        return f"the Dask cluster cancelled the run's tasks ({exc.reason})"
+        return f"the Dask cluster cancelled the run's tasks ({reason})"
+
+
+#: what a failed run's message ends with, where its work directory outlives it (the
+#: service, which removes a failed job's, takes it off) and where it does not
+KEPT = ("; the finished tile-stages are kept in the work directory: run the same job again "
+        "to resume")
+NOT_KEPT = ("; nothing is kept (no work directory: give one, work_dir or --work-dir, to keep "
+            "the finished tile-stages for a rerun)")
 
 
 @dataclass
@@ -299,11 +308,7 @@ class _Driver:
 
     def _kept(self) -> str:
         """What a failed run leaves for the next, said after its reason."""
-        if self.kept:
-            return ("; the finished tile-stages are kept in the work directory: run the "
-                    "same job again to resume")
-        return ("; nothing is kept (no work directory: give one, work_dir or --work-dir, "
-                "to keep the finished tile-stages for a rerun)")
+        return KEPT if self.kept else NOT_KEPT
 
     def _wait(self) -> list[tuple[int, dict]]:
         """Wait for at least one in-flight task; return (meta, summary) of the finished."""

@@ -302,7 +302,11 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
         if r.count != n:
             raise CorruptInput(f"{src.name}: the file changed while it was being read")
         for start, xyz in r.iter_chunks(chunk):
-            check_cancel(cancel, f"reading {src.name} into tiles")
+            try:
+                check_cancel(cancel, f"reading {src.name} into tiles")
+            except Cancelled:  # the shards so far go with it
+                shutil.rmtree(partial, ignore_errors=True)
+                raise
             local = xyz - origin
             moments.add(local)
             ids = np.arange(start, start + len(xyz), dtype=np.int64)
