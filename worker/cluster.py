@@ -250,8 +250,13 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
             f"the work directory {root.parent} is not visible to Dask worker(s) "
             f"{', '.join(blind)}: give a work directory (work_dir, --work-dir) every worker "
             f"can reach")
+
+    def differing(field: int, mine) -> dict:
+        """The workers whose answer ``field`` of :func:`_probe` is not ``mine``: theirs."""
+        return {a: v[field] for a, v in seen.items() if v[field] != mine}
+
     libs = storage.library_versions()
-    other_libs = {a: v[3] for a, v in seen.items() if v[3] != libs}
+    other_libs = differing(3, libs)
     if other_libs:
         theirs = sorted({", ".join(f"{k} {x}" for k, x in v.items()) for v in other_libs.values()})
         raise ClusterUnavailable(
@@ -260,7 +265,7 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
             f"give this process's result bit for bit; install the same versions on every "
             f"worker")
     mine = storage.code_version()
-    other = {a: v[1] for a, v in seen.items() if v[1] != mine}
+    other = differing(1, mine)
     if other:
         raise ClusterUnavailable(
             f"Dask worker(s) {', '.join(other)} run other mrpca code than this process "
@@ -279,7 +284,7 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
             f"this process {'has' if here else 'lacks'}: engine {engine!r} would run other "
             f"kernels there, which agree with these only to rounding: install numba on "
             f"every worker or on none, or pass engine='numpy'")
-    other_numba = {a: v[2] for a, v in seen.items() if here and v[2] != numba}
+    other_numba = differing(2, numba) if here else {}
     if other_numba:
         raise ClusterUnavailable(
             f"Dask worker(s) {', '.join(other_numba)} run numba "
