@@ -297,15 +297,23 @@ def _run(tmp_path, monkeypatch, job_id: str, events: list[tuple[int, int, bool]]
     return job.report
 
 
-def test_tile_stages_by_start_counts_every_stage_of_the_result_once(tmp_path, monkeypatch):
-    from mrpca.service.store import JobRecord, JobStore
+def _add_xyz_job(store, tmp_path):
+    """A job of a one-point XYZ file, added to ``store``; its input's path."""
+    from mrpca.service.store import JobRecord
 
     src = tmp_path / "in.xyz"
     src.write_text("0 0 0\n")
-    store = JobStore(tmp_path / "jobs.sqlite")
     store.add_job(JobRecord(id=JOB, owner="o", process="mrpca", params={}, options={
         "format": "xyz", "normals": False, "outlier_score": False, "orient": "none"},
         input_ref="in.xyz", input_path=str(src), input_name="in.xyz"))
+    return src
+
+
+def test_tile_stages_by_start_counts_every_stage_of_the_result_once(tmp_path, monkeypatch):
+    from mrpca.service.store import JobStore
+
+    store = JobStore(tmp_path / "jobs.sqlite")
+    _add_xyz_job(store, tmp_path)
     # start 1 (10 tiles) computed stage 1 of tiles 0-5, then the server was killed;
     # tile 6 finished in the stop and was never recorded
     store.begin(JOB)
@@ -421,14 +429,10 @@ def test_progress_follows_the_tile_stages_of_a_restart_with_another_tiling(tmp_p
 def _running_xyz_job(tmp_path):
     """A job of a one-point XYZ file in the store, begun (as a restart finds it); its
     input's path."""
-    from mrpca.service.store import JobRecord, JobStore
+    from mrpca.service.store import JobStore
 
-    src = tmp_path / "in.xyz"
-    src.write_text("0 0 0\n")
     store = JobStore(tmp_path / "jobs.sqlite")
-    store.add_job(JobRecord(id=JOB, owner="o", process="mrpca", params={}, options={
-        "format": "xyz", "normals": False, "outlier_score": False, "orient": "none"},
-        input_ref="in.xyz", input_path=str(src), input_name="in.xyz"))
+    src = _add_xyz_job(store, tmp_path)
     store.begin(JOB)
     store.close()
     return src
