@@ -109,16 +109,15 @@ class Service:
         scheduler given by address (found by a user test: every later job failed, and
         /healthz said ok with 0 workers, until the server was restarted);
         ClusterUnavailable while the scheduler does not answer."""
-        from mrpca.worker.cluster import connect
+        from mrpca.worker.cluster import client_status, connect
 
         with self._connecting:
             c = self.client
-            if self._closed or self.settings.scheduler is None or \
-                    getattr(c, "status", "running") in ("running", "connecting",
-                                                        "newly-created"):
+            status = client_status(c)
+            if self._closed or self.settings.scheduler is None or status is None:
                 return c
             log.warning("the Dask client is %s (its scheduler was lost): connecting to "
-                        "%s again", getattr(c, "status", "?"), self.settings.scheduler)
+                        "%s again", status, self.settings.scheduler)
             self.client = self._stack.enter_context(
                 connect(self.settings.scheduler, set_as_default=True))
             return self.client

@@ -20,7 +20,8 @@ from .errors import ClusterUnavailable
 from .graph import DaskRunner, InlineRunner
 
 __all__ = ["runner_for", "local_client", "connect", "connect_timeout", "check_workers",
-           "check_worker_count", "check_scheduler_address", "probe_scheduler"]
+           "client_status", "check_worker_count", "check_scheduler_address",
+           "probe_scheduler"]
 
 #: seconds to wait for a scheduler address to answer, unless MRPCA_CONNECT_TIMEOUT says
 CONNECT_TIMEOUT_S = 10.0
@@ -210,6 +211,13 @@ def _probe(path: str) -> tuple[str, str, str, dict[str, str]]:
     return text, code_version(), numba_version(), library_versions()
 
 
+def client_status(client) -> str | None:
+    """The status of a ``distributed.Client`` that is not (or no longer) connected to its
+    scheduler ('closed' after losing it, ...); None for one that is, or is connecting."""
+    status = getattr(client, "status", "running")
+    return None if status in ("running", "connecting", "newly-created") else status
+
+
 def check_workers(runner, root: Path, engine: str = "auto") -> None:
     """Make sure the workers see the work directory (a local temporary folder is
     invisible to a remote cluster: InvalidParameters naming it), and compute as this
@@ -219,8 +227,8 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
     one only where every worker runs what this process runs."""
     if not isinstance(runner, DaskRunner):
         return
-    status = getattr(runner.client, "status", "running")
-    if status not in ("running", "connecting", "newly-created"):
+    status = client_status(runner.client)
+    if status is not None:
         # found by a user test: a client closed by a lost scheduler failed the check
         # with an AttributeError, read as "the workers run other mrpca code"
         raise ClusterUnavailable(f"the Dask client is {status}, not connected to its "
