@@ -50,8 +50,7 @@ def _loadtxt(lines: list[str], dtype, delimiter, comments, ncols, text=None):
     # catch_warnings, whose filters are the process's (found by review: it made
     # concurrent jobs lose their own warnings), but never asked
     rows = np.loadtxt(lines, dtype=dtype, delimiter=delimiter, comments=comments,
-                      ndmin=2) if _has_data(lines, comments) else \
-        np.empty((0, ncols or 0), dtype=dtype)
+                      ndmin=2) if _has_data(lines, comments) else np.empty(0, dtype=dtype)
     if rows.size == 0:
         rows = np.empty((0, ncols or 0), dtype=rows.dtype)
     elif ncols is not None and rows.shape[1] != ncols:
