@@ -16,13 +16,20 @@ from __future__ import annotations
 
 from mrpca.core.errors import MRPCAError
 
-__all__ = ["Cancelled", "ClusterUnavailable", "RunBusy", "WorkerLost"]
+__all__ = ["Cancelled", "ClusterUnavailable", "RunBusy", "WorkerLost", "check_cancel"]
 
 
 class Cancelled(MRPCAError):
     """The run was cancelled (``cancel`` event set) before it finished."""
 
     exit_code = 130
+
+
+def check_cancel(cancel, when: str) -> None:
+    """Cancelled, "cancelled ``when``", where ``cancel`` (a threading.Event, or None) is
+    set: the driver between tile-stages, the passes over a file each chunk."""
+    if cancel is not None and cancel.is_set():
+        raise Cancelled(f"cancelled {when}")
 
 
 class ClusterUnavailable(MRPCAError):

@@ -40,7 +40,7 @@ from mrpca.core.sides import side_width
 
 from . import halo
 from .bounds import Bounds, grow, intersecting
-from .errors import Cancelled, ClusterUnavailable, WorkerLost
+from .errors import ClusterUnavailable, WorkerLost, check_cancel
 from .stages import PrepareSpec, StageSpec, prepare_tile, run_stage
 from .storage import RunDir, computes_as, halo_key, read_json, save_array, write_json
 
@@ -282,10 +282,9 @@ class _Driver:
         self.inflight.clear()
         self.runner.stop(futures, self.prefix)
 
-    def _check_cancel(self) -> None:
-        if self.cancel is not None and self.cancel.is_set():  # drive() halts the tasks
-            raise Cancelled(f"cancelled after {self.done_count} of {self.total} tile-stages; "
-                            f"rerun with the same work directory to resume")
+    def _check_cancel(self) -> None:  # drive() halts the tasks
+        check_cancel(self.cancel, f"after {self.done_count} of {self.total} tile-stages; "
+                                  f"rerun with the same work directory to resume")
 
     def _collect(self, f) -> tuple[int, dict]:
         """(meta, summary) of a finished future, which is released at once."""

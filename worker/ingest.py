@@ -41,7 +41,7 @@ from mrpca.core.noise import (
 from mrpca.core.params import as_params
 
 from .bounds import Bounds
-from .errors import Cancelled
+from .errors import Cancelled, check_cancel
 from .storage import (
     TILE_DTYPE,
     RunDir,
@@ -159,14 +159,6 @@ class InputSummary:
     scanned: bool          # every point was read, and every coordinate is finite
 
 
-def check_cancel(cancel, what: str) -> None:
-    """Cancelled where ``cancel`` (a threading.Event, or None) is set: the passes over a
-    file check it each chunk (found by review: a dismissed job read its input twice
-    before it stopped, 18.6 s and 127 MB of shards for 3M points)."""
-    if cancel is not None and cancel.is_set():
-        raise Cancelled(f"cancelled while {what}")
-
-
 def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None = None,
            cells: bool = False, cancel=None
            ) -> tuple[InputSummary, np.ndarray | None, np.ndarray | None]:
@@ -193,7 +185,9 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None
             samples, cell_samples = [], []
             n_bad, first = 0, -1
             for start, xyz in r.iter_chunks(chunk):
-                check_cancel(cancel, f"reading {src.name}")
+                # each chunk (found by review: a dismissed job read its input twice
+                # before it stopped, 18.6 s and 127 MB of shards for 3M points)
+                check_cancel(cancel, f"while reading {src.name}")
                 bad = ~np.isfinite(xyz).all(axis=1)
                 if bad.any():  # counted over the whole file, reported after the pass
                     if first < 0:
@@ -303,7 +297,7 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
             raise CorruptInput(f"{src.name}: the file changed while it was being read")
         for start, xyz in r.iter_chunks(chunk):
             try:
-                check_cancel(cancel, f"reading {src.name} into tiles")
+                check_cancel(cancel, f"while reading {src.name} into tiles")
             except Cancelled:  # the shards so far go with it
                 shutil.rmtree(partial, ignore_errors=True)
                 raise

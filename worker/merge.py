@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .ingest import check_cancel
+from .errors import check_cancel
 from .storage import RowReader, RunDir
 
 __all__ = ["iter_merged", "merge_arrays", "merge_file"]
@@ -100,7 +100,7 @@ def merge_file(run: RunDir, finals: dict[int, dict], n: int, origin, src, dst, *
     with open_writer(dst, src, normals=normals, outlier_score=outlier_score,
                      bounds=bounds, orient_input=orient == "input") as w:
         for _, pos, nrm, score in iter_merged(run, finals, n, origin, chunk):
-            check_cancel(cancel, f"writing {Path(dst).name}")  # nothing written: atomic
+            check_cancel(cancel, f"while writing {Path(dst).name}")  # nothing written: atomic
             if normals and orient not in ("none", "input"):  # 'input': by the writer
                 nrm = orient_normals(pos, nrm, orient, viewpoint=viewpoint)
             w.write(pos, normals=nrm if normals else None,
