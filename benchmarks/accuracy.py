@@ -37,7 +37,7 @@ import platform
 import shlex
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -168,6 +168,13 @@ class BaselineCache:
                 self.path.stat().st_mtime != self._mtime:
             self._reload()
         return self.entries.get(key)
+
+    def rows_of(self, truth: Truth) -> list[dict]:
+        """Every cached baseline row of the case (on a sweep case, the whole grid of each
+        baseline that ran it; elsewhere the transferred settings), whatever the
+        baseline's library version."""
+        head = "|".join([truth.case.key, truth.fingerprint, SCORING_VERSION]) + "|"
+        return [r for k, r in self.entries.items() if k.startswith(head) and "error" not in r]
 
     def put(self, truth: Truth, baseline: Baseline, setting: dict, row: dict) -> None:
         self.entries[self.key(truth, baseline, setting)] = row
@@ -522,21 +529,55 @@ def behind(row: dict, others: Sequence[dict],
     return {f: (margin[f], leader(others, f)) for f, ok in beats.items() if not ok}
 
 
+def ahead_on_every_figure(row: dict, others: Sequence[dict],
+                          figures: Sequence[str] = SCORED) -> list[dict]:
+    """The rows of ``others`` below ``row`` on every figure of ``figures`` that ``row``
+    has: one filter at one setting that is ahead of it on all of them at once. A row that
+    lacks one of those figures is not counted."""
+    figs = [f for f in figures if row.get(f) is not None]
+    return [o for o in others
+            if figs and all(o.get(f) is not None and o[f] < row[f] for f in figs)]
+
+
+def _by_case(rows: Sequence[dict], method: str) -> Iterator[tuple[str, dict, list[dict]]]:
+    """(label, ``method``'s row, the baselines' rows) of each case that has both, failed
+    runs left out."""
+    by_case: dict[str, list[dict]] = {}
+    for r in rows:
+        if "error" not in r:
+            by_case.setdefault(r["label"], []).append(r)
+    for label, rs in by_case.items():
+        mine = next((r for r in rs if r["method"] == method), None)
+        base = [r for r in rs if r["method"] in BASELINES]
+        if mine is not None and base:
+            yield label, mine, base
+
+
+def dominance(rows: Sequence[dict], method: str = "mrpca") -> str:
+    """One line: in how many rows one baseline's row is ahead of ``method`` on every
+    scored figure at once, and which rows and baselines those are."""
+    n, hit = 0, []
+    for label, mine, base in _by_case(rows, method):
+        n += 1
+        who = ahead_on_every_figure(mine, base)
+        if who:
+            hit.append(f"{label}: {', '.join(r['method'] for r in who)}")
+    return (f"Rows where one baseline (at the setting in its row) is ahead of {method} on "
+            f"every scored figure at once: {len(hit)} of {n}"
+            + (f" ({'; '.join(hit)})." if hit else "."))
+
+
 def _verdict(rows: Sequence[dict], method: str) -> str:
     """One line per row where ``method`` is not below every baseline on some scored
     figure: each such figure over the best baseline's, and which baseline that is."""
     lines = []
-    by_case: dict[str, list[dict]] = {}
-    for r in rows:
-        by_case.setdefault(r["label"], []).append(r)
-    for label, rs in by_case.items():
-        mine = next((r for r in rs if r["method"] == method and "error" not in r), None)
-        base = [r for r in rs if r["method"] in BASELINES and "error" not in r]
-        if mine is None or not base:
-            continue
+    for label, mine, base in _by_case(rows, method):
         lost = [f"{f} ({r:.2f}x {who})" for f, (r, who) in behind(mine, base).items()]
         if lost:
-            lines.append(f"- {label}: behind on " + ", ".join(lost))
+            who = [r["method"] for r in ahead_on_every_figure(mine, base)]
+            lines.append(f"- {label}: behind on " + ", ".join(lost) + "; "
+                         + (f"ahead on every figure at once: {', '.join(who)}" if who else
+                            "no one baseline is ahead on every figure at once"))
         # a figure a baseline row lacks is left out of the comparison: say so, so that a
         # missing figure (a stale cached row) cannot pass for a row ahead
         for f in SCORED:
@@ -554,10 +595,7 @@ def scorecard(rows: Sequence[dict], method: str = "mrpca") -> str:
     """A Markdown table: per figure, in how many rows ``method`` is ahead of every baseline
     present, the geometric mean and the worst of its figure over the best baseline's, and
     in how many rows it is ahead of each baseline alone."""
-    by_case: dict[str, list[dict]] = {}
-    for r in rows:
-        if "error" not in r:
-            by_case.setdefault(r["label"], []).append(r)
+    cases = list(_by_case(rows, method))
     names = [b for b in BASELINES if any(r["method"] == b for r in rows)]
     head = ["figure", "ahead of all", "vs best: geo-mean", "vs best: worst",
             *(f"ahead of {b}" for b in names)]
@@ -567,11 +605,9 @@ def scorecard(rows: Sequence[dict], method: str = "mrpca") -> str:
         logs: list[float] = []
         each = dict.fromkeys(names, 0)
         seen = dict.fromkeys(names, 0)
-        for rs in by_case.values():
-            mine = next((r for r in rs if r["method"] == method), None)
-            base = {r["method"]: r[fig] for r in rs
-                    if r["method"] in BASELINES and r.get(fig) is not None}
-            if mine is None or mine.get(fig) is None or not base:
+        for _, mine, rs in cases:
+            base = {r["method"]: r[fig] for r in rs if r.get(fig) is not None}
+            if mine.get(fig) is None or not base:
                 continue
             n += 1
             wins += mine[fig] < min(base.values())
@@ -646,7 +682,7 @@ def write_reports(rows: Sequence[dict], stem: str, command: str,
               "Rows counted where the figure exists; a ratio below 1 is ahead of the best "
               "baseline of the row (each baseline at its best setting for that row or its "
               "transferred setting, mrpca at its one default).", "",
-              scorecard(rows, "mrpca"), "",
+              scorecard(rows, "mrpca"), "", dominance(rows, "mrpca"), "",
               "## Where mrpca (default) is not ahead", "", _verdict(rows, "mrpca"), ""]
     if any(r["method"] == "mrpca_candidate" for r in rows):
         parts += ["## Where the candidate is not ahead", "",

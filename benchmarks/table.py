@@ -7,7 +7,9 @@ baselines' rows there, with the same comparison as the reports' scorecard.
 Run as a module, it prints the rows where the default is behind, with what the ground
 truth says of each case: the share of its surface on thin parts (within
 ``scoring.THIN_SIGMAS`` sigma of a part facing the other way), over the whole cloud and
-over the edge band that edge RMSE scores::
+over the edge band that edge RMSE scores, and whether one baseline run of the cache
+(the whole sweep on a sweep case, the transferred setting elsewhere) is ahead of the
+default on every figure at once::
 
     python -m benchmarks.table          # the rows behind on some figure
     python -m benchmarks.table --all    # every row, and behind / rows by thin share
@@ -26,7 +28,15 @@ import numpy as np
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.accuracy import OUT_DIR, SCORED, behind, case_from, compare  # noqa: E402
+from benchmarks.accuracy import (  # noqa: E402
+    OUT_DIR,
+    SCORED,
+    BaselineCache,
+    ahead_on_every_figure,
+    behind,
+    case_from,
+    compare,
+)
 from benchmarks.baselines import BASELINES  # noqa: E402
 from benchmarks.datasets import DataUnavailable  # noqa: E402
 from benchmarks.scoring import Output, Truth, prepare, score  # noqa: E402
@@ -80,6 +90,10 @@ def fmt(mg: dict) -> str:
     return " ".join(f"{f} {v:.3f}{'*' if v > 1 else ''}" for f, v in mg.items())
 
 
+def _setting(setting: dict) -> str:
+    return ",".join(f"{k}={v}" for k, v in setting.items())
+
+
 #: the bands of thin share that ``--all`` counts the rows behind in
 THIN_BANDS = (0.0, 0.01, 0.1, 0.3, 0.6, 1.0)
 
@@ -92,6 +106,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--all", action="store_true", help="every row, not only those behind")
     args = ap.parse_args(argv)
     bands = [[0, 0] for _ in THIN_BANDS[1:]]         # per band: rows, rows behind
+    cache = BaselineCache()
     for key, m in table_rows().items():
         mine, base = m.get("mrpca"), baseline_rows(m)
         if mine is None or "error" in mine or not base:   # as the report's verdict skips
@@ -111,6 +126,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         band[0] += 1
         band[1] += bool(lost)
         what = ", ".join(f"{f} {r:.2f}x {who}" for f, (r, who) in lost.items())
+        if lost:
+            runs = cache.rows_of(truth)
+            over = ahead_on_every_figure(mine, runs)
+            what += ("; ahead on every figure at once: " + ", ".join(
+                f"{r['method']} {_setting(r['setting'])}" for r in over) if over else
+                f"; none of the {len(runs)} cached baseline runs is ahead on every figure")
         print(f"{mine['label']:{LABEL}s} thin {thin:.3f}  edge band {edge:>5s}  "
               f"{what or 'ahead'}", flush=True)
     if args.all:

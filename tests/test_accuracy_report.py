@@ -65,9 +65,28 @@ def test_the_verdict_names_the_leading_baseline_and_counts_the_punet_figures():
     rows = [dict(_row("p", "mrpca", 1.0, 1.0), punet_cd=3.3, punet_p2m=1.0),
             dict(_row("p", "cgal_jet", 2.0, 2.0), punet_cd=3.5, punet_p2m=2.0),
             dict(_row("p", "o3d_mls", 1.5, 1.5), punet_cd=3.0, punet_p2m=2.5)]
-    assert A._verdict(rows, "mrpca") == "- p: behind on punet_cd (1.10x o3d_mls)"
+    assert A._verdict(rows, "mrpca") == ("- p: behind on punet_cd (1.10x o3d_mls); no one "
+                                         "baseline is ahead on every figure at once")
     rows[0]["punet_cd"] = 2.9
     assert A._verdict(rows, "mrpca") == "- mrpca is ahead of every baseline in every row"
+
+
+def test_a_baseline_ahead_on_every_figure_at_once_is_named_apart_from_one_per_figure():
+    # row b: cgal_jet is ahead on RMSE and Chamfer, the only figures b has; row a:
+    # cgal_jet is ahead on edge RMSE alone, o3d_taubin on none
+    assert A.dominance(ROWS) == ("Rows where one baseline (at the setting in its row) is "
+                                 "ahead of mrpca on every scored figure at once: 1 of 2 "
+                                 "(b: cgal_jet).")
+    verdict = A._verdict(ROWS, "mrpca").splitlines()
+    assert verdict == ["- a: behind on edge_rmse (2.00x cgal_jet); no one baseline is "
+                       "ahead on every figure at once",
+                       "- b: behind on rmse (2.00x cgal_jet), chamfer (2.00x cgal_jet); "
+                       "ahead on every figure at once: cgal_jet"]
+    # a baseline row that lacks a figure the default's row has is not ahead on it
+    rows = [_row("c", "mrpca", 1.0, 2.0), _row("c", "cgal_jet", 0.5)]
+    assert A.ahead_on_every_figure(rows[0], rows[1:]) == []
+    rows[1]["edge_rmse"] = 1.9
+    assert A.ahead_on_every_figure(rows[0], rows[1:]) == [rows[1]]
 
 
 def test_render_rewrites_the_markdown_and_keeps_the_json(tmp_path, monkeypatch):
