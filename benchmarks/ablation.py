@@ -79,7 +79,8 @@ def run_case(case: D.Case, rotate: bool) -> list[tuple]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.ablation",
+                                 description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="planes 150 deg at 1%% only")
     ap.add_argument("--no-rotation", action="store_true", help="skip the rotation test")
     args = ap.parse_args(argv)

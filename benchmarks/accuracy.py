@@ -653,15 +653,18 @@ def run(cases: Sequence[D.Case], methods: Sequence[str], candidate: Params | Non
 
 
 def write_reports(rows: Sequence[dict], stem: str, command: str,
-                  meta: dict | None = None) -> tuple[Path, Path]:
-    """docs/benchmarks/<stem>.json and .md (``meta``: a re-rendered report's own)."""
+                  meta: dict | None = None, markdown_only: bool = False) -> tuple[Path, ...]:
+    """docs/benchmarks/<stem>.json and .md (``meta``: a re-rendered report's own;
+    ``markdown_only``: the .md alone, from a report's own JSON); the paths written."""
     OUT_DIR.mkdir(parents=True, exist_ok=True)
     meta = meta or dict(command=command, units="distances in 1e-3 * d_bb; normal error in "
                         "degrees; time in seconds", python=platform.python_version(),
                         machine=platform.machine(), cpus=os.cpu_count(),
                         generated=time.strftime("%Y-%m-%d"))
     jpath, mpath = OUT_DIR / f"{stem}.json", OUT_DIR / f"{stem}.md"
-    jpath.write_text(json.dumps({"meta": meta, "rows": list(rows)}, indent=1, default=float))
+    if not markdown_only:
+        jpath.write_text(json.dumps({"meta": meta, "rows": list(rows)}, indent=1,
+                                    default=float))
     titles = dict(rmse="RMSE to the true surface", chamfer="Chamfer distance",
                   edge_rmse="Edge RMSE (points within 2 sigma of a crease)",
                   normal_deg="Mean unoriented normal error (degrees)",
@@ -705,7 +708,7 @@ def write_reports(rows: Sequence[dict], stem: str, command: str,
               "## Sweep grids", "", "(o3d_laplacian and o3d_taubin grids are unions of "
               "products: see `benchmarks/baselines.py`.)", "", grids_table(), ""]
     mpath.write_text("\n".join(parts))
-    return jpath, mpath
+    return (mpath,) if markdown_only else (jpath, mpath)
 
 
 def _report_stem(args: argparse.Namespace) -> str:
@@ -735,13 +738,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="rewrite the report's Markdown from its JSON (no method runs)")
     args = ap.parse_args(argv)
     if args.render:
+        if args.no_write:
+            ap.error("--render writes the report's Markdown and runs nothing: leave out "
+                     "--no-write (or leave out --render to print the tables of a run)")
         stem = _report_stem(args)
         src = OUT_DIR / f"{stem}.json"
         if not src.is_file():
             ap.error(f"no report to render: {src.relative_to(REPO)} does not exist")
         report = json.loads(src.read_text())
         for p in write_reports(report["rows"], stem, report["meta"]["command"],
-                               report["meta"]):
+                               report["meta"], markdown_only=True):
             print(f"wrote {p.relative_to(REPO)}", file=sys.stderr)
         return 0
 

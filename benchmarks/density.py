@@ -146,7 +146,8 @@ def by_quartile(dist: np.ndarray, band: np.ndarray) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.density",
+                                 description=__doc__.split("\n\n")[0])
     ap.add_argument("--dataset", default="fandisk")
     ap.add_argument("--n", type=int, default=150_000, help="points drawn before thinning")
     ap.add_argument("--sigma", type=float, default=0.01, help="noise, a fraction of d_bb")

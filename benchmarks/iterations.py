@@ -71,10 +71,12 @@ def _fmt(v, spec=".3f") -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.iterations",
+                                 description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES),
                     help="comma-separated case labels [default: nine of the table]")
-    ap.add_argument("--iterations", type=int, default=8)
+    ap.add_argument("--iterations", type=int, default=8,
+                    help="outer iterations to run, each scored [default: 8]")
     ap.add_argument("--mrpca-params", default="{}", help="JSON of Params fields")
     ap.add_argument("--json", type=Path, help="also write the rows here")
     args = ap.parse_args(argv)

@@ -49,7 +49,7 @@ from mrpca.core.curvature import mean_curvature  # noqa: E402
 
 from benchmarks.accuracy import case_from  # noqa: E402
 from benchmarks.scoring import prepare, thickness  # noqa: E402
-from benchmarks.table import fmt, output_margins, table_cases  # noqa: E402
+from benchmarks.table import check_labels, fmt, output_margins, table_cases  # noqa: E402
 
 CASES = {
     "k": ("punet_camel iso 1.0%", "spot nrm 1.0%", "punet_camel nrm 1.0%",
@@ -116,12 +116,14 @@ STUDIES = {"k": _k_study, "stop": _stop_study, "sigma": _sigma_study}
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.oracles",
+                                 description=__doc__.split("\n\n")[0])
     ap.add_argument("study", choices=sorted(STUDIES))
     ap.add_argument("--cases", default="", help="comma-separated labels (default: the "
                     "study's rows behind and a few ahead)")
     args = ap.parse_args(argv)
     labels = [c.strip() for c in args.cases.split(",") if c.strip()] or list(CASES[args.study])
+    check_labels(ap, labels)
     for key, _label, base in table_cases(labels):
         truth = prepare(case_from(key))
 

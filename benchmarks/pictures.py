@@ -265,7 +265,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--only", help=f"comma-separated subset of {', '.join(PICTURES)}")
     args = ap.parse_args(argv)
-    names = args.only.split(",") if args.only else list(PICTURES)
+    names = [n.strip() for n in args.only.split(",") if n.strip()] if args.only \
+        else list(PICTURES)
+    if unknown := [n for n in names if n not in PICTURES]:
+        ap.error(f"--only: no picture named {', '.join(map(repr, unknown))}; the pictures "
+                 f"are {', '.join(PICTURES)}")
     OUT_DIR.mkdir(parents=True, exist_ok=True)
     for name in names:
         try:

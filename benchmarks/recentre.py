@@ -38,7 +38,7 @@ from mrpca.core import Params, denoise  # noqa: E402
 
 from benchmarks.accuracy import SCORED, case_from  # noqa: E402
 from benchmarks.scoring import prepare  # noqa: E402
-from benchmarks.table import fmt, output_margins, table_cases  # noqa: E402
+from benchmarks.table import check_labels, fmt, output_margins, table_cases  # noqa: E402
 
 #: output neighbours averaged, and how many times
 K2, PASSES = 200, 6
@@ -68,7 +68,8 @@ def recentre(noisy: np.ndarray, out: np.ndarray, normals: np.ndarray,
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.recentre",
+                                 description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", default="", help="comma-separated labels (default: every "
                     "row the default reads as curved)")
     ap.add_argument("--mrpca-params", default="{}", help="JSON of Params for the run")
@@ -76,6 +77,7 @@ def main(argv: list[str] | None = None) -> int:
                     "to score (1: the whole residual taken out)")
     args = ap.parse_args(argv)
     want = [c.strip() for c in args.cases.split(",") if c.strip()]
+    check_labels(ap, want)
     params = Params.from_dict(json.loads(args.mrpca_params))
     scales = [float(x) for x in args.scales.split(",")]
     names = ["default", *(f"x{a:g}" for a in scales)]

@@ -179,7 +179,8 @@ def print_table(rows: list[dict]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.scale",
+                                 description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=float, action="append",
                     help="points in the synthetic file (repeatable; default 2e7)")
     ap.add_argument("--workers", type=int, action="append",

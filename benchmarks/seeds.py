@@ -44,7 +44,7 @@ from mrpca.core import Params  # noqa: E402
 from benchmarks.accuracy import REPO, BaselineCache, _baseline_rows, case_from, run_mrpca  # noqa: E402
 from benchmarks.baselines import BASELINES  # noqa: E402
 from benchmarks.scoring import REFERENCE_SEED, prepare  # noqa: E402
-from benchmarks.table import baseline_rows, fmt, margins, table_rows  # noqa: E402
+from benchmarks.table import baseline_rows, check_labels, fmt, margins, table_rows  # noqa: E402
 
 #: rows within this of behind on some figure (max margin above 1 - NEAR) are re-run
 NEAR = 0.05
@@ -106,7 +106,8 @@ def rerun(key: str, seed: int, base: list[dict], params: Params,
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.seeds",
+                                 description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", default="", help="comma-separated labels (default: the rows "
                     f"behind on some figure or within {NEAR:g} of it)")
     ap.add_argument("--seeds", default=",".join(map(str, SEEDS)),
@@ -120,9 +121,7 @@ def main(argv: list[str] | None = None) -> int:
                  "reference's seed (its clean sample is the reference); pick others")
     params = Params.from_dict(json.loads(args.mrpca_params))
     table = table_rows()
-    known = {m["mrpca"]["label"] for m in table.values()}
-    if set(want) - known:
-        ap.error(f"--cases: no row of the table is labelled {', '.join(sorted(set(want) - known))}")
+    check_labels(ap, want, table)
     cache = BaselineCache(CACHE)
     tally = {"all": [], "some": [], "none": []}
     for key, label, m0, base0 in close_rows(want, table=table):

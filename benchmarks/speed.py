@@ -62,7 +62,8 @@ def _run_child(n: int, mode: str, engine: str) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.speed",
+                                 description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, action="append",
                     help="cloud size (repeatable; default 25K, 100K, 400K)")
     ap.add_argument("--mode", choices=("default", "faithful"), action="append")

@@ -73,6 +73,16 @@ def output_margins(truth: Truth, positions: np.ndarray, base: Sequence[dict],
                    base)
 
 
+def check_labels(ap: argparse.ArgumentParser, labels: Sequence[str],
+                 table: dict[str, dict[str, dict]] | None = None) -> None:
+    """A study's ``--cases``: a usage error (exit 2) naming each label that no row of
+    the table has, rather than a study of nothing that exits 0."""
+    known = {m["mrpca"]["label"] for m in (table or table_rows()).values()}
+    if unknown := [c for c in labels if c not in known]:
+        ap.error(f"--cases: no row of the table is labelled {', '.join(map(repr, unknown))} "
+                 "(the labels are those of docs/benchmarks/accuracy.md, e.g. 'cube nrm 1.0%')")
+
+
 def table_cases(labels: Sequence[str]) -> Iterator[tuple[str, str, list[dict]]]:
     """(case key, label, the best baselines' rows) of the table's rows named by
     ``labels``, or of every row the default reads as curved where there are none."""

@@ -76,8 +76,11 @@ def _edge_rmse_dbb(cloud, points: np.ndarray) -> float:
 def test_default_keeps_the_crease_and_wins_at_2_percent_noise():
     """The two rows where a faithful MRPCA lost (DESIGN): the crease at 1% (CGAL bilateral's
     edge RMSE was 2.09e-3 d_bb in the issue, 1.39e-3 in our sweep) and 2% noise (WLOP
-    1.72e-3); the default measured 1.28e-3 and 1.42e-3, and 1.12e-3 and 1.04e-3 with the
-    facet gain (docs/algorithm.md step 7; Taubin, the best classical filter at 2%: 1.41e-3)."""
+    1.72e-3); the default measured 1.28e-3 and 1.42e-3, 1.12e-3 and 1.04e-3 with the facet
+    gain (docs/algorithm.md step 7), and 0.72e-3 and 0.97e-3 in today's table
+    (docs/benchmarks/accuracy.json). The pins sit below the best classical filter's
+    figure (CGAL bilateral's edge RMSE 1.39e-3, Taubin's RMSE at 2% 1.41e-3), so that a
+    change which loses the lead fails."""
     one = make_cloud(Case("planes150", n=20_000, noise_kind="normal", sigma=0.01))
     edge = _edge_rmse_dbb(one, _default_planes150(one).positions)
     assert edge <= 1.3e-3, f"edge RMSE at 1% noise {edge * 1e3:.2f}e-3 d_bb > 1.3e-3"
@@ -90,7 +93,7 @@ def test_default_keeps_the_crease_and_wins_at_2_percent_noise():
 def test_default_on_fandisk_beats_the_best_classical_filter():
     """fandisk (a CAD part with creases and curved blends), 20K points, 1% noise along the
     normals: the best baseline of the sweep (Open3D Taubin) leaves 3.15e-3 d_bb; the default
-    measured 2.85e-3."""
+    measured 2.85e-3, and 2.53e-3 in today's table."""
     from benchmarks.datasets import DataUnavailable  # noqa: E402
 
     try:
@@ -106,7 +109,8 @@ def test_default_on_a_smooth_organic_mesh_at_2_percent_beats_the_best_classical_
     """The Stanford bunny, 20K points, 2% noise along the normals: the best baseline of the
     sweep (CGAL bilateral) leaves 7.76e-3 d_bb. With K at the feature scale itself (256)
     the default left 8.77e-3: the bunny's ears and face, not noise, thicken neighbourhoods
-    that wide. K at most 0.75 of it (docs/algorithm.md, step 7) measured 7.25e-3."""
+    that wide. K at most 0.75 of it (docs/algorithm.md, step 7) measured 7.25e-3, and
+    today's table 7.21e-3."""
     from benchmarks.datasets import DataUnavailable  # noqa: E402
 
     try:

@@ -90,14 +90,23 @@ def test_a_baseline_ahead_on_every_figure_at_once_is_named_apart_from_one_per_fi
 
 
 def test_render_rewrites_the_markdown_and_keeps_the_json(tmp_path, monkeypatch):
-    monkeypatch.setattr(A, "OUT_DIR", tmp_path)
+    out = tmp_path / "docs" / "benchmarks"
+    out.mkdir(parents=True)
+    monkeypatch.setattr(A, "OUT_DIR", out)
+    monkeypatch.setattr(A, "REPO", tmp_path)
     meta = dict(command="python -m benchmarks.accuracy --quick", generated="2000-01-01")
-    (tmp_path / "accuracy-quick.json").write_text(json.dumps({"meta": meta, "rows": ROWS}))
-    A.write_reports(ROWS, "accuracy-quick", meta["command"], meta)
-    saved = json.loads((tmp_path / "accuracy-quick.json").read_text())
-    assert saved["meta"] == meta
-    md = (tmp_path / "accuracy-quick.md").read_text()
+    text = json.dumps({"meta": meta, "rows": ROWS})   # not the layout the report writes
+    (out / "accuracy-quick.json").write_text(text)
+    assert A.main(["--quick", "--render"]) == 0
+    assert (out / "accuracy-quick.json").read_text() == text    # the source, untouched
+    md = (out / "accuracy-quick.md").read_text()
     assert "## Scorecard of mrpca (default)" in md
+    assert f"Regenerate: `{meta['command']}`" in md
+    # --no-write would have nothing to leave undone: refused, not silently ignored
+    (out / "accuracy-quick.md").unlink()
+    with pytest.raises(SystemExit) as exc:
+        A.main(["--quick", "--render", "--no-write"])
+    assert exc.value.code == 2 and not (out / "accuracy-quick.md").exists()
     assert "- b: behind on rmse (2.00x cgal_jet), chamfer (2.00x cgal_jet)" in md
 
 

@@ -11,7 +11,8 @@ import pytest
 from mrpca.core import Params, denoise, synthetic
 from scipy.spatial import cKDTree
 
-from benchmarks import seeds
+from benchmarks import oracles, seeds
+from benchmarks import recentre as recentre_study
 from benchmarks.accuracy import case_from
 from benchmarks.datasets import Case, mesh_available
 from benchmarks.oracles import bend
@@ -152,7 +153,29 @@ def test_the_seed_study_refuses_the_table_s_draw_the_reference_seed_and_unknown_
             seeds.main(args)
         assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert "reference" in err and "no row of the table is labelled cube nrm 0.7%" in err
+    assert "reference" in err and "no row of the table is labelled 'cube nrm 0.7%'" in err
+
+
+@pytest.mark.parametrize("args", [["k", "--cases", "cube nrm 1.0%,cube nrm 0.7%"],
+                                  ["--cases", "sphere nrm 2.0%,bogus"]])
+def test_the_oracle_and_recentring_studies_refuse_a_row_the_table_lacks(args, capsys):
+    # before, a study of an unknown label studied nothing and exited 0, which reads as
+    # "no row behind"
+    study = oracles if args[0] == "k" else recentre_study
+    with pytest.raises(SystemExit) as exc:
+        study.main(args)
+    assert exc.value.code == 2
+    named = capsys.readouterr().err.split("labelled ", 1)[1].split(" (", 1)[0]
+    assert named == ("'cube nrm 0.7%'" if args[0] == "k" else "'bogus'")   # not the known
+
+
+def test_the_pictures_command_refuses_a_picture_it_does_not_draw(capsys):
+    from benchmarks import pictures
+
+    with pytest.raises(SystemExit) as exc:
+        pictures.main(["--only", "fandisk,transects"])
+    assert exc.value.code == 2
+    assert "no picture named 'transects'" in capsys.readouterr().err
 
 
 def test_seed_1_s_clean_sample_is_the_chamfer_reference():
