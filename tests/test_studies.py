@@ -115,10 +115,18 @@ def test_the_table_command_lists_the_rows_behind_with_their_thin_share(monkeypat
             "dbb/failed/n6000/normal/s0.01/o0/seed0": failed}
     monkeypatch.setattr(table, "table_rows", lambda: fake)
     monkeypatch.setattr(table, "prepare", lambda case: _slab(case.sigma))
+
+    class Cache:      # the cached runs of the row behind: one of them ahead on its figure
+        def rows_of(self, truth):
+            return [dict(method="cgal_jet", setting={"k": 24}, rmse=1.0),
+                    dict(method="o3d_taubin", setting={"k": 20}, rmse=1.3)]
+
+    monkeypatch.setattr(table, "BaselineCache", Cache)
     assert table.main([]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert len(out) == 1 and out[0].split() == ["thin", "thin", "1.000", "edge", "band", "-",
-                                                "rmse", "1.20x", "cgal_jet"]
+    assert len(out) == 1 and out[0].split() == [
+        "thin", "thin", "1.000", "edge", "band", "-", "rmse", "1.20x", "cgal_jet;", "ahead",
+        "on", "every", "figure", "at", "once:", "cgal_jet", "k=24"]
     table.main(["--all"])
     out = capsys.readouterr().out
     assert "thick" in out and "ahead" in out and "failed" not in out
