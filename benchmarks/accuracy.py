@@ -699,10 +699,12 @@ def write_reports(rows: Sequence[dict], stem: str, command: str,
                   "normals), K, the outer iterations, the in-plane blur and normal "
                   "excess of steps 9 and 11 in units of the case's sigma, the crease "
                   "step's neighbourhood of step 13 (0: off), the two-sides gate of "
-                  "step 15 (0: off), the spreading moves of step 14 and the reference "
+                  "step 15 (0: off), the spreading moves of step 14, the reference "
                   "density of step 16's K per point (0: off; '–' in a row run before "
                   "it, which `python -m benchmarks.density --spread` reads off on every "
-                  "cloud of the table).", "",
+                  "cloud of the table) and the bilateral passes of step 17 ('–' in a "
+                  "row run before it: the rows of flat faces and of thin parts, where "
+                  "it is 0 and which it leaves bit for bit).", "",
                   choices_table(rows), ""]
     parts += ["## Chosen baseline settings", "", settings_table(rows), "",
               "## Sweep grids", "", "(o3d_laplacian and o3d_taubin grids are unions of "

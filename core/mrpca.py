@@ -30,6 +30,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from .accumulate import Accumulator
+from .bilateral import auto_bilateral_passes, bilateral
 from .crease import MIN_MEMBERS as CREASE_MIN_MEMBERS
 from .crease import auto_crease_k, crease_models, crease_project
 from .curvature import curvature_shift, curvature_vectors
@@ -45,6 +46,7 @@ from .noise import (
     cloud_sample,
     curved_surface,
     estimate_noise,
+    thin_parts,
 )
 from .params import Params, as_params
 from .rpca import solve_neighbourhoods
@@ -260,6 +262,9 @@ class CloudFrame:
             changes["side_gate"] = auto_side_gate(self.noise)
         if params.spread_iterations == "auto":
             changes["spread_iterations"] = auto_spread_iterations(self.noise.ratio)
+        if params.bilateral_passes == "auto":
+            changes["bilateral_passes"] = auto_bilateral_passes(curved_surface(self.noise),
+                                                                thin_parts(self.noise))
         for name in ("curvature_sigma", "boundary_blur"):
             # a noise wider than the cloud means nothing (sigma^2 x H of it overflows; a
             # blur as wide moves every point of an open boundary by a cloud's width)
@@ -350,7 +355,7 @@ class CloudFrame:
 #: the parameters whose 'auto' the cloud's noise estimate decides (CloudFrame.resolve)
 AUTOMATIC = ("k", "iterations", "sigma_theta", "similarity", "normal_source",
              "boundary_blur", "curvature_sigma", "crease_k", "side_gate", "spread_iterations",
-             "density_ref")
+             "bilateral_passes", "density_ref")
 
 
 def automatic(params: Params) -> list[str]:
@@ -889,6 +894,10 @@ def _outer_loop(pts: np.ndarray, params: Params, frame: CloudFrame, workers: int
             # (mrpca.core.spread; the iteration's figures are MRPCA's own)
             current = spread(current, res.own_normals, params.spread_iterations,
                              workers=workers)
+        if it == params.iterations and params.bilateral_passes:
+            # then the bilateral pass (mrpca.core.bilateral), whose normals are the output's
+            current, nrm = bilateral(current, params.bilateral_passes, workers=workers)
+            res = replace(res, own_normals=np.where(np.isfinite(nrm), nrm, res.own_normals))
         yield current, res, stats, score
 
 

@@ -89,6 +89,9 @@ MAX_ITERATIONS = 100
 MAX_RPCA_ITERS = 1000
 #: tangential spreading moves after the last iteration (each is one kNN query of the cloud)
 MAX_SPREAD_ITERATIONS = 20
+#: the most bilateral passes (each one is a stage of a tiled run, and more than a few
+#: smooth a curved surface away from itself)
+MAX_BILATERAL_PASSES = 5
 
 PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("k", "K", int, "auto", "neighbourhood size: points in each local RPCA fit, the "
@@ -199,6 +202,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "point spacing, else 0 (the input's in-plane positions are still the "
               "samples'); 0 turns it off (the paper); at most 20",
               minimum=0, maximum=MAX_SPREAD_ITERATIONS, auto=True),
+    ParamSpec("bilateral_passes", "", int, "auto", "a final bilateral pass (a departure "
+              "from the paper): after the last iteration and the spreading moves, each "
+              "point is projected onto the tangent planes of its 32 nearest neighbours "
+              "(their normals from their own 33 nearest), weighed by distance and by how "
+              "far their normals turn from its own (30 degrees), this many times; 'auto' "
+              "is 1 where the facet statistic reads curved surfaces and the noise estimate "
+              "sees no thin parts, else 0; 0 turns it off (the paper); at most 5",
+              minimum=0, maximum=MAX_BILATERAL_PASSES, auto=True),
     ParamSpec("density_ref", "ρ_ref", float, "auto", "K per point where the density "
               "varies (a departure from the paper): each point's neighbourhood holds K x "
               "(its density / density_ref)^(2/3) points, rounded to a factor of 2^(j/2) "
@@ -222,7 +233,8 @@ _PAPER = dict(k=30, iterations=5, rpca_iters=50, tol=1e-6, lambda0=1.0, sigma_th
 _FAITHFUL_ALGO = dict(init="canonical", solver="procrustes", scale="bbox",
                       normal_source="centre", outlier_rule="lambda", boundary_blur=0.0,
                       fit_ratio=0.0, curvature_sigma=0.0, similarity="angle", crease_k=0,
-                      spread_iterations=0, side_gate=0.0, density_ref=0.0)
+                      spread_iterations=0, side_gate=0.0, density_ref=0.0,
+                      bilateral_passes=0)
 
 #: The paper's Table 1: K, lambda0, r, t, tol, sigma_theta, tau per model.
 TABLE1: dict[str, dict[str, float]] = {
@@ -329,6 +341,7 @@ class Params:
     crease_k: int = _SPECS["crease_k"].default
     side_gate: float = _SPECS["side_gate"].default
     spread_iterations: int = _SPECS["spread_iterations"].default
+    bilateral_passes: int = _SPECS["bilateral_passes"].default
     density_ref: float = _SPECS["density_ref"].default
     engine: str = field(default=_SPECS["engine"].default, compare=False)
 

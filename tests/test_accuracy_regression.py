@@ -93,7 +93,7 @@ def test_default_keeps_the_crease_and_wins_at_2_percent_noise():
 def test_default_on_fandisk_beats_the_best_classical_filter():
     """fandisk (a CAD part with creases and curved blends), 20K points, 1% noise along the
     normals: the best baseline of the sweep (Open3D Taubin) leaves 3.15e-3 d_bb; the default
-    measured 2.85e-3, and 2.53e-3 in today's table."""
+    measured 2.85e-3, and 2.44e-3 in today's table (2.53e-3 before the bilateral pass)."""
     from benchmarks.datasets import DataUnavailable  # noqa: E402
 
     try:
@@ -110,7 +110,7 @@ def test_default_on_a_smooth_organic_mesh_at_2_percent_beats_the_best_classical_
     sweep (CGAL bilateral) leaves 7.76e-3 d_bb. With K at the feature scale itself (256)
     the default left 8.77e-3: the bunny's ears and face, not noise, thicken neighbourhoods
     that wide. K at most 0.75 of it (docs/algorithm.md, step 7) measured 7.25e-3, and
-    today's table 7.21e-3."""
+    today's table 7.11e-3 (7.21e-3 before the bilateral pass)."""
     from benchmarks.datasets import DataUnavailable  # noqa: E402
 
     try:

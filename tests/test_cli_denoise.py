@@ -62,12 +62,15 @@ def test_las_and_laz_round_trip_through_mrpca_denoise(rel, tmp_path, results, ca
     assert res.params.spread_iterations == (5 if res.frame.noise.ratio >= 0.5 else 0)
     # the two-sides test where the noise estimate sees thin parts (mrpca.core.sides)
     assert res.params.side_gate == auto_side_gate(res.frame.noise)
+    # the bilateral pass on curved surfaces without thin parts (mrpca.core.bilateral)
+    assert res.params.bilateral_passes == (0 if res.params.normal_source == "best"
+                                           or res.params.side_gate else 1)
     # one K for every point: a K given is every point's (mrpca.core.density)
     assert res.params.density_ref == 0.0
     assert res.params.replace(boundary_blur="auto", curvature_sigma="auto", sigma_theta="auto",
                               similarity="auto", normal_source="auto", crease_k="auto",
                               side_gate="auto", spread_iterations="auto",
-                              density_ref="auto") == \
+                              bilateral_passes="auto", density_ref="auto") == \
         Params(k=6, iterations=1, rpca_iters=5)
     assert_las_round_trip(src, dst, res.positions)
     assert "denoised" in capsys.readouterr().out

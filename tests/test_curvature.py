@@ -98,8 +98,10 @@ def test_the_sphere_shrinks_less_by_the_predicted_amount():
     shift 0.246e-3; RMSE 1.80e-3 -> 1.73e-3; the rest of the shrinkage is eq. (2)'s)."""
     cloud = synthetic.sphere(10000, noise=0.01, seed=4)          # noise along the normals
     rho = np.linalg.norm(cloud.clean, axis=1).mean()
-    off = denoise(cloud.points, Params(boundary_blur=0, curvature_sigma=0)).positions
-    res = denoise(cloud.points, Params(boundary_blur=0))
+    # MRPCA's own output: the final bilateral pass, which moves a sphere out too, left out
+    off = denoise(cloud.points, Params(boundary_blur=0, curvature_sigma=0,
+                                       bilateral_passes=0)).positions
+    res = denoise(cloud.points, Params(boundary_blur=0, bilateral_passes=0))
     sigma = res.params.curvature_sigma
     assert sigma == pytest.approx(0.01 * cloud.d_bb, rel=0.2)      # the measured noise
     shift = (np.linalg.norm(res.positions, axis=1) - np.linalg.norm(off, axis=1)).mean()
@@ -159,7 +161,7 @@ def test_isotropic_noise_needs_no_correction():
     for kind in ("normal", "isotropic"):
         c = synthetic.sphere(20000, noise=0.01, noise_kind=kind, seed=4)
         x = denoise(c.points, Params(sigma_theta=1000, fit_ratio=0, curvature_sigma=0,
-                                     boundary_blur=0)).positions
+                                     boundary_blur=0, bilateral_passes=0)).positions
         rho = np.linalg.norm(c.clean, axis=1).mean()
         shrink[kind] = (np.linalg.norm(x, axis=1) - rho).mean() / u(c)
     assert -0.5 < shrink["normal"] < -0.2

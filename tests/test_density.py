@@ -95,7 +95,7 @@ def test_a_k_given_is_every_points_and_the_presets_keep_one_k():
     pts, _, _ = scanned_planes()
     explicit = Params(k=30, iterations=2, sigma_theta=15.0, similarity="angle",
                       normal_source="best", boundary_blur=0.0, curvature_sigma=0.0,
-                      crease_k=0, side_gate=0.0, spread_iterations=0)
+                      crease_k=0, side_gate=0.0, spread_iterations=0, bilateral_passes=0)
     # no noise estimate is needed for density_ref='auto' then: it is 0
     assert not CloudFrame.needs_sample(explicit)
     assert CloudFrame.of(pts, explicit).resolve(explicit).density_ref == 0.0

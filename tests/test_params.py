@@ -209,7 +209,7 @@ def test_one_iteration_asks_for_resolved_parameters_by_name():
     pts = synthetic.two_planes(600, angle=150, noise=0.01, seed=0).points
     local = pts - pts.mean(axis=0)
     with pytest.raises(ValueError, match="boundary_blur, curvature_sigma, crease_k, side_gate, "
-                                         "spread_iterations .*"
+                                         "spread_iterations, bilateral_passes .*"
                                          "CloudFrame.resolve"):
         iterate(local, local, None, 1.0, Params(k=20))
     frame = CloudFrame.of(pts, Params(k=20))
@@ -231,12 +231,13 @@ def test_a_frame_keeps_an_explicit_k_and_refuses_an_auto_it_cannot_resolve():
     assert fixed.k == 25 and fixed.resolve(Params()) == frame.resolve(Params())
     bare = CloudFrame.of(pts, Params(k=20, iterations=6, sigma_theta=15, similarity="angle",
                                      normal_source="best", boundary_blur=0, curvature_sigma=0,
-                                     crease_k=0, side_gate=0, spread_iterations=0))
+                                     crease_k=0, side_gate=0, spread_iterations=0,
+                                     bilateral_passes=0))
     assert bare.noise is None
     with pytest.raises(ValueError, match="k, iterations, sigma_theta, similarity, "
                                          "normal_source, boundary_blur, curvature_sigma, "
                                          "crease_k, side_gate, spread_iterations, "
-                                         "density_ref='auto' "
+                                         "bilateral_passes, density_ref='auto' "
                                          "needs"):
         bare.resolve(Params())
 
@@ -302,7 +303,8 @@ def test_a_frame_or_progress_that_does_not_fit_the_call_is_invalid_parameters():
             denoise(pts, Params.faithful(iterations=1), **kw)
     bare = CloudFrame.of(pts, Params(k=20, iterations=1, sigma_theta=15, similarity="angle",
                                      normal_source="best", boundary_blur=0, curvature_sigma=0,
-                                     crease_k=0, side_gate=0, spread_iterations=0))
+                                     crease_k=0, side_gate=0, spread_iterations=0,
+                                     bilateral_passes=0))
     with pytest.raises(InvalidParameters, match="need the frame's noise estimate"):
         denoise(pts, Params(), frame=bare)
     fitting = Params(k=20, iterations=1)

@@ -28,7 +28,9 @@ def _radial(cloud, pos):
 
 def test_recentring_takes_out_the_default_s_inward_bias():
     cloud = synthetic.sphere(6000, noise=0.02, seed=3)             # noise along the normals
-    res = denoise(cloud.points, Params())
+    # MRPCA's own output: the final bilateral pass moves a sphere out and takes part of
+    # the bias itself (-1.42e-3 -> -0.61e-3 d_bb here)
+    res = denoise(cloud.points, Params(bilateral_passes=0))
     sigma = res.frame.noise.measured_sigma
     before = _radial(cloud, res.positions).mean()
     moved = recentre(cloud.points, res.positions, res.normals, res.outlier_score > 0.5, sigma)

@@ -10,12 +10,14 @@ import numpy as np
 import pytest
 from mrpca.core import Params, denoise, synthetic
 from mrpca.worker import denoise_tiled, local_client
+from mrpca.worker.graph import stage_name
 
 # every step of the default (the cube's flat faces turn the crease step on), and the
 # curvature correction (off by default: isotropic noise is assumed) given a noise figure,
 # so that its last-stage quadrics and two-plane fits cross tiles too; the spreading moves
-# after the last iteration (on by default) cross them too, a stage each
-PARAMS = Params(k=20, iterations=3, curvature_sigma=0.015)
+# after the last iteration (on by default) cross them too, a stage each, and a bilateral
+# pass (on by default on curved surfaces only), whose balls are its neighbours' balls
+PARAMS = Params(k=20, iterations=3, curvature_sigma=0.015, bilateral_passes=1)
 
 
 @pytest.fixture(scope="module")
@@ -56,9 +58,10 @@ def test_tiled_result_equals_untiled(client, split):
     assert many.tiles >= 9
     assert ref.params.crease_k > 0 and many.params.crease_k == ref.params.crease_k
     assert min(many.halo_overhead) > 0, "the tiles exchanged no halo"
-    # three iterations, then the spreading moves' stages ('auto' chose them here)
+    # three iterations, then the spreading moves' stages ('auto' chose them here), then
+    # the bilateral pass's
     assert ref.params.spread_iterations > 0
-    assert len(many.halo_overhead) == 3 + ref.params.spread_iterations
+    assert len(many.halo_overhead) == 3 + ref.params.spread_iterations + 1
     assert_same_result(many, one, pts)
     assert_same_result(many, ref, pts)
     assert [s.iteration for s in many.stats] == [1, 2, 3]
@@ -70,10 +73,14 @@ def test_one_tile_cloud_runs_in_process_without_a_cluster():
     got, seen = one_tile()
     assert got.tiles == 1
     assert_same_result(got, ref, pts)
-    # three outer iterations, then a stage per spreading move, named so
-    n = 3 + got.params.spread_iterations
-    assert [(d, t, i["stage"], i["spreading"]) for d, t, i in seen] == \
-        [(k, n, k, k > 3) for k in range(1, n + 1)]
+    # three outer iterations, then a stage per spreading move, then the bilateral pass,
+    # named so
+    m = 3 + got.params.spread_iterations
+    n = m + 1
+    assert [(d, t, i["stage"], i["spreading"], i["bilateral"]) for d, t, i in seen] == \
+        [(k, n, k, 3 < k <= m, k > m) for k in range(1, n + 1)]
+    assert stage_name(seen[-1][2]) == "bilateral pass 1 of 1"
+    assert stage_name(seen[-2][2]) == f"spreading {m - 3} of {m - 3}"
 
 
 def test_too_narrow_initial_halo_grows_and_result_stays_exact(client):
@@ -133,6 +140,7 @@ def test_curved_surfaces_get_the_same_weights_in_tiles(client):
     ref = denoise(pts, params)
     got = denoise_tiled(pts, params, client, tile_points=2_000, split="3d")
     assert (ref.params.similarity, ref.params.normal_source) == ("curved", "own")
+    assert ref.params.bilateral_passes == 1       # 'auto': a curved surface, no thin parts
     assert got.params == ref.params
     assert got.tiles >= 6
     assert_same_result(got, ref, pts)
@@ -164,7 +172,9 @@ def test_a_tile_with_too_few_points_for_a_spreading_neighbourhood_widens_its_hal
     sheet = sheet[np.linalg.norm(sheet - 0.5, axis=1) > 0.2][:200]
     clump = 0.5 + rng.normal(0, 0.003, (6, 2))
     pts = np.c_[np.vstack([sheet, clump]), rng.normal(0, 0.002, 206)]
-    params = Params(k=5, iterations=1, spread_iterations=2)  # 'auto' reads too little noise
+    # 'auto' reads too little noise for spreading; the bilateral pass's 33 nearest need a
+    # wider halo still
+    params = Params(k=5, iterations=1, spread_iterations=2, bilateral_passes=1)
     ref = denoise(pts, params)
     got = denoise_tiled(pts, params, client, tile_points=6)
     assert got.tiles >= 30 and got.reruns > 0

@@ -54,12 +54,13 @@ def test_peak_memory_of_every_process_follows_the_tile_not_the_cloud(tmp_path):
     synthetic_laz(src, 20 * TILE, seed=0)
     synthetic_laz(warm, 12_000, seed=1)
     # every automatic choice given (K, the two noise figures, the weights' similarity and
-    # normals, the crease step, the two-sides test and the spreading moves): the driver's
-    # noise estimate (a fixed cost of its capped subsample, whatever the cloud's size) is
-    # not what this test measures
+    # normals, the crease step, the two-sides test, the spreading moves and the bilateral
+    # pass, one given so that its stage is measured too): the driver's noise estimate (a
+    # fixed cost of its capped subsample, whatever the cloud's size) is not what this
+    # test measures
     params = Params(k=10, iterations=1, boundary_blur=0.005, curvature_sigma=0.005,
                     sigma_theta=15, similarity="angle", normal_source="best", crease_k=0,
-                    side_gate=0, spread_iterations=0)
+                    side_gate=0, spread_iterations=0, bilateral_passes=1)
     with local_client(2) as client:
         # imports and compiled kernels are part of the idle size, not of the run
         denoise_file(warm, tmp_path / "w.laz", params, client=client, tile_points=3_000)

@@ -213,7 +213,9 @@ def denoise_tiled(points, params: Params | None = None, client=None, *,
     progress : callable(done, total, info), optional
         called after each finished tile-stage; info has tile, stage, reused, rerun,
         iterations (the outer iteration count), spreading (whether the stage is one of
-        the spreading moves after the last iteration) and spread_iterations (their count).
+        the spreading moves after the last iteration), spread_iterations (their count),
+        bilateral (whether it is one of the bilateral passes after them) and
+        bilateral_passes (their count).
     cancel : threading.Event, optional
         set it to stop the run (raises :class:`mrpca.worker.Cancelled`).
     keep_work : bool

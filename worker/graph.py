@@ -55,13 +55,20 @@ HALO_WARN = 10.0
 #: progress(done, total, info): info has ``tile``, ``stage``, ``reused``, ``rerun``,
 #: ``iterations`` (the run's outer iteration count, resolved: the job's may be 'auto'),
 #: ``spreading`` (the stage is one of the spreading moves after the last iteration,
-#: stages ``iterations`` + 1 ...) and ``spread_iterations`` (how many there are)
+#: stages ``iterations`` + 1 ...), ``spread_iterations`` (how many there are),
+#: ``bilateral`` (the stage is one of the bilateral passes after them) and
+#: ``bilateral_passes`` (how many there are)
 ProgressFn = Callable[[int, int, dict], None]
 
 
 def stage_name(info: dict) -> str:
-    """What a progress report's stage is, for people: 'iteration 3 of 6', or 'spreading
-    2 of 5' (the moves after the last iteration)."""
+    """What a progress report's stage is, for people: 'iteration 3 of 6', 'spreading
+    2 of 5' (the moves after the last iteration) or 'bilateral pass 1 of 1' (after
+    them)."""
+    if info.get("bilateral"):
+        done = (int(info["stage"]) - int(info["iterations"])
+                - int(info.get("spread_iterations") or 0))
+        return f"bilateral pass {done} of {info.get('bilateral_passes')}"
     if info.get("spreading"):
         return (f"spreading {int(info['stage']) - int(info['iterations'])} of "
                 f"{info.get('spread_iterations')}")
@@ -259,8 +266,10 @@ class _Driver:
 
     @property
     def stages(self) -> int:
-        """The outer iterations, then one stage per spreading move."""
-        return self.params.iterations + self.params.spread_iterations
+        """The outer iterations, then one stage per spreading move and one per
+        bilateral pass."""
+        return (self.params.iterations + self.params.spread_iterations
+                + self.params.bilateral_passes)
 
     @property
     def total(self) -> int:
@@ -323,11 +332,14 @@ class _Driver:
         if reused:
             self.reused += 1
         if self.progress is not None:
+            spread_end = self.params.iterations + self.params.spread_iterations
             self.progress(self.done_count, self.total,
                           {"tile": tile, "stage": stage, "reused": reused, "rerun": rerun,
                            "iterations": int(self.params.iterations),
-                           "spreading": stage > self.params.iterations,
-                           "spread_iterations": int(self.params.spread_iterations)})
+                           "spreading": self.params.iterations < stage <= spread_end,
+                           "spread_iterations": int(self.params.spread_iterations),
+                           "bilateral": stage > spread_end,
+                           "bilateral_passes": int(self.params.bilateral_passes)})
 
     # -- preparation --------------------------------------------------------------------
     def prepare(self) -> dict[int, dict]:
@@ -539,7 +551,7 @@ class _Driver:
                 self._report(t, k, reused=True, first=True, rerun=False)
             if r is None:  # an earlier stage's record was removed: its figures are lost
                 continue
-            if k <= self.params.iterations:  # the spreading step is no outer iteration
+            if k <= self.params.iterations:  # the moves after are no outer iterations
                 stats.append(IterationStats(**r["stats"]))
             overhead.append(r["halo_overhead"])
             widths.append(r["halo_width"])

@@ -6,8 +6,10 @@ distances near its borders that size the first halo) and writes its border strip
 and, from the neighbours' previous stage, the points that lie in the tile plus halo,
 calls :func:`mrpca.core.iterate` on them, and writes the owned points' new positions,
 normals and outlier scores with the exactness figures of :mod:`.halo`. The stages after
-the last iteration (``spread_iterations`` of them, one per spreading move) gather the
-same way and run :func:`mrpca.core.spread.spread_once` instead.
+the last iteration (``spread_iterations`` of them, one per spreading move, then
+``bilateral_passes``, one per bilateral pass) gather the same way and run
+:func:`mrpca.core.spread.spread_once` or :func:`mrpca.core.bilateral.bilateral_once`
+instead.
 
 A task reads only files that no task rewrites (see :mod:`.storage`) and writes only
 files named by its inputs, so running it twice (a worker killed, a resumed run) gives
@@ -24,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from mrpca.core import iterate
+from mrpca.core.bilateral import bilateral_once
 from mrpca.core.errors import TooFewPoints
 from mrpca.core.knn import KnnIndex
 from mrpca.core.spread import spread_once
@@ -234,7 +237,7 @@ def run_stage(spec: StageSpec) -> dict:
     box = Bounds.from_list(spec.box)
     ids_o, original, pos_o, score_o, ids, pos, nrm, fit, lev, targets = _gather(spec, run, box)
     if spec.stage > spec.params.iterations:
-        return _spread_stage(spec, run, box, t0, started, threads,
+        return _gather_stage(spec, run, box, t0, started, threads,
                              ids_o, pos_o, score_o, ids, pos, nrm, fit, lev, targets)
 
     def centre_filter(cand: np.ndarray, radius: np.ndarray) -> np.ndarray:
@@ -321,24 +324,32 @@ def _finish(spec: StageSpec, run: RunDir, t0: float, started: float, out: np.nda
     return summary
 
 
-def _spread_stage(spec: StageSpec, run: RunDir, box: Bounds, t0: float, started: float,
+def _gather_stage(spec: StageSpec, run: RunDir, box: Bounds, t0: float, started: float,
                   threads: int, ids_o, pos_o, score_o, ids, pos, nrm, fit, lev,
                   targets) -> dict:
-    """A stage after the last outer iteration: one move of
-    :func:`mrpca.core.spread.spread_once` of the owned points, from the previous stage's
-    positions and normals of the tile and its halo. A move depends only on the points
-    within the point's 10-NN ball (check (b): the balls inside the halo); it gathers
-    from its neighbours and scatters nothing onto them, so no other tile needs this
-    one's points for it (no check (a))."""
-    moved, radius = spread_once(pos, nrm, ids=ids, targets=targets, workers=threads)
+    """A stage after the last outer iteration, from the previous stage's positions and
+    normals of the tile and its halo: one move of :func:`mrpca.core.spread.spread_once`
+    (the first ``spread_iterations`` of them), or one pass of
+    :func:`mrpca.core.bilateral.bilateral_once` (the ``bilateral_passes`` after), of the
+    owned points. A move depends only on the points within a ball about the point (the
+    10-NN ball; the bilateral pass's, its neighbours' neighbourhoods: check (b), the balls
+    inside the halo); it gathers from its neighbours and scatters nothing onto them, so
+    no other tile needs this one's points for it (no check (a))."""
+    if spec.stage > spec.params.iterations + spec.params.spread_iterations:
+        moved, new_n, radius = bilateral_once(pos, ids=ids, targets=targets,
+                                              workers=threads)
+        new_n = np.where(np.isfinite(new_n), new_n, nrm[targets])
+    else:
+        moved, radius = spread_once(pos, nrm, ids=ids, targets=targets, workers=threads)
+        new_n = nrm[targets]
     _, cloud = _boxes(spec, run)
-    # a tile and halo of under 11 points: the balls may reach anywhere in the cloud
+    # a tile and halo too small for a query: the balls may reach anywhere in the cloud
     radius = np.where(np.isfinite(radius), radius,
                       float(np.linalg.norm(cloud.hi_array - cloud.lo_array)))
     need_own = halo.halo_needed_own(box, pos[targets], radius, spec.eps, cloud)
     need_fit = halo.halo_needed_own(box, pos[targets], radius, spec.eps)
     out = np.zeros(len(ids_o), OUT_DTYPE)
     out["id"], out["xyz"], out["score"] = ids_o, moved[targets], score_o
-    out["normal"], out["fit"], out["level"] = nrm[targets], fit[targets], lev[targets]
+    out["normal"], out["fit"], out["level"] = new_n, fit[targets], lev[targets]
     return _finish(spec, run, t0, started, out, pos_o, len(ids) - len(ids_o), len(targets),
                    0, need_own, need_fit, {}, np.zeros(0, dtype=np.int64), score_o)
