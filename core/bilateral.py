@@ -19,16 +19,16 @@ pass a function of each point's surroundings, which a tiled run needs, and follo
 density where it varies). The normal kernel keeps the neighbours across a crease out of
 the average, so the pass smooths along the faces and not over the edge.
 
-Why (docs/benchmarks/README.md, item "A final bilateral pass"): MRPCA's planes come from
-neighbourhoods of K points, K chosen for the noise; the pass's 32 nearest are a finer,
-normal-aware smoothing of what the planes leave, and on a curved surface, where a
-neighbour's tangent plane lies outside the point (by d^2 / (2 rho) on a sphere of radius
-rho), it moves the point outward, against the inward bias of the K-balls
-(docs/algorithm.md step 11). It is made where the facet statistic reads curved surfaces
+Why (docs/benchmarks/README.md, item "Bends and creases of curved clouds"): MRPCA's
+planes come from neighbourhoods of K points, K chosen for the noise; the pass's 32
+nearest are a finer, normal-aware smoothing of what the planes leave, and on a curved
+surface, where a neighbour's tangent plane lies outside the point (by d^2 / (2 rho) on
+a sphere of radius rho), it moves the point outward, against the inward bias of the
+K-balls (docs/algorithm.md step 11). It is made where the facet statistic reads curved surfaces
 and the noise estimate sees no thin parts (no needle scale): on flat faces the crease
 step already sharpens the edges (a pass there cost the polyhedra RMSE), and where a
 part's two sides lie within one neighbourhood the unoriented normals cannot keep the far
-side out (the PU-Net chair lost 3% of Chamfer).
+side out (with CGAL's pass the PU-Net chair lost 3% of Chamfer).
 
 The neighbourhoods are :class:`mrpca.core.knn.KnnIndex`'s (ordered by distance, then
 global id) and every sum runs in that order, so a point's move is a function of the
