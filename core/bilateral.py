@@ -54,51 +54,73 @@ BILATERAL_K = 32
 SHARPNESS = 30.0
 #: the distance kernel's R, in units of the point's BILATERAL_K-th neighbour's distance
 RADIUS = 1.0
-#: points whose moves are computed at a time (temporaries of CHUNK x BILATERAL_K x 3)
+#: points whose moves are computed at a time (temporaries of CHUNK x BILATERAL_K x 3;
+#: the targets' neighbour lists, T x (BILATERAL_K + 1) indices, are held whole)
 CHUNK = 50_000
+#: a neighbourhood whose middle principal variance is at most this share of its largest
+#: is a line or a single position (a pile of copies): no plane, so no PCA normal; the
+#: point's normal from before the pass is taken instead (a blob test, the smallest
+#: variance near the middle one, also caught real points at the tips of spot's horns
+#: and the camel's feet)
+LINE_SHARE = 1e-6
 
 
-def auto_bilateral_passes(curved: bool, thin_parts: bool) -> int:
+def auto_bilateral_passes(curved: bool, thin_parts: bool, copies: float = 1.0) -> int:
     """``bilateral_passes='auto'``: one pass on a cloud of curved surfaces without thin
-    parts (the module docstring), none elsewhere."""
-    return 1 if curved and not thin_parts else 0
+    parts (the module docstring), none elsewhere, nor where the cloud repeats its points
+    (``copies``, the noise estimate's points per position, above 1): the iterations
+    leave a position's copies strung along its normal, and the 33 nearest of such a
+    string are a line whose PCA axis lies in the surface (found by a review)."""
+    return 1 if curved and not thin_parts and copies <= 1.0 else 0
 
 
-def bilateral(points: np.ndarray, passes: int, *, ids: np.ndarray | None = None,
-              workers: int = -1) -> tuple[np.ndarray, np.ndarray]:
-    """``passes`` bilateral passes over ``points`` (M, 3); ``ids`` break distance ties
-    (see :class:`KnnIndex`). Returns the new positions and the last pass's normals."""
+def bilateral(points: np.ndarray, passes: int, normals: np.ndarray | None = None, *,
+              ids: np.ndarray | None = None, workers: int = -1
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """``passes`` bilateral passes over ``points`` (M, 3), ``normals`` (M, 3) the points'
+    normals before them (taken where a neighbourhood has no plane; see
+    :func:`bilateral_once`); ``ids`` break distance ties (see :class:`KnnIndex`). Returns
+    the new positions and the last pass's normals."""
     pos = np.array(points, dtype=np.float64, copy=True)
-    nrm = np.full_like(pos, np.nan)
+    nrm = np.full_like(pos, np.nan) if normals is None else np.asarray(normals, np.float64)
     for _ in range(passes):
-        pos, nrm, _radius = bilateral_once(pos, ids=ids, workers=workers)
+        pos, nrm, _radius = bilateral_once(pos, nrm, ids=ids, workers=workers)
     return pos, nrm
 
 
-def bilateral_once(points: np.ndarray, *, ids: np.ndarray | None = None,
-                   targets: np.ndarray | None = None, workers: int = -1
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def bilateral_once(points: np.ndarray, normals: np.ndarray | None = None, *,
+                   ids: np.ndarray | None = None, targets: np.ndarray | None = None,
+                   workers: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One pass over the rows ``targets`` (default all; the other rows, a tile's halo,
     are only neighbours and stay where they are): (new positions (M, 3), the targets'
     new normals (T, 3), and for each target the radius of the ball that every point its
     move depends on lies in; inf where the cloud has too few points for a query, since
-    the cloud around may hold more)."""
+    the cloud around may hold more). ``normals`` (M, 3), the points' normals before the
+    pass, stand in for the PCA normal of a neighbourhood without a plane (a pile of
+    copies, a line: :data:`LINE_SHARE`); without them, or where they are not finite,
+    such a point keeps the PCA axis."""
     pos = np.asarray(points, dtype=np.float64)
     m = len(pos)
     targets = np.arange(m) if targets is None else np.asarray(targets, dtype=np.intp)
     out = pos.copy()
     if m < BILATERAL_K + 1:
         return out, np.full((len(targets), 3), np.nan), np.full(len(targets), np.inf)
+    before = None if normals is None else np.asarray(normals, dtype=np.float64)
     index = KnnIndex(pos, ids=ids, workers=workers)
     # the targets' neighbours need normals too: every row a target's neighbourhood holds
+    # (the targets' own neighbourhoods are those already queried)
     nb_t = index.query(BILATERAL_K + 1, targets)
-    need = np.unique(nb_t.idx)
     nrm = np.full_like(pos, np.nan)
     reach = np.zeros(m)
-    for lo in range(0, len(need), CHUNK):
-        rows = need[lo:lo + CHUNK]
+    reach[targets] = nb_t.radius
+    for lo in range(0, len(targets), CHUNK):
+        sl = slice(lo, lo + CHUNK)
+        nrm[targets[sl]] = _pca_normals(pos[nb_t.idx[sl]], _rows(before, targets[sl]))
+    rest = np.setdiff1d(np.unique(nb_t.idx), targets, assume_unique=True)
+    for lo in range(0, len(rest), CHUNK):
+        rows = rest[lo:lo + CHUNK]
         nb = index.query(BILATERAL_K + 1, rows)
-        nrm[rows] = _pca_normals(pos[nb.idx])
+        nrm[rows] = _pca_normals(pos[nb.idx], _rows(before, rows))
         reach[rows] = nb.radius
     new_n = np.empty((len(targets), 3))
     for lo in range(0, len(targets), CHUNK):
@@ -109,11 +131,20 @@ def bilateral_once(points: np.ndarray, *, ids: np.ndarray | None = None,
     return out, new_n, radius
 
 
-def _pca_normals(hood: np.ndarray) -> np.ndarray:
-    """The smallest principal axis of each neighbourhood ``hood`` (M, k, 3)."""
+def _rows(a: np.ndarray | None, rows: np.ndarray) -> np.ndarray | None:
+    return None if a is None else a[rows]
+
+
+def _pca_normals(hood: np.ndarray, before: np.ndarray | None) -> np.ndarray:
+    """The smallest principal axis of each neighbourhood ``hood`` (M, k, 3), or the
+    normal ``before`` (M, 3) where the neighbourhood has no plane and that is finite."""
     c = hood - hood.mean(axis=1, keepdims=True)
-    _, vec = np.linalg.eigh(np.einsum("mki,mkj->mij", c, c))
-    return vec[:, :, 0]
+    val, vec = np.linalg.eigh(np.einsum("mki,mkj->mij", c, c))
+    axis = vec[:, :, 0]
+    if before is not None:
+        take = ~(val[:, 1] > LINE_SHARE * val[:, 2]) & np.isfinite(before).all(axis=1)
+        axis[take] = before[take]
+    return axis
 
 
 def _project(pos: np.ndarray, nrm: np.ndarray, rows: np.ndarray, others: np.ndarray,
@@ -136,7 +167,8 @@ def _project(pos: np.ndarray, nrm: np.ndarray, rows: np.ndarray, others: np.ndar
         new_n = nsum / np.linalg.norm(nsum, axis=1, keepdims=True)
         new_p = pos[rows] - new_n * height[:, None]
     # a point whose neighbours all coincide with it (a pile of copies: no radius, no
-    # plane) or whose weights vanish stays where it is, with its own normal
+    # plane) or whose weights vanish stays where it is, with its normal (its normal from
+    # before the pass where its neighbourhood has no plane: _pca_normals)
     bad = ~(np.isfinite(new_p).all(axis=1) & np.isfinite(new_n).all(axis=1) & (total > 0))
     new_p[bad] = pos[rows][bad]
     new_n[bad] = n[bad]

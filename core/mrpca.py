@@ -124,8 +124,9 @@ class DenoiseResult:
     positions : (N, 3) float64
         denoised points, in the input's frame and order.
     normals : (N, 3) float64
-        unit normals of each point's own neighbourhood plane in the last iteration
-        (unoriented unless :func:`mrpca.core.orient_normals` is applied). With
+        unit normals of each point's own neighbourhood plane in the last iteration, or,
+        after a bilateral pass (``bilateral_passes``), the pass's (unoriented unless
+        :func:`mrpca.core.orient_normals` is applied). With
         ``normal_source='best'`` the best-fitting neighbourhood's normal steers the
         weights of eq. (2) between iterations (with 'own', only where it fits 3 times
         better than the point's own), but with either it is the output only where it
@@ -263,8 +264,8 @@ class CloudFrame:
         if params.spread_iterations == "auto":
             changes["spread_iterations"] = auto_spread_iterations(self.noise.ratio)
         if params.bilateral_passes == "auto":
-            changes["bilateral_passes"] = auto_bilateral_passes(curved_surface(self.noise),
-                                                                thin_parts(self.noise))
+            changes["bilateral_passes"] = auto_bilateral_passes(
+                curved_surface(self.noise), thin_parts(self.noise), self.noise.copies)
         for name in ("curvature_sigma", "boundary_blur"):
             # a noise wider than the cloud means nothing (sigma^2 x H of it overflows; a
             # blur as wide moves every point of an open boundary by a cloud's width)
@@ -896,7 +897,8 @@ def _outer_loop(pts: np.ndarray, params: Params, frame: CloudFrame, workers: int
                              workers=workers)
         if it == params.iterations and params.bilateral_passes:
             # then the bilateral pass (mrpca.core.bilateral), whose normals are the output's
-            current, nrm = bilateral(current, params.bilateral_passes, workers=workers)
+            current, nrm = bilateral(current, params.bilateral_passes, res.own_normals,
+                                     workers=workers)
             res = replace(res, own_normals=np.where(np.isfinite(nrm), nrm, res.own_normals))
         yield current, res, stats, score
 

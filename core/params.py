@@ -208,7 +208,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "(their normals from their own 33 nearest), weighed by distance and by how "
               "far their normals turn from its own (30 degrees), this many times; 'auto' "
               "is 1 where the facet statistic reads curved surfaces and the noise estimate "
-              "sees no thin parts, else 0; 0 turns it off (the paper); at most 5",
+              "sees no thin parts nor repeated points, else 0; 0 turns it off (the "
+              "paper); at most 5",
               minimum=0, maximum=MAX_BILATERAL_PASSES, auto=True),
     ParamSpec("density_ref", "ρ_ref", float, "auto", "K per point where the density "
               "varies (a departure from the paper): each point's neighbourhood holds K x "

@@ -61,6 +61,31 @@ def test_copies_and_tiny_clouds_stay_where_they_are():
     assert np.isinf(radius).all() and np.isnan(normals).all()
 
 
+def test_a_pile_of_copies_keeps_the_normal_it_came_with():
+    """A point whose 33 nearest are copies of it has no plane: its PCA axis is whatever
+    the eigensolver returns for a zero matrix ((1, 0, 0) before this was caught, found by
+    a review), so the pass keeps the normal it was given, and the copies stay."""
+    pile = np.repeat(np.array([[0.0, 0.0, 1.0]]), 40, axis=0)
+    up = np.tile([0.0, 0.0, 1.0], (40, 1))
+    moved, normals, _ = bilateral_once(pile, up)
+    np.testing.assert_array_equal(moved, pile)
+    np.testing.assert_array_equal(normals, up)
+
+
+def test_auto_leaves_a_cloud_that_repeats_its_points_without_a_pass():
+    """Every position of a sphere repeated 34 times: the iterations string each
+    position's copies out along its normal, the 33 nearest of a copy are that string,
+    and a pass would give them normals in the surface (found by a review: the median
+    angle to the true normal 72 deg); 'auto' makes no pass there."""
+    cloud = synthetic.sphere(1500, noise=0.005, seed=6)
+    pts = np.repeat(cloud.points, 34, axis=0)
+    res = denoise(pts, Params(iterations=1))
+    assert res.frame.noise.copies > 1 and res.params.bilateral_passes == 0
+    radial = pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    assert np.median(np.abs((res.normals * radial).sum(axis=1))) > 0.99
+    assert auto_bilateral_passes(curved=True, thin_parts=False, copies=34.0) == 0
+
+
 def test_a_point_s_move_depends_only_on_the_ball_it_reports():
     """The contract a tiled run relies on (docs/worker.md): the points within the
     reported radius of a target, and their ids, give the target's move bit for bit."""

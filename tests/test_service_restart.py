@@ -71,8 +71,10 @@ def test_server_killed_in_the_middle_of_a_job_finishes_it_after_a_restart(cluste
     finally:
         srv.stop()
     assert resumed.content == undisturbed.content, "the resumed job's result differs"
-    # the outer iterations, then the default's spreading moves, a stage each
-    total = report["tiles"] * (ITERATIONS + report["params"]["spread_iterations"])
+    # the outer iterations, then the default's spreading moves and bilateral passes, a
+    # stage each
+    total = report["tiles"] * (ITERATIONS + report["params"]["spread_iterations"]
+                               + report["params"]["bilateral_passes"])
     assert report["tiles"] >= 4
     assert report["reused"] >= done_before > 0, (report["reused"], done_before)
     by_start = report["tile_stages_by_start"]

@@ -63,8 +63,8 @@ class TiledResult(DenoiseResult):
     -----------------------------------
     tiles : int
     halo_overhead : list of float
-        per stage (the outer iterations, then one per spreading move), halo points /
-        owned points over all tiles.
+        per stage (the outer iterations, then one per spreading move and one per
+        bilateral pass), halo points / owned points over all tiles.
     reruns : int
         tile-stages rerun because their halo was too narrow.
     reused : int

@@ -336,7 +336,7 @@ def _gather_stage(spec: StageSpec, run: RunDir, box: Bounds, t0: float, started:
     inside the halo); it gathers from its neighbours and scatters nothing onto them, so
     no other tile needs this one's points for it (no check (a))."""
     if spec.stage > spec.params.iterations + spec.params.spread_iterations:
-        moved, new_n, radius = bilateral_once(pos, ids=ids, targets=targets,
+        moved, new_n, radius = bilateral_once(pos, nrm, ids=ids, targets=targets,
                                               workers=threads)
         new_n = np.where(np.isfinite(new_n), new_n, nrm[targets])
     else:

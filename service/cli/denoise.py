@@ -276,8 +276,11 @@ def run(args: argparse.Namespace) -> int:
         # where the density varies, K is the median density's (x1 to x2.8 per point)
         k = f"K={out.params.k}" + (" at the median density, scaled by each point's"
                                    if out.params.density_ref else "")
-        sp = out.params.spread_iterations
-        spread = f", before {sp} spreading move{'s' if sp != 1 else ''}" if sp else ""
+        sp, bp = out.params.spread_iterations, out.params.bilateral_passes
+        after = [f"{n} {one if n == 1 else many}" for n, one, many in (
+            (sp, "spreading move", "spreading moves"), (bp, "bilateral pass",
+                                                         "bilateral passes")) if n]
+        spread = f", before {' and '.join(after)}" if after else ""
         print(f"denoised {out.count} points in {out.seconds:.2f} s ({k}, {its} "
               f"iteration{'s' if its != 1 else ''}{tiles}; the last iteration moved points "
               f"by {moved:.4g} on average{spread}) -> {job.dst}")
