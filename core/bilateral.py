@@ -80,9 +80,9 @@ def bilateral(points: np.ndarray, passes: int, normals: np.ndarray | None = None
     """``passes`` bilateral passes over ``points`` (M, 3), ``normals`` (M, 3) the points'
     normals before them (taken where a neighbourhood has no plane; see
     :func:`bilateral_once`); ``ids`` break distance ties (see :class:`KnnIndex`). Returns
-    the new positions and the last pass's normals."""
+    the new positions and the last pass's normals (``normals`` as given, after none)."""
     pos = np.array(points, dtype=np.float64, copy=True)
-    nrm = np.full_like(pos, np.nan) if normals is None else np.asarray(normals, np.float64)
+    nrm = normals
     for _ in range(passes):
         pos, nrm, _radius = bilateral_once(pos, nrm, ids=ids, workers=workers)
     return pos, nrm
@@ -97,15 +97,17 @@ def bilateral_once(points: np.ndarray, normals: np.ndarray | None = None, *,
     move depends on lies in; inf where the cloud has too few points for a query, since
     the cloud around may hold more). ``normals`` (M, 3), the points' normals before the
     pass, stand in for the PCA normal of a neighbourhood without a plane (a pile of
-    copies, a line: :data:`LINE_SHARE`); without them, or where they are not finite,
-    such a point keeps the PCA axis."""
+    copies, a line: :data:`LINE_SHARE`), and are the targets' normals where the cloud
+    has too few points for a query; without them, or where they are not finite, such a
+    point keeps the PCA axis (and too few points give nan normals)."""
     pos = np.asarray(points, dtype=np.float64)
     m = len(pos)
     targets = np.arange(m) if targets is None else np.asarray(targets, dtype=np.intp)
     out = pos.copy()
-    if m < BILATERAL_K + 1:
-        return out, np.full((len(targets), 3), np.nan), np.full(len(targets), np.inf)
     before = None if normals is None else np.asarray(normals, dtype=np.float64)
+    if m < BILATERAL_K + 1:
+        kept = np.full((len(targets), 3), np.nan) if before is None else before[targets]
+        return out, kept, np.full(len(targets), np.inf)
     index = KnnIndex(pos, ids=ids, workers=workers)
     # the targets' neighbours need normals too: every row a target's neighbourhood holds
     # (the targets' own neighbourhoods are those already queried)

@@ -899,7 +899,7 @@ def _outer_loop(pts: np.ndarray, params: Params, frame: CloudFrame, workers: int
             # then the bilateral pass (mrpca.core.bilateral), whose normals are the output's
             current, nrm = bilateral(current, params.bilateral_passes, res.own_normals,
                                      workers=workers)
-            res = replace(res, own_normals=np.where(np.isfinite(nrm), nrm, res.own_normals))
+            res = replace(res, own_normals=nrm)
         yield current, res, stats, score
 
 

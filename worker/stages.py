@@ -338,7 +338,6 @@ def _gather_stage(spec: StageSpec, run: RunDir, box: Bounds, t0: float, started:
     if spec.stage > spec.params.iterations + spec.params.spread_iterations:
         moved, new_n, radius = bilateral_once(pos, nrm, ids=ids, targets=targets,
                                               workers=threads)
-        new_n = np.where(np.isfinite(new_n), new_n, nrm[targets])
     else:
         moved, radius = spread_once(pos, nrm, ids=ids, targets=targets, workers=threads)
         new_n = nrm[targets]

@@ -21,6 +21,7 @@ import numpy as np
 from mrpca.core import Params
 from mrpca.core.errors import InvalidInput, InvalidParameters
 from mrpca.core.io import check_output, check_source, codec_for
+from mrpca.core.io.tables import plural
 from mrpca.core.orient import METHODS, written_normals
 from mrpca.core.params import PARAMETERS, PRESETS, TABLE1, ParamSpec
 from mrpca.core.rpca import numba_available
@@ -277,9 +278,8 @@ def run(args: argparse.Namespace) -> int:
         k = f"K={out.params.k}" + (" at the median density, scaled by each point's"
                                    if out.params.density_ref else "")
         sp, bp = out.params.spread_iterations, out.params.bilateral_passes
-        after = [f"{n} {one if n == 1 else many}" for n, one, many in (
-            (sp, "spreading move", "spreading moves"), (bp, "bilateral pass",
-                                                         "bilateral passes")) if n]
+        after = [plural(n, what, many) for n, what, many in (
+            (sp, "spreading move", None), (bp, "bilateral pass", "bilateral passes")) if n]
         spread = f", before {' and '.join(after)}" if after else ""
         print(f"denoised {out.count} points in {out.seconds:.2f} s ({k}, {its} "
               f"iteration{'s' if its != 1 else ''}{tiles}; the last iteration moved points "
