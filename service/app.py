@@ -24,6 +24,7 @@ import re
 import shutil
 import socket
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
@@ -79,7 +80,7 @@ from .ogc import (
     status_info,
     upload_info,
 )
-from .runner import JobRunner
+from .runner import RETRY_FIRST_S, RETRY_MAX_S, JobRunner
 from .settings import Settings
 from .store import STATES, JobRecord, JobStore, UploadRecord
 from .uploads import receive_upload, remove_upload
@@ -103,12 +104,19 @@ class Service:
     _stack: contextlib.ExitStack = field(default_factory=contextlib.ExitStack)
     _connecting: threading.Lock = field(default_factory=threading.Lock)
     _closed: bool = False
+    #: after a failed try to connect again: (monotonic time of the next, tries, why)
+    _backoff: tuple[float, int, str] | None = None
 
     def live_client(self):
         """The Dask client, connected again where it closed itself after losing the
         scheduler given by address (found by a user test: every later job failed, and
         /healthz said ok with 0 workers, until the server was restarted);
-        ClusterUnavailable while the scheduler does not answer."""
+        ClusterUnavailable (transient) while the scheduler does not answer. After a
+        failed try the next waits 1 s, then twice as long each time up to 30 s
+        (:data:`~mrpca.service.runner.RETRY_MAX_S`): meanwhile a call is answered at
+        once, not after another connect timeout with every other caller queued behind
+        it."""
+        from mrpca.worker import ClusterUnavailable
         from mrpca.worker.cluster import client_status, connect
 
         with self._connecting:
@@ -116,10 +124,21 @@ class Service:
             status = client_status(c)
             if self._closed or self.settings.scheduler is None or status is None:
                 return c
+            now = time.monotonic()
+            if self._backoff is not None and now < self._backoff[0]:
+                raise ClusterUnavailable(f"{self._backoff[2]}; the next try to connect is "
+                                         f"in {self._backoff[0] - now:.0f} s", transient=True)
             log.warning("the Dask client is %s (its scheduler was lost): connecting to "
                         "%s again", status, self.settings.scheduler)
-            self.client = self._stack.enter_context(
-                connect(self.settings.scheduler, set_as_default=True))
+            try:
+                self.client = self._stack.enter_context(
+                    connect(self.settings.scheduler, set_as_default=True))
+            except ClusterUnavailable as exc:
+                tries = 1 + (self._backoff[1] if self._backoff else 0)
+                wait = min(RETRY_FIRST_S * 2 ** (tries - 1), RETRY_MAX_S)
+                self._backoff = (time.monotonic() + wait, tries, str(exc))
+                raise
+            self._backoff = None
             return self.client
 
     def start(self) -> None:
@@ -431,7 +450,14 @@ def create_app(settings: Settings) -> FastAPI:
     def healthz() -> Health:
         """Liveness: the store answers and the cluster's worker count."""
         svc.store.unfinished()
-        workers = len(svc.live_client().scheduler_info().get("workers", {}))
+        client = svc.live_client()
+        status = getattr(client, "status", "running")
+        if status != "running":  # a client trying to get its lost scheduler back
+            from mrpca.worker import ClusterUnavailable
+
+            raise ClusterUnavailable(f"the Dask client is {status}: the connection to its "
+                                     f"scheduler was lost", transient=True)
+        workers = len(client.scheduler_info().get("workers", {}))
         return Health(status="ok", workers=workers)
 
     @app.get("/processes", response_model=ProcessList, tags=["processes"])

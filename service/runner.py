@@ -24,9 +24,11 @@ the tile-stages of the result by the start of the job that computed them (this s
 from its own callbacks, the reused ones from the store's records), and
 ``tile_stages_unrecorded`` those reused stages that no start recorded (finished while a
 start was being stopped); together they are every tile-stage of the run. On start
-the runner requeues the jobs a stop
-left ``accepted`` or ``running``; a shutdown stops running jobs (their state stays
-unfinished) so that the next start resumes them. Dismiss sets the job's cancel event:
+the runner requeues the jobs a stop left ``accepted`` or ``running``; a shutdown stops
+running jobs (their state stays unfinished) so that the next start resumes them. A job
+whose scheduler (given by address) is lost, or does not answer, waits for it
+(``settings.scheduler_wait`` seconds, its status saying so; tries 1 s apart, then twice
+as far each time up to 30 s) and resumes in the same start. Dismiss sets the job's cancel event:
 the worker cancels its Dask tasks and returns once none is still executing (a task
 never recreates a removed work folder), and the job's folder is removed once its
 thread has stopped.
@@ -40,13 +42,15 @@ import math
 import re
 import shutil
 import threading
+import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 from mrpca.core import Params
 from mrpca.core.errors import MRPCAError, MRPCAWarning
-from mrpca.worker import Cancelled, RunBusy, denoise_file
+from mrpca.worker import Cancelled, ClusterUnavailable, RunBusy, denoise_file
 from mrpca.worker.graph import KEPT, stage_name
 
 from .settings import Settings
@@ -205,41 +209,55 @@ class JobRunner:
                 message=f"{stage_name(info)}: {done}/{total} tile-stages")
 
         dst = self.result_path(job)
-        try:
-            with collected_warnings() as said:
-                result = denoise_file(
-                    src, dst, Params.from_dict(job.params), client=self._live_client(),
-                    tile_points=self.settings.tile_points,
-                    work_dir=self.job_dir(job_id) / "work", progress=progress,
-                    cancel=cancel, normals=opts["normals"],
-                    outlier_score=opts["outlier_score"], orient=opts["orient"],
-                    viewpoint=opts.get("viewpoint"))
-        except Cancelled:
-            if self._closing and self.store.get_job(job_id).state != "dismissed":
-                self.store.requeue(job_id, "interrupted by a server shutdown; resumes at "
-                                           "the next start")
-            return
-        except RunBusy as exc:
-            # another process holds the job's work folder (a server that does not lock
-            # the data dir, a `mrpca denoise --work-dir` given it): its files are not
-            # ours to remove. The caller gets the reason, not the server's paths; the
-            # log has them.
-            log.warning("job %s: %s", job_id, " ".join(str(exc).split()))
-            self.store.fail(job_id, "another process is running this job (a second "
-                                    "server on the same data directory?): run one server "
-                                    "per data directory, and submit the job again")
-            return
-        except MRPCAError as exc:
+        loss: _Loss | None = None  # the cluster's transient loss this start waits out
+        while True:
+            try:
+                if loss is not None:
+                    self._wait_for_cluster(job_id, loss, cancel)
+                    loss.done = tally.seen
+                with collected_warnings() as said:
+                    result = denoise_file(
+                        src, dst, Params.from_dict(job.params), client=self._live_client(),
+                        tile_points=self.settings.tile_points,
+                        work_dir=self.job_dir(job_id) / "work", progress=progress,
+                        cancel=cancel, normals=opts["normals"],
+                        outlier_score=opts["outlier_score"], orient=opts["orient"],
+                        viewpoint=opts.get("viewpoint"))
+                break
+            except Cancelled:
+                if self._closing and self.store.get_job(job_id).state != "dismissed":
+                    self.store.requeue(job_id, "interrupted by a server shutdown; resumes "
+                                               "at the next start")
+                return
+            except RunBusy as exc:
+                # another process holds the job's work folder (a server that does not
+                # lock the data dir, a `mrpca denoise --work-dir` given it): its files are
+                # not ours to remove. The caller gets the reason, not the server's paths;
+                # the log has them.
+                log.warning("job %s: %s", job_id, " ".join(str(exc).split()))
+                self.store.fail(job_id, "another process is running this job (a second "
+                                        "server on the same data directory?): run one "
+                                        "server per data directory, and submit the job "
+                                        "again")
+                return
+            except ClusterUnavailable as exc:
+                if loss is None or loss.done < tally.seen:  # lost anew (the last try ran)
+                    loss = _Loss(time.monotonic(), done=tally.seen)
+                loss.reason = _plain(exc)
+                if self._waits_out(exc, loss):
+                    continue
+                failure = loss.reason + (f" (waited {loss.waited():.0f} s for the "
+                                         f"cluster to answer again)" if loss.tries else "")
+            except MRPCAError as exc:
+                failure = _plain(exc)
+            except Exception as exc:  # a bug, not the input: keep the traceback in the log
+                log.exception("job %s failed", job_id)
+                # its files too (found by review: a disk-full job kept ~190 bytes a point)
+                self._drop_work(job)
+                self.store.fail(job_id, f"internal error: {type(exc).__name__}: {exc}")
+                return
             self._drop_work(job)  # first: a poll that sees it failed sees its files gone
-            # not "kept for a rerun": they are gone with it (found by review)
-            text = " ".join(str(exc).replace(KEPT, "").split())
-            self.store.fail(job_id, _callers_words(text, src, job.input_name, dst))
-            return
-        except Exception as exc:  # a bug, not the user's input: keep the traceback in the log
-            log.exception("job %s failed", job_id)
-            # its files too (found by review: a disk-full job kept ~190 bytes a point)
-            self._drop_work(job)
-            self.store.fail(job_id, f"internal error: {type(exc).__name__}: {exc}")
+            self.store.fail(job_id, _callers_words(failure, src, job.input_name, dst))
             return
         self._drop_work(job)
         report = _report(result, tally.counts(self.store.stage_runs(job_id)))
@@ -247,6 +265,29 @@ class JobRunner:
         report["warnings"] = list(dict.fromkeys(
             _callers_words(w, src, job.input_name, dst) for w in said))
         self.store.succeed(job_id, str(dst), report)
+
+    def _waits_out(self, exc: ClusterUnavailable, loss: _Loss) -> bool:
+        """Whether a job waits for the cluster to answer again after ``exc``: a loss
+        that may mend itself (a scheduler given by address restarted, or without
+        workers for a while; not workers that run other code), for up to
+        ``settings.scheduler_wait`` seconds from when it was first seen."""
+        return (exc.transient and self.settings.scheduler is not None
+                and loss.waited() < self.settings.scheduler_wait)
+
+    def _wait_for_cluster(self, job_id: str, loss: _Loss, cancel: threading.Event) -> None:
+        """Wait the next back-off of ``loss`` (the job's status says why and how long),
+        then let the job try again; Cancelled where it is dismissed or the server stops
+        meanwhile."""
+        left = self.settings.scheduler_wait - loss.waited()
+        delay = max(0.0, min(RETRY_FIRST_S * 2 ** loss.tries, RETRY_MAX_S, left))
+        loss.tries += 1
+        text = (f"waiting for the Dask cluster ({loss.reason}): try {loss.tries} in "
+                f"{delay:.0f} s, the job resumes at its finished tile-stages "
+                f"(waited {loss.waited():.0f} of {self.settings.scheduler_wait:g} s)")
+        log.warning("job %s: %s", job_id, text)
+        self.store.set_message(job_id, text)
+        if cancel.wait(delay):
+            raise Cancelled("cancelled while waiting for the Dask cluster")
 
     def _drop_work(self, job: JobRecord) -> None:
         """Free what a finished job no longer needs: its work files and its own link to
@@ -260,16 +301,47 @@ class JobRunner:
             folder.rmdir()
 
 
+#: the first wait for a lost cluster, in seconds; each later one twice the last, at most
+#: RETRY_MAX_S (and never past ``scheduler_wait``)
+RETRY_FIRST_S = 1.0
+RETRY_MAX_S = 30.0
+
+
+@dataclass
+class _Loss:
+    """A loss of the cluster that a job waits out: since when (monotonic), the tries
+    waited for so far, the reason, and the job's tile-stages seen when it last tried
+    (a try that gets further ends this loss: a later one starts its own wait)."""
+
+    since: float
+    done: int = 0
+    tries: int = 0
+    reason: str = ""
+
+    def waited(self) -> float:
+        return time.monotonic() - self.since
+
+
+def _plain(exc: MRPCAError) -> str:
+    """A failed run's message on one line, without "kept for a rerun": a failed job's
+    files are gone with it (found by review)."""
+    return " ".join(str(exc).replace(KEPT, "").split())
+
+
 class StageTally:
-    """The tile-stages one start of a job saw: those it computed, those it reused."""
+    """The tile-stages one start of a job saw: those it computed, those it reused
+    (``seen``: how many reports, every try of the start)."""
 
     def __init__(self, run: int):
         self.run = run
         self.computed: set[tuple[int, int]] = set()
         self.reused: set[tuple[int, int]] = set()
+        self.seen = 0
 
     def add(self, stage: int, tile: int, reused: bool) -> None:
         (self.reused if reused else self.computed).add((stage, tile))
+        if not reused:
+            self.seen += 1
 
     def counts(self, recorded: dict[tuple[int, int], int]) -> tuple[dict[int, int], int]:
         """Tile-stages of this run per start that computed them (this start: what it

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import ipaddress
+import math
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -49,6 +50,19 @@ def _port(text: str) -> int:
 _port.__name__ = "port number"  # argparse's "invalid port number value"
 
 
+def _seconds(text: str) -> float:
+    try:
+        value = float(str(text).strip())
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"expected a number of seconds >= 0, got {text!r}")
+    return value
+
+
+_seconds.__name__ = "number of seconds"  # argparse's "invalid number of seconds value"
+
+
 def _flag(text: str) -> bool:
     low = str(text).strip().lower()
     if low in ("1", "true", "yes", "on"):
@@ -80,6 +94,10 @@ SETTINGS: tuple[Setting, ...] = (
             "where the job store, uploads, work files and results live"),
     Setting("scheduler", "MRPCA_SCHEDULER", str, None,
             "Dask scheduler address (tcp://host:port); default: an embedded LocalCluster"),
+    Setting("scheduler_wait", "MRPCA_SCHEDULER_WAIT", _seconds, 300,
+            "seconds a job waits for a lost --scheduler (restarted, unreachable) to "
+            "answer again before it fails; it then resumes at its finished tile-stages "
+            "(0: fail at once)"),
     Setting("workers", "MRPCA_WORKERS", _positive_int, None,
             "worker processes of the embedded LocalCluster (default: one per core)"),
     Setting("jobs", "MRPCA_JOBS", _positive_int, 2, "jobs run at the same time"),
@@ -134,6 +152,7 @@ class Settings:
     port: int = _DEFAULT["port"]
     data_dir: Path = _DEFAULT["data_dir"]
     scheduler: str | None = _DEFAULT["scheduler"]
+    scheduler_wait: float = _DEFAULT["scheduler_wait"]
     workers: int | None = _DEFAULT["workers"]
     jobs: int = _DEFAULT["jobs"]
     data_root: Path | None = _DEFAULT["data_root"]

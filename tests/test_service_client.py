@@ -256,9 +256,12 @@ class _Result:
                 "reused": self.reused}
 
 
-def _run_job(tmp_path, monkeypatch, job_id: str, fake_denoise):
-    """Run the job once through the JobRunner, its worker replaced by ``fake_denoise``;
-    return the job's record once it has finished."""
+def _run_job(tmp_path, monkeypatch, job_id: str, fake_denoise, *, meanwhile=None,
+             **settings):
+    """Run the job once through the JobRunner, its worker replaced by ``fake_denoise``
+    (``settings``: of the server); return the job's record once it has finished.
+    ``meanwhile(store, runner)`` is called with the job's record at every poll until
+    then."""
     import mrpca.service.runner as runner_mod
     from mrpca.service.runner import JobRunner
     from mrpca.service.settings import Settings
@@ -266,13 +269,15 @@ def _run_job(tmp_path, monkeypatch, job_id: str, fake_denoise):
 
     monkeypatch.setattr(runner_mod, "denoise_file", fake_denoise)
     store = JobStore(tmp_path / "jobs.sqlite")
-    runner = JobRunner(store, Settings(data_dir=tmp_path), client=None)
+    runner = JobRunner(store, Settings(data_dir=tmp_path, **settings), client=None)
     try:
         store.requeue(job_id, "resumed")
         runner.submit(job_id)
         deadline = time.monotonic() + 30
         while (job := store.get_job(job_id)).state in ("accepted", "running"):
             assert time.monotonic() < deadline, job
+            if meanwhile is not None:
+                meanwhile(job, runner)
             time.sleep(0.02)
         return job
     finally:
@@ -524,6 +529,143 @@ def test_a_client_that_lost_its_scheduler_is_connected_again_and_not_blamed_on_w
             assert again is not lost and again.status == "running"
             assert svc.live_client() is again            # a live one is kept
             assert len(again.scheduler_info()["workers"]) == 1
+        finally:
+            svc._stack.close()
+
+
+def _lost_then(tries: int, *, transient: bool = True):
+    """A fake worker that loses its cluster on its first ``tries`` calls (after one
+    tile-stage on the first), then finishes; the calls it saw."""
+    from mrpca.worker import ClusterUnavailable
+    from mrpca.worker.graph import KEPT
+
+    calls = []
+
+    def denoise(src, dst, params, *, progress, **kw):
+        calls.append(time.monotonic())
+        if len(calls) == 1:
+            progress(1, 4, {"stage": 1, "tile": 0, "reused": False, "rerun": False})
+        if len(calls) <= tries:
+            raise ClusterUnavailable("the connection to the Dask scheduler was lost "
+                                     "during the run" + KEPT, transient=transient)
+        progress(1, 4, {"stage": 1, "tile": 0, "reused": len(calls) > 1, "rerun": False})
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.write_bytes(b"result")
+        return _Result(1, 1)
+
+    return denoise, calls
+
+
+def test_a_job_waits_out_a_lost_scheduler_with_growing_waits_and_then_finishes(
+        tmp_path, monkeypatch):
+    """A scheduler given by address that restarts (or loses its connection) fails no job:
+    the job waits, saying so in its status, and tries again, 1 s then 2 s later, and
+    resumes; it used to fail at once, its finished tile-stages removed with it."""
+    _running_xyz_job(tmp_path)
+    denoise, calls = _lost_then(2)
+    said = set()
+    job = _run_job(tmp_path, monkeypatch, JOB, denoise, scheduler="tcp://127.0.0.1:1",
+                   meanwhile=lambda j, _: said.add(j.message))
+    assert job.state == "successful", job
+    assert len(calls) == 3
+    gaps = np.diff(calls)
+    assert 0.9 < gaps[0] < 1.9 and 1.9 < gaps[1] < 2.9, gaps
+    waiting = sorted(m for m in said if m.startswith("waiting for the Dask cluster"))
+    assert waiting and all("the connection to the Dask scheduler was lost during the run"
+                           in m and "resumes at its finished tile-stages" in m
+                           and "kept in the work directory" not in m for m in waiting), said
+
+
+@pytest.mark.parametrize("why, settings, transient", [
+    ("no scheduler given: the embedded cluster is the server's own", {}, True),
+    ("the workers run other code: waiting does not mend it",
+     {"scheduler": "tcp://127.0.0.1:1"}, False),
+    ("told not to wait", {"scheduler": "tcp://127.0.0.1:1", "scheduler_wait": 0}, True),
+])
+def test_a_lost_cluster_fails_the_job_at_once_where_waiting_cannot_help(
+        tmp_path, monkeypatch, why, settings, transient):
+    _running_xyz_job(tmp_path)
+    denoise, calls = _lost_then(1, transient=transient)
+    job = _run_job(tmp_path, monkeypatch, JOB, denoise, **settings)
+    assert job.state == "failed" and len(calls) == 1, (why, job)
+    assert job.message == "failed: the connection to the Dask scheduler was lost during the run"
+
+
+def test_a_job_that_waits_too_long_for_its_cluster_fails_saying_how_long(
+        tmp_path, monkeypatch):
+    _running_xyz_job(tmp_path)
+    denoise, calls = _lost_then(99)
+    job = _run_job(tmp_path, monkeypatch, JOB, denoise, scheduler="tcp://127.0.0.1:1",
+                   scheduler_wait=2.5)
+    assert job.state == "failed", job
+    assert len(calls) == 3, calls  # at 0, 1 s and 3 s: the last wait cut to what is left
+    assert re.fullmatch(r"failed: the connection to the Dask scheduler was lost during the "
+                        r"run \(waited [23] s for the cluster to answer again\)",
+                        job.message), job.message
+    assert not (tmp_path / "jobs" / JOB / "work").exists(), "a failed job keeps no work"
+
+
+def test_a_job_dismissed_while_it_waits_for_its_cluster_stops_at_once(tmp_path,
+                                                                      monkeypatch):
+    _running_xyz_job(tmp_path)
+    denoise, calls = _lost_then(99)
+    t0 = time.monotonic()
+
+    def dismiss_while_waiting(job, runner):
+        if job.message.startswith("waiting for the Dask cluster"):
+            runner.dismiss(JOB)
+
+    job = _run_job(tmp_path, monkeypatch, JOB, denoise, scheduler="tcp://127.0.0.1:1",
+                   meanwhile=dismiss_while_waiting)
+    assert job.state == "dismissed" and len(calls) == 1, job
+    assert time.monotonic() - t0 < 0.9, "the wait went on after the dismissal"
+
+
+def test_a_lost_scheduler_is_tried_again_with_growing_waits_not_at_every_call(
+        tmp_path, monkeypatch):
+    """Every /healthz poll and every job tried to connect again, each holding the others
+    up for up to the connect timeout while the scheduler was down; now a failed try makes
+    the calls of the next 1 s (then 2, 4, ... 30 s) fail at once."""
+    import mrpca.worker.cluster as cluster_mod
+    from distributed import Client, LocalCluster
+    from mrpca.service.app import Service
+    from mrpca.service.settings import Settings
+    from mrpca.worker import ClusterUnavailable
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://",
+                      host="127.0.0.1", dashboard_address=None) as cluster:
+        lost = Client(cluster.scheduler_address, set_as_default=False)
+        lost.close()
+        tries = []
+        real_probe = cluster_mod.probe_scheduler
+
+        def probe(address, timeout=None):
+            tries.append(time.monotonic())
+            if len(tries) <= 2:
+                raise ClusterUnavailable(f"cannot reach the Dask scheduler at {address}: "
+                                         f"refused", transient=True)
+            return real_probe(address, timeout)
+
+        monkeypatch.setattr(cluster_mod, "probe_scheduler", probe)
+        svc = Service(settings=Settings(data_dir=tmp_path, scheduler=cluster.scheduler_address),
+                      auth=None, client=lost)
+        try:
+            with pytest.raises(ClusterUnavailable, match="refused$"):
+                svc.live_client()
+            with pytest.raises(ClusterUnavailable, match=r"refused; the next try to connect "
+                                                         r"is in 1 s$") as held:
+                svc.live_client()
+            assert held.value.transient and len(tries) == 1
+            time.sleep(1.05)
+            with pytest.raises(ClusterUnavailable, match="refused$"):
+                svc.live_client()                           # the second try, after 1 s
+            with pytest.raises(ClusterUnavailable, match="the next try to connect is in 2 s"):
+                svc.live_client()
+            assert len(tries) == 2
+            time.sleep(2.05)
+            again = svc.live_client()                       # the scheduler answers again
+            assert again.status == "running" and len(tries) == 3
+            assert svc.live_client() is again and svc._backoff is None
         finally:
             svc._stack.close()
 

@@ -1,15 +1,18 @@
 """A server killed in the middle of a job picks it up again when it restarts: the job
 finishes `successful` with the same result as an undisturbed run, and the tile-stages
 finished before the kill are reused, not recomputed. A job whose input is gone by then
-fails with that reason."""
+fails with that reason. A Dask cluster killed and started again under a running job
+(the server's scheduler given by address) is waited out, and the job resumes."""
 
 from __future__ import annotations
 
 import shutil
 import time
 
+import numpy as np
 import pytest
 from conftest import shared_file
+from mrpca.core.synthetic import two_planes
 from test_service_serve import DaskCluster, Server, execute, upload, wait_job
 
 TILE_POINTS = 5000
@@ -24,9 +27,9 @@ def cluster(tmp_path_factory):
     c.close()
 
 
-def start(cluster, data_dir, *args) -> Server:
+def start(cluster, data_dir, *args, env: dict[str, str] | None = None) -> Server:
     return Server(data_dir, "--scheduler", cluster.address, "--tile-points", str(TILE_POINTS),
-                  *args)
+                  *args, env=env)
 
 
 def run_until(http, job_id: str, progress: int, timeout: float = 120) -> dict:
@@ -106,3 +109,44 @@ def test_a_job_whose_input_is_gone_fails_with_that_reason(cluster, tmp_path):
         srv.stop()
     assert info["status"] == "failed", info
     assert "the input area.laz is gone" in info["message"], info
+
+
+def test_a_job_waits_out_a_restart_of_its_dask_cluster_and_resumes(tmp_path):
+    """Before, a job whose scheduler was lost failed at once, its finished tile-stages
+    removed with it, and so did every job started until the scheduler was back."""
+    cluster = DaskCluster(tmp_path, n=2)
+    src = tmp_path / "planes.xyz"
+    np.savetxt(src, two_planes(40_000, noise=0.01, seed=3).points)
+    # MRPCA_CONNECT_TIMEOUT: the client gives its scheduler up after 3 s, not 10
+    srv = start(cluster, tmp_path / "data", env={"MRPCA_CONNECT_TIMEOUT": "3"})
+    params = dict(k=10, iterations=3, spread_iterations=0, bilateral_passes=0)
+    try:
+        with srv.http() as h:
+            href = upload(h, src).json()["href"]
+            job_id = execute(h, href, **params).json()["jobID"]
+            before = run_until(h, job_id, progress=10)
+            cluster.kill()
+            assert before["progress"] < 100, "the job finished before the kill: make it slower"
+            deadline = time.monotonic() + 60
+            while not (info := h.get(f"/jobs/{job_id}").json())["message"].startswith(
+                    "waiting for the Dask cluster"):
+                assert info["status"] == "running" and time.monotonic() < deadline, info
+                time.sleep(0.1)
+            while (health := h.get("/healthz")).status_code != 503:
+                assert time.monotonic() < deadline, health.text
+                time.sleep(0.1)
+            assert "Dask" in health.json()["detail"], health.text
+            cluster.start()
+            info = wait_job(h, job_id)
+            assert info["status"] == "successful", info
+            resumed = h.get(f"/jobs/{job_id}/results").content
+            report = h.get(f"/jobs/{job_id}/results/report").json()
+            again = execute(h, href, **params).json()["jobID"]
+            assert wait_job(h, again)["status"] == "successful"
+            undisturbed = h.get(f"/jobs/{again}/results").content
+    finally:
+        srv.stop()
+        cluster.close()
+    assert resumed == undisturbed, "the job that waited out its cluster's restart differs"
+    assert report["reused"] > 0, "the tile-stages finished before the restart were redone"
+    assert list(report["tile_stages_by_start"]) == ["1"], report  # one start of the job

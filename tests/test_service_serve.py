@@ -41,21 +41,31 @@ class DaskCluster:
     def __init__(self, log_dir: Path, n: int = 2):
         self.port = free_port()
         self.address = f"tcp://127.0.0.1:{self.port}"
-        self.log_dir = log_dir
+        self.log_dir, self.n, self.starts = log_dir, n, 0
+        self.start()
+
+    def start(self) -> None:
+        """Start the scheduler and the workers, and wait until every worker is there."""
+        self.starts += 1
         py = [sys.executable, "-m"]
         self.scheduler = self._spawn("scheduler", [
             *py, "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port",
             str(self.port), "--no-dashboard"])
         self.workers = self._spawn("workers", [
-            *py, "distributed.cli.dask_worker", self.address, "--nworkers", str(n),
+            *py, "distributed.cli.dask_worker", self.address, "--nworkers", str(self.n),
             "--nthreads", "1", "--host", "127.0.0.1", "--no-dashboard"])
         from distributed import Client
 
         with Client(self.address, timeout="60s") as c:
-            c.wait_for_workers(n, timeout=STARTUP_S)
+            c.wait_for_workers(self.n, timeout=STARTUP_S)
+
+    def kill(self) -> None:
+        """SIGKILL the scheduler and the workers (a cluster's machines going down)."""
+        for p in (self.scheduler, self.workers):
+            with_kill(p)
 
     def _spawn(self, name: str, cmd: list[str]) -> subprocess.Popen:
-        log = open(self.log_dir / f"dask-{name}.log", "wb")  # noqa: SIM115
+        log = open(self.log_dir / f"dask-{name}-{self.starts}.log", "wb")  # noqa: SIM115
         return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                 start_new_session=True, env=_clean_env())
 

@@ -99,11 +99,11 @@ def probe_scheduler(address: str, timeout: float | None = None) -> None:
             reply = pool.submit(run).result()
         except (asyncio.TimeoutError, TimeoutError):
             raise ClusterUnavailable(f"cannot reach the Dask scheduler at {address}: no "
-                                     f"answer within {timeout:g} s (MRPCA_CONNECT_TIMEOUT)"
-                                     ) from None
+                                     f"answer within {timeout:g} s (MRPCA_CONNECT_TIMEOUT)",
+                                     transient=True) from None
         except Exception as exc:  # OSError, CommClosedError, a garbled reply
             raise ClusterUnavailable(f"cannot reach the Dask scheduler at {address}: "
-                                     f"{exc}") from None
+                                     f"{exc}", transient=True) from None
     if not (isinstance(reply, dict) and reply.get("type") == "Scheduler"):
         raise ClusterUnavailable(f"{address} answered, but not as a Dask scheduler")
 
@@ -122,7 +122,7 @@ def connect(address: str, *, set_as_default: bool = False):
         c = Client(address, timeout=timeout, set_as_default=set_as_default)
     except (OSError, TimeoutError) as exc:
         raise ClusterUnavailable(f"cannot reach the Dask scheduler at {address}: "
-                                 f"{exc}") from None
+                                 f"{exc}", transient=True) from None
     try:
         yield c
     finally:
@@ -170,7 +170,7 @@ def runner_for(client=None, scheduler: str | None = None, workers: int | None = 
                 c.wait_for_workers(1, timeout=_WORKER_WAIT_S)
             except TimeoutError:
                 raise ClusterUnavailable(f"the Dask scheduler at {scheduler} has no workers "
-                                         f"(waited {_WORKER_WAIT_S} s)") from None
+                                         f"(waited {_WORKER_WAIT_S} s)", transient=True) from None
             yield DaskRunner(c)
         return
     with local_client(workers, set_as_default=False) as c:
@@ -232,7 +232,8 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
         # found by a user test: a client closed by a lost scheduler failed the check
         # with an AttributeError, read as "the workers run other mrpca code"
         raise ClusterUnavailable(f"the Dask client is {status}, not connected to its "
-                                 f"scheduler: connect again (its scheduler was lost?)")
+                                 f"scheduler: connect again (its scheduler was lost?)",
+                                 transient=True)
     from mrpca.core.rpca import numba_version
 
     from . import storage

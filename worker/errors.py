@@ -6,6 +6,7 @@
     ├── Cancelled            the caller's cancel event was set; the work directory keeps
     │                        every finished tile-stage, so a rerun resumes
     ├── ClusterUnavailable   the Dask scheduler named by ``scheduler=`` cannot be reached
+    │                        (``transient``: it may answer again), or its workers differ
     ├── RunBusy              another process is running the same job in the same
     │                        ``work_dir`` (the two would remove each other's files)
     └── WorkerLost           a task's worker died on every try (out of memory?); the work
@@ -35,9 +36,25 @@ def check_cancel(cancel, when: str) -> None:
 class ClusterUnavailable(MRPCAError):
     """The Dask scheduler given by address cannot be reached, or has no workers, or its
     workers would not compute as this process does (other mrpca code; numba on one side
-    only)."""
+    only).
+
+    ``transient`` says whether the cluster may come back as it is: a scheduler that does
+    not answer, that has no workers, or whose connection was lost (a restart), as
+    against a cluster whose workers run other code, which waiting does not mend. The job
+    server waits out a transient one (``--scheduler-wait``) and resumes the job."""
 
     exit_code = 6
+
+    def __init__(self, message: str, *, transient: bool = False):
+        super().__init__(message)
+        self.transient = transient
+
+    def __reduce__(self):  # raised on a worker, it crosses to the client pickled
+        return _cluster_unavailable, (str(self), self.transient)
+
+
+def _cluster_unavailable(message: str, transient: bool) -> ClusterUnavailable:
+    return ClusterUnavailable(message, transient=transient)
 
 
 class RunBusy(MRPCAError):

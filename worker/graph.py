@@ -307,9 +307,10 @@ class _Driver:
                     f"memory? try a smaller tile_points){self._kept()}") from None
             gone = self.runner.cancelled(exc)
             if gone:  # not by this run, which collects none it cancels (found by a user test)
-                raise ClusterUnavailable(f"{gone}{self._kept()}") from None
+                raise ClusterUnavailable(f"{gone}{self._kept()}", transient=True) from None
             if isinstance(exc, ClusterUnavailable):  # a task's check of its worker
-                raise ClusterUnavailable(f"{exc}{self._kept()}") from None
+                raise ClusterUnavailable(f"{exc}{self._kept()}",
+                                         transient=exc.transient) from None
             raise
         finally:
             self.runner.release([f])

@@ -35,7 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
             kw["action"] = "store_true"
         else:
             kw["type"] = s.parse
-            kw["metavar"] = s.name.split("_")[-1].upper()
+            kw["metavar"] = "SECONDS" if s.parse.__name__ == "number of seconds" else \
+                s.name.split("_")[-1].upper()
         p.add_argument(s.flag, **kw)
     p.add_argument("--log-level", default="info",
                    choices=("critical", "error", "warning", "info", "debug"),
