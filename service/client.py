@@ -378,7 +378,8 @@ class Client:
                **inputs: Any) -> Job:
         """Start a job on ``source`` with ``inputs`` (MRPCA parameters by name, and the
         output options ``format``, ``normals``, ``outlier_score``, ``orient``,
-        ``viewpoint``, ``preset``).
+        ``viewpoint``, ``preset``, and ``classes``: the classifications to denoise, e.g.
+        ``[2, 6]``, the other points written as they were).
 
         ``source`` is an :class:`Upload`, a local file (uploaded, then its upload
         deleted: the job keeps its own copy), or with ``on_server=True`` a path under

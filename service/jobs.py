@@ -28,6 +28,7 @@ from mrpca.core import Params
 from mrpca.core.errors import InvalidParameters, UnsupportedFormat
 from mrpca.core.io import codec_for
 from mrpca.core.io.base import WriteOptions
+from mrpca.core.io.select import check_classes, require_classification
 from mrpca.core.orient import METHODS, written_normals
 from mrpca.core.params import PARAMETERS
 from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema, create_model
@@ -235,6 +236,7 @@ def _parse(req: ExecuteRequest) -> Execution:
     if orient == "viewpoint" and viewpoint is None:
         raise InvalidParameters("orient 'viewpoint' needs viewpoint [X, Y, Z]")
     normals = written_normals(orient, normals, f"orient {orient!r}", "normals false")
+    classes = check_classes(given.pop("classes", None))
     unknown = set(given) - set(_PARAM_NAMES)
     if unknown:
         raise InvalidParameters(f"unknown input(s) {', '.join(sorted(unknown))}; the inputs "
@@ -244,6 +246,7 @@ def _parse(req: ExecuteRequest) -> Execution:
     return Execution(href=req.inputs.cloud.href, params=params,
                      options=dict(format=fmt or media_fmt, normals=normals,
                                   outlier_score=outlier, orient=orient, viewpoint=viewpoint,
+                                  classes=None if classes is None else list(classes),
                                   response=req.response))
 
 
@@ -297,6 +300,8 @@ def create_job(req: ExecuteRequest, owner: str, store: JobStore, runner: JobRunn
             f"use orient 'up' or 'viewpoint'")
     if options["orient"] == "input":
         check_own_normals(src.path, src.shown)
+    if options["classes"] is not None:
+        require_classification(src.path, src.shown)
     job_id = uuid.uuid4().hex
     folder = runner.job_dir(job_id)
     folder.mkdir(parents=True)

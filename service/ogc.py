@@ -196,6 +196,13 @@ def option_schemas() -> dict[str, dict[str, Any]]:
             "X, Y, Z the normals point toward (implies orient 'viewpoint')"),
             schema={"type": "array", "items": {"type": "number"}, "minItems": 3,
                     "maxItems": 3}),
+        "classes": dict(title="classes to denoise", description=(
+            "denoise only the points of these classifications (LAS codes, e.g. [2, 6]: "
+            "ground and buildings, leaving vegetation as it is); the others are written "
+            "unchanged, with normal (0, 0, 0) and outlier score 0; default: every point"),
+            schema={"type": "array", "items": {"type": "integer", "minimum": 0,
+                                               "maximum": 255}, "minItems": 1,
+                    "uniqueItems": True}),
     }
 
 

@@ -222,7 +222,7 @@ class JobRunner:
                         work_dir=self.job_dir(job_id) / "work", progress=progress,
                         cancel=cancel, normals=opts["normals"],
                         outlier_score=opts["outlier_score"], orient=opts["orient"],
-                        viewpoint=opts.get("viewpoint"))
+                        viewpoint=opts.get("viewpoint"), classes=opts.get("classes"))
                 break
             except Cancelled:
                 if self._closing and self.store.get_job(job_id).state != "dismissed":

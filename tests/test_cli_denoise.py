@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import subprocess
 import sys
 
@@ -143,6 +144,30 @@ def test_json_prints_per_iteration_stats(tmp_path, capsys):
     assert (doc["reruns"], doc["reused"]) == (0, 0) and doc["phases"]["stages"] > 0
     assert doc["params"]["k"] == 6 and doc["iterations"][1]["iteration"] == 2
     assert all(it["mean_displacement"] > 0 for it in doc["iterations"])
+
+
+def test_classes_denoise_the_ground_alone_and_the_summary_says_how_far_points_moved(
+        tmp_path, capsys):
+    """Found by a user test: on a sparse aerial tile the default flattened the trees
+    into the ground and pulled the ground up to them, and the summary's "the last
+    iteration moved points by 0.18 on average" hid a mean move of 12.95 (at most 142)."""
+    src = shared_file("las/simple.las")
+    s = laspy.read(src)
+    ground = np.asarray(s.classification) == 2
+    dst = tmp_path / "ground.laz"
+    assert main(["denoise", str(src), str(dst), *FAST, "--classes", "2"]) == 0
+    said = capsys.readouterr().out
+    a = laspy.read(dst)
+    assert np.array_equal(a.Z[~ground], s.Z[~ground]), "the trees moved"
+    moved = np.linalg.norm(np.column_stack([a.x - s.x, a.y - s.y, a.z - s.z])[ground], axis=1)
+    m = re.search(r"denoised 276 points of 1065 \(classes 2; the other 789 written as they "
+                  r"were\) .*; points moved ([\d.]+) on average, at most ([\d.]+); the last "
+                  r"iteration [\d.]+\)", said)
+    assert m, said
+    assert float(m[1]) == pytest.approx(moved.mean(), rel=1e-2)
+    assert float(m[2]) == pytest.approx(moved.max(), rel=1e-2)
+    assert main(["denoise", str(src), str(dst), "--classes", "2,x"]) == 2
+    assert "--classes: expected classification codes 0-255" in capsys.readouterr().err
 
 
 def test_json_reports_the_k_that_auto_picked(tmp_path, capsys, results):

@@ -7,6 +7,7 @@ from __future__ import annotations
 import shutil
 import zlib
 
+import laspy
 import numpy as np
 import pytest
 from conftest import shared_file
@@ -234,6 +235,10 @@ def test_k_larger_than_the_cloud_is_422(alice):
     (dict(k=True), ["k (K) must be", "got true"]),
     (dict(orient=False), ["orient must be one of", "got false"]),
     (dict(orient="viewpoint", viewpoint=[True, None, 1]), ["got [true, null, 1]"]),
+    (dict(classes=[2, 300]), ["classes", "0-255", "got 300"]),
+    (dict(classes=[]), ["classes is empty"]),
+    (dict(classes="2,6"), ["classes must be a list", "got '2,6'"]),
+    (dict(classes=[True]), ["classes", "got true"]),
 ])
 def test_invalid_parameters_are_422_naming_them(alice, inputs, words):
     problem(execute(alice, "sub/simple.laz", **inputs), 422, *words)
@@ -274,6 +279,35 @@ def test_orient_input_on_a_cloud_without_normals_is_422_before_a_job(alice, root
     r = execute(alice, "with-normals.ply", orient="input", **SMALL)
     assert r.status_code == 201, r.text
     wait_job(alice, r.json()["jobID"])
+
+
+def test_a_job_denoises_the_classes_asked_and_writes_the_others_as_they_were(alice, root,
+                                                                             tmp_path):
+    before = alice.get("/jobs").json()["numberMatched"]
+    rows = "\n".join(f"{x:.6f} {y:.6f} 0" for x, y in np.random.default_rng(6).random((60, 2)))
+    (root / "plain.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 60\n" + "".join(
+            f"property double {n}\n" for n in "xyz") + f"end_header\n{rows}\n")
+    problem(execute(alice, "plain.ply", classes=[2], **SMALL), 422,
+            "plain.ply has no 'classification' field")
+    assert alice.get("/jobs").json()["numberMatched"] == before, "a job was accepted"
+    r = execute(alice, "sub/simple.laz", classes=[2], **SMALL)
+    assert r.status_code == 201, r.text
+    job = wait_job(alice, r.json()["jobID"])
+    assert job["status"] == "successful", job
+    report = alice.get(f"/jobs/{job['jobID']}/results/report").json()
+    src = laspy.read(shared_file("las/simple.laz"))
+    ground = np.asarray(src.classification) == 2
+    assert report["classes"] == [2] and report["count"] == ground.sum() < report["total"]
+    out = tmp_path / "out.laz"
+    out.write_bytes(alice.get(f"/jobs/{job['jobID']}/results").content)
+    got = laspy.read(out)
+    for dim in ("X", "Y", "Z"):
+        assert np.array_equal(got[dim][~ground], src[dim][~ground]), f"{dim} of the rest"
+    assert (np.asarray(got.Z)[ground] != np.asarray(src.Z)[ground]).any()
+    r = execute(alice, "sub/simple.laz", classes=[9], **SMALL)
+    job = wait_job(alice, r.json()["jobID"])
+    assert job["status"] == "failed" and "no point has classification 9" in job["message"]
 
 
 def test_a_path_under_the_data_root_runs(alice):

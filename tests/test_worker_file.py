@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from conftest import shared_file
 from mrpca.core import CloudFrame, Params, denoise
-from mrpca.core.errors import CorruptInput, InvalidParameters
+from mrpca.core.errors import CorruptInput, InvalidInput, InvalidParameters
 from mrpca.core.io import read_cloud, write_cloud
 from mrpca.worker import Cancelled, denoise_file, local_client
 
@@ -264,3 +264,57 @@ def test_a_cancel_stops_the_reading_of_the_input_and_the_writing_of_the_result(t
         denoise_file(src, tmp_path / "o.laz", PARAMS, tile_points=200_000, cancel=cancel,
                      progress=at_the_last_stage)
     assert not (tmp_path / "o.laz").exists()
+
+
+def test_classes_denoise_their_points_alone_and_write_the_others_as_they_were(client,
+                                                                             tmp_path):
+    """An aerial tile's trees and wires are no surface: with ``classes`` the run is of the
+    ground's points alone, tile by tile as the core would run them, and every other point
+    keeps its bits."""
+    src = first_points(shared_file("las/autzen_trim.laz"), tmp_path / "head.laz", 40_000)
+    s = laspy.read(src)
+    ground = np.asarray(s.classification) == 2
+    assert 0 < ground.sum() < len(ground) - 1000
+    dst = tmp_path / "ground.laz"
+    got = denoise_file(src, dst, PARAMS, client=client, tile_points=5_000, classes=[2],
+                       normals=True, outlier_score=True)
+    assert (got.count, got.total, got.classes) == (ground.sum(), len(ground), (2,))
+    assert got.tiles >= 2
+
+    a = laspy.read(dst)
+    for dim in s.point_format.dimension_names:
+        if dim in ("X", "Y", "Z"):
+            assert np.array_equal(a[dim][~ground], s[dim][~ground]), f"{dim} of the rest"
+        else:
+            assert np.array_equal(a[dim], s[dim]), f"{dim} changed"
+    normals = np.column_stack([a.normal_x, a.normal_y, a.normal_z])
+    assert not normals[~ground].any() and not np.asarray(a.mrpca_outlier)[~ground].any()
+    assert np.allclose(np.linalg.norm(normals[ground], axis=1), 1, atol=1e-5)
+
+    xyz = np.column_stack([s.x, s.y, s.z])
+    ref = denoise(xyz[ground], PARAMS)  # the core on the ground alone
+    out = np.column_stack([a.x, a.y, a.z])
+    assert np.abs(out[ground] - ref.positions).max() <= 0.5 * s.header.scales.max() + 1e-9
+    moved = np.linalg.norm(ref.positions - xyz[ground], axis=1)  # before LAS's rounding
+    assert (got.moved_mean, got.moved_max) == pytest.approx((moved.mean(), moved.max()),
+                                                            rel=1e-9)
+    assert np.all(a.header.mins <= out.min(axis=0)) and np.all(a.header.maxs >= out.max(axis=0))
+
+
+def test_classes_are_refused_with_the_reason_before_any_work(tmp_path):
+    las = shared_file("las/simple.las")
+    with pytest.raises(InvalidInput, match=r"simple.las: no point has classification 7 "
+                                           r"\(its classes, with their points: 1: 789, 2: 276\)"):
+        denoise_file(las, tmp_path / "o.laz", PARAMS, classes=[7])
+    ply = tmp_path / "c.ply"
+    rows = "\n".join(f"{x:.6f} {y:.6f} {z:.6f}" for x, y, z in
+                     np.random.default_rng(0).random((50, 3)))
+    ply.write_text("ply\nformat ascii 1.0\nelement vertex 50\nproperty double x\n"
+                   f"property double y\nproperty double z\nend_header\n{rows}\n")
+    with pytest.raises(InvalidParameters, match="c.ply has no 'classification' field"):
+        denoise_file(ply, tmp_path / "o.ply", PARAMS, classes=[2])
+    for bad, words in (([300], "0-255, got 300"), ("2", "must be a list"), ([], "empty"),
+                       ([2.5], "whole number 0-255, got 2.5")):
+        with pytest.raises(InvalidParameters, match=words):
+            denoise_file(las, tmp_path / "o.laz", PARAMS, classes=bad)
+    assert not list(tmp_path.glob("o.*")), "an output was written"

@@ -23,6 +23,7 @@ from mrpca.core.io import (
     open_reader,
     require_file_normals,
 )
+from mrpca.core.io.select import check_classes
 from mrpca.core.mrpca import validate_points, width_warnings
 from mrpca.core.orient import orient_normals, written_normals
 from mrpca.core.params import as_params
@@ -262,6 +263,11 @@ class FileResult:
     seconds: float
     phases: dict[str, float]   # seconds of 'ingest', 'stages' (every tile-stage), 'merge',
     #                            and 'tasks': the stage tasks' own time summed over workers
+    classes: tuple[int, ...] | None = None  # the classifications denoised (None: all);
+    #                                         count is then of their points alone
+    total: int = 0             # points written (the file's)
+    moved_mean: float = 0.0    # the denoised points' distance from where they were: mean
+    moved_max: float = 0.0     # ... and largest
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -307,7 +313,7 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
                  work_dir: str | Path | None = None, progress: ProgressFn | None = None,
                  cancel=None, normals: bool | None = None, outlier_score: bool = False,
                  orient: str = "none", viewpoint=None, halo: float | None = None,
-                 keep_work: bool = False) -> FileResult:
+                 keep_work: bool = False, classes=None) -> FileResult:
     """Denoise a point-cloud file of any size into ``dst``, tile by tile.
 
     The input is streamed twice (bounds and a planning sample, then the tile shards) and
@@ -350,6 +356,11 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
         first-stage halo width (default measured; too narrow is detected and widened).
     keep_work : bool
         keep the work files after success.
+    classes : iterable of int, optional
+        denoise only the points of these classifications (LAS's, or a ``classification``
+        column; codes 0-255): the run is of them alone (their count, bounds, noise and
+        neighbours), and every other point is written as it was, with normal (0, 0, 0)
+        and outlier score 0. Default: every point.
 
     Returns
     -------
@@ -359,11 +370,13 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     params = as_params(params)
     check_options(tile_points, split, halo, workers, scheduler)
     check_callers(client, progress, cancel)
+    classes = check_classes(classes)
     if not isinstance(outlier_score, (bool, np.bool_)):  # "false" would be a yes
         raise InvalidParameters(f"outlier_score must be True or False, got {outlier_score!r}")
     orient = orient.lower() if isinstance(orient, str) else orient  # words in any case
     src, dst = Path(src), Path(dst)
-    count = check_input(src, params, scan=False).count
+    count = check_input(src, params, scan=False, classes=classes).count
+    total = count if classes is None else check_input(src, scan=False).count
     n_tiles_planned = max(1, -(-count // int(tile_points)))
     _check_orient(orient, viewpoint, n_tiles_planned)
     normals = written_normals(orient, normals, f"orient {orient!r}", "normals=False")
@@ -371,9 +384,9 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
     # not after the work
     check_output(dst, normals=normals, outlier_score=outlier_score, source=src)
     identity = file_identity(src)
-    with tiled_job(identity,
+    with tiled_job(identity if classes is None else dict(identity, classes=list(classes)),
                    lambda run: ingest_file(run, src, params, int(tile_points), split,
-                                           cancel=cancel),
+                                           cancel=cancel, classes=classes),
                    params, tile_points=tile_points, split=split, work_dir=work_dir,
                    keep_work=keep_work, client=client, scheduler=scheduler, workers=workers,
                    progress=progress, cancel=cancel, halo=halo) as (run, ing, out, phases):
@@ -386,13 +399,14 @@ def denoise_file(src: str | Path, dst: str | Path, params: Params | None = None,
             raise CorruptInput(f"{src.name} changed while it was denoised (its size, time "
                                f"or content): run again on the file as it is now")
         chunk = ing.n if orient == "mst" else chunk_points(int(tile_points))
-        merge_file(run, out.finals, ing.n, ing.frame.origin, src, dst, chunk=chunk,
-                   normals=normals, outlier_score=outlier_score, orient=orient,
-                   viewpoint=viewpoint, cancel=cancel)
+        moved = merge_file(run, out.finals, ing.n, ing.frame.origin, src, dst, chunk=chunk,
+                           normals=normals, outlier_score=outlier_score, orient=orient,
+                           viewpoint=viewpoint, cancel=cancel, classes=classes)
         phases["merge"] = time.perf_counter() - t_merge
     return FileResult(src=str(src), dst=str(dst), count=ing.n, tiles=ing.n_tiles,
                       split=ing.plan.split, params=ing.frame.resolve(params),
                       stats=out.stats, lam=ing.frame.lam,
                       frame=ing.frame, halo_overhead=out.halo_overhead, reruns=out.reruns,
                       reused=out.reused, seconds=time.perf_counter() - t0,
-                      phases=phases)
+                      phases=phases, classes=classes, total=total, moved_mean=moved[0],
+                      moved_max=moved[1])

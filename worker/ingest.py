@@ -160,17 +160,18 @@ class InputSummary:
 
 
 def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None = None,
-           cells: bool = False, cancel=None
+           cells: bool = False, cancel=None, classes: tuple[int, ...] | None = None
            ) -> tuple[InputSummary, np.ndarray | None, np.ndarray | None]:
     """Pass 1: the header's count (checked against ``params``), then, if ``scan``, the
     bounds, the finiteness of every coordinate (counted over the whole file), for a run
     of ``tile_points`` per tile a planning sample (:func:`planning_rows`), and with
     ``cells`` the rows the noise sample's cells are read off (``in_sample(xyz, cell_every(n))`` of
-    :mod:`mrpca.core.noise`, on the coordinates as read)."""
-    from mrpca.core.io import open_reader
+    :mod:`mrpca.core.noise`, on the coordinates as read). With ``classes`` all of this is
+    of the points of those classes alone (:mod:`mrpca.core.io.select`)."""
+    from mrpca.core.io.select import open_points
 
     try:
-        with open_reader(src) as r:
+        with open_points(src, classes) as r:
             n, fmt = r.count, r.format
             if params is not None:
                 check_point_count(n, params, src.name)
@@ -234,7 +235,8 @@ def _joined(parts: list[np.ndarray], wanted: int) -> np.ndarray | None:
     return np.concatenate(parts) if parts else np.zeros((0, 3))
 
 
-def check_input(src: str | Path, params=None, *, scan: bool = True) -> InputSummary:
+def check_input(src: str | Path, params=None, *, scan: bool = True,
+                classes: tuple[int, ...] | None = None) -> InputSummary:
     """Check a point-cloud file the way :func:`mrpca.worker.denoise_file` does before it
     starts (its first pass), without denoising.
 
@@ -247,6 +249,9 @@ def check_input(src: str | Path, params=None, *, scan: bool = True) -> InputSumm
     scan : bool
         read every point: the bounds, and refuse NaN/Inf coordinates (counted over the
         whole file). Without it only the header is read (format and count).
+    classes : tuple of int, optional
+        of the points of these classifications alone (checked:
+        :func:`mrpca.core.io.select.check_classes`); their count, and bounds.
 
     Returns
     -------
@@ -258,22 +263,25 @@ def check_input(src: str | Path, params=None, *, scan: bool = True) -> InputSumm
         naming the file; InvalidParameters for ``params`` that are no Params.
     """
     params = None if params is None else as_params(params)
-    return _pass1(Path(src), params, scan=scan, chunk=CHUNK_POINTS)[0]
+    return _pass1(Path(src), params, scan=scan, chunk=CHUNK_POINTS, classes=classes)[0]
 
 
 def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
-                split: str, cancel=None) -> Ingested:
+                split: str, cancel=None, classes: tuple[int, ...] | None = None) -> Ingested:
     """Stream a point-cloud file into tile shards in two passes (see the module
     docstring); memory is a chunk plus the planning and noise samples, whatever the
-    file's size. ``cancel`` (a threading.Event) is checked each chunk."""
-    from mrpca.core.io import open_reader
+    file's size. ``cancel`` (a threading.Event) is checked each chunk. With ``classes``
+    the cloud is the points of those classes alone, their ids their indices among
+    themselves."""
+    from mrpca.core.io.select import open_points
 
     src = Path(src)
     chunk = chunk_points(tile_points)
     # past MAX_SAMPLE points the noise subsample is whole cells, read off in pass 1
     info, sample, cell_sample = _pass1(src, params, scan=True, chunk=chunk,
                                        tile_points=tile_points,
-                                       cells=CloudFrame.needs_sample(params), cancel=cancel)
+                                       cells=CloudFrame.needs_sample(params), cancel=cancel,
+                                       classes=classes)
     n, lo, hi = info.count, info.bounds.lo_array, info.bounds.hi_array
     check_extent(lo, hi, src.name)
     origin = 0.5 * (lo + hi)
@@ -292,7 +300,7 @@ def ingest_file(run: RunDir, src: str | Path, params, tile_points: int,
     cells = patch_cells(cell_sample - origin, cell_every(n), lo, hi) \
         if cell_sample is not None else None
     noise_sample, noise_counts = [], []
-    with open_reader(src) as r:
+    with open_points(src, classes) as r:
         if r.count != n:
             raise CorruptInput(f"{src.name}: the file changed while it was being read")
         for start, xyz in r.iter_chunks(chunk):

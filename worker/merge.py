@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+from mrpca.core.errors import CorruptInput
 
 from .errors import check_cancel
 from .storage import RowReader, RunDir
@@ -82,7 +83,8 @@ def merge_arrays(run: RunDir, finals: dict[int, dict], n: int, origin):
 
 def merge_file(run: RunDir, finals: dict[int, dict], n: int, origin, src, dst, *,
                chunk: int, normals: bool = False, outlier_score: bool = False,
-               orient: str = "none", viewpoint=None, cancel=None) -> None:
+               orient: str = "none", viewpoint=None, cancel=None,
+               classes: tuple[int, ...] | None = None) -> tuple[float, float]:
     """Write ``dst``: ``src`` with new X/Y/Z (and the optional normal / outlier-score
     dimensions), every other attribute copied, points in the input's order, streamed a
     chunk at a time; the file appears (atomically) only when complete.
@@ -90,18 +92,66 @@ def merge_file(run: RunDir, finals: dict[int, dict], n: int, origin, src, dst, *
     ``orient`` 'up', 'viewpoint' or 'input' (the writer's, from the source's own
     normals) is applied chunk by chunk (it is per point); 'mst' needs the whole cloud at
     once, so the caller allows it only for a one-tile cloud (``chunk >= n``).
+
+    With ``classes`` the run's ``n`` points are those of ``src`` of these
+    classifications (:mod:`mrpca.core.io.select`); every other point is written as it
+    was, with normal (0, 0, 0) and outlier score 0.
+
+    Returns the mean distance of the ``n`` denoised points from where they were in
+    ``src``, and the largest.
     """
     from mrpca.core.io import open_writer
     from mrpca.core.orient import orient_normals
 
     origin = np.asarray(origin, dtype=np.float64)
     boxes = np.array([finals[t]["box_next"] for t in sorted(finals)])
-    bounds = (boxes[:, :3].min(axis=0) + origin, boxes[:, 3:].max(axis=0) + origin)
-    with open_writer(dst, src, normals=normals, outlier_score=outlier_score,
-                     bounds=bounds, orient_input=orient == "input") as w:
+    lo, hi = boxes[:, :3].min(axis=0) + origin, boxes[:, 3:].max(axis=0) + origin
+    if classes is not None:
+        from mrpca.core.io.select import SelectedReader
+
+        with SelectedReader(src, classes) as sel:
+            if sel.count != n:
+                raise CorruptInput(f"{Path(src).name}: the file changed while it was "
+                                   f"denoised")
+            if sel.rest_bounds is not None:
+                lo, hi = np.minimum(lo, sel.rest_bounds[0]), np.maximum(hi, sel.rest_bounds[1])
+
+    def denoised():
         for _, pos, nrm, score in iter_merged(run, finals, n, origin, chunk):
-            check_cancel(cancel, f"while writing {Path(dst).name}")  # nothing written: atomic
             if normals and orient not in ("none", "input"):  # 'input': by the writer
                 nrm = orient_normals(pos, nrm, orient, viewpoint=viewpoint)
+            yield pos, nrm, score
+
+    chunks = denoised() if classes is None else _with_the_rest(denoised(), src, classes, chunk)
+    with open_writer(dst, src, normals=normals, outlier_score=outlier_score,
+                     bounds=(lo, hi), orient_input=orient == "input") as w:
+        for pos, nrm, score in chunks:
+            check_cancel(cancel, f"while writing {Path(dst).name}")  # nothing written: atomic
             w.write(pos, normals=nrm if normals else None,
                     outlier_score=score if outlier_score else None)
+    return w.moved_sum / max(n, 1), w.moved_max
+
+
+def _with_the_rest(parts, src, classes: tuple[int, ...], chunk: int):
+    """The whole file's chunks, in its order: the denoised points of ``classes`` (from
+    ``parts``, in their order) where they are, every other point as it was (normal
+    (0, 0, 0), outlier score 0)."""
+    from mrpca.core.io.select import selection_chunks
+
+    held: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    at = 0  # rows of held[0] already given out
+    for xyz, chosen in selection_chunks(src, classes, chunk):
+        pos, nrm, score = xyz, np.zeros_like(xyz), np.zeros(len(xyz))
+        need, put = int(chosen.sum()), np.flatnonzero(chosen)
+        while need:
+            if not held:
+                held.append(next(parts))
+                at = 0
+            p, q, s = held[0]
+            take = min(need, len(p) - at)
+            rows = put[:take]
+            pos[rows], nrm[rows], score[rows] = p[at:at + take], q[at:at + take], s[at:at + take]
+            put, need, at = put[take:], need - take, at + take
+            if at == len(p):
+                held.clear()
+        yield pos, nrm, score

@@ -576,6 +576,8 @@ class CloudWriter:
         self.dst = Path(dst)
         self.source, self._own = source, own_source
         self.written = 0
+        #: how far the written positions lie from the source's: sum and largest distance
+        self.moved_sum, self.moved_max = 0.0, 0.0
         self._done = False
         self._orient_input = orient_input and normals
         try:
@@ -647,6 +649,9 @@ class CloudWriter:
             if not m:
                 return  # nothing to write (a LAS chunk of none could not be reshaped)
             rec = self.source.read(m)
+            moved = np.sqrt(((xyz - self.source.xyz(rec)) ** 2).sum(axis=1))
+            self.moved_sum += float(moved.sum())
+            self.moved_max = max(self.moved_max, float(moved.max()))
             if self._orient_input:
                 from ..orient import orient_normals
 

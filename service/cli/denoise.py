@@ -50,6 +50,7 @@ class DenoiseJob:
     tile_points: int | None = None
     split: str = "auto"
     work_dir: Path | None = None
+    classes: tuple[int, ...] | None = None
 
 
 ProgressFn = Callable[[int, int, dict], None]
@@ -68,7 +69,8 @@ def execute(job: DenoiseJob, progress: ProgressFn | None = None):
             job.src, job.dst, job.params, scheduler=job.scheduler, workers=job.workers,
             tile_points=job.tile_points or DEFAULT_TILE_POINTS, split=job.split,
             work_dir=job.work_dir, progress=progress, normals=job.normals,
-            outlier_score=job.outlier_score, orient=job.orient, viewpoint=job.viewpoint)
+            outlier_score=job.outlier_score, orient=job.orient, viewpoint=job.viewpoint,
+            classes=job.classes)
     except InvalidInput as exc:  # say which file cannot be denoised
         if job.src.name in str(exc):
             raise
@@ -114,6 +116,17 @@ def _viewpoint(text: str) -> tuple[float, float, float]:
     return v  # type: ignore[return-value]
 
 
+def _classes(text: str) -> tuple[int, ...]:
+    try:
+        codes = [int(t) for t in text.split(",")]
+    except ValueError:
+        codes = []
+    if not codes or not all(0 <= c <= 255 for c in codes):
+        raise argparse.ArgumentTypeError(f"expected classification codes 0-255 separated "
+                                         f"by commas (2,6), got {text!r}")
+    return tuple(sorted(set(codes)))
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``mrpca denoise``."""
     p.add_argument("input", type=Path, metavar="IN", help="input point cloud")
@@ -145,6 +158,12 @@ def add_algorithm_arguments(p: argparse.ArgumentParser) -> None:
                         f"model ({', '.join(TABLE1)}) [default: default]")
     g.add_argument("--faithful", action="store_true",
                    help="shorthand for --preset faithful")
+    c = p.add_argument_group("points")
+    c.add_argument("--classes", type=_classes, metavar="CODES",
+                   help="denoise only the points of these classifications, e.g. 2,6 "
+                        "(ground and buildings of a LAS file, leaving vegetation, wires and "
+                        "noise as they are); the others are written unchanged and take no "
+                        "part [default: every point]")
     o = p.add_argument_group("outputs")
     o.add_argument("--normals", action=argparse.BooleanOptionalAction, default=None,
                    help="write the normals as extra attributes (normal_x/y/z in LAS, "
@@ -239,7 +258,7 @@ def job_from_args(args: argparse.Namespace) -> DenoiseJob:
                       outlier_score=args.outlier_score,
                       scheduler=getattr(args, "scheduler", None), workers=workers,
                       tile_points=tile_points, split=getattr(args, "split", "auto"),
-                      work_dir=getattr(args, "work_dir", None))
+                      work_dir=getattr(args, "work_dir", None), classes=args.classes)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -265,6 +284,8 @@ def run(args: argparse.Namespace) -> int:
         if params["engine"] == "auto":  # the engine that ran
             params["engine"] = "numba" if numba_available() else "numpy"
         doc = dict(input=str(job.src), output=str(job.dst), points=out.count,
+                   classes=out.classes, points_written=out.total, moved_mean=out.moved_mean,
+                   moved_max=out.moved_max,
                    tiles=out.tiles, split=out.split, seconds=out.seconds, lam=out.lam,
                    params=params, halo_overhead=out.halo_overhead,
                    reruns=out.reruns, reused=out.reused, phases=out.phases,
@@ -272,7 +293,10 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(doc, indent=2))
     elif not args.quiet:
         its = len(out.stats)
-        moved = out.stats[-1].mean_displacement if out.stats else 0.0
+        last = out.stats[-1].mean_displacement if out.stats else 0.0
+        which = "" if out.classes is None else \
+            (f" of {out.total} (classes {','.join(map(str, out.classes))}; the other "
+             f"{out.total - out.count} written as they were)")
         tiles = f", {out.tiles} tiles" if out.tiles > 1 else ""
         # where the density varies, K is the median density's (x1 to x2.8 per point)
         k = f"K={out.params.k}" + (" at the median density, scaled by each point's"
@@ -281,7 +305,8 @@ def run(args: argparse.Namespace) -> int:
         after = [plural(n, what, many) for n, what, many in (
             (sp, "spreading move", None), (bp, "bilateral pass", "bilateral passes")) if n]
         spread = f", before {' and '.join(after)}" if after else ""
-        print(f"denoised {out.count} points in {out.seconds:.2f} s ({k}, {its} "
-              f"iteration{'s' if its != 1 else ''}{tiles}; the last iteration moved points "
-              f"by {moved:.4g} on average{spread}) -> {job.dst}")
+        print(f"denoised {out.count} points{which} in {out.seconds:.2f} s ({k}, {its} "
+              f"iteration{'s' if its != 1 else ''}{spread}{tiles}; points moved "
+              f"{out.moved_mean:.4g} on average, at most {out.moved_max:.4g}; the last "
+              f"iteration {last:.4g}) -> {job.dst}")
     return 0

@@ -93,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
         inputs["orient"] = job.orient
     if job.viewpoint is not None:
         inputs["viewpoint"] = list(job.viewpoint)
+    if job.classes is not None:
+        inputs["classes"] = list(job.classes)
     if args.out is not None:
         inputs["format"] = args.out.suffix.lower().lstrip(".")
     with client_from_args(args) as client:
