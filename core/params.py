@@ -100,7 +100,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "wider where the normals say the cloud is made of flat faces (20-400; down to "
               "16 where the flat-plane cap asks for 10 or fewer; times the points per "
               "position where the cloud repeats points exactly; at most the cloud's point "
-              "count)",
+              "count); a K given is taken from 3 up",
               minimum=3, auto=True),
     ParamSpec("iterations", "r", int, "auto", "outer MRPCA iterations (Algorithm 2); 'auto' "
               "is 6, or 8 where the normals say the cloud is made of flat faces (as for K), or 4 "
