@@ -174,7 +174,8 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None
         with open_points(src, classes) as r:
             n, fmt = r.count, r.format
             if params is not None:
-                check_point_count(n, params, src.name)
+                check_point_count(n, params, src.name if classes is None else
+                                  f"{src.name} (classes {', '.join(map(str, classes))})")
             if not scan:
                 return InputSummary(n, fmt, None, False), None, None
             target = max(SAMPLE_MIN, SAMPLE_PER_TILE * math.ceil(n / tile_points)) \

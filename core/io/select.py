@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInput, InvalidParameters
-from .base import CloudReader, open_reader
+from .base import CloudReader, check_source, open_reader
 
 __all__ = ["CLASS_COLUMN", "SelectedReader", "check_classes", "open_points",
            "require_classification", "selection_chunks"]
@@ -90,21 +90,29 @@ def _said(classes: tuple[int, ...]) -> str:
     return ", ".join(map(str, classes))
 
 
-class SelectedReader:
-    """The points of a file whose classification is one of ``classes``, read as a cloud
-    of their own: ``count`` of them, ``iter_chunks`` yields ``(index among them, xyz)``
-    in file order. Opening it reads the file once (the count, the classes it holds and
-    the bounds of the points left out)."""
+def _keep(classes: tuple[int, ...]) -> np.ndarray:
+    """A lookup of the codes 0-255: True for ``classes``."""
+    keep = np.zeros(256, dtype=bool)
+    keep[list(classes)] = True
+    return keep
 
-    def __init__(self, path: str | os.PathLike, classes: tuple[int, ...]):
-        self.path, self.classes = Path(path), classes
-        keep = np.zeros(256, dtype=bool)
-        keep[list(classes)] = True
-        self._keep = keep
+
+#: what the scan of a file found, by (path, size, mtime, classes): a run opens the file
+#: for its classes three times (check, two passes) and the merge once more
+_SCANS: dict[tuple, tuple] = {}
+
+
+def _scan(path: Path, classes: tuple[int, ...]) -> tuple:
+    """(count of points, format, points per code, (lo, hi) of the points not of
+    ``classes``) of the file, read once per version of it."""
+    check_source(path)  # a missing file or an unknown format, as open_reader says it
+    st = path.stat()
+    key = (str(path.absolute()), st.st_size, st.st_mtime_ns, classes)
+    if key not in _SCANS:
+        keep = _keep(classes)
         held = np.zeros(256, dtype=np.int64)
         lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-        with open_reader(self.path) as r:
-            self.total, self.format = r.count, r.format
+        with open_reader(path) as r:
             while r.position < r.count:
                 rec = r.read(_CHUNK)
                 codes = _codes(r, rec)
@@ -113,6 +121,24 @@ class SelectedReader:
                 if rest.any():
                     xyz = r.xyz(rec)[rest]
                     lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
+            found = (r.count, r.format, held, (lo, hi))
+        if len(_SCANS) >= 16:
+            _SCANS.clear()
+        _SCANS[key] = found
+    return _SCANS[key]
+
+
+class SelectedReader:
+    """The points of a file whose classification is one of ``classes``, read as a cloud
+    of their own: ``count`` of them, ``iter_chunks`` yields ``(index among them, xyz)``
+    in file order. Opening it reads the file once (the count, the classes it holds and
+    the bounds of the points left out; kept for the next opening of the same version of
+    the file)."""
+
+    def __init__(self, path: str | os.PathLike, classes: tuple[int, ...]):
+        self.path, self.classes = Path(path), classes
+        self._keep = keep = _keep(classes)
+        self.total, self.format, held, (lo, hi) = _scan(self.path, classes)
         self.count = int(held[keep].sum())
         #: the classes the file holds, each with its count
         self.held = {int(c): int(held[c]) for c in np.flatnonzero(held)}
@@ -164,8 +190,7 @@ def selection_chunks(path: str | os.PathLike, classes: tuple[int, ...], n: int
                      ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """Walk the whole file ``n`` points at a time: yield ``(xyz, chosen)`` of each
     chunk, ``chosen`` the mask of its points of ``classes``."""
-    keep = np.zeros(256, dtype=bool)
-    keep[list(classes)] = True
+    keep = _keep(classes)
     with open_reader(path) as r:
         while r.position < r.count:
             rec = r.read(n)
