@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import re
 import shutil
@@ -127,7 +128,8 @@ class Service:
             now = time.monotonic()
             if self._backoff is not None and now < self._backoff[0]:
                 raise ClusterUnavailable(f"{self._backoff[2]}; the next try to connect is "
-                                         f"in {self._backoff[0] - now:.0f} s", transient=True)
+                                         f"in {math.ceil(self._backoff[0] - now)} s",
+                                         transient=True)
             log.warning("the Dask client is %s (its scheduler was lost): connecting to "
                         "%s again", status, self.settings.scheduler)
             try:

@@ -293,7 +293,9 @@ def create_job(req: ExecuteRequest, owner: str, store: JobStore, runner: JobRunn
     except (UnsupportedFormat, InvalidParameters) as exc:
         raise InvalidParameters(f"format {options['format']!r}: "
                                 f"{str(exc).partition(': ')[2] or exc}") from None
-    if options["orient"] == "mst" and points > settings.tile_points:
+    # with classes the run is of their points alone, which its own check counts
+    if options["orient"] == "mst" and points > settings.tile_points and \
+            options["classes"] is None:
         raise InvalidParameters(
             f"orient 'mst' propagates signs across the whole cloud and needs a cloud of one "
             f"tile ({settings.tile_points} points on this server); this one has {points}: "

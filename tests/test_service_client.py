@@ -621,6 +621,36 @@ def test_a_job_dismissed_while_it_waits_for_its_cluster_stops_at_once(tmp_path,
     assert time.monotonic() - t0 < 0.9, "the wait went on after the dismissal"
 
 
+def test_a_client_connecting_again_to_its_scheduler_is_a_loss_to_wait_out(tmp_path):
+    """Found by review: a client trying to get its lost scheduler back passed the check of
+    the workers, whose client.run failed with "ConnectionPool is closed" once it gave up:
+    an internal error that failed the job rather than a loss the job waits out."""
+    from mrpca.worker import ClusterUnavailable
+    from mrpca.worker.cluster import check_workers
+    from mrpca.worker.graph import DaskRunner
+
+    class Reconnecting:
+        status = "connecting"
+
+    with pytest.raises(ClusterUnavailable, match="connecting to its scheduler again") as got:
+        check_workers(DaskRunner(Reconnecting()), tmp_path)
+    assert got.value.transient
+
+    class Gone:
+        status = "running"
+
+        def scheduler_info(self):
+            return {"workers": {}}
+
+        def run(self, *a, **kw):
+            raise RuntimeError("ConnectionPool is closed")
+
+    with pytest.raises(ClusterUnavailable, match="lost while the workers were checked "
+                                                 r"\(RuntimeError: ConnectionPool") as got:
+        check_workers(DaskRunner(Gone()), tmp_path)
+    assert got.value.transient
+
+
 def test_a_lost_scheduler_is_tried_again_with_growing_waits_not_at_every_call(
         tmp_path, monkeypatch):
     """Every /healthz poll and every job tried to connect again, each holding the others

@@ -318,3 +318,33 @@ def test_classes_are_refused_with_the_reason_before_any_work(tmp_path):
         with pytest.raises(InvalidParameters, match=words):
             denoise_file(las, tmp_path / "o.laz", PARAMS, classes=bad)
     assert not list(tmp_path.glob("o.*")), "an output was written"
+    # a NaN among the points left out is refused as it is without classes, by its row in
+    # the file, before the work (found by review: it failed the merge's bounds)
+    csv = tmp_path / "c.csv"
+    csv.write_text("x,y,z,classification\n" + "".join(
+        f"{x:.4f},{y:.4f},{'nan' if i == 7 else 0},{2 if i % 2 == 0 else 5}\n"
+        for i, (x, y) in enumerate(np.random.default_rng(1).random((60, 2)))))
+    with pytest.raises(InvalidInput, match=r"c.csv: 1 point\(s\) have NaN or infinite "
+                                           r"coordinates \(first at index 7\)"):
+        denoise_file(csv, tmp_path / "o.csv", PARAMS, classes=[2])
+
+
+def test_a_file_rewritten_in_place_is_scanned_for_its_classes_again(tmp_path):
+    """Found by review: the classes' scan was kept by size and mtime, so a file whose
+    classes were rewritten in place with its mtime put back kept its old count."""
+    import os
+
+    from mrpca.core.io.select import SelectedReader
+
+    las = laspy.read(shared_file("las/simple.las"))
+    path = tmp_path / "a.las"
+    las.write(path)
+    with SelectedReader(path, (2,)) as r:
+        before = r.count
+    st = path.stat()
+    las.classification = np.where(np.asarray(las.classification) == 2, 1, 2).astype(np.uint8)
+    las.write(path)
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert path.stat().st_size == st.st_size and path.stat().st_mtime_ns == st.st_mtime_ns
+    with SelectedReader(path, (2,)) as r:
+        assert r.count == len(las.points) - before

@@ -234,6 +234,12 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
         raise ClusterUnavailable(f"the Dask client is {status}, not connected to its "
                                  f"scheduler: connect again (its scheduler was lost?)",
                                  transient=True)
+    if getattr(runner.client, "status", "running") == "connecting":
+        # found by review: a client trying to get a lost scheduler back let the check
+        # through, whose client.run then failed with "ConnectionPool is closed" once it
+        # gave up, an internal error to the job server rather than a loss to wait out
+        raise ClusterUnavailable("the Dask client is connecting to its scheduler again (it "
+                                 "lost the connection)", transient=True)
     from mrpca.core.rpca import numba_version
 
     from . import storage
@@ -251,6 +257,10 @@ def check_workers(runner, root: Path, engine: str = "auto") -> None:
                 f"the Dask workers could not run this mrpca's check of them "
                 f"({type(exc).__name__}: {exc}): they run other mrpca code than this "
                 f"process; install this mrpca on every worker") from None
+        except (OSError, RuntimeError) as exc:  # CommClosedError, "ConnectionPool is closed"
+            raise ClusterUnavailable(f"the connection to the Dask scheduler was lost while "
+                                     f"the workers were checked ({type(exc).__name__}: "
+                                     f"{exc})", transient=True) from None
     finally:
         probe.unlink(missing_ok=True)
     blind = [a for a, v in seen.items() if v[0] != token]

@@ -60,21 +60,23 @@ def check_classes(classes) -> tuple[int, ...] | None:
 
 def _no_field(name: str) -> InvalidParameters:
     return InvalidParameters(f"classes: {name} has no {CLASS_COLUMN!r} field to choose "
-                             f"points by (LAS/LAZ has one)")
+                             f"points by (LAS/LAZ has one; a PLY property or a text "
+                             f"column of that name, in any case, is one too)")
 
 
 def require_classification(path: str | os.PathLike, shown: str | None = None) -> None:
     """InvalidParameters (naming the file as ``shown``) unless its points have a
     classification to choose them by; from the header alone."""
     with open_reader(path) as r:
-        if CLASS_COLUMN not in r.schema():
+        if CLASS_COLUMN not in (k.lower() for k in r.schema()):
             raise _no_field(shown or r.name)
 
 
 def _codes(reader: CloudReader, rec) -> np.ndarray:
     """The classification codes of a block of records (InvalidParameters where the
     format has none)."""
-    col = reader.columns(rec).get(CLASS_COLUMN)
+    cols = reader.columns(rec)
+    col = next((v for k, v in cols.items() if k.lower() == CLASS_COLUMN), None)
     if col is None:
         raise _no_field(reader.name)
     col = np.asarray(col)
@@ -107,25 +109,42 @@ def _scan(path: Path, classes: tuple[int, ...]) -> tuple:
     ``classes``) of the file, read once per version of it."""
     check_source(path)  # a missing file or an unknown format, as open_reader says it
     st = path.stat()
-    key = (str(path.absolute()), st.st_size, st.st_mtime_ns, classes)
-    if key not in _SCANS:
+    # ctime too: a file rewritten in place keeps its size, and its mtime where that is put
+    # back (touch -r, cp -p), but not its ctime (found by review)
+    key = (str(path.absolute()), st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns,
+           classes)
+    found = _SCANS.get(key)
+    if found is None:
         keep = _keep(classes)
         held = np.zeros(256, dtype=np.int64)
         lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        n_bad, first = 0, -1
         with open_reader(path) as r:
             while r.position < r.count:
+                start = r.position
                 rec = r.read(_CHUNK)
                 codes = _codes(r, rec)
                 held += np.bincount(codes, minlength=256)[:256]
+                xyz = r.xyz(rec)
+                # every point's, as the run without classes refuses them (found by review:
+                # one left out failed the merge's bounds, after all the work)
+                bad = ~np.isfinite(xyz).all(axis=1)
+                if bad.any():
+                    first = first if first >= 0 else start + int(np.flatnonzero(bad)[0])
+                    n_bad += int(bad.sum())
+                    continue
                 rest = ~keep[codes]
                 if rest.any():
-                    xyz = r.xyz(rec)[rest]
-                    lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
+                    lo = np.minimum(lo, xyz[rest].min(axis=0))
+                    hi = np.maximum(hi, xyz[rest].max(axis=0))
+            if n_bad:
+                raise InvalidInput(f"{r.name}: {n_bad} point(s) have NaN or infinite "
+                                   f"coordinates (first at index {first})")
             found = (r.count, r.format, held, (lo, hi))
         if len(_SCANS) >= 16:
             _SCANS.clear()
         _SCANS[key] = found
-    return _SCANS[key]
+    return found
 
 
 class SelectedReader:
