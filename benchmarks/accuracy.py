@@ -113,12 +113,15 @@ def full_cases() -> list[D.Case]:
     cases += [D.Case(d, noise_kind="isotropic", sigma=0.01) for d in SWEEP_DATASETS]
     cases += [D.Case(d, noise_kind="isotropic", sigma=s) for d in ("planes150", "fandisk")
               for s in (0.005, 0.02)]
+    # the rest of the grid (both kinds at every sigma), added after the rows above
     cases += [D.Case(d, noise_kind="isotropic", sigma=0.02) for d in SWEEP_DATASETS
               if d not in ("planes150", "fandisk")]
+    cases += [D.Case(d, noise_kind="isotropic", sigma=0.005) for d in SWEEP_DATASETS
+              if d not in ("planes150", "fandisk")]
     cases += [D.Case(m, sigma=s) for m in others for s in D.SIGMAS]
-    cases += [D.Case(m, noise_kind="isotropic", sigma=s) for m in others for s in (0.01, 0.02)]
-    cases += [D.Case(d, sigma=0.01, outliers=D.OUTLIER_FRACTION)
-              for d in (*SWEEP_DATASETS, *others)]
+    cases += [D.Case(m, noise_kind="isotropic", sigma=s) for m in others for s in D.SIGMAS]
+    cases += [D.Case(d, sigma=s, outliers=D.OUTLIER_FRACTION)
+              for d in (*SWEEP_DATASETS, *others) for s in (0.01, 0.02)]
     cases += [D.Case(d, noise_kind="isotropic", sigma=0.01, outliers=D.OUTLIER_FRACTION)
               for d in ("planes150", "fandisk")]
     return cases + punet_cases()
