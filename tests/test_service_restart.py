@@ -114,12 +114,16 @@ def test_a_job_whose_input_is_gone_fails_with_that_reason(cluster, tmp_path):
 def test_a_job_waits_out_a_restart_of_its_dask_cluster_and_resumes(tmp_path):
     """Before, a job whose scheduler was lost failed at once, its finished tile-stages
     removed with it, and so did every job started until the scheduler was back."""
-    cluster = DaskCluster(tmp_path, n=2)
     src = tmp_path / "planes.xyz"
     np.savetxt(src, two_planes(40_000, noise=0.01, seed=3).points)
-    # MRPCA_CONNECT_TIMEOUT: the client gives its scheduler up after 3 s, not 10
-    srv = start(cluster, tmp_path / "data", env={"MRPCA_CONNECT_TIMEOUT": "3"})
     params = dict(k=10, iterations=3, spread_iterations=0, bilateral_passes=0)
+    cluster = DaskCluster(tmp_path, n=2)
+    try:
+        # MRPCA_CONNECT_TIMEOUT: the client gives its scheduler up after 3 s, not 10
+        srv = start(cluster, tmp_path / "data", env={"MRPCA_CONNECT_TIMEOUT": "3"})
+    except BaseException:
+        cluster.close()
+        raise
     try:
         with srv.http() as h:
             href = upload(h, src).json()["href"]
