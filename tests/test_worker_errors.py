@@ -340,3 +340,32 @@ def test_workers_with_a_client_is_refused_not_ignored():
                                                 "client the client's cluster runs"):
         with runner_for(Client(), workers=2):
             pass
+
+
+def test_a_result_lost_with_the_connection_is_a_loss_to_wait_out_not_a_bug():
+    """Found by CI: a finished task's result, gathered as its scheduler went away, raised
+    distributed's CommClosedError out of the run, which the job server took for a bug
+    (the job failed, its tile-stages removed) instead of a loss to wait out."""
+    from distributed.comm.core import CommClosedError
+    from mrpca.worker.graph import KEPT, DaskRunner, _Driver
+
+    class Future:
+        def result(self):
+            raise CommClosedError("in <TCP (closed) ConnectionPool.gather>: Stream is closed")
+
+        def release(self):
+            pass
+
+    runner = DaskRunner(client=None)
+    driver = _Driver(run=None, n_tiles=1, n_points=1, params=None, lam=0.0, eps=0.0,
+                     runner=runner, progress=None, cancel=None, halo_init=None, cloud=(),
+                     axes=(0, 1))
+    f = Future()
+    driver.inflight[f] = 0
+    with pytest.raises(ClusterUnavailable) as got:
+        driver._collect(f)
+    assert got.value.transient
+    assert str(got.value) == "the connection to the Dask scheduler was lost during the run" + KEPT
+    assert not driver.inflight
+    # a task's own error is still its own
+    assert not DaskRunner.disconnected(OSError(28, "No space left on device"))

@@ -122,6 +122,10 @@ class InlineRunner:
     def cancelled(exc: BaseException) -> str:
         return ""
 
+    @staticmethod
+    def disconnected(exc: BaseException) -> bool:
+        return False
+
 
 def _busy_keys(prefix: str, dask_worker=None) -> list[str]:
     """(On a worker) the keys starting with ``prefix`` the worker still holds in any
@@ -178,6 +182,8 @@ class DaskRunner:
         if futures:
             try:
                 self.client.cancel(futures)
+            except OSError as exc:  # the connection gone too: the error that stops the run
+                log.info("stopping: the tasks could not be cancelled (%s)", exc)  # says why
             finally:
                 self.release(futures)
         wait_s = STOP_WAIT_S if wait_s is None else wait_s
@@ -204,6 +210,15 @@ class DaskRunner:
         from distributed import KilledWorker
 
         return isinstance(exc, KilledWorker)
+
+    @staticmethod
+    def disconnected(exc: BaseException) -> bool:
+        """Whether ``exc`` is the client's connection closing under a call (a finished
+        task's result gathered as the scheduler went away: found by CI, a job failed as
+        an internal error instead of waiting the loss out)."""
+        from distributed.comm.core import CommClosedError
+
+        return isinstance(exc, CommClosedError)
 
     @staticmethod
     def cancelled(exc: BaseException) -> str:
@@ -308,6 +323,10 @@ class _Driver:
             gone = self.runner.cancelled(exc)
             if gone:  # not by this run, which collects none it cancels (found by a user test)
                 raise ClusterUnavailable(f"{gone}{self._kept()}", transient=True) from None
+            if self.runner.disconnected(exc):
+                raise ClusterUnavailable(f"the connection to the Dask scheduler was lost "
+                                         f"during the run{self._kept()}",
+                                         transient=True) from None
             if isinstance(exc, ClusterUnavailable):  # a task's check of its worker
                 raise ClusterUnavailable(f"{exc}{self._kept()}",
                                          transient=exc.transient) from None
