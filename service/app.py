@@ -81,7 +81,7 @@ from .ogc import (
     status_info,
     upload_info,
 )
-from .runner import RETRY_FIRST_S, RETRY_MAX_S, JobRunner
+from .runner import JobRunner, backoff
 from .settings import Settings
 from .store import STATES, JobRecord, JobStore, UploadRecord
 from .uploads import receive_upload, remove_upload
@@ -136,9 +136,8 @@ class Service:
                 self.client = self._stack.enter_context(
                     connect(self.settings.scheduler, set_as_default=True))
             except ClusterUnavailable as exc:
-                tries = 1 + (self._backoff[1] if self._backoff else 0)
-                wait = min(RETRY_FIRST_S * 2 ** (tries - 1), RETRY_MAX_S)
-                self._backoff = (time.monotonic() + wait, tries, str(exc))
+                tries = self._backoff[1] if self._backoff else 0
+                self._backoff = (time.monotonic() + backoff(tries), tries + 1, str(exc))
                 raise
             self._backoff = None
             return self.client

@@ -279,7 +279,7 @@ class JobRunner:
         then let the job try again; Cancelled where it is dismissed or the server stops
         meanwhile."""
         left = self.settings.scheduler_wait - loss.waited()
-        delay = max(0.0, min(RETRY_FIRST_S * 2 ** loss.tries, RETRY_MAX_S, left))
+        delay = max(0.0, min(backoff(loss.tries), left))
         loss.tries += 1
         text = (f"waiting for the Dask cluster ({loss.reason}): try {loss.tries} in "
                 f"{delay:.0f} s, the job resumes at its finished tile-stages "
@@ -305,6 +305,11 @@ class JobRunner:
 #: RETRY_MAX_S (and never past ``scheduler_wait``)
 RETRY_FIRST_S = 1.0
 RETRY_MAX_S = 30.0
+
+
+def backoff(tries: int) -> float:
+    """Seconds to wait before the try after ``tries`` failed ones (0: the first wait)."""
+    return min(RETRY_FIRST_S * 2 ** tries, RETRY_MAX_S)
 
 
 @dataclass

@@ -168,6 +168,7 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None
     ``cells`` the rows the noise sample's cells are read off (``in_sample(xyz, cell_every(n))`` of
     :mod:`mrpca.core.noise`, on the coordinates as read). With ``classes`` all of this is
     of the points of those classes alone (:mod:`mrpca.core.io.select`)."""
+    from mrpca.core.io.base import NonFinite
     from mrpca.core.io.select import open_points
 
     try:
@@ -185,16 +186,12 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None
             lo = np.full(3, np.inf)
             hi = np.full(3, -np.inf)
             samples, cell_samples = [], []
-            n_bad, first = 0, -1
+            bad = NonFinite()
             for start, xyz in r.iter_chunks(chunk):
                 # each chunk (found by review: a dismissed job read its input twice
                 # before it stopped, 18.6 s and 127 MB of shards for 3M points)
                 check_cancel(cancel, f"while reading {src.name}")
-                bad = ~np.isfinite(xyz).all(axis=1)
-                if bad.any():  # counted over the whole file, reported after the pass
-                    if first < 0:
-                        first = start + int(np.flatnonzero(bad)[0])
-                    n_bad += int(bad.sum())
+                if bad.any_in(start, xyz):  # counted over the whole file, said after
                     continue
                 lo = np.minimum(lo, xyz.min(axis=0))
                 hi = np.maximum(hi, xyz.max(axis=0))
@@ -205,9 +202,7 @@ def _pass1(src: Path, params, *, scan: bool, chunk: int, tile_points: int | None
                     cell_samples.append(np.unique(xyz[in_sample(xyz, every)] + 0.0, axis=0))
     except OSError as exc:
         raise InvalidInput(f"{src.name}: cannot be read ({exc.strerror or exc})") from None
-    if n_bad:
-        raise InvalidInput(f"{src.name}: {n_bad} point(s) have NaN or infinite coordinates "
-                           f"(first at index {first})")
+    bad.check(src.name)
     info = InputSummary(n, fmt, Bounds(tuple(lo.tolist()), tuple(hi.tolist())), True)
     return info, _joined(samples, stride), _joined(cell_samples, every)
 

@@ -138,20 +138,17 @@ def _with_the_rest(parts, src, classes: tuple[int, ...], chunk: int):
     (0, 0, 0), outlier score 0)."""
     from mrpca.core.io.select import selection_chunks
 
-    held: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-    at = 0  # rows of held[0] already given out
+    p = q = s = np.zeros((0, 3))
+    at = 0  # rows of the denoised piece p, q, s already given out
     for xyz, chosen in selection_chunks(src, classes, chunk):
         pos, nrm, score = xyz, np.zeros_like(xyz), np.zeros(len(xyz))
-        need, put = int(chosen.sum()), np.flatnonzero(chosen)
-        while need:
-            if not held:
-                held.append(next(parts))
-                at = 0
-            p, q, s = held[0]
-            take = min(need, len(p) - at)
-            rows = put[:take]
-            pos[rows], nrm[rows], score[rows] = p[at:at + take], q[at:at + take], s[at:at + take]
-            put, need, at = put[take:], need - take, at + take
+        put = np.flatnonzero(chosen)
+        while len(put):
             if at == len(p):
-                held.clear()
+                p, q, s = next(parts)
+                at = 0
+            take = min(len(put), len(p) - at)
+            rows, put = put[:take], put[take:]
+            pos[rows], nrm[rows], score[rows] = p[at:at + take], q[at:at + take], s[at:at + take]
+            at += take
         yield pos, nrm, score

@@ -32,6 +32,7 @@ __all__ = [
     "CloudWriter",
     "Codec",
     "FormatWarning",
+    "NonFinite",
     "OUTLIER_NAME",
     "WriteOptions",
     "check_output",
@@ -248,6 +249,31 @@ class _Source:
     def schema(self) -> dict[str, np.dtype]:
         """Names and dtypes of :meth:`columns`."""
         return self.codec.schema(self.header)
+
+
+class NonFinite:
+    """Counts a file's points with NaN or infinite coordinates over its chunks, and the
+    first one's row, for one refusal after the pass (every pass that reads a whole
+    file for a run)."""
+
+    def __init__(self) -> None:
+        self.count, self.first = 0, -1
+
+    def any_in(self, start: int, xyz: np.ndarray) -> bool:
+        """Count the chunk of rows ``start ..``; whether it has any."""
+        bad = ~np.isfinite(xyz).all(axis=1)
+        if not bad.any():
+            return False
+        if self.first < 0:
+            self.first = start + int(np.flatnonzero(bad)[0])
+        self.count += int(bad.sum())
+        return True
+
+    def check(self, name: str) -> None:
+        """InvalidInput naming the file ``name`` where any was counted."""
+        if self.count:
+            raise InvalidInput(f"{name}: {self.count} point(s) have NaN or infinite "
+                               f"coordinates (first at index {self.first})")
 
 
 def point_count(m: Any, what: str, least: int) -> int:

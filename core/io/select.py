@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInput, InvalidParameters
-from .base import CloudReader, check_source, open_reader
+from .base import CloudReader, NonFinite, check_source, open_reader
 
 __all__ = ["CLASS_COLUMN", "SelectedReader", "check_classes", "open_points",
            "require_classification", "selection_chunks"]
@@ -118,7 +118,7 @@ def _scan(path: Path, classes: tuple[int, ...]) -> tuple:
         keep = _keep(classes)
         held = np.zeros(256, dtype=np.int64)
         lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-        n_bad, first = 0, -1
+        bad = NonFinite()
         with open_reader(path) as r:
             while r.position < r.count:
                 start = r.position
@@ -128,18 +128,13 @@ def _scan(path: Path, classes: tuple[int, ...]) -> tuple:
                 xyz = r.xyz(rec)
                 # every point's, as the run without classes refuses them (found by review:
                 # one left out failed the merge's bounds, after all the work)
-                bad = ~np.isfinite(xyz).all(axis=1)
-                if bad.any():
-                    first = first if first >= 0 else start + int(np.flatnonzero(bad)[0])
-                    n_bad += int(bad.sum())
+                if bad.any_in(start, xyz):
                     continue
                 rest = ~keep[codes]
                 if rest.any():
                     lo = np.minimum(lo, xyz[rest].min(axis=0))
                     hi = np.maximum(hi, xyz[rest].max(axis=0))
-            if n_bad:
-                raise InvalidInput(f"{r.name}: {n_bad} point(s) have NaN or infinite "
-                                   f"coordinates (first at index {first})")
+            bad.check(r.name)
             found = (r.count, r.format, held, (lo, hi))
         if len(_SCANS) >= 16:
             _SCANS.clear()
